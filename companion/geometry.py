@@ -1,0 +1,130 @@
+"""Small geometry helpers and frame conversions shared by every block.
+
+Frames
+------
+The core works in ENU metres ``(east_m, north_m)`` from the mission's ``home``; headings in
+the core are ``heading_rad`` in the ENU math convention (0 = east, counter-clockwise
+positive), so the paper's eq. (8) reads ``X' = V cos psi`` (east), ``Y' = V sin psi`` (north).
+Mission files and operators use compass degrees (0 = north, clockwise); geodetic latitude,
+longitude and altitude only appear at the MAVLink edge (``companion/link``, ``sim/``), through
+:func:`enu_to_geodetic` / :func:`geodetic_to_enu` (pymap3d, WGS-84).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pymap3d
+
+__all__ = [
+    "compass_deg_to_heading_rad",
+    "enu_to_geodetic",
+    "geodetic_to_enu",
+    "heading_rad_to_compass_deg",
+    "point_polyline_distance",
+    "polyline_length",
+    "truncate_at_circle",
+    "wrap_pi",
+]
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """Wrap an angle to ``[-pi, pi)``."""
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def compass_deg_to_heading_rad(compass_deg: float) -> float:
+    """Compass heading (deg from north, clockwise) to ENU math heading (rad from east, CCW)."""
+    return wrap_pi(math.radians(90.0 - compass_deg))
+
+
+def heading_rad_to_compass_deg(heading_rad: float) -> float:
+    """ENU math heading (rad) to compass heading in ``[0, 360)`` degrees."""
+    return (90.0 - math.degrees(heading_rad)) % 360.0
+
+
+def polyline_length(waypoints_m: np.ndarray) -> float:
+    """Length in metres of a polyline given as an ``(n, 2)`` array of ENU points."""
+    pts = np.asarray(waypoints_m, dtype=float)
+    if len(pts) < 2:
+        return 0.0
+    return float(np.hypot(*np.diff(pts, axis=0).T).sum())
+
+
+def truncate_at_circle(
+    waypoints_m: np.ndarray, center_m: np.ndarray, radius_m: float
+) -> np.ndarray:
+    """Cut a polyline where it first enters a circle.
+
+    Used to end every path on a target's radar-detection boundary: the paper's vehicles must
+    arrive *on that boundary* together, so lengths and times are measured to it.
+
+    Parameters
+    ----------
+    waypoints_m : (n, 2) array
+        ENU polyline, usually ending at the circle's centre.
+    center_m : (2,) array
+        Circle centre (the target).
+    radius_m : float
+        Circle radius; ``0`` returns the polyline unchanged.
+
+    Returns
+    -------
+    (m, 2) array
+        The polyline up to and including its first point on the circle. If the polyline starts
+        inside the circle, the first point alone is returned (the vehicle is already there).
+        If it never reaches the circle, it is returned unchanged.
+    """
+    pts = np.asarray(waypoints_m, dtype=float)
+    c = np.asarray(center_m, dtype=float)
+    if radius_m <= 0.0 or len(pts) == 0:
+        return pts.copy()
+    if np.hypot(*(pts[0] - c)) <= radius_m:
+        return pts[:1].copy()
+    for i in range(len(pts) - 1):
+        a, b = pts[i], pts[i + 1]
+        d = b - a
+        f = a - c
+        qa = float(d @ d)
+        if qa == 0.0:
+            continue
+        qb = 2.0 * float(f @ d)
+        qc = float(f @ f) - radius_m * radius_m
+        disc = qb * qb - 4.0 * qa * qc
+        if disc < 0.0:
+            continue
+        s = (-qb - math.sqrt(disc)) / (2.0 * qa)
+        if 0.0 <= s <= 1.0:
+            return np.vstack([pts[: i + 1], a + s * d])
+    return pts.copy()
+
+
+def point_polyline_distance(point_m: np.ndarray, waypoints_m: np.ndarray) -> float:
+    """Shortest distance in metres from a point to a polyline (vectorised over segments)."""
+    p = np.asarray(point_m, dtype=float)
+    pts = np.asarray(waypoints_m, dtype=float)
+    if len(pts) == 1:
+        return float(np.hypot(*(p - pts[0])))
+    a, b = pts[:-1], pts[1:]
+    d = b - a
+    dd = np.einsum("ij,ij->i", d, d)
+    s = np.clip(np.einsum("ij,ij->i", p - a, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
+    closest = a + s[:, None] * d
+    return float(np.hypot(*(closest - p).T).min())
+
+
+def enu_to_geodetic(
+    east_m: float, north_m: float, up_m: float, home: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """ENU metres from ``home = (lat_deg, lon_deg, alt_m)`` to ``(lat_deg, lon_deg, alt_m)``."""
+    lat, lon, alt = pymap3d.enu2geodetic(east_m, north_m, up_m, *home)
+    return float(lat), float(lon), float(alt)
+
+
+def geodetic_to_enu(
+    lat_deg: float, lon_deg: float, alt_m: float, home: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """``(lat_deg, lon_deg, alt_m)`` to ENU metres ``(east, north, up)`` from ``home``."""
+    e, n, u = pymap3d.geodetic2enu(lat_deg, lon_deg, alt_m, *home)
+    return float(e), float(n), float(u)
