@@ -91,12 +91,19 @@ def random_mission_toml(
     for e, n in thr:
         lines += ["[[threat]]", f"position_m = [{e:.1f}, {n:.1f}]", ""]
     for e, n in pops:
-        lines += ["[[popup_threat]]", f"position_m = [{e:.1f}, {n:.1f}]", "detect_radius_m = 5000.0", ""]
+        lines += [
+            "[[popup_threat]]",
+            f"position_m = [{e:.1f}, {n:.1f}]",
+            "detect_radius_m = 5000.0",
+            "",
+        ]
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--uavs", type=int, default=6)
     ap.add_argument("--targets", type=int, default=10)
@@ -108,8 +115,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="file to write (default: stdout)")
     args = ap.parse_args(argv)
     text = random_mission_toml(
-        seed=args.seed, uavs=args.uavs, targets=args.targets, threats=args.threats,
-        popups=args.popups, size_km=args.size_km, border_km=args.border_km, name=args.name,
+        seed=args.seed,
+        uavs=args.uavs,
+        targets=args.targets,
+        threats=args.threats,
+        popups=args.popups,
+        size_km=args.size_km,
+        border_km=args.border_km,
+        name=args.name,
     )
     if args.out is None:
         sys.stdout.write(text)

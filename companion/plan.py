@@ -1,0 +1,342 @@
+"""One planning epoch, composed from the paper's blocks (pure: no I/O).
+
+The same functions serve ``companion plan`` (every vehicle at once, in one process) and the
+distributed agent (each vehicle its own part, agreed over Zenoh), so both give bit-identical
+plans for identical inputs:
+
+1. :func:`vehicle_candidates` (path planner, Sec. III-A): k-best Voronoi paths from one vehicle
+   to every open target, on a threat graph built once per threat set.
+2. :func:`cost_row` (input of the target manager): median length and median threat of those
+   paths (the table a vehicle publishes).
+3. :func:`assign_targets` (target manager, Sec. III-B) from every vehicle's table.
+4. :func:`boundary_candidates` and :func:`team_plan` (intercept manager, Sec. III-C): the
+   candidates cut at the target's radar boundary, their coordination functions, TOT*.
+5. :func:`vehicle_trajectory` (trajectory generator, Sec. III-D) at the agreed speed.
+
+Times are durations in seconds from the epoch's start (``t0_s`` of :class:`EpochInput`); the
+caller adds the epoch start to get mission time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.assign import (
+    AssignmentResult,
+    Satisficing,
+    median_costs,
+    satisficing,
+    solve_assignment,
+)
+from companion.geometry import compass_deg_to_heading_rad, truncate_at_circle
+from companion.intercept import CoordinationFunction, NoCommonTOT, TeamTOT, plan_team
+from companion.mission import Mission, Target, Uav
+from companion.planner import (
+    CandidatePath,
+    ThreatGraph,
+    build_threat_graph,
+    k_best_paths,
+    polyline_threat_cost,
+)
+from companion.trajectory import Trajectory, build_trajectory
+
+__all__ = [
+    "BoundaryCandidates",
+    "EpochInput",
+    "MissionPlan",
+    "TeamPlan",
+    "VehicleStart",
+    "assign_targets",
+    "boundary_candidates",
+    "cost_row",
+    "initial_starts",
+    "plan_epoch",
+    "team_plan",
+    "threat_graph",
+    "vehicle_candidates",
+    "vehicle_trajectory",
+]
+
+
+@dataclass(frozen=True)
+class VehicleStart:
+    """Where a vehicle plans from: ENU position (m) and ENU heading (rad)."""
+
+    position_m: tuple[float, float]
+    heading_rad: float
+
+
+@dataclass(frozen=True)
+class EpochInput:
+    """Everything one epoch's plan depends on (identical on every vehicle)."""
+
+    mission: Mission
+    threats_m: np.ndarray
+    starts: Mapping[str, VehicleStart]
+    target_ids: tuple[str, ...]
+    t0_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class BoundaryCandidates:
+    """A vehicle's candidates to its target, cut at the target's radar boundary.
+
+    ``lengths_m`` and ``threat_costs`` are those of the cut paths (what TOT is measured on);
+    ``waypoints`` keeps each cut polyline, best (lowest full-path cost) first.
+    """
+
+    waypoints: tuple[np.ndarray, ...]
+    lengths_m: np.ndarray
+    threat_costs: np.ndarray
+
+
+@dataclass(frozen=True)
+class TeamPlan:
+    target_id: str
+    members: tuple[str, ...]
+    tot: TeamTOT | None
+    k_used: int
+    functions: Mapping[str, CoordinationFunction]
+    failure: str | None = None
+
+
+@dataclass
+class MissionPlan:
+    graph: ThreatGraph
+    candidates: dict[str, dict[str, list[CandidatePath]]]
+    satisficing: Satisficing
+    assignment: AssignmentResult
+    assigned: dict[str, str | None]
+    teams: dict[str, TeamPlan]
+    trajectories: dict[str, Trajectory]
+    boundary: dict[str, BoundaryCandidates]
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+def initial_starts(mission: Mission) -> dict[str, VehicleStart]:
+    """Each vehicle's start from the mission file."""
+    return {
+        u.id: VehicleStart(
+            (float(u.start_m[0]), float(u.start_m[1])), compass_deg_to_heading_rad(u.heading_deg)
+        )
+        for u in mission.uavs
+    }
+
+
+def threat_graph(mission: Mission, threats_m: np.ndarray) -> ThreatGraph:
+    """The Voronoi threat graph of the mission region (built once per threat set)."""
+    return build_threat_graph(
+        np.asarray(threats_m, dtype=float).reshape(-1, 2),
+        mission.mission.region_m.as_tuple(),
+        alpha=mission.planner.alpha,
+        kappa=mission.planner.kappa,
+    )
+
+
+def _target(mission: Mission, target_id: str) -> Target:
+    for t in mission.targets:
+        if t.id == target_id:
+            return t
+    raise KeyError(target_id)
+
+
+def vehicle_candidates(
+    graph: ThreatGraph,
+    mission: Mission,
+    start: VehicleStart,
+    target_ids: Sequence[str],
+    k: int | None = None,
+) -> dict[str, list[CandidatePath]]:
+    """k-best paths from one vehicle to every listed target, best first."""
+    k = mission.planner.k if k is None else k
+    start_m = np.asarray(start.position_m, dtype=float)
+    return {
+        tid: k_best_paths(graph, start_m, np.asarray(_target(mission, tid).position_m), k)
+        for tid in target_ids
+    }
+
+
+def cost_row(
+    candidates: Mapping[str, Sequence[CandidatePath]], target_ids: Sequence[str]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Median length (m) and median threat cost per target; ``inf`` where no path exists."""
+    lengths = [[np.array([p.length_m for p in candidates[t]]) for t in target_ids]]
+    threats = [[np.array([p.threat_cost for p in candidates[t]]) for t in target_ids]]
+    ml, mt = median_costs(lengths, threats)
+    return ml[0], mt[0]
+
+
+def assign_targets(
+    mission: Mission,
+    target_ids: Sequence[str],
+    median_length_m: np.ndarray,
+    median_threat: np.ndarray,
+) -> tuple[Satisficing, AssignmentResult]:
+    """The target manager on the team's tables (rows in the order of the vehicles given)."""
+    priority = np.array([_target(mission, t).priority for t in target_ids], dtype=float)
+    sat = satisficing(
+        np.asarray(median_length_m, dtype=float),
+        np.asarray(median_threat, dtype=float),
+        selectivity=mission.assignment.selectivity,
+    )
+    return sat, solve_assignment(sat, priority=priority, epsilon=mission.assignment.epsilon)
+
+
+def boundary_candidates(
+    mission: Mission, target_id: str, paths: Sequence[CandidatePath], threats_m: np.ndarray
+) -> BoundaryCandidates:
+    """Cut each path where it enters the target's radar circle and re-cost the cut path."""
+    target = _target(mission, target_id)
+    cut = tuple(
+        truncate_at_circle(p.waypoints_m, np.asarray(target.position_m), target.radar_radius_m)
+        for p in paths
+    )
+    lengths = np.array([float(np.hypot(*np.diff(w, axis=0).T).sum()) for w in cut])
+    threat = np.array([polyline_threat_cost(w, threats_m, mission.planner.alpha) for w in cut])
+    return BoundaryCandidates(cut, lengths.reshape(-1), threat.reshape(-1))
+
+
+def _tg_turn_rate_rad_s(mission: Mission, uav: Uav) -> float:
+    return mission.trajectory.turn_rate_margin * uav.turn_rate_max_rad_s
+
+
+def team_plan(
+    mission: Mission,
+    target_id: str,
+    members: Sequence[str],
+    boundary_k_max: Mapping[str, BoundaryCandidates],
+) -> TeamPlan:
+    """TOT* of one team, with the paper's adaptive k and, beyond it, loiter orbits.
+
+    ``boundary_k_max`` holds each member's boundary candidates computed with
+    ``intercept.k_max`` paths; the adaptive search uses their best-``k`` prefixes, which are
+    exactly the ``k``-best sets since k-best paths come out in order. So every member can run
+    this on the same data and get the same answer.
+    """
+    members = tuple(sorted(members))
+    k0 = mission.planner.k
+    uavs = {m: mission.uav(m) for m in members}
+
+    def candidates(member: str, k: int) -> tuple[np.ndarray, np.ndarray]:
+        bc = boundary_k_max[member]
+        return bc.lengths_m[:k], bc.threat_costs[:k]
+
+    def limits(member: str) -> dict[str, float]:
+        u = uavs[member]
+        return {
+            "speed_min_mps": u.speed_min_mps,
+            "speed_max_mps": u.speed_max_mps,
+            "speed_nom_mps": u.speed_nom_mps,
+            "orbit_time_s": 2.0 * math.pi / _tg_turn_rate_rad_s(mission, u),
+        }
+
+    try:
+        tot, k_used, functions = plan_team(
+            members,
+            candidates,
+            limits,
+            kappa=mission.planner.kappa,
+            k=k0,
+            k_max=mission.intercept.k_max,
+            max_orbits=mission.intercept.max_orbits,
+        )
+    except NoCommonTOT as exc:
+        return TeamPlan(target_id, members, None, mission.intercept.k_max, {}, str(exc))
+    return TeamPlan(target_id, members, tot, k_used, functions)
+
+
+def vehicle_trajectory(
+    mission: Mission,
+    uav_id: str,
+    start: VehicleStart,
+    boundary: BoundaryCandidates,
+    team: TeamPlan,
+) -> Trajectory:
+    """The TG trajectory of one member, timed to arrive on the boundary at TOT*.
+
+    The speed is re-solved so that the *trajectory's* length (not the waypoint path's) is
+    flown in exactly TOT*: the TG matches lengths within 0.1 % where geometry allows, and this
+    absorbs what is left, so arrival stays simultaneous even where matching is impossible.
+    """
+    assert team.tot is not None
+    choice = team.tot.choices[uav_id]
+    uav = mission.uav(uav_id)
+    waypoints = boundary.waypoints[choice.candidate]
+    c = _tg_turn_rate_rad_s(mission, uav)
+    speed = choice.speed_mps
+    traj = None
+    for _ in range(4):
+        traj = build_trajectory(
+            waypoints,
+            speed_mps=speed,
+            turn_rate_rad_s=c,
+            initial_heading_rad=start.heading_rad,
+            loiter_turns=choice.orbits,
+        )
+        new_speed = float(
+            np.clip(traj.length_m / team.tot.tot_s, uav.speed_min_mps, uav.speed_max_mps)
+        )
+        if abs(new_speed - speed) <= 1e-9 * speed:
+            break
+        speed = new_speed
+    assert traj is not None
+    return traj
+
+
+def plan_epoch(epoch: EpochInput) -> MissionPlan:
+    """Plan every vehicle at once (what each vehicle computes for its own part)."""
+    mission = epoch.mission
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+    graph = threat_graph(mission, epoch.threats_m)
+    timings["graph_s"] = time.perf_counter() - t
+    uav_ids = [u.id for u in mission.uavs if u.id in epoch.starts]
+    targets = list(epoch.target_ids)
+
+    t = time.perf_counter()
+    k_max = max(mission.planner.k, mission.intercept.k_max)
+    wide = {
+        u: vehicle_candidates(graph, mission, epoch.starts[u], targets, k=k_max) for u in uav_ids
+    }
+    candidates = {u: {t_: ps[: mission.planner.k] for t_, ps in wide[u].items()} for u in uav_ids}
+    timings["k_best_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    rows = [cost_row(candidates[u], targets) for u in uav_ids]
+    ml = np.array([r[0] for r in rows]).reshape(len(uav_ids), len(targets))
+    mt = np.array([r[1] for r in rows]).reshape(len(uav_ids), len(targets))
+    sat, result = assign_targets(mission, targets, ml, mt)
+    timings["assign_s"] = time.perf_counter() - t
+    assigned = {
+        u: (targets[j] if j is not None else None)
+        for u, j in zip(uav_ids, result.assignment, strict=True)
+    }
+
+    t = time.perf_counter()
+    teams: dict[str, TeamPlan] = {}
+    boundary: dict[str, BoundaryCandidates] = {}
+    for tid in targets:
+        members = sorted(u for u, a in assigned.items() if a == tid)
+        if not members:
+            continue
+        for u in members:
+            boundary[u] = boundary_candidates(mission, tid, wide[u][tid], epoch.threats_m)
+        teams[tid] = team_plan(mission, tid, members, boundary)
+    timings["intercept_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    trajectories = {
+        u: vehicle_trajectory(mission, u, epoch.starts[u], boundary[u], team)
+        for team in teams.values()
+        if team.tot is not None
+        for u in team.members
+    }
+    timings["trajectory_s"] = time.perf_counter() - t
+    return MissionPlan(
+        graph, candidates, sat, result, assigned, teams, trajectories, boundary, timings
+    )
