@@ -12,7 +12,6 @@ from hypothesis import strategies as st
 
 from companion.intercept import (
     CoordinationFunction,
-    MemberSpec,
     NoCommonTOT,
     coordination_function,
     plan_team,
@@ -211,7 +210,7 @@ def test_members_fly_their_chosen_path_at_a_speed_in_range_that_meets_tot(team):
         res = team_tot(fs)
     except NoCommonTOT:
         return
-    for mid, choice in res.members.items():
+    for mid, choice in res.choices.items():
         f = fs[mid]
         assert f.speed_min_mps <= choice.speed_mps <= f.speed_max_mps
         assert choice.length_m == f.lengths_m[choice.candidate]
@@ -234,7 +233,7 @@ def test_result_does_not_depend_on_mapping_order():
     one = team_tot({"a": a, "b": b, "c": c})
     other = team_tot({"c": c, "a": a, "b": b})
     assert msgspec.msgpack.encode(one) == msgspec.msgpack.encode(other)
-    assert list(one.members) == ["a", "b", "c"]
+    assert list(one.choices) == ["a", "b", "c"]
 
 
 def test_ties_go_to_the_smallest_tot():
@@ -325,7 +324,7 @@ def test_member_choice_reports_loiter_extension():
     near = _cf([20000.0], [0.0], orbit_time_s=TAU_S, max_orbits=4)
     far = _cf([40000.0], [0.0])
     res = team_tot({"near": near, "far": far})
-    c = res.members["near"]
+    c = res.choices["near"]
     assert c.orbits >= 1
     assert c.extension_m == pytest.approx(c.orbits * TAU_S * c.speed_mps)
     assert c.length_m / c.speed_mps + c.orbits * TAU_S == pytest.approx(res.tot_s, rel=1e-9)
@@ -347,7 +346,13 @@ def _source(table):
     return candidates, calls
 
 
-SPEC = MemberSpec(speed_min_mps=100.0, speed_max_mps=150.0, turn_rate_rad_s=0.2)
+def _limits(member):
+    return {
+        "speed_min_mps": 100.0,
+        "speed_max_mps": 150.0,
+        "speed_nom_mps": 125.0,
+        "orbit_time_s": TAU_S,
+    }
 
 
 def test_plan_team_doubles_k_for_the_non_overlapping_members_until_they_meet():
@@ -357,11 +362,12 @@ def test_plan_team_doubles_k_for_the_non_overlapping_members_until_they_meet():
         "near": (near_lengths, [0.0] * 20),
     }
     src, calls = _source(table)
-    plan = plan_team(src, {"near": SPEC, "far": SPEC}, kappa=KAPPA, k=5, k_max=40)
-    assert plan.k == {"far": 20, "near": 20}
-    assert plan.team.members["near"].length_m == 36000.0
-    assert plan.instantiations == 3 and not plan.used_orbits
-    assert calls[-2:] == [("far", 20), ("near", 20)]
+    plan = plan_team(["near", "far"], src, _limits, kappa=KAPPA, k=5, k_max=40)
+    assert plan.k_used == 20
+    assert {m: len(f.lengths_m) for m, f in plan.functions.items()} == {"far": 20, "near": 20}
+    assert plan.tot.choices["near"].length_m == 36000.0
+    assert calls == [("far", 5), ("near", 5), ("far", 10), ("near", 10), ("far", 20), ("near", 20)]
+    assert all(f.max_orbits == 0 for f in plan.functions.values())
 
 
 def test_plan_team_leaves_k_of_overlapping_members_alone():
@@ -371,25 +377,27 @@ def test_plan_team_leaves_k_of_overlapping_members_alone():
         "near": ([20000.0] * 4 + [40000.0] * 4, [0.0] * 8),
     }
     src, _ = _source(table)
-    plan = plan_team(src, {m: SPEC for m in table}, kappa=KAPPA, k=2, k_max=8)
-    assert plan.k == {"a": 2, "b": 2, "near": 8}
-    assert plan.team.members["near"].length_m == 40000.0
+    plan = plan_team(list(table), src, _limits, kappa=KAPPA, k=2, k_max=8)
+    assert {m: len(f.lengths_m) for m, f in plan.functions.items()} == {"a": 2, "b": 2, "near": 8}
+    assert plan.tot.choices["near"].length_m == 40000.0
 
 
 def test_plan_team_falls_back_to_orbits_when_k_is_exhausted():
     table = {"far": ([45000.0], [0.0]), "near": ([20000.0, 20500.0], [0.0, 0.0])}
     src, _ = _source(table)
-    plan = plan_team(src, {"near": SPEC, "far": SPEC}, kappa=KAPPA, k=1, k_max=8, max_orbits=5)
-    assert plan.used_orbits
-    assert plan.team.members["near"].orbits >= 1
-    assert plan.team.members["far"].orbits == 0
+    plan = plan_team(["near", "far"], src, _limits, kappa=KAPPA, k=1, k_max=8, max_orbits=5)
+    assert plan.functions["near"].max_orbits == 5
+    assert plan.tot.choices["near"].orbits >= 1
+    assert plan.tot.choices["far"].orbits == 0
 
 
 def test_plan_team_without_orbits_fails_clearly():
     table = {"far": ([45000.0], [0.0]), "near": ([20000.0], [0.0])}
     src, _ = _source(table)
+    with pytest.raises(NoCommonTOT, match="after raising k"):
+        plan_team(["near", "far"], src, _limits, kappa=KAPPA, k=1, k_max=4, max_orbits=1)
     with pytest.raises(NoCommonTOT, match="after raising k") as info:
-        plan_team(src, {"near": SPEC, "far": SPEC}, kappa=KAPPA, k=1, k_max=4)
+        plan_team(["near", "far"], src, _limits, kappa=KAPPA, k=1, k_max=4)
     assert info.value.members == ("far", "near")
     assert info.value.k == {"far": 2, "near": 2}  # asked for 2, each source had only 1
 
@@ -397,5 +405,7 @@ def test_plan_team_without_orbits_fails_clearly():
 def test_plan_team_succeeds_first_time_when_sets_overlap():
     table = {"a": ([30000.0], [100.0]), "b": ([32000.0], [50.0])}
     src, calls = _source(table)
-    plan = plan_team(src, {"a": SPEC, "b": SPEC}, kappa=KAPPA, k=10)
-    assert plan.instantiations == 1 and calls == [("a", 10), ("b", 10)]
+    plan = plan_team(["b", "a"], src, _limits, kappa=KAPPA, k=10)
+    tot, k_used, functions = plan
+    assert calls == [("a", 10), ("b", 10)]
+    assert k_used == 10 and set(functions) == {"a", "b"} and tot.tot_s > 0.0

@@ -15,7 +15,6 @@ per member the candidate path, speed and optional loiter orbits that meet it.
 __all__ = [
     "CoordinationFunction",
     "MemberChoice",
-    "MemberSpec",
     "NoCommonTOT",
     "TeamPlan",
     "TeamTOT",
@@ -25,7 +24,7 @@ __all__ = [
     "team_tot",
 ]
 
-from companion.intercept.adaptive import MemberSpec, TeamPlan, plan_team
+from companion.intercept.adaptive import TeamPlan, plan_team
 from companion.intercept.coordination import (
     CoordinationFunction,
     coordination_function,

@@ -18,18 +18,17 @@ beyond the paper:
    seconds; see :mod:`companion.intercept.coordination`);
 4. still no common TOT: ``NoCommonTOT`` with the members, their feasible sets and their ``k``.
 
-Pure: the callable is the only outside contact (it usually wraps
-``companion.planner.k_best_paths``).
+Pure: the callables are the only outside contact (``candidates`` usually slices a member's
+``k_max`` boundary-truncated k-best paths, which are exactly the k-best prefixes).
 """
 
 from __future__ import annotations
 
-__all__ = ["MemberSpec", "TeamPlan", "plan_team"]
+__all__ = ["TeamPlan", "plan_team"]
 
-import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
+from typing import NamedTuple
 
-import msgspec
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -37,58 +36,33 @@ from companion.intercept.coordination import CoordinationFunction, coordination_
 from companion.intercept.team import NoCommonTOT, TeamTOT, team_tot
 
 CandidateSource = Callable[[str, int], tuple[ArrayLike, ArrayLike]]
+LimitSource = Callable[[str], Mapping[str, float]]
 
 
-class MemberSpec(msgspec.Struct, frozen=True, kw_only=True):
-    """A team member's flight envelope for the intercept manager.
-
-    Attributes
-    ----------
-    speed_min_mps, speed_max_mps : float
-        Speed range, ``0 < min < max``.
-    speed_nom_mps : float, optional
-        Speed at which the candidates' threat costs hold; default the middle of the range.
-    turn_rate_rad_s : float, optional
-        The trajectory generator's turn rate ``c`` (loiter circles take ``2 pi / c``); needed
-        only when orbits are allowed.
-    orbit_threat_per_m : float
-        Threat cost per metre of loiter orbit at the nominal speed (0: the start is safe).
-    """
-
-    speed_min_mps: float
-    speed_max_mps: float
-    speed_nom_mps: float | None = None
-    turn_rate_rad_s: float | None = None
-    orbit_threat_per_m: float = 0.0
-
-
-class TeamPlan(msgspec.Struct, frozen=True, kw_only=True):
-    """Result of :func:`plan_team`.
+class TeamPlan(NamedTuple):
+    """Result of :func:`plan_team` (unpacks as ``tot, k_used, functions``).
 
     Attributes
     ----------
-    team : TeamTOT
+    tot : TeamTOT
         TOT* and every member's choice (``orbits`` / ``extension_m`` say who loiters).
+    k_used : int
+        The largest ``k`` any member asked for; each member's own is
+        ``len(functions[m].lengths_m)``.
     functions : dict of str to CoordinationFunction
-        The functions TOT* was computed from (what each member publishes).
-    k : dict of str to int
-        Candidates each member last asked for (a member whose source ran out holds fewer).
-    instantiations : int
-        How many times the team's TOT* was attempted (1 = first try succeeded).
-    used_orbits : bool
-        Whether the loiter stage was needed.
+        The functions TOT* was computed from (what each member publishes); loiter variants
+        were needed iff their ``max_orbits > 0``.
     """
 
-    team: TeamTOT
+    tot: TeamTOT
+    k_used: int
     functions: dict[str, CoordinationFunction]
-    k: dict[str, int]
-    instantiations: int
-    used_orbits: bool
 
 
 def plan_team(
+    members: Sequence[str],
     candidates: CandidateSource,
-    members: Mapping[str, MemberSpec],
+    limits: LimitSource,
     *,
     kappa: float,
     k: int = 10,
@@ -100,10 +74,14 @@ def plan_team(
 
     Parameters
     ----------
+    members : sequence of str
+        The team's member ids (at least one; order does not matter).
     candidates : callable ``(member_id, k) -> (lengths_m, threat_costs)``
         The ``k`` best candidates of a member (fewer if it has no more), to the radar boundary.
-    members : mapping of str to MemberSpec
-        The team (at least one member).
+    limits : callable ``member_id -> mapping``
+        The member's keyword arguments for :func:`coordination_function`: ``speed_min_mps``,
+        ``speed_max_mps``, ``speed_nom_mps``, and optionally ``orbit_time_s`` (``2 pi / c``,
+        needed when ``max_orbits > 0``) and ``orbit_threat_per_m``.
     kappa : float
         Length weight of eq. (3).
     k, k_max : int
@@ -120,54 +98,44 @@ def plan_team(
     Raises
     ------
     NoCommonTOT
-        When neither more candidates nor orbits give a common TOT.
+        When neither more candidates nor orbits give a common TOT (``err.k`` holds each
+        member's last ``k``).
     """
     if not 1 <= k <= k_max:
         raise ValueError(f"need 1 <= k <= k_max, got k={k}, k_max={k_max}")
-    if max_orbits > 0:
-        missing = [m for m, s in members.items() if not s.turn_rate_rad_s]
-        if missing:
-            raise ValueError(f"max_orbits > 0 needs turn_rate_rad_s for {sorted(missing)}")
     ids = sorted(members)
+    lim = {m: dict(limits(m)) for m in ids}
     ks = dict.fromkeys(ids, k)
     data = {m: _fetch(candidates, m, k) for m in ids}
     exhausted = {m for m in ids if len(data[m][0]) < k}
 
-    def build(orbits: int) -> dict[str, CoordinationFunction]:
-        return {m: _function(data[m], members[m], kappa, orbits, orbit_cost_tol) for m in ids}
+    def build(m: str, orbits: int) -> CoordinationFunction:
+        return coordination_function(
+            data[m][0], data[m][1], kappa=kappa, max_orbits=orbits,
+            orbit_cost_tol=orbit_cost_tol, **lim[m],
+        )  # fmt: skip
 
-    attempts = 0
-    functions = build(0)
+    functions = {m: build(m, 0) for m in ids}
     while True:
-        attempts += 1
         try:
-            result = team_tot(functions)
-        except NoCommonTOT as err:
-            raise_ = [m for m in err.members if m not in exhausted and ks[m] < k_max]
-            if not raise_:
-                last = err
-                break
-            for m in raise_:
-                ks[m] = min(2 * ks[m], k_max)
-                data[m] = _fetch(candidates, m, ks[m])
-                if len(data[m][0]) < ks[m]:
-                    exhausted.add(m)
-                functions[m] = _function(data[m], members[m], kappa, 0, orbit_cost_tol)
-            continue
-        return TeamPlan(
-            team=result, functions=functions, k=ks, instantiations=attempts, used_orbits=False
-        )
-    if max_orbits > 0:
-        attempts += 1
-        functions = build(max_orbits)
-        try:
-            result = team_tot(functions)
+            return TeamPlan(team_tot(functions), max(ks.values()), functions)
         except NoCommonTOT as err:
             last = err
-        else:
-            return TeamPlan(
-                team=result, functions=functions, k=ks, instantiations=attempts, used_orbits=True
-            )
+            raise_ = [m for m in err.members if m not in exhausted and ks[m] < k_max]
+        if not raise_:
+            break
+        for m in raise_:
+            ks[m] = min(2 * ks[m], k_max)
+            data[m] = _fetch(candidates, m, ks[m])
+            if len(data[m][0]) < ks[m]:
+                exhausted.add(m)
+            functions[m] = build(m, 0)
+    if max_orbits > 0:
+        functions = {m: build(m, max_orbits) for m in ids}
+        try:
+            return TeamPlan(team_tot(functions), max(ks.values()), functions)
+        except NoCommonTOT as err:
+            last = err
     raise NoCommonTOT(
         f"{last} after raising k (k={ks}, k_max={k_max}) and max_orbits={max_orbits}",
         members=last.members,
@@ -185,25 +153,3 @@ def _fetch(candidates: CandidateSource, member: str, k: int) -> tuple[list[float
 def _floats(values: ArrayLike, k: int) -> list[float]:
     out: list[float] = np.asarray(values, dtype=float).reshape(-1)[:k].tolist()
     return out
-
-
-def _function(
-    data: tuple[list[float], list[float]],
-    spec: MemberSpec,
-    kappa: float,
-    orbits: int,
-    tol: float,
-) -> CoordinationFunction:
-    nom = spec.speed_nom_mps or 0.5 * (spec.speed_min_mps + spec.speed_max_mps)
-    return coordination_function(
-        data[0],
-        data[1],
-        speed_min_mps=spec.speed_min_mps,
-        speed_max_mps=spec.speed_max_mps,
-        speed_nom_mps=nom,
-        kappa=kappa,
-        orbit_time_s=2.0 * math.pi / spec.turn_rate_rad_s if spec.turn_rate_rad_s else None,
-        max_orbits=orbits,
-        orbit_threat_per_m=spec.orbit_threat_per_m,
-        orbit_cost_tol=tol,
-    )

@@ -75,13 +75,13 @@ class TeamTOT(msgspec.Struct, frozen=True, kw_only=True):
         TOT* in seconds from the plan start, at the target's radar boundary.
     total_cost : float
         Sum of the members' true costs at TOT*.
-    members : dict of str to MemberChoice
+    choices : dict of str to MemberChoice
         Per member id, in sorted id order.
     """
 
     tot_s: float
     total_cost: float
-    members: dict[str, MemberChoice]
+    choices: dict[str, MemberChoice]
 
 
 class NoCommonTOT(ValueError):  # noqa: N818 - the name is the interface contract's
@@ -159,7 +159,7 @@ def team_tot(functions: Mapping[str, CoordinationFunction]) -> TeamTOT:
     tot = float(points[i])
     choices = {m: _choose(functions[m], seg, tot) for m, seg in zip(ids, segs, strict=True)}
     return TeamTOT(
-        tot_s=tot, total_cost=math.fsum(c.cost for c in choices.values()), members=choices
+        tot_s=tot, total_cost=math.fsum(c.cost for c in choices.values()), choices=choices
     )
 
 
