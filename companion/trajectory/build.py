@@ -1,0 +1,431 @@
+"""Trajectory generator: waypoint path -> flyable trajectory of the same length (Sec. III-D).
+
+Contract
+--------
+Input: waypoints ``(n, 2)`` ENU m (the last one on the target's radar boundary), the constant
+speed ``V`` (m/s) and the TG's turn-rate bound ``c`` (rad/s; the caller already applied a
+margin below the vehicle's limit), optionally the vehicle's current heading (ENU math
+convention) and loiter orbits. Output: a :class:`~companion.trajectory.Trajectory` that starts
+on the first waypoint, ends on the last waypoint with the last leg's heading at
+``duration_s = length_m / V``, has ``|u1| <= c`` everywhere, a continuous heading and a C1
+position (eq. (8) with ``u2 = 0``).
+
+Algorithm
+---------
+1. Every interior corner gets a member of the kappa family
+   (:mod:`companion.trajectory.corner`): kappa = 1 is the paper's Algorithm 1 (tangent
+   fillet, cuts the corner), kappa = 0 its Algorithm 2 (turn away, arc on the inscribed circle
+   through the waypoint, turn back). In ``mode="matched"`` kappa is solved per corner
+   (``brentq``) so that the manoeuvre is exactly as long as the two leg pieces it replaces
+   (Anderson & Beard 2002), hence the trajectory is as long as the path and the TOT of the
+   path survives smoothing.
+2. Look-ahead over short legs: a manoeuvre may use at most its share of each adjacent leg
+   (what both neighbours want if it fits, the slack split evenly; proportional to their
+   wants if not), so manoeuvres never overlap. A corner whose share admits no family member is
+   bridged, together with its directly neighbouring infeasible corners, by one shortest Dubins
+   path from its incoming leg to the first leg after the run (the footprints on both ends chosen
+   from a few fractions of the shares, least length error first).
+3. ``initial_heading_rad``: the trajectory starts at the first waypoint with that heading and a
+   Dubins path joins the first leg within its share (at most 4 R along it).
+4. Length bookkeeping: each manoeuvre's length error (manoeuvre length minus the path length
+   it replaces) is known in closed form; in ``"matched"`` mode the sum of the errors of
+   bridges, of the initial turn and of corners clamped by their share is compensated by moving
+   the other corners along their family (each within its share), first to last. Whatever
+   cannot be compensated stays visible in ``Trajectory.length_error_m`` and per corner.
+5. ``loiter_turns`` full orbits of radius R in ``loiter_direction`` are flown first, from the
+   first waypoint at the start heading (each exactly ``2 pi R`` long, ``2 pi / c`` seconds).
+
+Modes: ``"matched"`` (default), ``"min_time"`` (kappa = 1 everywhere), ``"through"``
+(kappa = 0), or a fixed ``kappa`` in [0, 1] for every corner; in the last three no length is
+compensated (their errors are the point of the comparison of Fig. 12).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from companion.trajectory.corner import CornerFamily, corner_family, feasible_ranges
+from companion.trajectory.dubins import Piece, dubins_pieces, pieces_length_m
+from companion.trajectory.primitives import Primitive, end_state, evaluate, make_primitive
+from companion.trajectory.trajectory import CornerReport, Trajectory
+
+__all__ = ["build_trajectory"]
+
+_MODES = ("matched", "min_time", "through")
+_MIN_TURN_RAD = 1e-9
+_BRIDGE_FRACTIONS = (0.125, 0.25, 0.5, 0.75, 1.0)
+_INITIAL_REACH_R = 4.0
+
+
+@dataclass
+class _Legs:
+    start_m: NDArray[np.float64]  # (m, 2) start point of each leg
+    unit: NDArray[np.float64]  # (m, 2)
+    length_m: NDArray[np.float64]  # (m,)
+    heading_rad: NDArray[np.float64]  # (m,)
+    index: list[int]  # caller's waypoint index of each leg's start (then the last's end)
+
+    def point(self, leg: int, along_m: float) -> tuple[float, float]:
+        p = self.start_m[leg] + along_m * self.unit[leg]
+        return float(p[0]), float(p[1])
+
+
+@dataclass
+class _Manoeuvre:
+    """One corner manoeuvre or Dubins bridge, from leg ``leg_in`` to leg ``leg_out``."""
+
+    leg_in: int  # -1 for the initial turn (starts at waypoint 0)
+    leg_out: int
+    foot_in_m: float  # distance before the end of leg_in where it starts
+    foot_out_m: float  # distance after the start of leg_out where it ends
+    kind: str  # "family" | "bridge" | "initial"
+    theta_rad: float = 0.0  # signed turn of a family corner
+    fam: CornerFamily | None = None
+    ranges: list[tuple[float, float]] = field(default_factory=list)
+    d_m: float = math.nan
+    pieces: list[Piece] = field(default_factory=list)
+    replaced_m: float = 0.0
+
+    def excess_m(self) -> float:
+        if self.fam is not None:
+            return self.fam.excess_m(self.d_m)
+        return pieces_length_m(self.pieces) - self.replaced_m
+
+
+def _clean(waypoints_m: ArrayLike) -> tuple[NDArray[np.float64], list[int]]:
+    w = np.asarray(waypoints_m, dtype=float)
+    if w.ndim != 2 or w.shape[1] != 2 or not np.all(np.isfinite(w)):
+        raise ValueError(f"waypoints_m must be a finite (n, 2) array, got shape {w.shape}")
+    keep = [0]
+    scale = 1e-9 * (1.0 + float(np.max(np.abs(w)))) if w.size else 0.0
+    for i in range(1, len(w)):
+        if float(np.hypot(*(w[i] - w[keep[-1]]))) > scale:
+            keep.append(i)
+    if len(keep) < 2:
+        raise ValueError("waypoints_m needs at least two distinct waypoints")
+    return w[keep], keep
+
+
+def _legs(w: NDArray[np.float64], index: list[int]) -> _Legs:
+    vec = np.diff(w, axis=0)
+    length = np.hypot(vec[:, 0], vec[:, 1])
+    return _Legs(w[:-1], vec / length[:, None], length, np.arctan2(vec[:, 1], vec[:, 0]), index)
+
+
+def _wrap(a: float) -> float:
+    return math.remainder(a, 2.0 * math.pi)
+
+
+def _validate(speed_mps: float, turn_rate_rad_s: float, loiter_turns: int,
+              loiter_direction: int, mode: str, kappa: float | None) -> str:
+    if not (math.isfinite(speed_mps) and speed_mps > 0.0):
+        raise ValueError(f"speed_mps must be positive, got {speed_mps!r}")
+    if not (math.isfinite(turn_rate_rad_s) and turn_rate_rad_s > 0.0):
+        raise ValueError(f"turn_rate_rad_s must be positive, got {turn_rate_rad_s!r}")
+    if int(loiter_turns) != loiter_turns or loiter_turns < 0:
+        raise ValueError(f"loiter_turns must be a non-negative integer, got {loiter_turns!r}")
+    if loiter_direction not in (1, -1):
+        raise ValueError(f"loiter_direction must be +1 or -1, got {loiter_direction!r}")
+    if mode not in _MODES:
+        raise ValueError(f"mode must be one of {_MODES}, got {mode!r}")
+    if kappa is not None:
+        if mode != "matched":
+            raise ValueError("give either mode='min_time'/'through' or kappa, not both")
+        if not 0.0 <= kappa <= 1.0:
+            raise ValueError(f"kappa must be in [0, 1], got {kappa!r}")
+        return "kappa"
+    return mode
+
+
+def _desired_d(fam: CornerFamily, mode: str, kappa: float | None) -> float:
+    if mode == "matched":
+        return fam.matched_d_m()
+    k = 1.0 if mode == "min_time" else 0.0 if mode == "through" else float(kappa or 0.0)
+    return fam.d_of_kappa(k)
+
+
+def _shares(wants: list[tuple[float | None, float | None]], length_m: NDArray[np.float64]
+            ) -> list[tuple[float, float]]:
+    """Per leg, the footprint limits of the manoeuvres at its start and at its end."""
+    out = []
+    for (a, b), ell in zip(wants, length_m, strict=True):
+        ell = float(ell)
+        if a is None or b is None:
+            out.append((ell, ell))
+            continue
+        a, b = min(a, ell), min(b, ell)
+        if a + b <= ell:
+            slack = 0.5 * (ell - a - b)
+            out.append((a + slack, b + slack))
+        else:
+            out.append((ell * a / (a + b), ell * b / (a + b)))
+    return out
+
+
+def _pose(legs: _Legs, leg: int, along_m: float) -> tuple[float, float, float]:
+    e, n = legs.point(leg, along_m)
+    return e, n, float(legs.heading_rad[leg])
+
+
+def _bridge(legs: _Legs, leg_in: int, leg_out: int, limit_in: float, limit_out: float,
+            radius_m: float, start: tuple[float, float, float] | None) -> _Manoeuvre:
+    """Shortest-Dubins bridge from leg_in (or the ``start`` pose) to leg_out, least |error|."""
+    skipped = float(np.sum(legs.length_m[leg_in + 1:leg_out])) if leg_in >= 0 else 0.0
+    if start is not None:
+        skipped = float(np.sum(legs.length_m[:leg_out]))
+        limit_out = min(limit_out, _INITIAL_REACH_R * radius_m)
+    ins = [0.0] if start is not None else [f * limit_in for f in _BRIDGE_FRACTIONS]
+    best: _Manoeuvre | None = None
+    best_err = math.inf
+    for f_in in ins:
+        a = start if start is not None else _pose(
+            legs, leg_in, float(legs.length_m[leg_in]) - f_in)
+        for f_out in (f * limit_out for f in _BRIDGE_FRACTIONS):
+            pieces = dubins_pieces(a, _pose(legs, leg_out, f_out), radius_m)
+            err = abs(pieces_length_m(pieces) - (f_in + skipped + f_out))
+            if err < best_err - 1e-9 * radius_m:
+                best_err = err
+                best = _Manoeuvre(leg_in, leg_out, f_in, f_out,
+                                  "initial" if start is not None else "bridge",
+                                  pieces=pieces, replaced_m=f_in + skipped + f_out)
+    assert best is not None
+    return best
+
+
+def _closest_excess(fam: CornerFamily, ranges: list[tuple[float, float]], target_m: float
+                    ) -> float:
+    """Centre distance within ``ranges`` whose excess is closest to ``target_m``."""
+    best_d, best_gap = math.nan, math.inf
+    for lo, hi in ranges:
+        d = fam.solve_d(target_m, lo, hi)
+        gap = abs(fam.excess_m(d) - target_m)
+        if gap < best_gap:
+            best_d, best_gap = d, gap
+    return best_d
+
+
+def _closest_d(ranges: list[tuple[float, float]], d_want: float) -> float:
+    cands = [min(max(d_want, lo), hi) for lo, hi in ranges]
+    return min(cands, key=lambda d: abs(d - d_want))
+
+
+def _plan(legs: _Legs, radius_m: float, mode: str, kappa: float | None,
+          initial_heading_rad: float | None) -> list[_Manoeuvre]:
+    """Manoeuvres in path order, with footprints, parameters and length compensation."""
+    m = len(legs.length_m)
+    thetas = [_wrap(float(legs.heading_rad[j] - legs.heading_rad[j - 1])) for j in range(1, m)]
+    fams: list[CornerFamily | None] = [
+        corner_family(abs(t), radius_m) if abs(t) > _MIN_TURN_RAD else None for t in thetas]
+    wants_corner = [f.footprint_m(_desired_d(f, mode, kappa)) if f else None for f in fams]
+    theta0 = None
+    if initial_heading_rad is not None:
+        theta0 = _wrap(float(legs.heading_rad[0]) - initial_heading_rad)
+        if abs(theta0) <= _MIN_TURN_RAD:
+            theta0 = None
+    want0 = min(_INITIAL_REACH_R * radius_m, float(legs.length_m[0])) if theta0 else None
+    # wants[i] = (manoeuvre at the start of leg i, manoeuvre at its end)
+    wants = [(want0 if i == 0 else wants_corner[i - 1],
+              wants_corner[i] if i < m - 1 else None) for i in range(m)]
+    shares = _shares(wants, legs.length_m)
+
+    mans: list[_Manoeuvre] = []
+    run_start: int | None = None  # first leg_in of a run of infeasible corners
+    if theta0 is not None:
+        assert initial_heading_rad is not None
+        start = (float(legs.start_m[0][0]), float(legs.start_m[0][1]), initial_heading_rad)
+        mans.append(_bridge(legs, -1, 0, 0.0, shares[0][0], radius_m, start))
+        run_start = -1
+    for j, fam in enumerate(fams, start=1):  # corner j joins leg j-1 to leg j
+        if fam is None:
+            run_start = None
+            continue
+        limit = min(shares[j - 1][1], shares[j][0])
+        ranges = feasible_ranges(fam, limit)
+        if ranges:
+            run_start = None
+            d = (_closest_excess(fam, ranges, 0.0) if mode == "matched"
+                 else _closest_d(ranges, _desired_d(fam, mode, kappa)))
+            mans.append(_Manoeuvre(j - 1, j, fam.footprint_m(d), fam.footprint_m(d), "family",
+                                   theta_rad=thetas[j - 1], fam=fam, ranges=ranges, d_m=d))
+            continue
+        if run_start is not None and mans and mans[-1].kind != "family":
+            mans.pop()  # extend the bridge of the previous infeasible corner over this one
+        else:
+            run_start = j - 1
+        start_pose = None
+        if run_start == -1:
+            assert initial_heading_rad is not None
+            start_pose = (float(legs.start_m[0][0]), float(legs.start_m[0][1]),
+                          initial_heading_rad)
+        limit_in = shares[run_start][1] if run_start >= 0 else 0.0
+        mans.append(_bridge(legs, run_start, j, limit_in, shares[j][0], radius_m, start_pose))
+    if mode == "matched":
+        _compensate(mans, 1e-10 * radius_m)
+    return mans
+
+
+def _compensate(mans: list[_Manoeuvre], tol_m: float) -> None:
+    """Move family corners along their family to cancel the summed length error."""
+    total = sum(mv.excess_m() for mv in mans)
+    for mv in mans:
+        if abs(total) <= tol_m or mv.fam is None:
+            continue
+        before = mv.excess_m()
+        mv.d_m = _closest_excess(mv.fam, mv.ranges, before - total)
+        mv.foot_in_m = mv.foot_out_m = mv.fam.footprint_m(mv.d_m)
+        total += mv.excess_m() - before
+
+
+def _family_pieces(mv: _Manoeuvre) -> list[Piece]:
+    assert mv.fam is not None
+    s = 1 if mv.theta_rad > 0 else -1
+    r = mv.fam.radius_m
+    beta = mv.fam.beta_rad(mv.d_m)
+    return [(-s, r * beta), (s, r * (mv.fam.theta_rad + 2.0 * beta)), (-s, r * beta)]
+
+
+class _Builder:
+    """Accumulates contiguous primitives from a running state."""
+
+    def __init__(self, state: tuple[float, float, float], speed_mps: float, rate: float):
+        self.state = state
+        self.s_m = 0.0
+        self.prims: list[Primitive] = []
+        self.speed_mps = speed_mps
+        self.rate = rate
+
+    def add(self, turn_sign: int, length_m: float, source: str) -> None:
+        if length_m <= 1e-12:
+            return
+        p = make_primitive(self.state, self.s_m, length_m, turn_sign, self.speed_mps,
+                           self.rate, source)
+        self.prims.append(p)
+        self.state = end_state(p)
+        self.s_m += length_m
+
+    def straight_to(self, point: tuple[float, float], source: str) -> None:
+        e, n, h = self.state
+        self.add(0, (point[0] - e) * math.cos(h) + (point[1] - n) * math.sin(h), source)
+
+
+def _deviation(prims: list[Primitive], legs: _Legs, lo: int, hi: int
+               ) -> tuple[float, NDArray[np.float64]]:
+    """Max distance of the primitives from legs lo..hi (segments), and their sample points."""
+    starts = np.array([p.s0_m for p in prims])
+    s = np.concatenate([np.linspace(p.s0_m, p.end_s_m, 33) for p in prims])
+    pts = evaluate(tuple(prims), starts, s)
+    xy = np.column_stack([pts["east_m"], pts["north_m"]])
+    a = legs.start_m[lo:hi + 1]
+    u = legs.unit[lo:hi + 1]
+    ell = legs.length_m[lo:hi + 1]
+    rel = xy[:, None, :] - a[None, :, :]
+    along = np.clip(np.einsum("pkd,kd->pk", rel, u), 0.0, ell[None, :])
+    near = a[None, :, :] + along[..., None] * u[None, :, :]
+    dist = np.hypot(*(xy[:, None, :] - near).transpose(2, 0, 1)).min(axis=1)
+    return float(dist.max()), xy
+
+
+def build_trajectory(waypoints_m: ArrayLike, *, speed_mps: float, turn_rate_rad_s: float,
+                     initial_heading_rad: float | None = None, loiter_turns: int = 0,
+                     loiter_direction: int = +1, mode: str = "matched",
+                     kappa: float | None = None) -> Trajectory:
+    """Turn a waypoint path into a flyable trajectory (paper Sec. III-D, Algorithms 1 and 2).
+
+    Parameters
+    ----------
+    waypoints_m : (n, 2) array_like
+        ENU metres; consecutive duplicates are ignored; at least two distinct points.
+    speed_mps : float
+        Constant speed V.
+    turn_rate_rad_s : float
+        The TG's turn-rate bound c (R = V / c).
+    initial_heading_rad : float, optional
+        Heading at the first waypoint (ENU math convention); default: along the first leg.
+    loiter_turns : int
+        Full orbits flown at the start (each ``2 pi R`` long, ``2 pi / c`` s).
+    loiter_direction : {+1, -1}
+        +1 counter-clockwise (left), -1 clockwise.
+    mode : {"matched", "min_time", "through"}
+        Length-matched kappa per corner, Algorithm 1 everywhere, or Algorithm 2 everywhere.
+    kappa : float, optional
+        One kappa in [0, 1] for every corner (only with ``mode="matched"``, which it replaces).
+
+    Returns
+    -------
+    Trajectory
+
+    Raises
+    ------
+    ValueError
+        On malformed waypoints or out-of-range parameters.
+
+    Examples
+    --------
+    >>> tr = build_trajectory([[0, 0], [1000, 0], [1000, 1000]], speed_mps=50.0,
+    ...                       turn_rate_rad_s=0.5)
+    >>> abs(tr.length_m - 2000.0) < 1e-6, round(tr.duration_s, 6)
+    (True, 40.0)
+    """
+    mode_used = _validate(speed_mps, turn_rate_rad_s, loiter_turns, loiter_direction, mode,
+                          kappa)
+    w, index = _clean(waypoints_m)
+    legs = _legs(w, index)
+    radius_m = speed_mps / turn_rate_rad_s
+    mans = _plan(legs, radius_m, mode, kappa, initial_heading_rad)
+    h_start = float(legs.heading_rad[0]) if initial_heading_rad is None else initial_heading_rad
+    b = _Builder((float(w[0][0]), float(w[0][1]), h_start), speed_mps, turn_rate_rad_s)
+    for _ in range(int(loiter_turns)):
+        b.add(loiter_direction, 2.0 * math.pi * radius_m, "loiter")
+    loiter_m = b.s_m
+    reports: dict[int, CornerReport] = {}
+    for mv in mans:
+        if mv.leg_in >= 0:
+            b.straight_to(legs.point(mv.leg_in, float(legs.length_m[mv.leg_in]) - mv.foot_in_m),
+                          "leg")
+        first = len(b.prims)
+        pieces = _family_pieces(mv) if mv.kind == "family" else mv.pieces
+        for sign, length in pieces:
+            b.add(sign, length, "corner" if mv.kind == "family" else mv.kind)
+        reports.update(_reports(mv, b.prims[first:], legs, w, index))
+    b.straight_to((float(w[-1][0]), float(w[-1][1])), "leg")
+    corners = tuple(
+        reports.get(i, _straight_report(i, legs, index)) for i in range(1, len(w) - 1))
+    return Trajectory(np.asarray(waypoints_m, dtype=float), speed_mps, turn_rate_rad_s,
+                      tuple(b.prims), corners, reports.get(0), float(np.sum(legs.length_m)),
+                      loiter_m, mode_used)
+
+
+def _straight_report(i: int, legs: _Legs, index: list[int]) -> CornerReport:
+    theta = _wrap(float(legs.heading_rad[i] - legs.heading_rad[i - 1]))
+    return CornerReport(index[i], theta, "straight", math.nan, math.nan, 0.0, 0.0, 0.0, 0.0,
+                        (index[i],))
+
+
+def _reports(mv: _Manoeuvre, prims: list[Primitive], legs: _Legs, w: NDArray[np.float64],
+             index: list[int]) -> dict[int, CornerReport]:
+    """Reports of the waypoints smoothed by ``mv`` (keyed by cleaned waypoint index)."""
+    members = list(range(mv.leg_in + 1, mv.leg_out + 1))  # cleaned waypoint indices
+    lo = max(mv.leg_in, 0)
+    if prims:
+        dev, xy = _deviation(prims, legs, lo, mv.leg_out)
+    else:
+        dev, xy = 0.0, np.zeros((0, 2))
+    group = tuple(index[i] for i in members)
+    out = {}
+    for k, i in enumerate(members):
+        miss = float(np.min(np.hypot(*(xy - w[i]).T))) if len(xy) else 0.0
+        if mv.kind == "family":
+            assert mv.fam is not None
+            miss = mv.d_m - mv.fam.radius_m
+        theta = (_wrap(float(legs.heading_rad[i] - legs.heading_rad[i - 1])) if i > 0
+                 else _wrap(float(legs.heading_rad[0]) - float(prims[0].heading_rad)))
+        out[i] = CornerReport(
+            index[i], theta, mv.kind,
+            mv.fam.kappa(mv.d_m) if mv.fam else math.nan,
+            mv.d_m - mv.fam.radius_m if mv.fam else math.nan,
+            mv.foot_in_m, mv.excess_m() if k == 0 else 0.0, dev, miss, group)
+    return out

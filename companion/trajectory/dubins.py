@@ -1,0 +1,127 @@
+"""Shortest turn-radius-limited connection of two poses (Dubins paths): the TG's fallback.
+
+Contract
+--------
+Input: a start pose ``(east_m, north_m, heading_rad)``, an end pose, and the minimum turn
+radius ``R = V / c`` (ENU, heading in the math convention of eq. (8): ``X' = V cos psi``,
+``Y' = V sin psi``). Output: the shortest of the six Dubins words (LSL, RSR, LSR, RSL, LRL,
+RLR) as a list of pieces ``(turn_sign, length_m)`` with ``turn_sign`` +1 (left, u1 = +c),
+-1 (right, u1 = -c) or 0 (straight).
+
+The trajectory generator uses it only where the paper's kappa family cannot be flown: the
+turn from the vehicle's current heading onto the first leg (replanning), and corners whose
+legs are too short for any family member (several such corners in a row are bridged by one
+Dubins path, the look-ahead of Sec. III-D).
+
+References
+----------
+L. E. Dubins, "On curves of minimal length with a constraint on average curvature ...",
+Amer. J. Math. 79 (1957).
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["Piece", "dubins_pieces", "pieces_length_m"]
+
+Piece = tuple[int, float]
+_TWO_PI = 2.0 * math.pi
+_ANGLE_EPS = 1e-12
+
+
+def _ccw(angle_rad: float) -> float:
+    """Angle mapped to [0, 2 pi), with values within rounding of 2 pi mapped to 0."""
+    a = angle_rad % _TWO_PI
+    return 0.0 if a > _TWO_PI - _ANGLE_EPS else a
+
+
+def _centre(e: float, n: float, h: float, s: int, r: float) -> tuple[float, float]:
+    """Centre of the turn circle of sign ``s`` at pose (e, n, h)."""
+    return e - s * r * math.sin(h), n + s * r * math.cos(h)
+
+
+def _heading_on_circle(ce: float, cn: float, pe: float, pn: float, s: int) -> float:
+    """Heading of a vehicle turning with sign ``s`` at point p of the circle centred c."""
+    return math.atan2((pe - ce) * s, -(pn - cn) * s)
+
+
+def _csc(start: tuple[float, float, float], end: tuple[float, float, float], s1: int, s2: int,
+         r: float) -> list[Piece] | None:
+    c1 = _centre(*start, s1, r)
+    c2 = _centre(*end, s2, r)
+    de, dn = c2[0] - c1[0], c2[1] - c1[1]
+    dist = math.hypot(de, dn)
+    if s1 == s2:
+        straight = dist
+        psi = math.atan2(dn, de) if dist > 0.0 else start[2]
+    else:
+        if dist < 2.0 * r:
+            return None
+        straight = math.sqrt(max(0.0, dist * dist - 4.0 * r * r))
+        psi = math.atan2(dn, de) + math.atan2(2.0 * s1 * r, straight)
+    a1 = _ccw(s1 * (psi - start[2]))
+    a2 = _ccw(s2 * (end[2] - psi))
+    return [(s1, r * a1), (0, straight), (s2, r * a2)]
+
+
+def _ccc(start: tuple[float, float, float], end: tuple[float, float, float], s: int,
+         r: float) -> list[list[Piece]]:
+    c1 = _centre(*start, s, r)
+    c3 = _centre(*end, s, r)
+    de, dn = c3[0] - c1[0], c3[1] - c1[1]
+    dist = math.hypot(de, dn)
+    if dist > 4.0 * r or dist == 0.0:
+        return []
+    half = math.sqrt(max(0.0, 4.0 * r * r - dist * dist / 4.0))
+    me, mn = (c1[0] + c3[0]) / 2.0, (c1[1] + c3[1]) / 2.0
+    ue, un = -dn / dist, de / dist
+    out = []
+    for side in (1.0, -1.0):
+        cm = (me + side * half * ue, mn + side * half * un)
+        t1 = ((c1[0] + cm[0]) / 2.0, (c1[1] + cm[1]) / 2.0)
+        t2 = ((cm[0] + c3[0]) / 2.0, (cm[1] + c3[1]) / 2.0)
+        psi1 = _heading_on_circle(c1[0], c1[1], t1[0], t1[1], s)
+        psi2 = _heading_on_circle(c3[0], c3[1], t2[0], t2[1], s)
+        a1 = _ccw(s * (psi1 - start[2]))
+        a2 = _ccw(-s * (psi2 - psi1))
+        a3 = _ccw(s * (end[2] - psi2))
+        out.append([(s, r * a1), (-s, r * a2), (s, r * a3)])
+    return out
+
+
+def pieces_length_m(pieces: list[Piece]) -> float:
+    """Total length of a list of pieces, m."""
+    return sum(length for _, length in pieces)
+
+
+def dubins_pieces(start: tuple[float, float, float], end: tuple[float, float, float],
+                  radius_m: float) -> list[Piece]:
+    """The shortest Dubins path from pose ``start`` to pose ``end``.
+
+    Parameters
+    ----------
+    start, end : (east_m, north_m, heading_rad)
+        Poses in ENU metres, heading in the ENU math convention.
+    radius_m : float
+        Minimum turn radius, > 0.
+
+    Returns
+    -------
+    list of (turn_sign, length_m)
+        Three pieces (some possibly of zero length), shortest word first found.
+
+    Examples
+    --------
+    >>> p = dubins_pieces((0.0, 0.0, 0.0), (10.0, 0.0, 0.0), 1.0)
+    >>> [round(length, 9) for _, length in p]
+    [0.0, 10.0, 0.0]
+    """
+    candidates: list[list[Piece]] = []
+    for s1 in (1, -1):
+        for s2 in (1, -1):
+            word = _csc(start, end, s1, s2, radius_m)
+            if word is not None:
+                candidates.append(word)
+        candidates.extend(_ccc(start, end, s1, radius_m))
+    return min(candidates, key=pieces_length_m)

@@ -1,0 +1,129 @@
+"""Trajectory primitives: straight lines and constant-rate arcs of the unicycle (eq. 8).
+
+Contract
+--------
+A :class:`Primitive` is one piece of a trajectory flown at the constant speed ``V`` of its
+trajectory: its start arc length ``s0_m``, its ``length_m``, its start state
+(``east_m``, ``north_m``, ``heading_rad``; ENU, heading in the math convention, not wrapped so
+that headings stay continuous along a trajectory) and its signed ``turn_rate_rad_s``
+(``u1`` of eq. (8): 0 on a straight, +c left / counter-clockwise, -c right).
+
+Closed forms (``tau`` seconds into the primitive, ``w = u1``, ``h = h0 + w tau``)::
+
+    straight: east = e0 + V tau cos h0,             north = n0 + V tau sin h0
+    arc:      east = e0 + V/w (sin h - sin h0),     north = n0 - V/w (cos h - cos h0)
+
+:func:`evaluate` samples many times at once (numpy); the real-time follower uses the same
+formulas with the ``math`` module on precomputed tables.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["Primitive", "end_state", "evaluate", "make_primitive"]
+
+
+@dataclass(frozen=True, slots=True)
+class Primitive:
+    """A straight line (``turn_rate_rad_s == 0``) or a constant-rate arc.
+
+    Attributes
+    ----------
+    s0_m : float
+        Arc length along the trajectory at the start of the primitive, m.
+    length_m : float
+        Length, m (> 0).
+    east_m, north_m : float
+        Start position, ENU m.
+    heading_rad : float
+        Start heading, ENU math convention (0 = east, CCW positive), continuous (unwrapped).
+    turn_rate_rad_s : float
+        Signed turn rate u1, rad/s.
+    speed_mps : float
+        Speed V, m/s.
+    source : str
+        What the primitive belongs to: ``"loiter"``, ``"leg"``, ``"corner"``,
+        ``"initial"`` (turn onto the first leg) or ``"bridge"`` (Dubins fallback).
+    """
+
+    s0_m: float
+    length_m: float
+    east_m: float
+    north_m: float
+    heading_rad: float
+    turn_rate_rad_s: float
+    speed_mps: float
+    source: str
+
+    @property
+    def curvature_1pm(self) -> float:
+        """Signed curvature u1 / V, 1/m."""
+        return self.turn_rate_rad_s / self.speed_mps
+
+    @property
+    def end_s_m(self) -> float:
+        """Arc length at the end of the primitive, m."""
+        return self.s0_m + self.length_m
+
+
+def _advance(e0: float, n0: float, h0: float, curvature: float, length: float
+             ) -> tuple[float, float, float]:
+    dh = curvature * length
+    half = 0.5 * dh
+    # Chord of the arc: length * sinc(dh/2) along the mean heading (exact, no cancellation).
+    chord = length if abs(half) < 1e-12 else length * math.sin(half) / half
+    mid = h0 + half
+    return e0 + chord * math.cos(mid), n0 + chord * math.sin(mid), h0 + dh
+
+
+def end_state(p: Primitive) -> tuple[float, float, float]:
+    """State ``(east_m, north_m, heading_rad)`` at the end of ``p``."""
+    return _advance(p.east_m, p.north_m, p.heading_rad, p.curvature_1pm, p.length_m)
+
+
+def make_primitive(state: tuple[float, float, float], s0_m: float, length_m: float,
+                   turn_sign: int, speed_mps: float, turn_rate_rad_s: float, source: str
+                   ) -> Primitive:
+    """Primitive starting at ``state`` turning with ``turn_sign`` (+1, -1, 0) at rate c."""
+    return Primitive(s0_m, length_m, state[0], state[1], state[2],
+                     float(turn_sign) * turn_rate_rad_s, speed_mps, source)
+
+
+def evaluate(prims: tuple[Primitive, ...], starts_m: NDArray[np.float64], s_m: NDArray[np.float64]
+             ) -> dict[str, NDArray[np.float64]]:
+    """Sample the primitives at the arc lengths ``s_m`` (vectorised).
+
+    Parameters
+    ----------
+    prims : tuple of Primitive
+        Contiguous primitives; ``starts_m`` their ``s0_m`` as an array.
+    s_m : (k,) array
+        Arc lengths, clipped to the trajectory.
+
+    Returns
+    -------
+    dict
+        ``east_m``, ``north_m``, ``heading_rad`` (continuous) and ``turn_rate_rad_s`` arrays.
+    """
+    idx = np.clip(np.searchsorted(starts_m, s_m, side="right") - 1, 0, len(prims) - 1)
+    e0 = np.array([p.east_m for p in prims])[idx]
+    n0 = np.array([p.north_m for p in prims])[idx]
+    h0 = np.array([p.heading_rad for p in prims])[idx]
+    k = np.array([p.curvature_1pm for p in prims])[idx]
+    w = np.array([p.turn_rate_rad_s for p in prims])[idx]
+    ds = np.clip(s_m - starts_m[idx], 0.0, np.array([p.length_m for p in prims])[idx])
+    half = 0.5 * k * ds
+    safe = np.where(np.abs(half) < 1e-12, 1.0, half)
+    chord = np.where(np.abs(half) < 1e-12, ds, ds * np.sin(safe) / safe)
+    mid = h0 + half
+    return {
+        "east_m": e0 + chord * np.cos(mid),
+        "north_m": n0 + chord * np.sin(mid),
+        "heading_rad": h0 + 2.0 * half,
+        "turn_rate_rad_s": w,
+    }

@@ -1,0 +1,256 @@
+"""The trajectory value: primitives computed once, sampled offline or one setpoint at a time.
+
+Contract
+--------
+A :class:`Trajectory` is an immutable sequence of
+:class:`~companion.trajectory.primitives.Primitive` flown at one constant speed
+``speed_mps`` with ``|u1| <= turn_rate_rad_s`` (eq. 8). Time is
+``t_s = s_m / speed_mps`` from the trajectory's start; the last primitive ends on the last
+waypoint at ``duration_s = length_m / speed_mps``. Sampling = bisection on the primitives'
+start times + the closed form of the primitive (no integration, no accumulated error).
+
+- :meth:`Trajectory.sample` one :class:`Setpoint` at ``t_s`` (``math`` only, cheap);
+- :meth:`Trajectory.sample_array` arrays at a fixed ``dt_s`` (numpy), the last sample exactly
+  at ``duration_s``.
+
+Outside ``[0, duration_s]`` a trajectory holds its start state (t < 0) or flies on straight
+at its final heading (t > duration): a fixed-wing vehicle cannot stop.
+Headings in setpoints and arrays are wrapped to [-pi, pi] (ENU math convention).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.trajectory.primitives import Primitive, end_state, evaluate
+
+__all__ = ["CornerReport", "Setpoint", "Trajectory"]
+
+_TWO_PI = 2.0 * math.pi
+
+
+class Setpoint(NamedTuple):
+    """One reference state of the trajectory generator (ENU metres, ENU math heading)."""
+
+    t_s: float
+    east_m: float
+    north_m: float
+    heading_rad: float
+    speed_mps: float
+    turn_rate_rad_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class CornerReport:
+    """How one waypoint of the path was smoothed.
+
+    Attributes
+    ----------
+    waypoint_index : int
+        Index of the waypoint in the caller's array (0 for the turn from the initial heading).
+    turn_angle_rad : float
+        Signed turn angle of the path at the waypoint (+ = left), in [-pi, pi].
+    method : str
+        ``"family"`` (a kappa-family member, Algorithms 1/2), ``"bridge"`` (a Dubins path over
+        legs too short for the family, possibly spanning several waypoints, see ``group``),
+        ``"initial"`` (Dubins turn from the initial heading onto the first leg) or
+        ``"straight"`` (negligible turn, nothing flown).
+    kappa : float
+        The paper's kappa in [0, 1] of a family member; NaN otherwise.
+    offset_m : float
+        ``d``: distance from the waypoint to the inscribed circle (family only; NaN otherwise).
+    footprint_m : float
+        Distance before the waypoint at which the manoeuvre leaves the incoming leg.
+    length_error_m : float
+        Manoeuvre length minus the path length it replaces; for a group, all of it is on the
+        group's first member and the others report 0.
+    max_deviation_m : float
+        Largest distance of the manoeuvre from the legs it spans.
+    waypoint_miss_m : float
+        Closest distance of the trajectory to this waypoint.
+    group : tuple of int
+        Waypoint indices smoothed by the same manoeuvre.
+    """
+
+    waypoint_index: int
+    turn_angle_rad: float
+    method: str
+    kappa: float
+    offset_m: float
+    footprint_m: float
+    length_error_m: float
+    max_deviation_m: float
+    waypoint_miss_m: float
+    group: tuple[int, ...]
+
+
+class _Table(NamedTuple):
+    """Per-primitive lists for the scalar closed form (plus one trailing straight)."""
+
+    t0: list[float]
+    e0: list[float]
+    n0: list[float]
+    h0: list[float]
+    sin0: list[float]
+    cos0: list[float]
+    w: list[float]
+    r: list[float]
+    v: float
+
+
+def make_table(prims: tuple[Primitive, ...], speed_mps: float) -> _Table:
+    """Lookup lists for :func:`sample_table` (the last entry extends the final heading)."""
+    t0, e0, n0, h0, w, r = [], [], [], [], [], []
+    for p in prims:
+        t0.append(p.s0_m / speed_mps)
+        e0.append(p.east_m)
+        n0.append(p.north_m)
+        h0.append(p.heading_rad)
+        w.append(p.turn_rate_rad_s)
+        r.append(speed_mps / p.turn_rate_rad_s if p.turn_rate_rad_s else 0.0)
+    e_end, n_end, h_end = end_state(prims[-1])
+    t0.append(prims[-1].end_s_m / speed_mps)
+    e0.append(e_end)
+    n0.append(n_end)
+    h0.append(h_end)
+    w.append(0.0)
+    r.append(0.0)
+    return _Table(t0, e0, n0, h0, [math.sin(h) for h in h0], [math.cos(h) for h in h0], w, r,
+                  speed_mps)
+
+
+def sample_table(tab: _Table, i: int, t_s: float) -> Setpoint:
+    """Setpoint at time ``t_s`` within table entry ``i`` (closed form, ``math`` only)."""
+    tau = t_s - tab.t0[i]
+    w = tab.w[i]
+    if w == 0.0:
+        h = tab.h0[i]
+        dist = tab.v * tau
+        return Setpoint(t_s, tab.e0[i] + dist * tab.cos0[i], tab.n0[i] + dist * tab.sin0[i],
+                        math.remainder(h, _TWO_PI), tab.v, 0.0)
+    h = tab.h0[i] + w * tau
+    r = tab.r[i]
+    return Setpoint(t_s, tab.e0[i] + r * (math.sin(h) - tab.sin0[i]),
+                    tab.n0[i] - r * (math.cos(h) - tab.cos0[i]),
+                    math.remainder(h, _TWO_PI), tab.v, w)
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """A flyable, turn-rate-limited trajectory through a waypoint path.
+
+    Built by :func:`companion.trajectory.build_trajectory`; see its docstring for the algorithm.
+
+    Attributes
+    ----------
+    waypoints_m : (n, 2) array
+        The waypoint path (ENU m) as given.
+    speed_mps, turn_rate_rad_s : float
+        Constant speed V and the turn-rate bound c; ``radius_m = V / c``.
+    primitives : tuple of Primitive
+        Contiguous straights and arcs, first to last.
+    corners : tuple of CornerReport
+        One per interior waypoint (indices 1 .. n-2), in order.
+    initial_turn : CornerReport or None
+        The turn from ``initial_heading_rad`` onto the first leg, if any.
+    path_length_m : float
+        Length of the waypoint polyline.
+    loiter_length_m : float
+        Length of the loiter orbits flown at the start (``turns * 2 pi R``).
+    mode : str
+        ``"matched"``, ``"min_time"``, ``"through"`` or ``"kappa"`` (one kappa for all corners).
+    """
+
+    waypoints_m: NDArray[np.float64]
+    speed_mps: float
+    turn_rate_rad_s: float
+    primitives: tuple[Primitive, ...]
+    corners: tuple[CornerReport, ...]
+    initial_turn: CornerReport | None
+    path_length_m: float
+    loiter_length_m: float
+    mode: str
+    _table: _Table = field(init=False, repr=False)
+    _starts_m: NDArray[np.float64] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_table", make_table(self.primitives, self.speed_mps))
+        object.__setattr__(self, "_starts_m", np.array([p.s0_m for p in self.primitives]))
+
+    @property
+    def radius_m(self) -> float:
+        """Minimum turn radius R = V / c, m."""
+        return self.speed_mps / self.turn_rate_rad_s
+
+    @property
+    def length_m(self) -> float:
+        """Total length of the trajectory (loiter included), m."""
+        return self.primitives[-1].end_s_m
+
+    @property
+    def target_length_m(self) -> float:
+        """The length the trajectory should have: path length + loiter length, m."""
+        return self.path_length_m + self.loiter_length_m
+
+    @property
+    def length_error_m(self) -> float:
+        """``length_m - target_length_m`` (0 when length matching succeeded), m."""
+        return self.length_m - self.target_length_m
+
+    @property
+    def duration_s(self) -> float:
+        """Time to fly the trajectory at ``speed_mps``, s."""
+        return self.length_m / self.speed_mps
+
+    @property
+    def max_turn_rate_rad_s(self) -> float:
+        """Largest |u1| over the primitives, rad/s."""
+        return max(abs(p.turn_rate_rad_s) for p in self.primitives)
+
+    @property
+    def max_deviation_m(self) -> float:
+        """Largest deviation from the waypoint path over all manoeuvres, m."""
+        reports = [*self.corners, *([self.initial_turn] if self.initial_turn else [])]
+        return max((c.max_deviation_m for c in reports), default=0.0)
+
+    @property
+    def table(self) -> _Table:
+        """The precomputed lookup lists used by :meth:`sample` and the follower."""
+        return self._table
+
+    def index_at(self, t_s: float) -> int:
+        """Index of the table entry in force at ``t_s`` (bisection)."""
+        return max(0, bisect.bisect_right(self._table.t0, t_s) - 1)
+
+    def sample(self, t_s: float) -> Setpoint:
+        """The setpoint at ``t_s`` seconds from the start (cheap, ``math`` only)."""
+        t = t_s if t_s > 0.0 else 0.0
+        sp = sample_table(self._table, self.index_at(t), t)
+        return sp if t_s > 0.0 else sp._replace(t_s=t_s)
+
+    def sample_array(self, dt_s: float) -> dict[str, NDArray[np.float64]]:
+        """The trajectory sampled every ``dt_s`` seconds, plus exactly at ``duration_s``.
+
+        Returns
+        -------
+        dict of (k,) arrays
+            ``t_s``, ``east_m``, ``north_m``, ``heading_rad`` (wrapped to [-pi, pi]),
+            ``speed_mps``, ``turn_rate_rad_s``.
+        """
+        if not dt_s > 0.0:
+            raise ValueError(f"dt_s must be positive, got {dt_s!r}")
+        dur = self.duration_s
+        t = np.arange(0.0, dur, dt_s)
+        if t.size == 0 or dur - t[-1] > 1e-9 * max(1.0, dur):
+            t = np.append(t, dur)
+        else:
+            t[-1] = dur
+        out = evaluate(self.primitives, self._starts_m, t * self.speed_mps)
+        out["heading_rad"] = np.remainder(out["heading_rad"] + math.pi, _TWO_PI) - math.pi
+        return {"t_s": t, **out, "speed_mps": np.full_like(t, self.speed_mps)}
