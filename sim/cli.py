@@ -1,0 +1,185 @@
+"""``companion sitl``: run the bundled SITL from the shell.
+
+``companion sitl --vehicles N [--mission M] [--speedup S] [--flavor ardupilot|px4]
+[--base-port P] [--tcp-base-port P | --no-tcp] [--airborne]``
+
+Prints one line per vehicle (sysid and endpoints), runs until SIGINT/SIGTERM (or
+``--duration`` sim seconds) and shuts down cleanly (exit 0).  With ``--mission`` each
+vehicle starts at its ``[[uav]]`` start_m / heading_deg with its altitude and speed and
+turn-rate limits, and home is the mission's home.
+"""
+
+from __future__ import annotations
+
+__all__ = ["register", "main", "config_from_args", "specs_from_mission"]
+
+import argparse
+import logging
+import math
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+from sim.autopilot import FLAVORS
+from sim.server import SitlConfig, SitlServer, VehicleSpec
+from sim.vehicle import VehicleParams, VehicleState
+
+
+def register(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``sitl`` subcommand to the ``companion`` CLI's subparsers."""
+    p = subparsers.add_parser(
+        "sitl",
+        help="run the bundled SITL autopilot(s)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    _add_arguments(p)
+    p.set_defaults(func=_run_from_args)
+    return p
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--vehicles",
+        type=int,
+        default=None,
+        help="number of vehicles (default: the mission's UAV count, else 1)",
+    )
+    p.add_argument("--mission", type=Path, default=None, help="mission TOML: starts, limits, home")
+    p.add_argument("--speedup", type=float, default=1.0, help="sim time / wall time (default 1)")
+    p.add_argument("--flavor", choices=FLAVORS, default="px4", help="autopilot to imitate")
+    p.add_argument(
+        "--base-port",
+        type=int,
+        default=14550,
+        help="UDP server port of vehicle 0; vehicle i uses base + 10*i (default 14550)",
+    )
+    p.add_argument(
+        "--tcp-base-port",
+        type=int,
+        default=5760,
+        help="TCP server port of vehicle 0; vehicle i uses base + 10*i (default 5760)",
+    )
+    p.add_argument("--no-tcp", action="store_true", help="no TCP servers")
+    p.add_argument("--base-sysid", type=int, default=1, help="system id of vehicle 0 (default 1)")
+    p.add_argument("--physics-hz", type=float, default=50.0, help="physics rate (default 50)")
+    p.add_argument("--telemetry-hz", type=float, default=10.0, help="position telemetry rate")
+    p.add_argument(
+        "--airborne",
+        action="store_true",
+        help="start armed, flying at altitude, loitering (no take-off needed)",
+    )
+    p.add_argument("--duration", type=float, default=None, help="stop after this many sim seconds")
+    p.add_argument("--noise-m", type=float, default=0.0, help="reported-position noise std (m)")
+    p.add_argument("--seed", type=int, default=0, help="noise seed")
+
+
+def specs_from_mission(mission: Any) -> tuple[VehicleSpec, ...]:
+    """Vehicle specs from a loaded mission (``companion.mission.load_mission``)."""
+    specs = []
+    for uav in mission.uavs:
+        params = VehicleParams(
+            speed_min_mps=float(uav.speed_min_mps),
+            speed_max_mps=float(uav.speed_max_mps),
+            turn_rate_max_rad_s=math.radians(float(uav.turn_rate_max_deg_s)),
+            altitude_m=float(uav.altitude_m),
+            accel_max_mps2=float(getattr(uav, "accel_max_mps2", 2.0)),
+        )
+        east, north = (float(x) for x in uav.start_m)
+        heading = math.remainder(math.pi / 2.0 - math.radians(float(uav.heading_deg)), math.tau)
+        start = VehicleState(east_m=east, north_m=north, heading_rad=heading)
+        specs.append(VehicleSpec(params, start, sysid=getattr(uav, "sysid", None)))
+    return tuple(specs)
+
+
+def config_from_args(args: argparse.Namespace) -> SitlConfig:
+    """The :class:`SitlConfig` a parsed command line asks for."""
+    specs: tuple[VehicleSpec, ...] = ()
+    d = SitlConfig()
+    home = (d.home_lat_deg, d.home_lon_deg, d.home_alt_m)
+    if args.mission is not None:
+        from companion.mission import load_mission  # lazily: sim works without the planner
+
+        mission = load_mission(args.mission)
+        specs = specs_from_mission(mission)
+        h = mission.mission.home
+        home = (float(h.lat_deg), float(h.lon_deg), float(h.alt_m))
+        if args.vehicles is not None and args.vehicles != len(specs):
+            if args.vehicles > len(specs):
+                raise SystemExit(
+                    f"companion sitl: --vehicles {args.vehicles} but the mission has "
+                    f"{len(specs)} UAVs"
+                )
+            specs = specs[: args.vehicles]
+    n = len(specs) if specs else (args.vehicles or 1)
+    return SitlConfig(
+        vehicles=n,
+        flavor=args.flavor,
+        base_port=args.base_port,
+        tcp_base_port=None if args.no_tcp else args.tcp_base_port,
+        base_sysid=args.base_sysid,
+        speedup=args.speedup,
+        physics_hz=args.physics_hz,
+        telemetry_hz=args.telemetry_hz,
+        home_lat_deg=home[0],
+        home_lon_deg=home[1],
+        home_alt_m=home[2],
+        specs=specs,
+        airborne=args.airborne,
+        position_noise_m=args.noise_m,
+        seed=args.seed,
+        max_sim_time_s=args.duration,
+    )
+
+
+def _run_from_args(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    config = config_from_args(args)
+    try:
+        server = SitlServer(config)
+    except OSError as exc:
+        print(f"companion sitl: cannot bind: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def _on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        print(
+            f"SITL {config.flavor} x{len(server.endpoints)} at speed-up {config.speedup:g}, "
+            f"physics {config.physics_hz:g} Hz",
+            flush=True,
+        )
+        for ep in server.endpoints:
+            print(ep.describe(), flush=True)
+        server.run(stop)
+    finally:
+        server.close()
+        for s, h in previous.items():
+            signal.signal(s, h)
+    st = server.stats
+    print(
+        f"SITL stopped at sim time {server.sim_time_s:.1f} s: {st.messages_in} messages in, "
+        f"{st.bad_data} bad, {st.lag_events} lag events",
+        flush=True,
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry point (``python -m sim.cli``)."""
+    parser = argparse.ArgumentParser(
+        prog="companion sitl",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    _add_arguments(parser)
+    return _run_from_args(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,499 @@
+"""The bundled SITL process: many simulated autopilots on one sim clock, real sockets.
+
+Contract
+--------
+Vehicle ``i`` (0-based) of a SITL process has
+
+- MAVLink system id ``base_sysid + i``, component id 1;
+- a UDP *server* socket bound to ``host:base_port + 10*i`` that replies to every peer that
+  has sent it a datagram in the last ``peer_timeout_s`` seconds (wall clock), so clients
+  connect the "udpout" way: pymavlink ``udpout:127.0.0.1:PORT``, MAVSDK
+  ``udpout://127.0.0.1:PORT``, MAVProxy ``--master=udpout:127.0.0.1:PORT``;
+- optionally a TCP server on ``host:tcp_base_port + 10*i`` (like ArduPilot's ``-I``
+  instances on 5760 + 10*i): pymavlink ``tcp:127.0.0.1:PORT``, MAVSDK
+  ``tcpout://127.0.0.1:PORT``.
+
+A port of 0 asks the OS for free ports (tests); :attr:`SitlServer.endpoints` tells which.
+
+Clock: physics runs on fixed steps of ``1 / physics_hz`` sim seconds; sim time advances at
+``speedup`` times the wall clock.  Every step is computed exactly whatever the speed-up;
+if the process cannot keep up, sim time lags (it never skips or stretches a step), the
+backlog is dropped, and a warning is logged and sent as STATUSTEXT (at most every 10 s).
+One thread, one ``selectors`` loop; garbage on a socket is counted
+(:attr:`SitlServer.stats`), never raised.
+
+Python API::
+
+    server = SitlServer(SitlConfig(vehicles=3, base_port=0, tcp_base_port=None))
+    thread = server.start()          # background thread; or server.run(stop_event)
+    server.endpoints[0].udp_url      # "udpout:127.0.0.1:PORT"
+    server.stop(); thread.join()
+
+or :func:`run_sitl(config, stop_event)` which blocks until the event is set.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "VehicleSpec",
+    "SitlConfig",
+    "Endpoint",
+    "SitlStats",
+    "SitlServer",
+    "run_sitl",
+    "default_specs",
+]
+
+import collections
+import contextlib
+import logging
+import math
+import selectors
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim.autopilot import Autopilot, AutopilotOptions
+from sim.vehicle import VehicleParams, VehicleState
+
+_LOG = logging.getLogger("sim.server")
+_SETPOINT_IDS = frozenset(
+    {
+        mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
+        mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT,
+    }
+)
+_MAX_DATAGRAM = 1400
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """Airframe, initial state (ENU metres from home) and optional own system id."""
+
+    params: VehicleParams = field(default_factory=VehicleParams)
+    start: VehicleState = field(default_factory=VehicleState)
+    sysid: int | None = None  # None: base_sysid + index
+
+
+def default_specs(n: int, params: VehicleParams | None = None) -> tuple[VehicleSpec, ...]:
+    """``n`` vehicles 200 m apart on the east axis, heading north."""
+    p = params or VehicleParams()
+    return tuple(
+        VehicleSpec(p, VehicleState(east_m=200.0 * i, heading_rad=math.pi / 2.0)) for i in range(n)
+    )
+
+
+@dataclass(frozen=True)
+class SitlConfig:
+    """Everything a SITL process needs (sim seconds unless named ``wall``)."""
+
+    vehicles: int = 1
+    flavor: str = "px4"
+    base_port: int = 14550
+    tcp_base_port: int | None = 5760
+    base_sysid: int = 1
+    speedup: float = 1.0
+    physics_hz: float = 50.0
+    telemetry_hz: float = 10.0
+    host: str = "127.0.0.1"
+    home_lat_deg: float = -35.363261
+    home_lon_deg: float = 149.165230
+    home_alt_m: float = 584.0
+    specs: tuple[VehicleSpec, ...] = ()
+    airborne: bool = False
+    prearm_delay_s: float = 2.0
+    guided_timeout_s: float = 3.0
+    offboard_loss_timeout_s: float = 1.0
+    loiter_radius_m: float = 0.0
+    position_noise_m: float = 0.0
+    seed: int = 0
+    epoch_unix_s: float = 1767225600.0
+    peer_timeout_wall_s: float = 30.0
+    max_sim_time_s: float | None = None
+
+    def vehicle_specs(self) -> tuple[VehicleSpec, ...]:
+        """The specs, defaulted and checked against ``vehicles``."""
+        specs = self.specs or default_specs(self.vehicles)
+        if len(specs) != self.vehicles:
+            raise ValueError(f"{len(specs)} vehicle specs for {self.vehicles} vehicles")
+        return specs
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """Where vehicle ``index`` listens."""
+
+    index: int
+    sysid: int
+    host: str
+    udp_port: int
+    tcp_port: int | None
+
+    @property
+    def udp_url(self) -> str:
+        """pymavlink / MAVProxy connection string."""
+        return f"udpout:{self.host}:{self.udp_port}"
+
+    @property
+    def mavsdk_url(self) -> str:
+        """MAVSDK connection string (TCP if enabled, else UDP)."""
+        if self.tcp_port is not None:
+            return f"tcpout://{self.host}:{self.tcp_port}"
+        return f"udpout://{self.host}:{self.udp_port}"
+
+    def describe(self) -> str:
+        """One human line: sysid and endpoints."""
+        tcp = f"  tcp:{self.host}:{self.tcp_port}" if self.tcp_port is not None else ""
+        return f"vehicle {self.index}: sysid {self.sysid}  udp:{self.host}:{self.udp_port}{tcp}"
+
+
+@dataclass
+class SitlStats:
+    """Counters of one SITL run."""
+
+    steps: int = 0
+    datagrams_in: int = 0
+    messages_in: int = 0
+    bad_data: int = 0
+    parse_errors: int = 0
+    sent_datagrams: int = 0
+    send_errors: int = 0
+    lag_events: int = 0
+    wall_started_s: float = 0.0
+
+
+@dataclass
+class _Peer:
+    parser: Any
+    last_seen_wall_s: float
+
+
+@dataclass
+class _Vehicle:
+    ap: Autopilot
+    udp: socket.socket
+    tcp_listen: socket.socket | None
+    udp_peers: dict[tuple[str, int], _Peer] = field(default_factory=dict)
+    tcp_peers: dict[socket.socket, _Peer] = field(default_factory=dict)
+    setpoint_wall_s: collections.deque[float] = field(
+        default_factory=lambda: collections.deque(maxlen=100_000)
+    )
+
+
+def _new_parser() -> Any:
+    p = mavlink.MAVLink(None)
+    p.robust_parsing = True
+    return p
+
+
+class SitlServer:
+    """Many autopilots, their sockets and the sim clock (see module docstring).
+
+    Sockets are bound in the constructor, so :attr:`endpoints` is valid at once.
+    """
+
+    def __init__(self, config: SitlConfig, *, clock: Callable[[], float] = time.monotonic):
+        if config.speedup <= 0.0 or not math.isfinite(config.speedup):
+            raise ValueError(f"speedup must be a positive number, got {config.speedup}")
+        self.config = config
+        self.clock = clock
+        self.stats = SitlStats()
+        self.dt_s = 1.0 / config.physics_hz
+        self._k = 0
+        self._stop = threading.Event()
+        self._sel = selectors.DefaultSelector()
+        self._vehicles: list[_Vehicle] = []
+        self._last_lag_report_wall = -math.inf
+        self._closed = False
+        try:
+            for i, spec in enumerate(config.vehicle_specs()):
+                self._vehicles.append(self._make_vehicle(i, spec))
+        except BaseException:
+            self.close()
+            raise
+
+    # ------------------------------------------------------------------ set-up
+    def _make_vehicle(self, i: int, spec: VehicleSpec) -> _Vehicle:
+        c = self.config
+        options = AutopilotOptions(
+            flavor=c.flavor,
+            sysid=spec.sysid if spec.sysid is not None else c.base_sysid + i,
+            home_lat_deg=c.home_lat_deg,
+            home_lon_deg=c.home_lon_deg,
+            home_alt_m=c.home_alt_m,
+            telemetry_hz=c.telemetry_hz,
+            prearm_delay_s=c.prearm_delay_s,
+            guided_timeout_s=c.guided_timeout_s,
+            offboard_loss_timeout_s=c.offboard_loss_timeout_s,
+            loiter_radius_m=c.loiter_radius_m,
+            epoch_unix_s=c.epoch_unix_s,
+            airborne=c.airborne,
+            position_noise_m=c.position_noise_m,
+            noise_seed=c.seed + i,
+        )
+        ap = Autopilot(options, spec.params, spec.start)
+        udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        udp.setblocking(False)
+        udp.bind((c.host, c.base_port + 10 * i if c.base_port else 0))
+        self._sel.register(udp, selectors.EVENT_READ, ("udp", i))
+        tcp = None
+        if c.tcp_base_port is not None:
+            tcp = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            tcp.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            tcp.setblocking(False)
+            tcp.bind((c.host, c.tcp_base_port + 10 * i if c.tcp_base_port else 0))
+            tcp.listen(4)
+            self._sel.register(tcp, selectors.EVENT_READ, ("listen", i))
+        return _Vehicle(ap, udp, tcp)
+
+    # ------------------------------------------------------------------ public
+    @property
+    def endpoints(self) -> list[Endpoint]:
+        """Sysid and bound ports of every vehicle."""
+        out = []
+        for i, v in enumerate(self._vehicles):
+            host, port = v.udp.getsockname()[:2]
+            tcp_port = v.tcp_listen.getsockname()[1] if v.tcp_listen is not None else None
+            out.append(Endpoint(i, v.ap.sysid, host, port, tcp_port))
+        return out
+
+    @property
+    def autopilots(self) -> list[Autopilot]:
+        """The simulated autopilots (read their ``state`` / ``mode_name()`` in tests)."""
+        return [v.ap for v in self._vehicles]
+
+    @property
+    def sim_time_s(self) -> float:
+        """Current sim time (s since the SITL started)."""
+        return self._k * self.dt_s
+
+    def setpoint_arrivals_wall_s(self, index: int) -> list[float]:
+        """Wall-clock arrival times of the position setpoints vehicle ``index`` received."""
+        return list(self._vehicles[index].setpoint_wall_s)
+
+    def start(self) -> threading.Thread:
+        """Run in a daemon thread; returns it (call :meth:`stop` then ``join``)."""
+        thread = threading.Thread(target=self.run, name="sitl", daemon=True)
+        thread.start()
+        return thread
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to return (thread-safe)."""
+        self._stop.set()
+
+    def close(self) -> None:
+        """Close every socket."""
+        if self._closed:
+            return
+        self._closed = True
+        for v in self._vehicles:
+            for s in [v.udp, v.tcp_listen, *v.tcp_peers]:
+                if s is not None:
+                    with contextlib.suppress(KeyError, ValueError):
+                        self._sel.unregister(s)
+                    s.close()
+        self._sel.close()
+
+    def __enter__(self) -> SitlServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+        self.close()
+
+    # ------------------------------------------------------------------ loop
+    def run(self, stop_event: threading.Event | None = None) -> None:
+        """Run the event loop until :meth:`stop`, ``stop_event`` or ``max_sim_time_s``."""
+        stop = stop_event or self._stop
+        c = self.config
+        dt = self.dt_s
+        wall0 = self.clock() - self._k * dt / c.speedup
+        self.stats.wall_started_s = self.clock()
+        try:
+            while not (stop.is_set() or self._stop.is_set()):
+                if c.max_sim_time_s is not None and self.sim_time_s >= c.max_sim_time_s:
+                    break
+                now = self.clock()
+                target_k = math.floor((now - wall0) * c.speedup / dt + 1e-9)
+                burst = 0
+                while self._k < target_k and burst < 1000:
+                    self._step()
+                    burst += 1
+                    if burst % 4 == 0:
+                        self._poll(0.0)
+                if target_k - self._k > max(5, int(0.25 / dt)):
+                    wall0 = self._report_lag(now, wall0)
+                next_wall = wall0 + (self._k + 1) * dt / c.speedup
+                self._poll(min(0.05, max(0.0, next_wall - self.clock())))
+        finally:
+            if stop_event is None:
+                self.close()
+
+    def _report_lag(self, now: float, wall0: float) -> float:
+        self.stats.lag_events += 1
+        c = self.config
+        elapsed = max(now - self.stats.wall_started_s, 1e-9)
+        achieved = self.sim_time_s / elapsed
+        if now - self._last_lag_report_wall >= 10.0:
+            self._last_lag_report_wall = now
+            text = f"SITL behind: speedup {achieved:.1f} of {c.speedup:g}"
+            _LOG.warning("%s (%d vehicles)", text, len(self._vehicles))
+            for i, v in enumerate(self._vehicles):
+                v.ap.statustext(mavlink.MAV_SEVERITY_WARNING, text)
+                self._broadcast(i, v.ap.take_outbox())
+        # drop the backlog: sim time lags the wall clock instead of racing to catch up
+        return now - self._k * self.dt_s / c.speedup
+
+    def _step(self) -> None:
+        self._k += 1
+        t = self._k * self.dt_s
+        for i, v in enumerate(self._vehicles):
+            v.ap.step(self.dt_s, t)
+            out = v.ap.due(t)
+            if out:
+                self._broadcast(i, out)
+        self.stats.steps += 1
+
+    # ------------------------------------------------------------------ I/O
+    def _poll(self, timeout: float) -> None:
+        for key, _ in self._sel.select(timeout):
+            kind, i = key.data
+            if kind == "udp":
+                self._read_udp(i)
+            elif kind == "listen":
+                self._accept(i)
+            else:
+                self._read_tcp(i, key.fileobj)  # type: ignore[arg-type]
+
+    def _read_udp(self, i: int) -> None:
+        v = self._vehicles[i]
+        for _ in range(64):
+            try:
+                data, addr = v.udp.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self.stats.send_errors += 1  # ICMP port unreachable from a dead peer
+                continue
+            self.stats.datagrams_in += 1
+            peer = v.udp_peers.get(addr)
+            if peer is None:
+                peer = v.udp_peers[addr] = _Peer(_new_parser(), 0.0)
+            peer.last_seen_wall_s = self.clock()
+            self._feed(i, peer, data)
+
+    def _accept(self, i: int) -> None:
+        v = self._vehicles[i]
+        assert v.tcp_listen is not None
+        try:
+            conn, _ = v.tcp_listen.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        conn.setblocking(False)
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        v.tcp_peers[conn] = _Peer(_new_parser(), self.clock())
+        self._sel.register(conn, selectors.EVENT_READ, ("tcp", i))
+
+    def _read_tcp(self, i: int, conn: socket.socket) -> None:
+        v = self._vehicles[i]
+        try:
+            data = conn.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            data = b""
+        if not data:
+            self._drop_tcp(v, conn)
+            return
+        peer = v.tcp_peers[conn]
+        peer.last_seen_wall_s = self.clock()
+        self._feed(i, peer, data)
+
+    def _drop_tcp(self, v: _Vehicle, conn: socket.socket) -> None:
+        v.tcp_peers.pop(conn, None)
+        with contextlib.suppress(KeyError, ValueError):
+            self._sel.unregister(conn)
+        conn.close()
+
+    def _feed(self, i: int, peer: _Peer, data: bytes) -> None:
+        v = self._vehicles[i]
+        try:
+            msgs = peer.parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some corrupt input even when robust
+            self.stats.parse_errors += 1
+            peer.parser = _new_parser()
+            return
+        t = self.sim_time_s
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.stats.bad_data += 1
+                continue
+            self.stats.messages_in += 1
+            if msg.get_msgId() in _SETPOINT_IDS:
+                v.setpoint_wall_s.append(self.clock())
+            try:
+                out = v.ap.handle(msg, t)
+            except Exception:  # a malformed field must never stop the SITL
+                _LOG.exception("vehicle %d: error handling %s", i, msg.get_type())
+                self.stats.parse_errors += 1
+                continue
+            if out:
+                self._broadcast(i, out)
+
+    def _broadcast(self, i: int, packets: list[bytes]) -> None:
+        v = self._vehicles[i]
+        now = self.clock()
+        chunks = _chunk(packets)
+        stale = []
+        for addr, peer in v.udp_peers.items():
+            if now - peer.last_seen_wall_s > self.config.peer_timeout_wall_s:
+                stale.append(addr)
+                continue
+            for chunk in chunks:
+                try:
+                    v.udp.sendto(chunk, addr)
+                    self.stats.sent_datagrams += 1
+                except OSError:
+                    self.stats.send_errors += 1
+        for addr in stale:
+            del v.udp_peers[addr]
+        for conn in list(v.tcp_peers):
+            for chunk in chunks:
+                try:
+                    conn.send(chunk)
+                except (BlockingIOError, InterruptedError):
+                    self.stats.send_errors += 1  # slow reader: drop, like a radio would
+                except OSError:
+                    self._drop_tcp(v, conn)
+                    break
+
+
+def _chunk(packets: list[bytes]) -> list[bytes]:
+    """Pack MAVLink packets into datagrams of at most ~1400 bytes (whole packets only)."""
+    out: list[bytes] = []
+    cur: list[bytes] = []
+    size = 0
+    for p in packets:
+        if cur and size + len(p) > _MAX_DATAGRAM:
+            out.append(b"".join(cur))
+            cur, size = [], 0
+        cur.append(p)
+        size += len(p)
+    if cur:
+        out.append(b"".join(cur))
+    return out
+
+
+def run_sitl(config: SitlConfig, stop_event: threading.Event) -> SitlStats:
+    """Run a SITL until ``stop_event`` is set (or ``max_sim_time_s``); returns its stats."""
+    server = SitlServer(config)
+    try:
+        server.run(stop_event)
+    finally:
+        server.close()
+    return server.stats
