@@ -1,0 +1,148 @@
+"""companion/log.py: real .rrd files, checked with the rerun CLI (verify, merge, print)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.log import (
+    MissionLog,
+    RecordingError,
+    coordination_strips,
+    merge_recordings,
+    recording_entities,
+    recording_rows,
+    uav_path,
+    verify_recording,
+)
+from companion.mission import Mission, load_mission
+from companion.plan import threat_graph
+
+ROOT = Path(__file__).resolve().parents[1]
+RID = "test-recording-1"
+
+
+@pytest.fixture(scope="module")
+def mission() -> Mission:
+    return load_mission(ROOT / "missions" / "popup.toml")
+
+
+def _fly(log: MissionLog, uav: str, n_poses: int = 250) -> None:
+    """Every per-vehicle call once, and ``n_poses`` poses/scalars at 10 Hz."""
+    paths = [np.array([[0.0, 0.0], [5e3, 5e3]]), np.array([[0.0, 0.0], [1e3, 4e3], [5e3, 5e3]])]
+    log.candidates(uav, "T1", paths, 0.0)
+    log.chosen_path(uav, "T1", paths[0], 0.0)
+    log.trajectory(uav, np.linspace(0, 5e3, 50), np.linspace(0, 5e3, 50), 0.0)
+    log.assignment({uav: "T1", "other": None}, 1.5, 0.0)
+    log.team("T1", [uav], 60.0, {uav: [[40.0, 70.0, 9e3, 8e3]]}, 0.0)
+    log.popup("P1", [-15e3, -2e3], 600.0, 12.5)
+    for i in range(n_poses):
+        t = 0.1 * i
+        log.pose(uav, t, 100.0 * t, 50.0 * t, 0.3)
+        log.scalars(uav, t, cross_track_m=np.sin(t), turn_rate_deg_s=2.0)
+    log.event(3.0, f"{uav} reached T1")
+
+
+def _write(path: Path, uav: str, **kw: object) -> Path:
+    with MissionLog(path, recording_id=RID, process_name=uav, **kw) as log:  # type: ignore[arg-type]
+        _fly(log, uav)
+    return path
+
+
+def test_a_file_with_every_call_passes_rerun_rrd_verify(tmp_path: Path, mission: Mission) -> None:
+    path = tmp_path / "all.rrd"
+    graph = threat_graph(mission, mission.threats_m())
+    with MissionLog(path, recording_id=RID, process_name="uav1") as log:
+        log.world(mission, graph.nodes_m[graph.edges])
+        _fly(log, "uav1")
+    verify_recording(path)
+
+
+def test_every_vehicle_entity_is_read_back_under_the_given_recording_id(tmp_path: Path) -> None:
+    path = _write(tmp_path / "uav1.rrd", "uav1")
+    entities = recording_entities(path)
+    assert list(entities) == [RID]
+    for leaf in ("candidates/T1", "path", "trajectory", "track", "pose"):
+        assert uav_path("uav1", leaf) in entities[RID]
+    assert "Arrows2D:vectors" in entities[RID][uav_path("uav1", "pose")]
+    for entity in ("/plots/cross_track_m/uav1", "/plots/turn_rate_deg_s/uav1", "/events/uav1"):
+        assert entity in entities[RID]
+    assert {"/assignment", "/teams/T1", "/coordination/T1/uav1", "/coordination/T1/tot"} <= set(
+        entities[RID]
+    )
+    assert "/map/threats/popup/P1" in entities[RID]
+
+
+def test_world_logs_region_threats_targets_and_graph(tmp_path: Path, mission: Mission) -> None:
+    path = tmp_path / "world.rrd"
+    graph = threat_graph(mission, mission.threats_m())
+    with MissionLog(path, recording_id=RID, process_name="runner") as log:
+        log.world(mission, graph.nodes_m[graph.edges])
+    entities = recording_entities(path)[RID]
+    for entity in (
+        "/map/region",
+        "/map/threats/known",
+        "/map/threats/known/lethal",
+        "/map/targets",
+        "/map/targets/radar",
+        "/map/graph",
+    ):
+        assert entity in entities, entity
+    assert "Ellipses2D:half_sizes" in entities["/map/targets/radar"]
+
+
+def test_buffered_poses_and_scalars_are_all_written_on_close(tmp_path: Path) -> None:
+    # 250 samples with batches of 100: the last 50 only reach the file through close().
+    path = _write(tmp_path / "uav1.rrd", "uav1", batch_size=100)
+    rows = recording_rows(path)[RID]
+    assert rows["/plots/cross_track_m/uav1"] == 250
+    # pose: 250 arrows + the static style row
+    assert rows[uav_path("uav1", "pose")] == 251
+
+
+def test_two_process_files_merge_into_one_recording_with_both_vehicles(tmp_path: Path) -> None:
+    a = _write(tmp_path / "uav1.rrd", "uav1")
+    b = _write(tmp_path / "uav2.rrd", "uav2")
+    out = merge_recordings([a, b], tmp_path / "mission.rrd")
+    verify_recording(out)
+    entities = recording_entities(out)
+    assert list(entities) == [RID]
+    for uav in ("uav1", "uav2"):
+        assert uav_path(uav, "track") in entities[RID]
+        assert f"/events/{uav}" in entities[RID]
+
+
+def test_verify_recording_raises_on_a_corrupt_file(tmp_path: Path) -> None:
+    good = _write(tmp_path / "uav1.rrd", "uav1")
+    bad = tmp_path / "bad.rrd"
+    bad.write_bytes(good.read_bytes()[: len(good.read_bytes()) // 2] + b"\x00garbage" * 16)
+    with pytest.raises(RecordingError):
+        verify_recording(bad)
+
+
+def test_verify_recording_raises_on_a_missing_file(tmp_path: Path) -> None:
+    with pytest.raises(RecordingError, match="no such file"):
+        verify_recording(tmp_path / "absent.rrd")
+
+
+def test_merge_of_no_parts_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(RecordingError):
+        merge_recordings([], tmp_path / "mission.rrd")
+
+
+def test_coordination_strips_are_square_and_mark_tot() -> None:
+    segs = {"b": [[100.0, 200.0, 3e4, 2e4]], "a": [[150.0, 300.0, 1e4, 1.5e4]]}
+    strips, marker, scale = coordination_strips(segs, 180.0)
+    assert list(strips) == ["a", "b"]
+    pts = np.vstack([s for member in strips.values() for s in member])
+    assert np.ptp(pts[:, 1]) == pytest.approx(np.ptp(pts[:, 0]))
+    assert marker is not None
+    assert marker[:, 0].tolist() == [180.0, 180.0]
+    assert marker[:, 1].tolist() == pytest.approx([1e4 * scale, 3e4 * scale])
+
+
+def test_coordination_strips_without_tot_have_no_marker() -> None:
+    _strips, marker, _scale = coordination_strips({"a": [[1.0, 2.0, 3.0, 4.0]]}, None)
+    assert marker is None
