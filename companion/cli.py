@@ -23,15 +23,18 @@ from companion.mission import MissionError
 
 __all__ = ["build_parser", "main"]
 
-_COMMANDS = (
-    "companion.plan_cmd",
-    "sim.cli",
-    "companion.fly",
-    "companion.runner",
-)
+# name -> (module whose register(subparsers) adds the parser, one-line help)
+_COMMANDS = {
+    "plan": ("companion.plan_cmd", "plan a mission offline and print / write the plan"),
+    "sitl": ("sim.cli", "run the bundled SITL autopilots"),
+    "fly": ("companion.fly", "fly one vehicle: plan, agree with the team, stream setpoints"),
+    "run": ("companion.runner", "fly a whole mission locally: SITL + one companion per vehicle"),
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
+    """The parser; only the module of the command named in ``argv`` is imported (start-up
+    stays fast and ``companion plan`` never loads zenoh, pymavlink or rerun)."""
     parser = argparse.ArgumentParser(
         prog="companion",
         description="Cooperative target assignment and simultaneous intercept for UAV teams.",
@@ -40,13 +43,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--log-level", default="WARNING", help="python logging level (DEBUG, INFO, WARNING...)"
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in _COMMANDS:
-        importlib.import_module(name).register(sub)
+    chosen = next((a for a in argv if a in _COMMANDS), None)
+    for name, (module, help_text) in _COMMANDS.items():
+        if name == chosen:
+            importlib.import_module(module).register(sub)
+        else:
+            sub.add_parser(name, help=help_text)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=getattr(logging, str(args.log_level).upper(), logging.WARNING),

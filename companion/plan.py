@@ -49,7 +49,8 @@ __all__ = [
     "BoundaryCandidates",
     "EpochInput",
     "MissionPlan",
-    "TeamPlan",
+    "TeamResult",
+    "member_limits",
     "VehicleStart",
     "assign_targets",
     "boundary_candidates",
@@ -96,7 +97,7 @@ class BoundaryCandidates:
 
 
 @dataclass(frozen=True)
-class TeamPlan:
+class TeamResult:
     target_id: str
     members: tuple[str, ...]
     tot: TeamTOT | None
@@ -112,7 +113,7 @@ class MissionPlan:
     satisficing: Satisficing
     assignment: AssignmentResult
     assigned: dict[str, str | None]
-    teams: dict[str, TeamPlan]
+    teams: dict[str, TeamResult]
     trajectories: dict[str, Trajectory]
     boundary: dict[str, BoundaryCandidates]
     timings_s: dict[str, float] = field(default_factory=dict)
@@ -205,12 +206,29 @@ def _tg_turn_rate_rad_s(mission: Mission, uav: Uav) -> float:
     return mission.trajectory.turn_rate_margin * uav.turn_rate_max_rad_s
 
 
+def member_limits(
+    mission: Mission, uav_id: str, start: VehicleStart, threats_m: np.ndarray
+) -> dict[str, float]:
+    """A member's envelope for its coordination function: speeds, orbit time ``2 pi / c`` of
+    the TG's turn rate, and the threat cost per metre of a loiter orbit at its start."""
+    u = mission.uav(uav_id)
+    p = np.asarray(start.position_m, dtype=float)
+    probe = np.array([[0.0, 0.0], [1.0, 0.0]]) + p  # 1 m: threat cost per metre there
+    return {
+        "speed_min_mps": u.speed_min_mps,
+        "speed_max_mps": u.speed_max_mps,
+        "speed_nom_mps": u.speed_nom_mps,
+        "orbit_time_s": 2.0 * math.pi / _tg_turn_rate_rad_s(mission, u),
+        "orbit_threat_per_m": polyline_threat_cost(probe, threats_m, mission.planner.alpha),
+    }
+
+
 def team_plan(
     mission: Mission,
     target_id: str,
-    members: Sequence[str],
+    limits: Mapping[str, Mapping[str, float]],
     boundary_k_max: Mapping[str, BoundaryCandidates],
-) -> TeamPlan:
+) -> TeamResult:
     """TOT* of one team, with the paper's adaptive k and, beyond it, loiter orbits.
 
     ``boundary_k_max`` holds each member's boundary candidates computed with
@@ -218,36 +236,26 @@ def team_plan(
     exactly the ``k``-best sets since k-best paths come out in order. So every member can run
     this on the same data and get the same answer.
     """
-    members = tuple(sorted(members))
-    k0 = mission.planner.k
-    uavs = {m: mission.uav(m) for m in members}
+    members = tuple(sorted(limits))
 
     def candidates(member: str, k: int) -> tuple[np.ndarray, np.ndarray]:
         bc = boundary_k_max[member]
         return bc.lengths_m[:k], bc.threat_costs[:k]
 
-    def limits(member: str) -> dict[str, float]:
-        u = uavs[member]
-        return {
-            "speed_min_mps": u.speed_min_mps,
-            "speed_max_mps": u.speed_max_mps,
-            "speed_nom_mps": u.speed_nom_mps,
-            "orbit_time_s": 2.0 * math.pi / _tg_turn_rate_rad_s(mission, u),
-        }
-
+    k0 = min(mission.planner.k, mission.intercept.k_max)
     try:
         tot, k_used, functions = plan_team(
             members,
             candidates,
-            limits,
+            lambda m: limits[m],
             kappa=mission.planner.kappa,
             k=k0,
-            k_max=mission.intercept.k_max,
+            k_max=max(k0, mission.intercept.k_max),
             max_orbits=mission.intercept.max_orbits,
         )
     except NoCommonTOT as exc:
-        return TeamPlan(target_id, members, None, mission.intercept.k_max, {}, str(exc))
-    return TeamPlan(target_id, members, tot, k_used, functions)
+        return TeamResult(target_id, members, None, mission.intercept.k_max, {}, str(exc))
+    return TeamResult(target_id, members, tot, k_used, functions)
 
 
 def vehicle_trajectory(
@@ -255,7 +263,7 @@ def vehicle_trajectory(
     uav_id: str,
     start: VehicleStart,
     boundary: BoundaryCandidates,
-    team: TeamPlan,
+    team: TeamResult,
 ) -> Trajectory:
     """The TG trajectory of one member, timed to arrive on the boundary at TOT*.
 
@@ -299,11 +307,7 @@ def plan_epoch(epoch: EpochInput) -> MissionPlan:
     targets = list(epoch.target_ids)
 
     t = time.perf_counter()
-    k_max = max(mission.planner.k, mission.intercept.k_max)
-    wide = {
-        u: vehicle_candidates(graph, mission, epoch.starts[u], targets, k=k_max) for u in uav_ids
-    }
-    candidates = {u: {t_: ps[: mission.planner.k] for t_, ps in wide[u].items()} for u in uav_ids}
+    candidates = {u: vehicle_candidates(graph, mission, epoch.starts[u], targets) for u in uav_ids}
     timings["k_best_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -318,15 +322,18 @@ def plan_epoch(epoch: EpochInput) -> MissionPlan:
     }
 
     t = time.perf_counter()
-    teams: dict[str, TeamPlan] = {}
+    k_max = max(mission.planner.k, mission.intercept.k_max)
+    teams: dict[str, TeamResult] = {}
     boundary: dict[str, BoundaryCandidates] = {}
     for tid in targets:
         members = sorted(u for u, a in assigned.items() if a == tid)
         if not members:
             continue
         for u in members:
-            boundary[u] = boundary_candidates(mission, tid, wide[u][tid], epoch.threats_m)
-        teams[tid] = team_plan(mission, tid, members, boundary)
+            wide = vehicle_candidates(graph, mission, epoch.starts[u], [tid], k=k_max)[tid]
+            boundary[u] = boundary_candidates(mission, tid, wide, epoch.threats_m)
+        limits = {u: member_limits(mission, u, epoch.starts[u], epoch.threats_m) for u in members}
+        teams[tid] = team_plan(mission, tid, limits, boundary)
     timings["intercept_s"] = time.perf_counter() - t
 
     t = time.perf_counter()

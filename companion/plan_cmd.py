@@ -135,7 +135,7 @@ def plan_to_json(
             "k": mission.planner.k,
             "kappa": mission.planner.kappa,
             "alpha": mission.planner.alpha,
-            "graph": {"nodes": int(plan.graph.num_nodes), "edges": int(plan.graph.num_edges)},
+            "graph": {"nodes": int(plan.graph.n_nodes), "edges": int(plan.graph.n_edges)},
             "elapsed_s": plan.timings_s.get("graph_s", 0.0) + plan.timings_s.get("k_best_s", 0.0),
         },
         "candidates": {

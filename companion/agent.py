@@ -1,0 +1,740 @@
+"""The per-vehicle companion: a state machine wiring the paper's blocks to MAVLink and the team.
+
+Contract
+--------
+One :class:`Agent` per vehicle. It takes
+
+- a *link* to its autopilot (``companion.link``): telemetry states, the mission clock (the
+  autopilot's time, so SITL speed-up needs no special case) and a setpoint stream;
+- a *channel* to its team (:class:`Channel`): :class:`SoloChannel` plans alone, the Zenoh
+  channel (``companion.comms``) negotiates with the other vehicles;
+- an optional rerun log (``companion.log``) and an output folder for its report.
+
+and flies the mission (the paper's Fig. 2 for one UAV):
+
+1. *link up*: wait for the autopilot, arm / take off / enter the guided mode of its flavour;
+2. *epoch* ``n``: from where its reference will be at the epoch start ``t_e``, plan k-best paths
+   to every open target, publish its (median length, median threat) table, compute the team's
+   assignment G* from every live member's table, publish its team's coordination function,
+   compute TOT*, and switch its reference to the TG trajectory at ``t_e`` (no jump: the new
+   trajectory starts at the old reference's state at ``t_e``);
+3. *watch*: stream setpoints, run the pop-up sensor on its own telemetry, detect the crossing
+   of its target's radar boundary (interpolated between telemetry samples);
+4. *events* start epoch ``n + 1``: a pop-up threat (its own or reported), a target reached by
+   its team, a vehicle joining or lost;
+5. *done* when every target is visited or nothing reachable is left: hold (loiter) and write
+   the report.
+
+Rules
+-----
+- Epoch start: every table proposes ``t_e = t_event + lead_s``; the epoch starts at the largest
+  proposal among the tables used, so all members agree on it (TOTs are then absolute times).
+- Commitment: a vehicle whose team's TOT is less than ``commit_s`` after the new epoch's start
+  keeps its target, path and TOT (its table says so, and its target leaves the auction).
+- A target is visited when the first member of its team crosses the radar boundary.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import msgspec
+import numpy as np
+
+from companion.intercept import CoordinationFunction, coordination_function
+from companion.mission import Mission
+from companion.plan import (
+    BoundaryCandidates,
+    TeamResult,
+    VehicleStart,
+    assign_targets,
+    boundary_candidates,
+    cost_row,
+    member_limits,
+    team_plan,
+    threat_graph,
+    vehicle_candidates,
+    vehicle_trajectory,
+)
+from companion.reference import Orbit, Reference, Straight
+from companion.trajectory import Setpoint
+from sim.threat_sensor import Detection, PopupSensor
+
+__all__ = [
+    "Agent",
+    "AgentConfig",
+    "Channel",
+    "CostTable",
+    "EpochPlan",
+    "SoloChannel",
+    "TeamEvent",
+    "TeamMessage",
+    "compute_assignment",
+    "compute_team",
+]
+
+log = logging.getLogger(__name__)
+
+
+# -- what crosses between vehicles (the comms layer wraps these in versioned envelopes) ----
+
+
+class CostTable(msgspec.Struct, frozen=True, kw_only=True):
+    """A vehicle's table for one epoch: its median costs to every target it considered."""
+
+    uav: str
+    t_propose_s: float  # proposed epoch start (mission time)
+    targets: list[str]
+    median_length_m: list[float]  # inf: unreachable
+    median_threat: list[float]
+    visited: list[str]  # targets this vehicle knows are visited
+    committed_to: str | None = None  # kept target (commit rule), not in the auction
+
+
+class TeamMessage(msgspec.Struct, frozen=True, kw_only=True):
+    """A member's contribution to its team's TOT*: its coordination function."""
+
+    uav: str
+    target: str
+    cf: CoordinationFunction
+    boundary_lengths_m: list[float]  # k_max candidates to the radar boundary (adaptive k)
+    boundary_threats: list[float]
+
+
+@dataclass(frozen=True)
+class TeamEvent:
+    """Something that starts a new epoch: ``kind`` in {popup, visited, joined, lost}."""
+
+    kind: str
+    t_s: float
+    subject: str
+    position_m: tuple[float, float] | None = None
+    lethal_radius_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class EpochPlan:
+    """The agreed outcome of an epoch, as this vehicle sees it."""
+
+    epoch: int
+    t_start_s: float
+    members: tuple[str, ...]
+    assignment: dict[str, str | None]
+    value: float
+    team: TeamResult | None  # this vehicle's team (None when unassigned or committed)
+    teams_tot_s: dict[str, float]  # absolute TOT per target planned in this epoch
+
+
+def compute_assignment(
+    mission: Mission, tables: Mapping[str, CostTable]
+) -> tuple[dict[str, str | None], float, list[str]]:
+    """G* from the members' tables (deterministic: rows in mission order, columns too).
+
+    Returns the assignment of every table's vehicle (committed ones to their kept target),
+    the value V(G*), and the targets that were in the auction.
+    """
+    order = [u.id for u in mission.uavs if u.id in tables]
+    visited = set().union(*(set(t.visited) for t in tables.values())) if tables else set()
+    committed = {t.committed_to for t in tables.values() if t.committed_to}
+    open_targets = [
+        t.id
+        for t in mission.targets
+        if t.id not in visited
+        and t.id not in committed
+        and any(t.id in tab.targets for tab in tables.values())
+    ]
+    bidders = [u for u in order if tables[u].committed_to is None]
+    assigned: dict[str, str | None] = {
+        u: tables[u].committed_to for u in order if tables[u].committed_to
+    }
+    value = 0.0
+    if bidders and open_targets:
+        ml = np.full((len(bidders), len(open_targets)), np.inf)
+        mt = np.full((len(bidders), len(open_targets)), np.inf)
+        for i, u in enumerate(bidders):
+            col = {t: j for j, t in enumerate(tables[u].targets)}
+            for j, t in enumerate(open_targets):
+                if t in col:
+                    ml[i, j] = tables[u].median_length_m[col[t]]
+                    mt[i, j] = tables[u].median_threat[col[t]]
+        _, result = assign_targets(mission, open_targets, ml, mt)
+        value = float(result.value)
+        for u, j in zip(bidders, result.assignment, strict=True):
+            assigned[u] = open_targets[j] if j is not None else None
+    else:
+        assigned.update(dict.fromkeys(bidders))
+    return {u: assigned[u] for u in order}, value, open_targets
+
+
+def compute_team(mission: Mission, target: str, messages: Mapping[str, TeamMessage]) -> TeamResult:
+    """TOT* of a team from its members' messages (identical on every member)."""
+    limits: dict[str, dict[str, float]] = {}
+    boundary = {}
+    for u, msg in sorted(messages.items()):
+        cf = msg.cf
+        limits[u] = {
+            "speed_min_mps": cf.speed_min_mps,
+            "speed_max_mps": cf.speed_max_mps,
+            "speed_nom_mps": cf.speed_nom_mps,
+            "orbit_threat_per_m": cf.orbit_threat_per_m,
+        }
+        if cf.orbit_time_s is not None:
+            limits[u]["orbit_time_s"] = cf.orbit_time_s
+        boundary[u] = BoundaryCandidates(
+            (), np.asarray(msg.boundary_lengths_m), np.asarray(msg.boundary_threats)
+        )
+    return team_plan(mission, target, limits, boundary)
+
+
+# -- the team channel -----------------------------------------------------------------------
+
+
+class Channel(Protocol):
+    """How a vehicle reaches its team. ``negotiate`` blocks until the epoch is agreed."""
+
+    def members(self) -> tuple[str, ...]: ...
+
+    def negotiate(
+        self,
+        epoch: int,
+        table: CostTable,
+        make_team_message: Callable[[dict[str, str | None], float], TeamMessage | None],
+    ) -> tuple[dict[str, CostTable], dict[str, TeamMessage]]: ...
+
+    def publish_event(self, event: TeamEvent) -> None: ...
+
+    def poll_events(self) -> list[TeamEvent]: ...
+
+    def publish_status(self, status: dict[str, Any]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class SoloChannel:
+    """A team of one: no network. The vehicle's own table and team message are the team's."""
+
+    def __init__(self, uav_id: str) -> None:
+        self._uav = uav_id
+
+    def members(self) -> tuple[str, ...]:
+        return (self._uav,)
+
+    def negotiate(
+        self,
+        epoch: int,
+        table: CostTable,
+        make_team_message: Callable[[dict[str, str | None], float], TeamMessage | None],
+    ) -> tuple[dict[str, CostTable], dict[str, TeamMessage]]:
+        tables = {self._uav: table}
+        msg = make_team_message({}, table.t_propose_s)
+        return tables, ({self._uav: msg} if msg is not None else {})
+
+    def publish_event(self, event: TeamEvent) -> None:
+        pass
+
+    def poll_events(self) -> list[TeamEvent]:
+        return []
+
+    def publish_status(self, status: dict[str, Any]) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+# -- the agent ------------------------------------------------------------------------------
+
+
+@dataclass
+class AgentConfig:
+    mission: Mission
+    uav_id: str
+    out_dir: Path | None = None
+    lead_s: float = 5.0  # epoch start after its triggering event (mission seconds)
+    commit_s: float = 30.0  # keep the plan when the team's TOT is this close
+    max_mission_s: float = 7200.0
+    telemetry_timeout_s: float = 10.0  # wall seconds without telemetry => give up
+    poll_s: float = 0.01  # wall seconds between looks at the link's latest state
+
+
+@dataclass
+class _Track:
+    t_s: list[float] = field(default_factory=list)
+    east_m: list[float] = field(default_factory=list)
+    north_m: list[float] = field(default_factory=list)
+    heading_rad: list[float] = field(default_factory=list)
+
+
+class Agent:
+    """One vehicle's companion process (see the module docstring)."""
+
+    def __init__(
+        self,
+        config: AgentConfig,
+        link: Any,
+        channel: Channel,
+        mission_log: Any | None = None,
+    ) -> None:
+        self.cfg = config
+        self.mission = config.mission
+        self.me = config.uav_id
+        self.uav = self.mission.uav(self.me)
+        self.link = link
+        self.channel = channel
+        self.rr = mission_log
+        self.threats: dict[str, tuple[tuple[float, float], float]] = {
+            tid: ((float(t.position_m[0]), float(t.position_m[1])), t.lethal_radius_m)
+            for tid, t in zip(self.mission.threat_ids(), self.mission.threats, strict=True)
+        }
+        self.sensor = PopupSensor(
+            (pid, (p.position_m[0], p.position_m[1]), p.detect_radius_m, p.lethal_radius_m)
+            for pid, p in zip(self.mission.popup_ids(), self.mission.popup_threats, strict=True)
+        )
+        self.visited: dict[str, float] = {}
+        self.arrivals: dict[str, float] = {}
+        self.epoch = 0
+        self.reference: Reference | None = None
+        self.target: str | None = None
+        self.tot_s: float | None = None
+        self.team_members: tuple[str, ...] = ()
+        self.teams_log: list[dict[str, Any]] = []
+        self.events: list[dict[str, Any]] = []
+        self.pending: list[TeamEvent] = []
+        self.track = _Track()
+        self.max_cmd_turn_rate = 0.0
+        self.replans = 0
+        self.status = "starting"
+        self.reason = ""
+        self._last_status_wall = 0.0
+        self._last_track_t = -math.inf
+        self._prev_pos: tuple[float, float, float] | None = None
+        self._done = False
+        self._last_state_t = -math.inf
+        self._stop_reason: str | None = None
+
+    # -- public ---------------------------------------------------------------------------
+    def run(self) -> int:
+        """Fly the mission; returns 0 when every target was visited, 1 otherwise."""
+        try:
+            self._event("start", uav=self.me)
+            self.link.wait_ready(self.cfg.telemetry_timeout_s)
+            self._reset_reference(self._wait_state())
+            self.link.arm_and_start(self._setpoint, altitude_m=self.uav.altitude_m)
+            state = self._wait_state()
+            self._reset_reference(state)  # take-off may have moved the vehicle
+            self._event("guided", flavour=str(self.link.flavour), t_s=state.t_s)
+            self._replan(state.t_s, "initial")
+            while not self._done:
+                self._tick()
+            return 0 if self.status == "complete" else 1
+        except Exception as exc:  # report, then hand back to the autopilot
+            log.exception("agent %s failed", self.me)
+            self.status, self.reason = "failed", f"{type(exc).__name__}: {exc}"
+            self._event("failed", reason=self.reason)
+            return 1
+        finally:
+            self._finish()
+
+    def request_stop(self, reason: str) -> None:
+        """Ask the loop to end (thread- and signal-safe): the vehicle is handed back."""
+        self._stop_reason = reason
+
+    def _reset_reference(self, state: Any) -> None:
+        self.reference = Reference(
+            state.t_s,
+            Straight(state.east_m, state.north_m, state.heading_rad, self._cruise_speed(state)),
+        )
+
+    # -- the loop -------------------------------------------------------------------------
+    def _wait_state(self) -> Any:
+        """The next telemetry state newer than the last one seen (polls the link's latest)."""
+        deadline = time.monotonic() + self.cfg.telemetry_timeout_s
+        while time.monotonic() < deadline:
+            state = self.link.state
+            if state is not None and state.t_s > self._last_state_t:
+                self._last_state_t = state.t_s
+                return state
+            time.sleep(self.cfg.poll_s)
+        raise TimeoutError(f"no telemetry from the autopilot for {self.cfg.telemetry_timeout_s} s")
+
+    def _cruise_speed(self, state: Any) -> float:
+        v = float(getattr(state, "ground_speed_mps", 0.0) or 0.0)
+        return float(np.clip(v, self.uav.speed_min_mps, self.uav.speed_max_mps))
+
+    def _tick(self) -> None:
+        if self._stop_reason is not None:
+            self._complete(f"stopped: {self._stop_reason}", ok=False)
+            return
+        state = self._wait_state()
+        now = state.t_s
+        self._drain_link_events()
+        self._record(state)
+        for det in self.sensor.update(now, state.east_m, state.north_m):
+            self._on_detection(det)
+        self._check_arrival(state)
+        events = self.channel.poll_events() + self.pending
+        self.pending = []
+        triggers = [e for e in events if self._apply_event(e)]
+        if self._all_visited():
+            self._complete("every target visited")
+            return
+        if triggers:
+            t_event = max(e.t_s for e in triggers)
+            self._replan(t_event, ",".join(sorted({e.kind for e in triggers})))
+        if now - self.track.t_s[0] > self.cfg.max_mission_s:
+            self._complete(f"mission time limit {self.cfg.max_mission_s} s", ok=False)
+        self._write_status(now)
+
+    def _drain_link_events(self) -> None:
+        events = getattr(self.link, "events", None)
+        while events is not None and not events.empty():
+            ev = events.get_nowait()
+            self._event(
+                f"link_{str(getattr(ev.kind, 'value', ev.kind)).lower()}",
+                detail=str(getattr(ev, "detail", "")),
+            )
+
+    def _record(self, state: Any) -> None:
+        if state.t_s - self._last_track_t >= 0.5:
+            self.track.t_s.append(state.t_s)
+            self.track.east_m.append(state.east_m)
+            self.track.north_m.append(state.north_m)
+            self.track.heading_rad.append(state.heading_rad)
+            self._last_track_t = state.t_s
+            if self.rr is not None and self.reference is not None:
+                ref = self.reference.at(state.t_s)
+                xte = math.hypot(ref.east_m - state.east_m, ref.north_m - state.north_m)
+                self.rr.pose(self.me, state.t_s, state.east_m, state.north_m, state.heading_rad)
+                self.rr.scalars(
+                    self.me,
+                    state.t_s,
+                    tracking_error_m=xte,
+                    turn_rate_cmd_deg_s=math.degrees(ref.turn_rate_rad_s),
+                )
+
+    def _setpoint(self, t_s: float) -> Setpoint | None:
+        """The stream's source: the reference at mission time ``t_s``."""
+        if self.reference is None:
+            return None
+        sp = self.reference.at(t_s)
+        self.max_cmd_turn_rate = max(self.max_cmd_turn_rate, abs(sp.turn_rate_rad_s))
+        return sp
+
+    # -- events -----------------------------------------------------------------------------
+    def _on_detection(self, det: Detection) -> None:
+        event = TeamEvent("popup", det.t_s, det.threat_id, det.position_m, det.lethal_radius_m)
+        self._event("popup_detected", threat=det.threat_id, range_m=det.range_m, t_s=det.t_s)
+        self.channel.publish_event(event)
+        self.pending.append(event)
+
+    def _apply_event(self, e: TeamEvent) -> bool:
+        """Fold an event into the vehicle's knowledge; True if it calls for a new epoch."""
+        if e.kind == "popup":
+            if e.subject in self.threats:
+                return False
+            assert e.position_m is not None
+            self.threats[e.subject] = (e.position_m, e.lethal_radius_m)
+            self.sensor.forget(e.subject)
+            if self.rr is not None:
+                self.rr.popup(e.subject, e.position_m, e.lethal_radius_m, e.t_s)
+            return True
+        if e.kind == "visited":
+            if e.subject in self.visited:
+                return False
+            self.visited[e.subject] = e.t_s
+            self._event("target_visited", target=e.subject, t_s=e.t_s)
+            return True
+        if e.kind in ("joined", "lost"):
+            self._event(f"member_{e.kind}", uav=e.subject)
+            return True
+        return False
+
+    def _check_arrival(self, state: Any) -> None:
+        prev = self._prev_pos
+        self._prev_pos = (state.t_s, state.east_m, state.north_m)
+        if self.target is None or self.target in self.arrivals or prev is None:
+            return
+        tgt = next(t for t in self.mission.targets if t.id == self.target)
+        c = np.asarray(tgt.position_m, dtype=float)
+        r = tgt.radar_radius_m
+        d1 = math.hypot(state.east_m - c[0], state.north_m - c[1])
+        if d1 > r:
+            return
+        d0 = math.hypot(prev[1] - c[0], prev[2] - c[1])
+        s = 1.0 if d0 <= r else _crossing_fraction(prev[1:], (state.east_m, state.north_m), c, r)
+        t_arr = prev[0] + s * (state.t_s - prev[0])
+        self.arrivals[self.target] = t_arr
+        err = t_arr - self.tot_s if self.tot_s is not None else math.nan
+        self._event("arrival", target=self.target, t_s=t_arr, tot_s=self.tot_s, error_s=err)
+        if self.rr is not None:
+            self.rr.event(t_arr, f"{self.me} on {self.target}'s radar boundary, error {err:+.2f} s")
+        if self.target not in self.visited:
+            event = TeamEvent("visited", t_arr, self.target)
+            self.channel.publish_event(event)
+            self.pending.append(event)
+
+    def _all_visited(self) -> bool:
+        return all(t.id in self.visited for t in self.mission.targets)
+
+    # -- planning -------------------------------------------------------------------------
+    def _committed(self, t_e: float) -> bool:
+        return (
+            self.target is not None
+            and self.tot_s is not None
+            and self.target not in self.visited
+            and self.tot_s - t_e < self.cfg.commit_s
+        )
+
+    def _start_at(self, t_s: float) -> VehicleStart:
+        assert self.reference is not None
+        sp = self.reference.at(t_s)
+        return VehicleStart((sp.east_m, sp.north_m), sp.heading_rad)
+
+    def _threats_m(self) -> np.ndarray:
+        return np.array([p for p, _ in self.threats.values()], dtype=float).reshape(-1, 2)
+
+    def _replan(self, t_event: float, why: str) -> None:
+        """Run one epoch: plan, agree, and switch the reference at the agreed start."""
+        self.epoch += 1
+        t_wall = time.perf_counter()
+        m = self.mission
+        t_prop = max(t_event, self.link.clock.now()) + self.cfg.lead_s
+        committed = self._committed(t_prop)
+        threats = self._threats_m()
+        graph = threat_graph(m, threats)
+        start = self._start_at(t_prop)
+        targets = [t.id for t in m.targets if t.id not in self.visited]
+        cands = vehicle_candidates(graph, m, start, targets) if not committed else {}
+        ml, mt = cost_row(cands, targets) if cands else (np.zeros(0), np.zeros(0))
+        table = CostTable(
+            uav=self.me,
+            t_propose_s=t_prop,
+            targets=targets if cands else [],
+            median_length_m=[float(x) for x in ml],
+            median_threat=[float(x) for x in mt],
+            visited=sorted(self.visited),
+            committed_to=self.target if committed else None,
+        )
+        self._event("epoch", epoch=self.epoch, why=why, t_propose_s=t_prop, committed=committed)
+        ctx: dict[str, Any] = {}
+
+        def make_team_message(
+            assignment: dict[str, str | None], t_start: float
+        ) -> TeamMessage | None:
+            if not assignment:  # solo: assign from its own table
+                assignment, _, _ = compute_assignment(m, {self.me: table})
+            ctx["assignment"] = assignment
+            ctx["t_start"] = t_start
+            mine = assignment.get(self.me)
+            if committed or mine is None:
+                return None
+            start_e = self._start_at(t_start)
+            k_max = max(m.planner.k, m.intercept.k_max)
+            wide = vehicle_candidates(graph, m, start_e, [mine], k=k_max)[mine]
+            bc = boundary_candidates(m, mine, wide, threats)
+            ctx["boundary"] = bc
+            ctx["start"] = start_e
+            if self.rr is not None:
+                self.rr.candidates(
+                    self.me, mine, [p.waypoints_m for p in wide[: m.planner.k]], t_start
+                )
+            cf = coordination_function(
+                bc.lengths_m[: m.planner.k],
+                bc.threat_costs[: m.planner.k],
+                kappa=m.planner.kappa,
+                **member_limits(m, self.me, start_e, threats),
+            )
+            return TeamMessage(
+                uav=self.me,
+                target=mine,
+                cf=cf,
+                boundary_lengths_m=[float(x) for x in bc.lengths_m],
+                boundary_threats=[float(x) for x in bc.threat_costs],
+            )
+
+        tables, team_msgs = self.channel.negotiate(self.epoch, table, make_team_message)
+        assignment = ctx.get("assignment") or compute_assignment(m, tables)[0]
+        t_start = float(ctx.get("t_start", t_prop))
+        mine = assignment.get(self.me)
+        self.replans += 1 if self.epoch > 1 else 0
+        elapsed = time.perf_counter() - t_wall
+        late = self.link.clock.now() - t_start
+        self._event(
+            "plan",
+            epoch=self.epoch,
+            assignment=assignment,
+            t_start_s=t_start,
+            members=sorted(tables),
+            wall_s=elapsed,
+            late_s=late,
+        )
+        if late > 0:
+            log.warning("%s: epoch %d agreed %.2f s after its start", self.me, self.epoch, late)
+        if committed:
+            return
+        if mine is None or mine not in team_msgs:
+            self._hold(t_start, "unassigned" if mine is None else "no team message")
+            return
+        team = compute_team(m, mine, {u: msg for u, msg in team_msgs.items() if msg.target == mine})
+        if team.tot is None:
+            self._event("team_failed", target=mine, reason=team.failure)
+            self._hold(t_start, f"no common TOT for {mine}")
+            return
+        bc = ctx["boundary"]
+        traj = vehicle_trajectory(m, self.me, ctx["start"], bc, team)
+        assert self.reference is not None
+        self.reference.switch(t_start, traj)
+        self.target = mine
+        self.tot_s = t_start + team.tot.tot_s
+        self.team_members = team.members
+        choice = team.tot.choices[self.me]
+        self.teams_log.append(
+            {
+                "epoch": self.epoch,
+                "target": mine,
+                "members": list(team.members),
+                "t_start_s": t_start,
+                "tot_s": self.tot_s,
+                "planned_length_m": float(traj.length_m),
+                "path_length_m": float(traj.path_length_m),
+                "speed_mps": float(traj.length_m / traj.duration_s),
+                "orbits": int(choice.orbits),
+                "k_used": int(team.k_used),
+            }
+        )
+        if self.rr is not None:
+            samples = traj.sample_array(1.0)
+            self.rr.chosen_path(self.me, mine, bc.waypoints[choice.candidate], t_start)
+            self.rr.trajectory(self.me, samples["east_m"], samples["north_m"], t_start)
+            self.rr.team(
+                mine,
+                list(team.members),
+                self.tot_s,
+                {u: [list(s) for s in f.segments] for u, f in team.functions.items()},
+                t_start,
+            )
+            self.rr.scalars(self.me, t_start, tot_s=self.tot_s)
+
+    def _hold(self, t_start: float, why: str) -> None:
+        """Orbit where the reference will be at ``t_start`` (no target for now)."""
+        assert self.reference is not None
+        sp = self.reference.at(t_start)
+        c = self.mission.trajectory.turn_rate_margin * self.uav.turn_rate_max_rad_s
+        self.reference.switch(
+            t_start, Orbit(sp.east_m, sp.north_m, sp.heading_rad, self.uav.speed_min_mps, c)
+        )
+        self.target, self.tot_s, self.team_members = None, None, ()
+        self._event("hold", why=why, t_s=t_start)
+
+    # -- reporting ------------------------------------------------------------------------
+    def _event(self, kind: str, **fields: Any) -> None:
+        t = fields.pop("t_s", None)
+        if t is None:
+            try:
+                t = self.link.clock.now()
+            except Exception:  # the clock may not be synced yet
+                t = math.nan
+        entry = {"t_s": float(t), "kind": kind, "uav": self.me, **fields}
+        self.events.append(entry)
+        log.info("%s %s %s", self.me, kind, fields)
+
+    def _complete(self, reason: str, ok: bool = True) -> None:
+        self.status = "complete" if ok else "stopped"
+        self.reason = reason
+        self._event("done", reason=reason)
+        self._done = True
+
+    def _write_status(self, now: float, force: bool = False) -> None:
+        wall = time.monotonic()
+        if not force and wall - self._last_status_wall < 1.0:
+            return
+        self._last_status_wall = wall
+        status = {
+            "t_s": now,
+            "phase": self.status if self._done else ("flying" if self.target else "holding"),
+            "epoch": self.epoch,
+            "target": self.target,
+            "tot_s": self.tot_s,
+            "targets_done": sorted(self.visited),
+        }
+        self.channel.publish_status(status)
+        if self.cfg.out_dir is not None:
+            _write_json(self.cfg.out_dir / "vehicles" / f"{self.me}.status.json", status)
+
+    def report(self) -> dict[str, Any]:
+        """The per-vehicle report (schema in ``companion/report.py``)."""
+        return {
+            "uav": self.me,
+            "status": self.status,
+            "reason": self.reason,
+            "events": self.events,
+            "teams": self.teams_log,
+            "arrivals_s": self.arrivals,
+            "visited_s": self.visited,
+            "track": {
+                "t_s": self.track.t_s,
+                "east_m": self.track.east_m,
+                "north_m": self.track.north_m,
+                "heading_rad": self.track.heading_rad,
+            },
+            "commanded_turn_rate_max_deg_s": math.degrees(self.max_cmd_turn_rate),
+            "turn_rate_limit_deg_s": self.uav.turn_rate_max_deg_s,
+            "popups_known": {
+                k: list(v[0]) for k, v in self.threats.items() if k in self.mission.popup_ids()
+            },
+            "replans": self.replans,
+            "epochs": self.epoch,
+        }
+
+    def _finish(self) -> None:
+        try:
+            self.link.stop_stream(loiter=True)
+        except Exception:
+            log.exception("%s: could not hand back to the autopilot", self.me)
+        if self.cfg.out_dir is not None:
+            try:
+                now = self.link.clock.now()
+            except Exception:
+                now = math.nan
+            self._write_status(now, force=True)
+            _write_json(self.cfg.out_dir / "vehicles" / f"{self.me}.json", self.report())
+
+
+def _crossing_fraction(p0: Sequence[float], p1: Sequence[float], c: np.ndarray, r: float) -> float:
+    """Fraction along p0 -> p1 where the segment enters the circle (p0 outside, p1 inside)."""
+    d = np.asarray(p1, dtype=float) - np.asarray(p0, dtype=float)
+    f = np.asarray(p0, dtype=float) - c
+    a, b, cc = float(d @ d), 2.0 * float(f @ d), float(f @ f) - r * r
+    if a == 0.0:
+        return 1.0
+    disc = max(b * b - 4.0 * a * cc, 0.0)
+    return float(np.clip((-b - math.sqrt(disc)) / (2.0 * a), 0.0, 1.0))
+
+
+def _write_json(path: Path, doc: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(doc, f, default=_json_default)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)

@@ -1,0 +1,148 @@
+"""``companion fly MISSION --uav ID --mavlink URL``: one vehicle's companion process.
+
+Options (units in names)::
+
+    --uav ID                 the vehicle of the mission this process flies
+    --mavlink URL            its autopilot: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT,
+                             or a serial device (with --baud)
+    --solo                   plan alone (no Zenoh): fly every target in turn
+    --zenoh-listen/--zenoh-connect/--zenoh-config ...   the team's Zenoh session
+    --signing-key FILE       MAVLink 2 signing (unsigned packets are then refused)
+    --out DIR                DIR/vehicles/ID.json (report), ID.status.json, DIR/rrd/ID.rrd
+    --recording-id RID       rerun recording id shared by every process of one mission
+    --lead-s S               epoch start after its triggering event (mission seconds)
+
+Exit codes: 0 every target visited, 1 the mission stopped (reason in the report and on
+stderr), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import types
+from pathlib import Path
+from typing import Any
+
+from companion.agent import Agent, AgentConfig, SoloChannel
+from companion.link import Link, LinkConfig, load_signing_key
+from companion.link.telemetry import Geodetic
+from companion.mission import MissionError, load_mission
+
+__all__ = ["register", "run"]
+
+log = logging.getLogger(__name__)
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("fly", help="fly one vehicle: plan, agree with the team, stream setpoints")
+    p.add_argument("mission", type=Path, help="mission TOML file")
+    p.add_argument("--uav", required=True, help="id of the vehicle this process flies")
+    p.add_argument("--mavlink", required=True, metavar="URL", help="autopilot MAVLink endpoint")
+    p.add_argument("--baud", type=int, default=115200, help="serial baud rate")
+    p.add_argument("--solo", action="store_true", help="plan alone, without Zenoh")
+    p.add_argument("--signing-key", type=Path, default=None, metavar="FILE")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR")
+    p.add_argument("--recording-id", default=None, metavar="RID")
+    p.add_argument("--lead-s", type=float, default=None, metavar="S")
+    p.add_argument("--speedup", type=float, default=None, help="hint: the SITL's speed-up")
+    p.add_argument("--max-mission-s", type=float, default=7200.0)
+    _add_zenoh(p)
+    p.set_defaults(func=run)
+
+
+def _add_zenoh(p: argparse.ArgumentParser) -> None:
+    try:
+        from companion.comms import add_zenoh_arguments
+    except ImportError:  # comms not installed in this tree yet
+        return
+    add_zenoh_arguments(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    mission = load_mission(args.mission)
+    try:
+        uav = mission.uav(args.uav)
+    except KeyError:
+        raise MissionError(
+            str(args.mission),
+            "--uav",
+            args.uav,
+            f"no such [[uav]] (have {[u.id for u in mission.uavs]})",
+        ) from None
+    key = None
+    if args.signing_key is not None:
+        try:
+            key = load_signing_key(args.signing_key)
+        except (OSError, ValueError) as exc:
+            raise MissionError(
+                str(args.signing_key), "--signing-key", str(args.signing_key), str(exc)
+            ) from None
+    lead_s = args.lead_s if args.lead_s is not None else max(3.0, 1.0 * (args.speedup or 1.0))
+    home = Geodetic(
+        mission.mission.home.lat_deg, mission.mission.home.lon_deg, mission.mission.home.alt_m
+    )
+    link = Link.open(
+        args.mavlink,
+        mission.sysid(uav.id),
+        baud=args.baud,
+        home=home,
+        signing_key=key,
+        config=LinkConfig(rate_hz=mission.link.setpoint_rate_hz),
+    )
+    channel: Any
+    if args.solo:
+        channel = SoloChannel(uav.id)
+    else:
+        from companion.comms import open_team_channel
+
+        channel = open_team_channel(args, mission, uav.id)
+    mission_log = _open_log(args, uav.id)
+    agent = Agent(
+        AgentConfig(
+            mission=mission,
+            uav_id=uav.id,
+            out_dir=args.out,
+            lead_s=lead_s,
+            max_mission_s=args.max_mission_s,
+        ),
+        link,
+        channel,
+        mission_log,
+    )
+    _stop_on_signals(agent)
+    try:
+        code = agent.run()
+    finally:
+        channel.close()
+        if mission_log is not None:
+            mission_log.close()
+        link.close(hand_back=True)
+    if code != 0:
+        print(f"companion fly {uav.id}: {agent.status}: {agent.reason}", file=sys.stderr)
+    return code
+
+
+def _open_log(args: argparse.Namespace, uav_id: str) -> Any:
+    if args.out is None:
+        return None
+    from companion.log import MissionLog
+
+    path = args.out / "rrd" / f"{uav_id}.rrd"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return MissionLog(path, recording_id=args.recording_id or f"fly-{uav_id}", process_name=uav_id)
+
+
+def _stop_on_signals(agent: Agent) -> None:
+    """SIGTERM / SIGINT end the mission cleanly: the agent stops, hands back, reports."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def stop(signum: int, _frame: types.FrameType | None) -> None:
+        agent.request_stop(f"signal {signal.Signals(signum).name}")
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
