@@ -233,18 +233,19 @@ def _plan(legs: _Legs, radius_m: float, mode: str, kappa: float | None,
     shares = _shares(wants, legs.length_m)
 
     mans: list[_Manoeuvre] = []
-    run_start: int | None = None  # first leg_in of a run of infeasible corners
+    start = None
     if theta0 is not None:
         assert initial_heading_rad is not None
         start = (float(legs.start_m[0][0]), float(legs.start_m[0][1]), initial_heading_rad)
         mans.append(_bridge(legs, -1, 0, 0.0, shares[0][0], radius_m, start))
-        run_start = -1
+    run_start: int | None = -1 if start is not None else None  # leg_in of an open bridge
+    out_short = False  # the open bridge's last corner was cut short by its outgoing leg
     for j, fam in enumerate(fams, start=1):  # corner j joins leg j-1 to leg j
         if fam is None:
             run_start = None
             continue
-        limit = min(shares[j - 1][1], shares[j][0])
-        ranges = feasible_ranges(fam, limit)
+        lim_in, lim_out = shares[j - 1][1], shares[j][0]
+        ranges = feasible_ranges(fam, min(lim_in, lim_out))
         if ranges:
             run_start = None
             d = (_closest_excess(fam, ranges, 0.0) if mode == "matched"
@@ -252,17 +253,17 @@ def _plan(legs: _Legs, radius_m: float, mode: str, kappa: float | None,
             mans.append(_Manoeuvre(j - 1, j, fam.footprint_m(d), fam.footprint_m(d), "family",
                                    theta_rad=thetas[j - 1], fam=fam, ranges=ranges, d_m=d))
             continue
-        if run_start is not None and mans and mans[-1].kind != "family":
-            mans.pop()  # extend the bridge of the previous infeasible corner over this one
+        need = fam.min_footprint_m()
+        # Bridge over leg j-1 only if that leg is what is too short (look-ahead over short
+        # legs); a long leg between two cut corners keeps both bridges apart.
+        if run_start is not None and (lim_in < need or out_short):
+            mans.pop()
         else:
             run_start = j - 1
-        start_pose = None
-        if run_start == -1:
-            assert initial_heading_rad is not None
-            start_pose = (float(legs.start_m[0][0]), float(legs.start_m[0][1]),
-                          initial_heading_rad)
+        out_short = lim_out < need
         limit_in = shares[run_start][1] if run_start >= 0 else 0.0
-        mans.append(_bridge(legs, run_start, j, limit_in, shares[j][0], radius_m, start_pose))
+        mans.append(_bridge(legs, run_start, j, limit_in, lim_out, radius_m,
+                            start if run_start == -1 else None))
     if mode == "matched":
         _compensate(mans, 1e-10 * radius_m)
     return mans
@@ -316,7 +317,10 @@ def _deviation(prims: list[Primitive], legs: _Legs, lo: int, hi: int
                ) -> tuple[float, NDArray[np.float64]]:
     """Max distance of the primitives from legs lo..hi (segments), and their sample points."""
     starts = np.array([p.s0_m for p in prims])
-    s = np.concatenate([np.linspace(p.s0_m, p.end_s_m, 33) for p in prims])
+    # 0.005 rad between samples on arcs: the sampled maximum is within 3e-6 R of the true one.
+    s = np.concatenate([
+        np.linspace(p.s0_m, p.end_s_m, 3 + int(abs(p.curvature_1pm) * p.length_m / 0.005))
+        for p in prims])
     pts = evaluate(tuple(prims), starts, s)
     xy = np.column_stack([pts["east_m"], pts["north_m"]])
     a = legs.start_m[lo:hi + 1]
@@ -375,7 +379,7 @@ def build_trajectory(waypoints_m: ArrayLike, *, speed_mps: float, turn_rate_rad_
     w, index = _clean(waypoints_m)
     legs = _legs(w, index)
     radius_m = speed_mps / turn_rate_rad_s
-    mans = _plan(legs, radius_m, mode, kappa, initial_heading_rad)
+    mans = _plan(legs, radius_m, mode_used, kappa, initial_heading_rad)
     h_start = float(legs.heading_rad[0]) if initial_heading_rad is None else initial_heading_rad
     b = _Builder((float(w[0][0]), float(w[0][1]), h_start), speed_mps, turn_rate_rad_s)
     for _ in range(int(loiter_turns)):

@@ -120,6 +120,10 @@ class CornerFamily:
             return self.d_min_m
         return self.d_min_m + kappa * span
 
+    def min_footprint_m(self) -> float:
+        """Smallest footprint of any family member (the footprint is unimodal in ``D``), m."""
+        return min(self.footprint_m(self.d_min_m), self.footprint_m(self.d_max_m))
+
     def d_upper_m(self) -> float:
         """A finite upper bound of the centre distances worth searching, m.
 
