@@ -1,0 +1,405 @@
+"""The mission report: per-vehicle reports + the mission -> figures of merit and tables (pure).
+
+``companion run`` reads the per-vehicle reports each ``companion fly`` writes, builds the
+mission report with :func:`build_report`, writes it as ``DIR/report.json`` and prints
+:func:`print_tables`. No file or network I/O here; numpy for the track computations.
+
+Per-vehicle report (``DIR/vehicles/<uav>.json``, written by the agent when its process ends)
+--------------------------------------------------------------------------------------------
+Times ``*_s`` are mission time (the autopilot's clock, seconds) unless said otherwise::
+
+    {
+      "uav": "uav1",
+      "status": "complete" | "stopped" | "failed" | ...,   # "complete": its mission ended well
+      "reason": str | null,
+      "events": [{"t_s": float, "kind": str, "uav": "uav1", ...}, ...],
+          # kinds the agent logs: start, guided, epoch, popup_detected (threat, range_m),
+          # target_visited (target), arrival (target, tot_s, error_s), team_failed, hold,
+          # done (reason), failed (reason)
+      "teams": [{"epoch": int, "target": "T1", "members": ["uav1", ...],
+                 "t_start_s": float,        # epoch start (mission time)
+                 "tot_s": float,            # the team's TOT* as mission time
+                 "planned_length_m": float, "path_length_m": float, "speed_mps": float,
+                 "orbits": int, "k_used": int}, ...],      # one entry per plan it flew
+      "arrivals_s": {"T1": float},          # its own crossing of T1's radar boundary
+      "visited_s": {"T1": float},           # when it learnt T1 was visited (first crossing)
+      "track": {"t_s": [...], "east_m": [...], "north_m": [...], "heading_rad": [...]},
+          # flown telemetry, ENU m and ENU heading (rad), ~10 Hz
+      "commanded_turn_rate_max_deg_s": float,   # max |turn rate| of the setpoints it sent
+      "turn_rate_limit_deg_s": float,           # optional (the mission's value is used)
+      "popups_known": {"P1": [east_m, north_m]},  # optional: pop-ups it knew of
+      "replans": int, "epochs": int
+    }
+
+Only ``uav``, ``status`` and ``track`` are required; a missing key is an empty value. Floats
+may be NaN (unknown). Progress file (``DIR/vehicles/<uav>.status.json``, rewritten atomically
+about once a second, read by the runner's progress display)::
+
+    {"t_s": float, "phase": str, "target": str | null, "targets_done": ["T1", ...], ...}
+
+Mission report (:func:`build_report`)
+-------------------------------------
+``{"mission", "status": "complete" | "incomplete", "reason",
+"targets": {T: {"members", "tot_s", "arrivals_s": {UAV: t}, "spread_s", "tot_error_s":
+{UAV: t - tot}, "missing": [members without an arrival], "visited", "visited_s", "epoch"}},
+"vehicles": {UAV: {"status", "reason", "distance_m", "flight_time_s",
+"max_turn_rate_deg_s", "turn_rate_limit_deg_s", "max_commanded_turn_rate_deg_s",
+"closest_threat_m", "closest_threat_id", "lethal_margin_m", "lethal_margin_threat_id",
+"inside_lethal", "replans", "epochs", "targets_visited", "popups_detected"}},
+"events": [... every vehicle's events and the runner's, sorted by t_s (unknown last)],
+"planned": {"epoch", "assignment": {UAV: T | null}, "teams": {T: {"members", "tot_s",
+"t_start_s", "tot_from_start_s"}}}}``.
+
+- A team (per target) is the plan with the highest epoch that any vehicle flew to it; its
+  spread is max - min of its members' radar-boundary crossings.
+- ``planned`` is the first epoch's plan; ``tot_from_start_s`` (TOT* minus the epoch start) is
+  what ``companion plan`` reports as a team's ``tot_s``.
+- Closest approach is measured from the flown track (segments between samples, exact
+  point-segment distance, vectorised) to every threat of the mission: the known ones and all
+  pop-ups (the SITL world's truth, detected or not). ``lethal_margin_m`` is the smallest
+  ``distance - lethal_radius_m`` over those threats; ``inside_lethal`` is ``margin < 0``.
+- Flown turn rate: heading change over windows of at least ``turn_window_s`` (0.5 s) of
+  mission time, which keeps telemetry quantisation from dominating.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from companion.mission import Mission
+
+__all__ = [
+    "build_report",
+    "closest_approach",
+    "json_safe",
+    "print_tables",
+    "track_distance_m",
+    "track_turn_rate_max_rad_s",
+]
+
+
+def track_distance_m(east_m: np.ndarray, north_m: np.ndarray) -> float:
+    """Length of the flown polyline (m)."""
+    e, n = np.asarray(east_m, dtype=float), np.asarray(north_m, dtype=float)
+    return float(np.hypot(np.diff(e), np.diff(n)).sum()) if len(e) > 1 else 0.0
+
+
+def track_turn_rate_max_rad_s(
+    t_s: np.ndarray, heading_rad: np.ndarray, *, window_s: float = 0.5
+) -> float:
+    """Max |d heading / dt| over windows of at least ``window_s`` (unwrapped heading)."""
+    t = np.asarray(t_s, dtype=float)
+    psi = np.unwrap(np.asarray(heading_rad, dtype=float))
+    if len(t) < 2:
+        return 0.0
+    j = np.searchsorted(t, t + window_s, side="left")
+    ok = j < len(t)
+    i, j = np.nonzero(ok)[0], j[ok]
+    dt = t[j] - t[i]
+    good = dt > 0
+    if not np.any(good):
+        return 0.0
+    return float(np.max(np.abs(psi[j[good]] - psi[i[good]]) / dt[good]))
+
+
+def closest_approach(east_m: np.ndarray, north_m: np.ndarray, threats_m: np.ndarray) -> np.ndarray:
+    """Per threat, the smallest distance (m) from the track polyline to it, shape ``(P,)``.
+
+    Exact point-to-segment distances over every segment of the track (one sample: the
+    point), vectorised over segments x threats. ``inf`` for an empty track.
+    """
+    pts = np.column_stack([np.asarray(east_m, float), np.asarray(north_m, float)])
+    c = np.asarray(threats_m, dtype=float).reshape(-1, 2)
+    if len(pts) == 0:
+        return np.full(len(c), np.inf)
+    if len(pts) == 1:
+        return np.hypot(*(c - pts[0]).T)
+    a, b = pts[:-1, None, :], pts[1:, None, :]
+    ab = b - a
+    den = np.einsum("sij,sij->si", ab, ab)
+    num = np.einsum("sij,sij->si", c[None, :, :] - a, ab)
+    u = np.clip(np.divide(num, den, out=np.zeros_like(num), where=den > 0), 0.0, 1.0)
+    closest = a + u[..., None] * ab
+    d = np.hypot(closest[..., 0] - c[None, :, 0], closest[..., 1] - c[None, :, 1])
+    return d.min(axis=0)
+
+
+def _f(x: Any) -> float | None:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def json_safe(doc: Any) -> Any:
+    """A copy of ``doc`` with NaN/inf as None and numpy scalars/arrays as Python values."""
+    if isinstance(doc, Mapping):
+        return {str(k): json_safe(v) for k, v in doc.items()}
+    if isinstance(doc, list | tuple):
+        return [json_safe(v) for v in doc]
+    if isinstance(doc, np.ndarray):
+        return json_safe(doc.tolist())
+    if isinstance(doc, bool | np.bool_):
+        return bool(doc)
+    if isinstance(doc, int | np.integer):
+        return int(doc)
+    if isinstance(doc, float | np.floating):
+        return _f(doc)
+    return doc
+
+
+def _all_threats(mission: Mission) -> tuple[list[str], np.ndarray, np.ndarray]:
+    ids = mission.threat_ids() + mission.popup_ids()
+    pos = [t.position_m for t in mission.threats] + [p.position_m for p in mission.popup_threats]
+    radii = [t.lethal_radius_m for t in mission.threats] + [
+        p.lethal_radius_m for p in mission.popup_threats
+    ]
+    return ids, np.asarray(pos, dtype=float).reshape(-1, 2), np.asarray(radii, dtype=float)
+
+
+def _vehicle(mission: Mission, uav_id: str, doc: Mapping[str, Any] | None) -> dict[str, Any]:
+    limit = mission.uav(uav_id).turn_rate_max_deg_s
+    if doc is None:
+        return {
+            "status": "missing",
+            "reason": "no per-vehicle report",
+            "turn_rate_limit_deg_s": limit,
+        }
+    track = doc.get("track") or {}
+    t = np.asarray(track.get("t_s", []), dtype=float)
+    e = np.asarray(track.get("east_m", []), dtype=float)
+    n = np.asarray(track.get("north_m", []), dtype=float)
+    psi = np.asarray(track.get("heading_rad", []), dtype=float)
+    keep = np.isfinite(t) & np.isfinite(e) & np.isfinite(n)
+    t, e, n = t[keep], e[keep], n[keep]
+    psi = psi[keep] if len(psi) == len(keep) else np.zeros(0)
+    ids, threats, radii = _all_threats(mission)
+    d = closest_approach(e, n, threats)
+    out: dict[str, Any] = {
+        "status": doc.get("status"),
+        "reason": doc.get("reason"),
+        "distance_m": track_distance_m(e, n),
+        "flight_time_s": float(t[-1] - t[0]) if len(t) > 1 else 0.0,
+        "max_turn_rate_deg_s": math.degrees(track_turn_rate_max_rad_s(t, psi))
+        if len(psi) == len(t)
+        else None,
+        "turn_rate_limit_deg_s": limit,
+        "max_commanded_turn_rate_deg_s": _f(doc.get("commanded_turn_rate_max_deg_s")),
+        "closest_threat_m": None,
+        "closest_threat_id": None,
+        "lethal_margin_m": None,
+        "lethal_margin_threat_id": None,
+        "inside_lethal": False,
+        "replans": int(doc.get("replans", 0) or 0),
+        "epochs": int(doc.get("epochs", 0) or 0),
+        "targets_visited": sorted((doc.get("arrivals_s") or {}).keys()),
+        "popups_detected": sorted(
+            {
+                str(ev.get("threat"))
+                for ev in doc.get("events", [])
+                if ev.get("kind") == "popup_detected"
+            }
+        ),
+        "samples": len(t),
+    }
+    if len(ids) and np.all(np.isfinite(d)):
+        i = int(np.argmin(d))
+        margin = d - radii
+        k = int(np.argmin(margin))
+        out.update(
+            closest_threat_m=float(d[i]),
+            closest_threat_id=ids[i],
+            lethal_margin_m=float(margin[k]),
+            lethal_margin_threat_id=ids[k],
+            inside_lethal=bool(margin[k] < 0.0),
+        )
+    return out
+
+
+def _team_entries(vehicles: Mapping[str, Mapping[str, Any] | None]) -> list[dict[str, Any]]:
+    out = []
+    for uav, doc in sorted(vehicles.items()):
+        for entry in (doc or {}).get("teams", []) or []:
+            out.append({**entry, "_uav": uav})
+    return out
+
+
+def _targets(
+    mission: Mission, vehicles: Mapping[str, Mapping[str, Any] | None]
+) -> dict[str, dict[str, Any]]:
+    entries = _team_entries(vehicles)
+    arrivals = {u: dict((doc or {}).get("arrivals_s") or {}) for u, doc in vehicles.items()}
+    out: dict[str, dict[str, Any]] = {}
+    for target in mission.targets:
+        tid = target.id
+        mine = [x for x in entries if x.get("target") == tid]
+        last = max(mine, key=lambda x: (int(x.get("epoch", 0)), x["_uav"]), default=None)
+        members = sorted(last.get("members", [])) if last else []
+        tot = _f(last.get("tot_s")) if last else None
+        got = _finite({u: arrivals[u][tid] for u in sorted(arrivals) if tid in arrivals[u]})
+        team_arr = [got[u] for u in members if u in got]
+        told = {u: ((doc or {}).get("visited_s") or {}).get(tid) for u, doc in vehicles.items()}
+        visited_at = list(_finite(told).values()) + list(got.values())
+        out[tid] = {
+            "members": members,
+            "tot_s": tot,
+            "epoch": int(last.get("epoch", 0)) if last else None,
+            "arrivals_s": got,
+            "spread_s": float(max(team_arr) - min(team_arr)) if team_arr else None,
+            "tot_error_s": {u: t - tot for u, t in got.items() if tot is not None},
+            "missing": [u for u in members if u not in got],
+            "visited": bool(visited_at),
+            "visited_s": min(visited_at) if visited_at else None,
+        }
+    return out
+
+
+def _finite(values: Mapping[str, Any]) -> dict[str, float]:
+    out = {k: _f(v) for k, v in values.items()}
+    return {k: v for k, v in out.items() if v is not None}
+
+
+def _planned(vehicles: Mapping[str, Mapping[str, Any] | None]) -> dict[str, Any]:
+    entries = _team_entries(vehicles)
+    if not entries:
+        return {"epoch": None, "assignment": {u: None for u in sorted(vehicles)}, "teams": {}}
+    first = min(int(x.get("epoch", 0)) for x in entries)
+    now = [x for x in entries if int(x.get("epoch", 0)) == first]
+    assignment: dict[str, str | None] = {u: None for u in sorted(vehicles)}
+    teams: dict[str, dict[str, Any]] = {}
+    for x in now:
+        assignment[x["_uav"]] = x.get("target")
+        tot, start = _f(x.get("tot_s")), _f(x.get("t_start_s"))
+        teams.setdefault(
+            str(x.get("target")),
+            {
+                "members": sorted(x.get("members", [])),
+                "tot_s": tot,
+                "t_start_s": start,
+                "tot_from_start_s": tot - start if tot is not None and start is not None else None,
+            },
+        )
+    return {"epoch": first, "assignment": assignment, "teams": teams}
+
+
+def _events(
+    vehicles: Mapping[str, Mapping[str, Any] | None], extra: Iterable[Mapping[str, Any]]
+) -> list[dict[str, Any]]:
+    events = [
+        {**ev, "uav": ev.get("uav", uav)}
+        for uav, doc in vehicles.items()
+        for ev in ((doc or {}).get("events") or [])
+    ]
+    events.extend(dict(ev) for ev in extra)
+
+    def key(ev: Mapping[str, Any]) -> tuple[int, float, str]:
+        t = _f(ev.get("t_s"))
+        return (0, t, str(ev.get("uav", ""))) if t is not None else (1, 0.0, str(ev.get("uav")))
+
+    return sorted(events, key=key)
+
+
+def build_report(
+    mission: Mission,
+    vehicles: Mapping[str, Mapping[str, Any] | None],
+    *,
+    reason: str | None = None,
+    extra_events: Sequence[Mapping[str, Any]] = (),
+) -> dict[str, Any]:
+    """The mission report (schema in the module docstring), JSON-safe.
+
+    Parameters
+    ----------
+    mission
+        The mission flown.
+    vehicles
+        Per mission vehicle id, its per-vehicle report, or None when it wrote none.
+    reason
+        Why the run stopped early (a crash, a timeout...), or None. The status is
+        ``"complete"`` only without a reason and with every target visited.
+    extra_events
+        The runner's own events (``{"t_s", "kind", ...}``), merged into ``events``.
+    """
+    vehicles = {u.id: vehicles.get(u.id) for u in mission.uavs}
+    targets = _targets(mission, vehicles)
+    unvisited = [t for t, v in targets.items() if not v["visited"]]
+    if reason is None and unvisited:
+        reason = f"targets not visited: {', '.join(unvisited)}"
+    return json_safe(
+        {
+            "mission": mission.name,
+            "status": "complete" if reason is None else "incomplete",
+            "reason": reason,
+            "targets": targets,
+            "vehicles": {u: _vehicle(mission, u, doc) for u, doc in vehicles.items()},
+            "events": _events(vehicles, extra_events),
+            "planned": _planned(vehicles),
+        }
+    )
+
+
+def _num(x: Any, fmt: str = ".2f", none: str = "-") -> str:
+    return none if x is None else format(float(x), fmt)
+
+
+def print_tables(console: Console, report: Mapping[str, Any]) -> None:
+    """The per-target and per-vehicle tables and the outcome line."""
+    tt = Table(title=f"{report['mission']}: targets (times are mission seconds)")
+    for col in ("target", "team", "planned TOT", "arrivals on the radar boundary", "spread"):
+        tt.add_column(col, justify="right" if col in ("planned TOT", "spread") else "left")
+    for tid, t in report["targets"].items():
+        arrivals = ", ".join(
+            f"{u} {_num(a)} ({_num(t['tot_error_s'].get(u), '+.2f')})"
+            for u, a in t["arrivals_s"].items()
+        )
+        if t["missing"]:
+            arrivals += ("; " if arrivals else "") + "none: " + ", ".join(t["missing"])
+        spread = t["spread_s"]
+        style = "" if spread is None else ("green" if spread < 1.0 else "red")
+        tt.add_row(
+            tid,
+            ", ".join(t["members"]) or "-",
+            _num(t["tot_s"]),
+            arrivals or ("-" if t["visited"] else "[red]not visited[/red]"),
+            f"[{style}]{_num(spread, '.3f')}[/{style}]" if style else "-",
+        )
+    console.print(tt)
+    vt = Table(title="vehicles")
+    for col in (
+        "uav",
+        "status",
+        "distance km",
+        "max turn deg/s (cmd) / limit",
+        "closest threat m",
+        "lethal margin m",
+        "replans",
+        "targets",
+    ):
+        vt.add_column(col)
+    for uav, v in report["vehicles"].items():
+        margin = v.get("lethal_margin_m")
+        m_style = "red" if v.get("inside_lethal") else "green"
+        vt.add_row(
+            uav,
+            str(v.get("status")),
+            _num(None if v.get("distance_m") is None else v["distance_m"] / 1000.0, ".1f"),
+            f"{_num(v.get('max_turn_rate_deg_s'), '.1f')} "
+            f"({_num(v.get('max_commanded_turn_rate_deg_s'), '.1f')}) / "
+            f"{_num(v.get('turn_rate_limit_deg_s'), '.1f')}",
+            f"{_num(v.get('closest_threat_m'), '.0f')} {v.get('closest_threat_id') or ''}",
+            f"[{m_style}]{_num(margin, '.0f')}[/{m_style}]" if margin is not None else "-",
+            str(v.get("replans", "-")),
+            ", ".join(v.get("targets_visited", [])) or "-",
+        )
+    console.print(vt)
+    if report["status"] == "complete":
+        console.print("[green]complete: every target visited[/green]")
+    else:
+        console.print(f"[red]incomplete: {report['reason']}[/red]")
