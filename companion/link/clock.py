@@ -1,0 +1,189 @@
+"""Mission clock: the autopilot's time, extrapolated between its messages.
+
+Contract
+--------
+Inputs: the autopilot's SYSTEM_TIME (``time_unix_usec``, ``time_boot_ms``) and the
+``time_boot_ms`` of its other telemetry, each observed with the host's monotonic time at
+arrival. Outputs:
+
+- :meth:`MissionClock.now` -- the autopilot's Unix time in seconds (the bundled SITL publishes
+  ``epoch + sim time``; a real autopilot its GPS time), extrapolated to this instant;
+- :meth:`MissionClock.boot_s` -- the autopilot's time since boot, in seconds;
+- :attr:`MissionClock.rate` -- autopilot seconds per host second (1 at real time, S for a
+  SITL at speed-up S), a least-squares slope over the last ``window_s`` host seconds.
+
+Between messages the clock extrapolates ``boot_i + rate * (host - host_i)`` from the sample
+with the least transport delay in the window (the maximum of those extrapolations), and it
+never runs backwards. Before any SYSTEM_TIME with a non-zero Unix time arrived, :meth:`now`
+returns boot time (``has_unix`` is False). So a companion paces itself on the autopilot's
+time and a SITL's speed-up is handled without sleeps.
+
+The host clock is passed in (``monotonic``), so tests drive the clock exactly.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+
+__all__ = ["MissionClock"]
+
+_MIN_FIT_SPAN_S = 0.2  # host seconds of samples needed before the slope is trusted
+_REBOOT_JUMP_S = 1.0  # boot time going backwards by more than this = autopilot reboot
+
+
+class MissionClock:
+    """Autopilot time, estimated from its telemetry and the host's monotonic clock.
+
+    Parameters
+    ----------
+    monotonic : callable, optional
+        Host monotonic clock in seconds (default :func:`time.monotonic`).
+    window_s : float
+        Host seconds of samples used for the rate estimate.
+    max_samples : int
+        Most samples kept in the window.
+    """
+
+    def __init__(
+        self,
+        monotonic: Callable[[], float] = time.monotonic,
+        *,
+        window_s: float = 5.0,
+        max_samples: int = 100,
+    ) -> None:
+        self._monotonic = monotonic
+        self._window_s = window_s
+        self._samples: deque[tuple[float, float]] = deque(maxlen=max_samples)
+        self._lock = threading.Lock()
+        self._unix_minus_boot_s: float | None = None
+        self._rate = 1.0
+        self._rate_fitted = False
+        self._last_out_boot_s = float("-inf")
+        self._changed = threading.Condition(self._lock)
+
+    # -- observations ------------------------------------------------------------------
+    def observe_system_time(
+        self, time_unix_usec: int, time_boot_ms: int, host_s: float | None = None
+    ) -> None:
+        """Record a SYSTEM_TIME message (``time_unix_usec`` 0 means the Unix time is unknown)."""
+        boot_s = time_boot_ms / 1000.0
+        with self._lock:
+            if time_unix_usec > 0:
+                self._unix_minus_boot_s = time_unix_usec / 1e6 - boot_s
+            self._add(boot_s, self._host(host_s))
+
+    def observe_boot(self, time_boot_ms: int, host_s: float | None = None) -> None:
+        """Record the ``time_boot_ms`` of any other telemetry message."""
+        with self._lock:
+            self._add(time_boot_ms / 1000.0, self._host(host_s))
+
+    def resync(self) -> None:
+        """Forget the rate samples (after a link outage); the clock still never runs back."""
+        with self._lock:
+            self._samples.clear()
+
+    # -- readings ----------------------------------------------------------------------
+    @property
+    def synced(self) -> bool:
+        """True once at least one autopilot time sample arrived."""
+        with self._lock:
+            return bool(self._samples) or self._last_out_boot_s > float("-inf")
+
+    @property
+    def rate_known(self) -> bool:
+        """True once the rate was fitted (samples over at least 0.2 host seconds)."""
+        with self._lock:
+            return self._rate_fitted
+
+    @property
+    def has_unix(self) -> bool:
+        """True once a SYSTEM_TIME with a non-zero Unix time arrived."""
+        with self._lock:
+            return self._unix_minus_boot_s is not None
+
+    @property
+    def rate(self) -> float:
+        """Autopilot seconds per host second (the SITL's speed-up)."""
+        with self._lock:
+            return self._rate
+
+    def boot_s(self) -> float:
+        """The autopilot's time since boot now, in seconds (``nan`` before any sample)."""
+        with self._lock:
+            return self._boot_now(self._monotonic())
+
+    def now(self) -> float:
+        """The autopilot's Unix time now in seconds (boot time while the Unix time is unknown)."""
+        with self._lock:
+            boot = self._boot_now(self._monotonic())
+            return boot + (self._unix_minus_boot_s or 0.0)
+
+    def to_unix_s(self, time_boot_ms: int) -> float:
+        """Convert an autopilot ``time_boot_ms`` stamp to the timescale of :meth:`now`."""
+        with self._lock:
+            return time_boot_ms / 1000.0 + (self._unix_minus_boot_s or 0.0)
+
+    def to_boot_s(self, t_s: float) -> float:
+        """Convert a time on the :meth:`now` scale back to autopilot boot seconds."""
+        with self._lock:
+            return t_s - (self._unix_minus_boot_s or 0.0)
+
+    def host_seconds(self, autopilot_s: float) -> float:
+        """Host seconds that ``autopilot_s`` of autopilot time take at the current rate."""
+        with self._lock:
+            return autopilot_s / max(self._rate, 1e-6)
+
+    def wait_until(self, t_s: float, timeout_s: float, *, poll_s: float = 0.05) -> bool:
+        """Wait until :meth:`now` reaches ``t_s``; False if ``timeout_s`` host seconds pass.
+
+        A bounded wait on a condition (new samples wake it), not a fixed sleep.
+        """
+        deadline = self._monotonic() + timeout_s
+        with self._changed:
+            while True:
+                host = self._monotonic()
+                remaining = t_s - (self._boot_now(host) + (self._unix_minus_boot_s or 0.0))
+                if remaining <= 0.0:
+                    return True
+                if host >= deadline:
+                    return False
+                wait = min(remaining / max(self._rate, 1e-6), poll_s, deadline - host)
+                self._changed.wait(max(wait, 1e-4))
+
+    # -- internals (lock held) ------------------------------------------------------------
+    def _host(self, host_s: float | None) -> float:
+        return self._monotonic() if host_s is None else host_s
+
+    def _add(self, boot_s: float, host_s: float) -> None:
+        if self._samples and boot_s < self._samples[-1][1] - _REBOOT_JUMP_S:
+            self._samples.clear()  # autopilot rebooted: its boot clock restarted
+            self._last_out_boot_s = float("-inf")
+        self._samples.append((host_s, boot_s))
+        while self._samples and host_s - self._samples[0][0] > self._window_s:
+            self._samples.popleft()
+        self._rate = self._fit_rate()
+        self._changed.notify_all()
+
+    def _fit_rate(self) -> float:
+        n = len(self._samples)
+        if n < 3 or self._samples[-1][0] - self._samples[0][0] < _MIN_FIT_SPAN_S:
+            return self._rate
+        mean_h = sum(h for h, _ in self._samples) / n
+        mean_b = sum(b for _, b in self._samples) / n
+        sxx = sum((h - mean_h) ** 2 for h, _ in self._samples)
+        sxy = sum((h - mean_h) * (b - mean_b) for h, b in self._samples)
+        if sxx <= 0.0:
+            return self._rate
+        self._rate_fitted = True
+        return max(sxy / sxx, 0.0)
+
+    def _boot_now(self, host_s: float) -> float:
+        if not self._samples:
+            return self._last_out_boot_s if self._last_out_boot_s > float("-inf") else float("nan")
+        est = max(b + self._rate * (host_s - h) for h, b in self._samples)
+        est = max(est, self._last_out_boot_s)
+        self._last_out_boot_s = est
+        return est

@@ -1,0 +1,1054 @@
+"""The companion's MAVLink link to one autopilot.
+
+Contract
+--------
+``Link.open(url, sysid, ...)`` opens any endpoint pymavlink accepts (see
+:mod:`companion.link.transport`) and speaks MAVLink 2 with the explicit ``ardupilotmega``
+dialect as system ``sysid`` (the vehicle's), component 191 (MAV_COMP_ID_ONBOARD_COMPUTER),
+sending HEARTBEAT ``MAV_TYPE_ONBOARD_CONTROLLER`` at 1 Hz (of autopilot time, at least 1 Hz
+of host time). One I/O thread receives, dispatches by message id (a table, not string
+compares), sends heartbeats and runs the watchdogs; one stream thread calls the setpoint
+source and sends setpoints. Other threads (the agent) call the blocking facade methods.
+
+In
+    Autopilot telemetry: HEARTBEAT (flavour, armed, mode), SYS_STATUS (pre-arm health),
+    SYSTEM_TIME (mission clock), GLOBAL_POSITION_INT (pose), LOCAL_POSITION_NED (PX4 local
+    origin), ATTITUDE, VFR_HUD, HOME_POSITION, COMMAND_ACK, STATUSTEXT. Only packets of
+    system ``sysid``, component ``autopilot_component`` are accepted; anything else -- other
+    systems, bad CRC, random bytes, unknown ids, unsigned packets while signing is on -- is
+    dropped and counted (:attr:`Link.counters`), never raised.
+Out
+    Setpoints from ``source(t_s)`` at ``rate_hz`` per autopilot second (default 20 Hz, at
+    most ``max_host_rate_hz`` per host second):
+
+    - PX4 / GENERIC: SET_POSITION_TARGET_LOCAL_NED with position, velocity, yaw, yaw rate;
+    - ARDUPILOT (GUIDED 15): COMMAND_INT MAV_CMD_GUIDED_CHANGE_HEADING (43002, course over
+      ground) + MAV_CMD_GUIDED_CHANGE_SPEED (43000) from a cross-track / along-track law
+      (:mod:`companion.link.guidance` says why this and not DO_REPOSITION lead points).
+
+Watchdogs (not blind re-sending)
+    - The stream sends only *fresh* setpoints. When the source raises, returns None or
+      returns a setpoint whose ``t_s`` does not advance for ``stall_timeout_s`` of mission
+      time -- or hangs inside the call -- the I/O thread stops the stream, reports
+      STREAM_STALLED and, if the vehicle is in the companion's control mode, commands the
+      flavour's LOITER (re-sent until the HEARTBEAT shows it), reporting LOITER_COMMANDED.
+    - No autopilot HEARTBEAT for ``link_timeout_s`` host seconds (scaled up when the
+      autopilot runs slower than real time) => LINK_LOST (event + log). The next HEARTBEAT
+      => LINK_RESTORED: the clock's rate is re-estimated, telemetry re-requested and, if the
+      autopilot's own failsafe left the control mode during the outage while a stream is
+      active, the control mode is requested again (``auto_reengage``). A mode change while
+      the link is up (a pilot taking over) is reported as CONTROL_LOST and never overridden.
+
+Signing
+    With ``signing_key`` (see :func:`companion.link.signing.load_signing_key`) every outgoing
+    packet is signed and every incoming packet without a valid signature is refused.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import queue
+import select
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgspec
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from companion.link.clock import MissionClock
+from companion.link.events import EventKind, LinkEvent
+from companion.link.flavour import (
+    MODES,
+    Flavour,
+    ModeSpec,
+    detect_flavour,
+    heartbeat_custom_mode,
+    mode_by_name,
+    mode_name,
+)
+from companion.link.guidance import (
+    CourseSpeed,
+    GuidanceConfig,
+    SetpointLike,
+    course_speed_command,
+    local_ned_target,
+    ned_yaw_to_enu_heading,
+)
+from companion.link.signing import signing_timestamp
+from companion.link.telemetry import (
+    AutopilotStatus,
+    Geodetic,
+    LinkCounters,
+    VehicleState,
+    vehicle_state_from_global_position,
+)
+from companion.link.transport import Transport, open_transport
+
+__all__ = ["Link", "LinkConfig", "LinkError", "SetpointSource", "TrackingError"]
+
+log = logging.getLogger(__name__)
+
+SetpointSource = Callable[[float], SetpointLike | None]
+
+COMPONENT_ID = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+_PREARM_BIT = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+_ARMED_FLAG = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+_NOT_AUTOPILOTS = {
+    mavlink2.MAV_TYPE_GCS,
+    mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+    mavlink2.MAV_TYPE_GIMBAL,
+    mavlink2.MAV_TYPE_ADSB,
+    mavlink2.MAV_TYPE_CAMERA,
+}
+_ACK_OK = {mavlink2.MAV_RESULT_ACCEPTED, mavlink2.MAV_RESULT_IN_PROGRESS}
+# position + velocity + yaw + yaw rate; accelerations ignored
+_LOCAL_NED_MASK = (
+    mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+)
+_MODE_RETRY_S = 1.0
+_MODE_GIVE_UP_S = 15.0
+
+
+class LinkError(RuntimeError):
+    """A facade operation failed (timeout, refused command, wrong state)."""
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """Rates, timeouts and guidance of a :class:`Link` (autopilot seconds unless noted).
+
+    Attributes
+    ----------
+    rate_hz : float
+        Setpoints per autopilot second (the stream follows a SITL's speed-up).
+    max_host_rate_hz : float
+        Cap on setpoints per host second.
+    heartbeat_hz : float
+        Companion HEARTBEATs per second (of the faster of host and autopilot time).
+    telemetry_hz : float
+        Rate requested (MAV_CMD_SET_MESSAGE_INTERVAL) for position and attitude.
+    link_timeout_s : float
+        Host seconds without an autopilot HEARTBEAT before LINK_LOST.
+    stall_timeout_s : float
+        Mission seconds without a fresh setpoint before the watchdog stops the stream.
+    autopilot_component : int
+        Component id of the autopilot (MAV_COMP_ID_AUTOPILOT1 = 1).
+    command_timeout_s, command_retries : float, int
+        Host seconds to wait for a COMMAND_ACK, and attempts.
+    auto_reengage : bool
+        After a link loss, request the control mode again if the autopilot left it.
+    guidance : GuidanceConfig
+        The ArduPlane course + speed law's gains and the vehicle's limits.
+    course_deadband_deg, speed_deadband_mps, refresh_s : float
+        ArduPlane: a 43002 / 43000 is re-sent when it changed by more than these, and at
+        least every ``refresh_s``.
+    """
+
+    rate_hz: float = 20.0
+    max_host_rate_hz: float = 200.0
+    heartbeat_hz: float = 1.0
+    telemetry_hz: float = 10.0
+    link_timeout_s: float = 3.0
+    stall_timeout_s: float = 1.0
+    autopilot_component: int = 1
+    command_timeout_s: float = 1.0
+    command_retries: int = 3
+    auto_reengage: bool = True
+    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
+    course_deadband_deg: float = 0.2
+    speed_deadband_mps: float = 0.2
+    refresh_s: float = 1.0
+
+
+class TrackingError(msgspec.Struct, frozen=True):
+    """Vehicle vs reference at one stream tick (metres; + cross = left, + along = ahead)."""
+
+    t_s: float
+    cross_track_m: float
+    along_track_m: float
+
+
+@dataclass
+class _Stream:
+    """State of the active setpoint stream (guarded by ``Link._lock``)."""
+
+    source: SetpointSource
+    time_origin_s: float
+    altitude_m: float
+    generation: int
+    started_t_s: float
+    last_fresh_t_s: float
+    first_sent_t_s: float | None = None
+    last_sp_t_s: float = -math.inf
+    sent: int = 0
+    guidance: CourseSpeed | None = None  # last ArduPlane law step (carries the integral)
+    guidance_t_s: float = 0.0
+    last_course: CourseSpeed | None = None
+    last_course_host_s: float = -math.inf
+    last_speed_sent: float = math.nan
+    last_speed_host_s: float = -math.inf
+
+
+@dataclass
+class _ModeRequest:
+    spec: ModeSpec
+    started_host_s: float
+    last_sent_host_s: float = -math.inf
+    reason: str = ""
+
+
+class Link:
+    """MAVLink link from the companion to one autopilot (see the module docstring).
+
+    Use :meth:`open`; the constructor takes an already open :class:`Transport`.
+    """
+
+    def __init__(
+        self,
+        transport: Transport,
+        sysid: int,
+        *,
+        home: Geodetic | None = None,
+        signing_key: bytes | None = None,
+        config: LinkConfig | None = None,
+        on_event: Callable[[LinkEvent], None] | None = None,
+        monotonic: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
+    ) -> None:
+        self._transport = transport
+        self.sysid = sysid
+        self.config = config or LinkConfig()
+        self._monotonic = monotonic
+        self._on_event = on_event
+        self.events: queue.Queue[LinkEvent] = queue.Queue(maxsize=10_000)
+        self.clock = MissionClock(monotonic)
+        self._home = home
+        self._home_from_autopilot = home is None
+        self._lock = threading.RLock()
+        self._tx_lock = threading.Lock()
+        self._acks: dict[int, tuple[int, float]] = {}
+        self._params: dict[str, tuple[float, float]] = {}
+        self._ack_cond = threading.Condition(self._lock)
+        self._counters = LinkCounters()
+        self._tx = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=COMPONENT_ID)
+        self._rx = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=COMPONENT_ID)
+        self._rx.robust_parsing = True
+        self.signing = signing_key is not None
+        if signing_key is not None:
+            self._setup_signing(signing_key, wall_clock())
+        self._status: AutopilotStatus | None = None
+        self._state: VehicleState | None = None
+        self._airspeed_mps = math.nan
+        self._turn_rate_rad_s = math.nan
+        self._heading_att_rad: float | None = None
+        self._local_origin_en: tuple[float, float] | None = None
+        self._last_hb_host_s: float | None = None
+        self._lost = False
+        self._lost_mode: int | None = None
+        self._stream: _Stream | None = None
+        self._generation = 0
+        self._mode_request: _ModeRequest | None = None
+        self._tracking: TrackingError | None = None
+        self._closing = threading.Event()
+        self._stream_wake = threading.Event()
+        self._handlers: dict[int, Callable[[Any, float], None]] = {
+            mavlink2.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
+            mavlink2.MAVLINK_MSG_ID_SYS_STATUS: self._on_sys_status,
+            mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME: self._on_system_time,
+            mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._on_global_position,
+            mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._on_local_position,
+            mavlink2.MAVLINK_MSG_ID_ATTITUDE: self._on_attitude,
+            mavlink2.MAVLINK_MSG_ID_VFR_HUD: self._on_vfr_hud,
+            mavlink2.MAVLINK_MSG_ID_HOME_POSITION: self._on_home_position,
+            mavlink2.MAVLINK_MSG_ID_COMMAND_ACK: self._on_command_ack,
+            mavlink2.MAVLINK_MSG_ID_STATUSTEXT: self._on_statustext,
+            mavlink2.MAVLINK_MSG_ID_PARAM_VALUE: self._on_param_value,
+        }
+        self._io_thread = threading.Thread(target=self._io_loop, name=f"link-io-{sysid}",
+                                           daemon=True)
+        self._stream_thread = threading.Thread(target=self._stream_loop,
+                                               name=f"link-stream-{sysid}", daemon=True)
+        self._io_thread.start()
+        self._stream_thread.start()
+
+    # ==================================================================================
+    # facade
+    # ==================================================================================
+    @classmethod
+    def open(
+        cls,
+        url: str,
+        sysid: int,
+        *,
+        baud: int = 115200,
+        home: Geodetic | None = None,
+        signing_key: bytes | None = None,
+        config: LinkConfig | None = None,
+        on_event: Callable[[LinkEvent], None] | None = None,
+    ) -> Link:
+        """Open ``url`` (udpin:/udpout:/tcp:/serial device) as system ``sysid``, component 191.
+
+        Parameters
+        ----------
+        url : str
+            pymavlink connection string, e.g. ``udpout:127.0.0.1:14550``, ``tcp:host:5760``,
+            ``/dev/ttyACM0`` (with ``baud``).
+        sysid : int
+            The vehicle's (and so the companion's) MAVLink system id.
+        home : Geodetic, optional
+            The mission home that ENU positions are measured from; default: the autopilot's
+            HOME_POSITION.
+        signing_key : bytes, optional
+            32-byte MAVLink 2 signing key; unsigned incoming packets are then refused.
+        config : LinkConfig, optional
+        on_event : callable, optional
+            Called (on the link's threads: keep it short) with every :class:`LinkEvent`, in
+            addition to :attr:`events`.
+        """
+        transport = open_transport(url, baud=baud, sysid=sysid, component=COMPONENT_ID)
+        return cls(transport, sysid, home=home, signing_key=signing_key, config=config,
+                   on_event=on_event)
+
+    def __enter__(self) -> Link:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self, *, hand_back: bool = True) -> None:
+        """Stop streaming (commanding LOITER if in control and ``hand_back``) and shut down."""
+        if self._closing.is_set():
+            return
+        if hand_back and self._stream is not None and self._in_control():
+            self._send_mode(MODES[self._flavour_or_generic()]["loiter"])
+        with self._lock:
+            self._stream = None
+            self._generation += 1
+        self._closing.set()
+        self._stream_wake.set()
+        for thread in (self._stream_thread, self._io_thread):
+            if thread is not threading.current_thread():
+                thread.join(timeout=2.0)
+        self._transport.close()
+
+    @property
+    def flavour(self) -> Flavour | None:
+        """The autopilot's flavour, once its HEARTBEAT was seen."""
+        status = self._status
+        return status.flavour if status else None
+
+    @property
+    def status(self) -> AutopilotStatus | None:
+        """Latest HEARTBEAT / SYS_STATUS summary."""
+        return self._status
+
+    @property
+    def state(self) -> VehicleState | None:
+        """Latest vehicle state (ENU from the mission home), or None before the first one."""
+        return self._state
+
+    @property
+    def home(self) -> Geodetic | None:
+        """The geodetic origin of the ENU positions."""
+        return self._home
+
+    @property
+    def link_lost(self) -> bool:
+        """True while the autopilot's HEARTBEAT is missing."""
+        return self._lost
+
+    @property
+    def streaming(self) -> bool:
+        """True while a setpoint source is active."""
+        return self._stream is not None
+
+    @property
+    def tracking(self) -> TrackingError | None:
+        """Cross/along-track error of the vehicle against the reference at the last tick."""
+        return self._tracking
+
+    @property
+    def counters(self) -> LinkCounters:
+        """A copy of the packet counters."""
+        with self._lock:
+            return msgspec.structs.replace(self._counters)
+
+    def wait_ready(self, timeout_s: float = 30.0) -> Flavour:
+        """Block until HEARTBEAT, clock (and its rate) and position are in; return the flavour.
+
+        Raises
+        ------
+        LinkError
+            If that does not happen within ``timeout_s`` host seconds.
+        """
+        ok = self.wait_for(lambda: self._status is not None and self.clock.rate_known
+                        and self._state is not None, timeout_s)
+        if not ok:
+            missing = [name for name, have in (("heartbeat", self._status is not None),
+                                               ("clock", self.clock.rate_known),
+                                               ("position", self._state is not None))
+                       if not have]
+            raise LinkError(f"autopilot {self.sysid} not ready after {timeout_s} s: "
+                            f"no {', '.join(missing)}")
+        flavour = self.flavour
+        assert flavour is not None
+        return flavour
+
+    def command_long(self, command: int, *params: float, timeout_s: float | None = None,
+                     retries: int | None = None) -> int:
+        """Send COMMAND_LONG (up to 7 params) and return the COMMAND_ACK result.
+
+        Raises
+        ------
+        LinkError
+            No COMMAND_ACK after all attempts.
+        """
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+
+        def build(confirmation: int) -> Any:
+            return self._tx.command_long_encode(self.sysid, self.config.autopilot_component,
+                                                command, confirmation, *p)
+
+        return self._command(command, build, timeout_s, retries)
+
+    def command_int(self, command: int, *, frame: int = mavlink2.MAV_FRAME_GLOBAL,
+                    params: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+                    x: int = 0, y: int = 0, z: float = 0.0, timeout_s: float | None = None,
+                    retries: int | None = None) -> int:
+        """Send COMMAND_INT and return the COMMAND_ACK result (see :meth:`command_long`)."""
+
+        def build(_confirmation: int) -> Any:
+            return self._tx.command_int_encode(self.sysid, self.config.autopilot_component,
+                                               frame, command, 0, 0, *params, x, y, z)
+
+        return self._command(command, build, timeout_s, retries)
+
+    def set_mode(self, role_or_name: str, *, timeout_s: float = 5.0) -> None:
+        """Put the autopilot in a mode: a role (control, loiter, takeoff, rtl) or a name.
+
+        Waits for the HEARTBEAT to show it. Raises :class:`LinkError` otherwise.
+        """
+        spec = self._mode_spec(role_or_name)
+        flavour = self._flavour_or_generic()
+        want = heartbeat_custom_mode(flavour, spec)
+        deadline = self._monotonic() + timeout_s
+        while self._monotonic() < deadline:
+            result = self.command_long(mavlink2.MAV_CMD_DO_SET_MODE, spec.base_mode,
+                                       spec.custom_mode, spec.custom_sub_mode,
+                                       timeout_s=min(1.0, timeout_s))
+            if result in _ACK_OK and self.wait_for(lambda: self._mode_is(want), 1.0):
+                return
+            if result not in _ACK_OK and result != mavlink2.MAV_RESULT_TEMPORARILY_REJECTED:
+                raise LinkError(f"mode {spec.name} refused (MAV_RESULT {result})")
+        raise LinkError(f"mode {spec.name} not reached within {timeout_s} s")
+
+    def arm(self, *, timeout_s: float = 5.0) -> None:
+        """Arm and wait for the HEARTBEAT to show it."""
+        self._arm_disarm(True, timeout_s)
+
+    def disarm(self, *, timeout_s: float = 5.0) -> None:
+        """Disarm and wait for the HEARTBEAT to show it."""
+        self._arm_disarm(False, timeout_s)
+
+    def stream(self, source: SetpointSource, *, altitude_m: float,
+               time_origin_s: float = 0.0) -> None:
+        """Start (or replace) the setpoint stream.
+
+        Parameters
+        ----------
+        source : callable
+            ``source(t_s) -> setpoint | None`` with ``t_s = clock.now() - time_origin_s``;
+            the setpoint needs ``t_s, east_m, north_m, heading_rad, speed_mps,
+            turn_rate_rad_s`` (ENU, mission frame). It is called on the stream thread.
+        altitude_m : float
+            Flight altitude above the autopilot's home.
+        time_origin_s : float
+            Mission-clock time that the source's ``t_s = 0`` refers to.
+        """
+        now = self.clock.now()
+        with self._lock:
+            self._generation += 1
+            self._stream = _Stream(source=source, time_origin_s=time_origin_s,
+                                   altitude_m=altitude_m, generation=self._generation,
+                                   started_t_s=now, last_fresh_t_s=now)
+        self._emit(EventKind.STREAM_STARTED, f"rate {self.config.rate_hz} Hz")
+        self._stream_wake.set()
+
+    def stop_stream(self, *, loiter: bool = True) -> None:
+        """Stop streaming; command LOITER if the vehicle is in the control mode and ``loiter``."""
+        with self._lock:
+            had = self._stream is not None
+            self._stream = None
+            self._generation += 1
+        if had:
+            self._emit(EventKind.STREAM_STOPPED, "on request")
+        if loiter and self._in_control():
+            self._request_mode(MODES[self._flavour_or_generic()]["loiter"], "stop_stream")
+
+    def engage(self, *, timeout_s: float = 10.0) -> None:
+        """Enter the control mode (GUIDED / OFFBOARD) with a stream already running.
+
+        PX4 / generic: waits until setpoints have flowed for more than 1 s of autopilot
+        time (its OFFBOARD precondition) first.
+        """
+        if self._stream is None:
+            raise LinkError("engage() needs an active stream()")
+        from companion.link.sequences import OFFBOARD_PRESTREAM_S
+
+        if self._flavour_or_generic() is not Flavour.ARDUPILOT and not self.wait_for(
+                lambda: self.streamed_for_s() > OFFBOARD_PRESTREAM_S, timeout_s):
+            raise LinkError("setpoints did not flow for 1 s before OFFBOARD")
+        self.set_mode("control", timeout_s=timeout_s)
+
+    def set_param(self, name: str, value: float, *, timeout_s: float = 2.0) -> bool:
+        """PARAM_SET ``name`` (REAL32) and wait for its PARAM_VALUE echo.
+
+        Returns False (not an error) when no echo with that value came in time.
+        """
+        sent_at = self._monotonic()
+        self._send(self._tx.param_set_encode(self.sysid, self.config.autopilot_component,
+                                             name.encode("ascii"), float(value),
+                                             mavlink2.MAV_PARAM_TYPE_REAL32))
+
+        def echoed() -> bool:
+            got = self._params.get(name)
+            return got is not None and got[1] >= sent_at and abs(got[0] - value) < 1e-3
+
+        return self.wait_for(echoed, timeout_s)
+
+    def arm_and_start(self, source: SetpointSource, *, altitude_m: float,
+                      takeoff_alt_m: float | None = None, time_origin_s: float = 0.0,
+                      timeout_s: float = 120.0) -> None:
+        """Flavour-specific take-off (when disarmed on the ground) and hand-over.
+
+        See :func:`companion.link.sequences.start` for the sequences.
+
+        Raises
+        ------
+        LinkError
+            On a refused command or a timeout (``timeout_s`` host seconds per stage).
+        """
+        from companion.link.sequences import start
+
+        start(self, source, altitude_m=altitude_m, takeoff_alt_m=takeoff_alt_m,
+              time_origin_s=time_origin_s, timeout_s=timeout_s)
+
+    def streamed_for_s(self) -> float:
+        """Autopilot seconds since the current stream's first setpoint was sent (0: none)."""
+        with self._lock:
+            st = self._stream
+            first = st.first_sent_t_s if st is not None else None
+        if first is None:
+            return 0.0
+        return self.clock.now() - first
+
+    # ==================================================================================
+    # commands
+    # ==================================================================================
+    def _command(self, command: int, build: Callable[[int], Any], timeout_s: float | None,
+                 retries: int | None) -> int:
+        timeout = self.config.command_timeout_s if timeout_s is None else timeout_s
+        attempts = max(1, self.config.command_retries if retries is None else retries)
+        for attempt in range(attempts):
+            sent_at = self._monotonic()
+            self._send(build(attempt))
+            result = self._wait_ack(command, sent_at, timeout)
+            if result is not None:
+                return result
+        raise LinkError(f"no COMMAND_ACK for command {command} after {attempts} attempts")
+
+    def _wait_ack(self, command: int, sent_at: float, timeout_s: float) -> int | None:
+        def acked() -> bool:
+            return command in self._acks and self._acks[command][1] >= sent_at
+
+        with self._ack_cond:
+            if self._ack_cond.wait_for(acked, timeout_s):
+                return self._acks[command][0]
+        return None
+
+    def _arm_disarm(self, arm: bool, timeout_s: float) -> None:
+        result = self.command_long(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
+        if result not in _ACK_OK:
+            raise LinkError(f"{'arm' if arm else 'disarm'} refused (MAV_RESULT {result})")
+        if not self.wait_for(lambda: bool(self._status and self._status.armed == arm), timeout_s):
+            raise LinkError(f"autopilot did not report {'armed' if arm else 'disarmed'}")
+
+    def _mode_spec(self, role_or_name: str) -> ModeSpec:
+        flavour = self._flavour_or_generic()
+        if role_or_name in MODES[flavour]:
+            return MODES[flavour][role_or_name]
+        spec = mode_by_name(flavour, role_or_name)
+        if spec is None:
+            raise LinkError(f"unknown mode {role_or_name!r} for {flavour.value}")
+        return spec
+
+    def _send_mode(self, spec: ModeSpec) -> None:
+        """Fire-and-forget MAV_CMD_DO_SET_MODE (used by the I/O thread: no ack wait)."""
+        self._send(self._tx.command_long_encode(
+            self.sysid, self.config.autopilot_component, mavlink2.MAV_CMD_DO_SET_MODE, 0,
+            spec.base_mode, spec.custom_mode, spec.custom_sub_mode, 0, 0, 0, 0))
+
+    def _request_mode(self, spec: ModeSpec, reason: str) -> None:
+        """Ask for a mode and keep asking (each second) until the HEARTBEAT shows it."""
+        with self._lock:
+            self._mode_request = _ModeRequest(spec, self._monotonic(), reason=reason)
+
+    def _service_mode_request(self, host_s: float) -> None:
+        req = self._mode_request
+        if req is None:
+            return
+        flavour = self._flavour_or_generic()
+        if self._mode_is(heartbeat_custom_mode(flavour, req.spec)):
+            self._mode_request = None
+            return
+        if host_s - req.started_host_s > _MODE_GIVE_UP_S:
+            log.error("autopilot %d never reached mode %s", self.sysid, req.spec.name)
+            self._mode_request = None
+            return
+        if host_s - req.last_sent_host_s >= _MODE_RETRY_S and not self._lost:
+            req.last_sent_host_s = host_s
+            self._send_mode(req.spec)
+
+    # ==================================================================================
+    # sending
+    # ==================================================================================
+    def _setup_signing(self, key: bytes, wall_s: float) -> None:
+        if len(key) != 32:
+            raise ValueError("MAVLink 2 signing key must be 32 bytes")
+        self._tx.signing.secret_key = key
+        self._tx.signing.sign_outgoing = True
+        self._tx.signing.timestamp = signing_timestamp(wall_s)
+        self._rx.signing.secret_key = key
+        self._rx.signing.timestamp = signing_timestamp(wall_s)
+        self._rx.signing.allow_unsigned_callback = None  # refuse every unsigned packet
+
+    def _send(self, msg: Any) -> None:
+        with self._tx_lock:
+            buf = msg.pack(self._tx)
+            self._tx.seq = (self._tx.seq + 1) % 256
+            self._transport.write(bytes(buf))
+        with self._lock:
+            self._counters.tx_messages += 1
+
+    def _send_heartbeat(self) -> None:
+        self._send(self._tx.heartbeat_encode(
+            mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
+            mavlink2.MAV_STATE_ACTIVE))
+
+    def _request_telemetry(self) -> None:
+        hz = self.config.telemetry_hz
+        wanted = {
+            mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: hz,
+            mavlink2.MAVLINK_MSG_ID_ATTITUDE: hz,
+            mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME: 2.0,
+            mavlink2.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+            mavlink2.MAVLINK_MSG_ID_VFR_HUD: 2.0,
+        }
+        if self._flavour_or_generic() is not Flavour.ARDUPILOT:
+            wanted[mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED] = hz
+        for msg_id, rate in wanted.items():
+            self._send(self._tx.command_long_encode(
+                self.sysid, self.config.autopilot_component,
+                mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 1e6 / rate, 0, 0, 0, 0, 0))
+        self._send(self._tx.command_long_encode(
+            self.sysid, self.config.autopilot_component, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
+            mavlink2.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0))
+
+    # ==================================================================================
+    # I/O thread
+    # ==================================================================================
+    def _io_loop(self) -> None:
+        next_hb = self._monotonic()
+        backoff_until = -math.inf
+        while not self._closing.is_set():
+            host = self._monotonic()
+            if host >= next_hb:
+                self._send_heartbeat()
+                period = 1.0 / (self.config.heartbeat_hz * max(self.clock.rate, 1.0))
+                next_hb = host + period
+            timeout = max(0.0, min(next_hb - host, 0.05))
+            if host < backoff_until:
+                self._closing.wait(timeout)
+            else:
+                try:
+                    self._receive(timeout)
+                except Exception as exc:  # a transport hiccup must not kill the link
+                    log.warning("link %d receive error: %s", self.sysid, exc)
+                    backoff_until = self._monotonic() + 0.5
+            self._periodic(self._monotonic())
+
+    def _receive(self, timeout_s: float) -> None:
+        fd = self._transport.fileno()
+        if fd is None:
+            self._closing.wait(min(timeout_s, 0.005))
+        else:
+            readable, _, _ = select.select([fd], [], [], timeout_s)
+            if not readable:
+                return
+        for _ in range(256):  # drain what is there, bounded
+            data = self._transport.recv()
+            if not data:
+                return
+            self._parse(data, self._monotonic())
+
+    def _parse(self, data: bytes, host_s: float) -> None:
+        try:
+            msgs = self._rx.parse_buffer(data) or []
+        except Exception:  # robust parsing should not raise; count it if it does
+            with self._lock:
+                self._counters.rx_corrupt += 1
+            self._rx.buf = bytearray()
+            self._rx.buf_index = 0
+            return
+        for msg in msgs:
+            self._accept(msg, host_s)
+
+    def _accept(self, msg: Any, host_s: float) -> None:
+        msg_id = msg.get_msgId()
+        with self._lock:
+            if msg_id == mavlink2.MAVLINK_MSG_ID_BAD_DATA:
+                if "signature" in str(getattr(msg, "reason", "")).lower():
+                    self._counters.rx_unsigned_refused += 1
+                else:
+                    self._counters.rx_corrupt += 1
+                return
+            if msg_id == mavlink2.MAVLINK_MSG_ID_UNKNOWN:
+                self._counters.rx_unknown += 1
+                return
+            if (msg.get_srcSystem() != self.sysid
+                    or msg.get_srcComponent() != self.config.autopilot_component):
+                self._counters.rx_foreign += 1
+                return
+            self._counters.rx_messages += 1
+        handler = self._handlers.get(msg_id)
+        if handler is None:
+            return
+        try:
+            handler(msg, host_s)
+        except Exception:  # a well-framed packet with absurd field values
+            log.exception("link %d: cannot handle message id %d", self.sysid, msg_id)
+            with self._lock:
+                self._counters.rx_corrupt += 1
+
+    def _periodic(self, host_s: float) -> None:
+        self._check_link(host_s)
+        self._check_stream()
+        self._service_mode_request(host_s)
+
+    def _check_link(self, host_s: float) -> None:
+        last = self._last_hb_host_s
+        if last is None or self._lost:
+            return
+        limit = self.config.link_timeout_s * max(1.0, 1.0 / max(self.clock.rate, 1e-3))
+        if host_s - last > limit:
+            self._lost = True
+            status = self._status
+            self._lost_mode = status.custom_mode if status else None
+            log.warning("link %d: autopilot heartbeat lost for %.1f s", self.sysid, host_s - last)
+            self._emit(EventKind.LINK_LOST, f"no heartbeat for {host_s - last:.1f} s")
+
+    def _check_stream(self) -> None:
+        with self._lock:
+            st = self._stream
+            if st is None:
+                return
+            now = self.clock.now()
+            if not now - st.last_fresh_t_s > self.config.stall_timeout_s:
+                return
+            self._stream = None
+            self._generation += 1
+        self._emit(EventKind.STREAM_STALLED,
+                   f"no fresh setpoint for {now - st.last_fresh_t_s:.2f} s")
+        if self._in_control():
+            spec = MODES[self._flavour_or_generic()]["loiter"]
+            self._send_mode(spec)
+            self._request_mode(spec, "watchdog")
+            self._emit(EventKind.LOITER_COMMANDED, f"{spec.name} after stall")
+
+    # ==================================================================================
+    # message handlers (I/O thread)
+    # ==================================================================================
+    def _on_heartbeat(self, msg: Any, host_s: float) -> None:
+        if msg.type in _NOT_AUTOPILOTS:
+            return
+        prev = self._status
+        flavour = detect_flavour(msg.autopilot)
+        armed = bool(msg.base_mode & _ARMED_FLAG)
+        status = AutopilotStatus(
+            host_s=host_s, flavour=flavour, autopilot=msg.autopilot, vehicle_type=msg.type,
+            armed=armed, custom_mode=msg.custom_mode,
+            mode=mode_name(flavour, msg.custom_mode), system_status=msg.system_status,
+            prearm_ok=prev.prearm_ok if prev else None)
+        with self._lock:
+            self._status = status
+            self._last_hb_host_s = host_s
+            restored = self._lost
+            self._lost = False
+            self._ack_cond.notify_all()
+        if prev is None:
+            self._emit(EventKind.FLAVOUR_DETECTED,
+                       f"{flavour.value} (autopilot {msg.autopilot}, type {msg.type})")
+            self._request_telemetry()
+        if restored:
+            self._on_restored(status)
+        if prev is not None:
+            self._report_changes(prev, status, restored)
+
+    def _on_restored(self, status: AutopilotStatus) -> None:
+        log.warning("link %d: autopilot heartbeat back (mode %s)", self.sysid, status.mode)
+        self._emit(EventKind.LINK_RESTORED, f"mode {status.mode}")
+        self.clock.resync()
+        self._request_telemetry()
+        control = MODES[status.flavour]["control"]
+        if (self.config.auto_reengage and self._stream is not None and status.armed
+                and status.custom_mode != heartbeat_custom_mode(status.flavour, control)):
+            self._request_mode(control, "re-engage after link loss")
+
+    def _report_changes(self, prev: AutopilotStatus, status: AutopilotStatus,
+                        restored: bool) -> None:
+        if prev.armed != status.armed:
+            self._emit(EventKind.ARMED if status.armed else EventKind.DISARMED, status.mode)
+        if prev.custom_mode == status.custom_mode:
+            return
+        self._emit(EventKind.MODE_CHANGED, f"{prev.mode} -> {status.mode}")
+        control = heartbeat_custom_mode(status.flavour, MODES[status.flavour]["control"])
+        if status.custom_mode == control:
+            self._emit(EventKind.CONTROL_ENGAGED, status.mode)
+        elif prev.custom_mode == control and not restored and self._mode_request is None:
+            self._emit(EventKind.CONTROL_LOST, f"autopilot now in {status.mode}")
+
+    def _on_sys_status(self, msg: Any, host_s: float) -> None:
+        ok = bool(msg.onboard_control_sensors_health & _PREARM_BIT)
+        with self._lock:
+            if self._status is not None:
+                self._status = msgspec.structs.replace(self._status, prearm_ok=ok)
+            self._ack_cond.notify_all()
+
+    def _on_system_time(self, msg: Any, host_s: float) -> None:
+        self.clock.observe_system_time(msg.time_unix_usec, msg.time_boot_ms, host_s)
+        with self._lock:
+            self._ack_cond.notify_all()
+
+    def _on_global_position(self, msg: Any, host_s: float) -> None:
+        self.clock.observe_boot(msg.time_boot_ms, host_s)
+        if self._home is None:
+            return
+        state = vehicle_state_from_global_position(
+            t_s=self.clock.to_unix_s(msg.time_boot_ms), lat_e7=msg.lat, lon_e7=msg.lon,
+            alt_mm=msg.alt, relative_alt_mm=msg.relative_alt, vx_cms=msg.vx, vy_cms=msg.vy,
+            vz_cms=msg.vz, hdg_cdeg=msg.hdg, home=self._home)
+        if msg.hdg == 65535 and self._heading_att_rad is not None:
+            state = msgspec.structs.replace(state, heading_rad=self._heading_att_rad)
+        state = msgspec.structs.replace(state, airspeed_mps=self._airspeed_mps,
+                                        turn_rate_rad_s=self._turn_rate_rad_s)
+        with self._lock:
+            self._state = state
+            self._ack_cond.notify_all()
+
+    def _on_local_position(self, msg: Any, host_s: float) -> None:
+        state = self._state
+        if state is None:
+            return
+        t_s = self.clock.to_unix_s(msg.time_boot_ms)
+        if abs(t_s - state.t_s) > 0.2:
+            return
+        offset = (state.east_m - msg.y, state.north_m - msg.x)
+        old = self._local_origin_en
+        if old is not None:  # smooth over position noise
+            offset = (0.9 * old[0] + 0.1 * offset[0], 0.9 * old[1] + 0.1 * offset[1])
+        self._local_origin_en = offset
+
+    def _on_attitude(self, msg: Any, host_s: float) -> None:
+        self.clock.observe_boot(msg.time_boot_ms, host_s)
+        self._heading_att_rad = ned_yaw_to_enu_heading(msg.yaw)
+        self._turn_rate_rad_s = -float(msg.yawspeed)
+
+    def _on_vfr_hud(self, msg: Any, host_s: float) -> None:
+        self._airspeed_mps = float(msg.airspeed)
+
+    def _on_home_position(self, msg: Any, host_s: float) -> None:
+        if self._home_from_autopilot:
+            self._home = Geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+
+    def _on_command_ack(self, msg: Any, host_s: float) -> None:
+        with self._lock:
+            self._acks[msg.command] = (msg.result, host_s)
+            refused = msg.result not in _ACK_OK
+            if refused:
+                self._counters.acks_refused += 1
+            self._ack_cond.notify_all()
+        streamed = msg.command in (mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING,
+                                   mavlink2.MAV_CMD_GUIDED_CHANGE_SPEED)
+        if refused and not streamed:
+            self._emit(EventKind.COMMAND_REFUSED, f"command {msg.command} result {msg.result}")
+
+    def _on_param_value(self, msg: Any, host_s: float) -> None:
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(
+            "ascii", "replace")
+        with self._lock:
+            self._params[name.rstrip("\x00")] = (float(msg.param_value), host_s)
+            self._ack_cond.notify_all()
+
+    def _on_statustext(self, msg: Any, host_s: float) -> None:
+        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8",
+                                                                                 "replace")
+        self._emit(EventKind.STATUSTEXT, text.rstrip("\x00"))
+
+    # ==================================================================================
+    # stream thread
+    # ==================================================================================
+    def _stream_loop(self) -> None:
+        next_tick = self._monotonic()
+        while not self._closing.is_set():
+            st = self._stream
+            if st is None:
+                self._stream_wake.wait(0.1)
+                self._stream_wake.clear()
+                next_tick = self._monotonic()
+                continue
+            self._tick(st)
+            period = 1.0 / min(self.config.rate_hz * max(self.clock.rate, 1e-3),
+                               self.config.max_host_rate_hz)
+            next_tick += period
+            host = self._monotonic()
+            if next_tick < host - period:  # fell behind (e.g. a slow source): no burst
+                next_tick = host
+            self._closing.wait(max(0.0, next_tick - host))
+
+    def _tick(self, st: _Stream) -> None:
+        now = self.clock.now()
+        try:
+            sp = st.source(now - st.time_origin_s)
+        except Exception:
+            log.exception("link %d: setpoint source raised", self.sysid)
+            return
+        if sp is None:
+            return
+        with self._lock:
+            if self._stream is not st or st.generation != self._generation:
+                return  # stopped (or stalled) while the source ran
+            if not sp.t_s > st.last_sp_t_s:
+                return  # not fresh: never re-send a stale setpoint
+            st.last_sp_t_s = sp.t_s
+            st.last_fresh_t_s = self.clock.now()
+        if self._flavour_or_generic() is Flavour.ARDUPILOT:
+            self._send_ardupilot(st, sp)
+        else:
+            self._send_local_ned(st, sp)
+        with self._lock:
+            st.sent += 1
+            if st.first_sent_t_s is None:
+                st.first_sent_t_s = self.clock.now()
+            self._counters.tx_setpoints += 1
+
+    def _send_local_ned(self, st: _Stream, sp: SetpointLike) -> None:
+        origin = self._local_origin_en or (0.0, 0.0)
+        tgt = local_ned_target(sp, altitude_m=st.altitude_m, origin_east_m=origin[0],
+                               origin_north_m=origin[1])
+        # stamped on the autopilot's boot clock at the setpoint's own time, so an autopilot
+        # that compares it with its time (the bundled SITL does) can undo the latency
+        boot_s = self.clock.to_boot_s(sp.t_s + st.time_origin_s)
+        boot_ms = int(max(boot_s, 0.0) * 1000) & 0xFFFFFFFF
+        self._send(self._tx.set_position_target_local_ned_encode(
+            boot_ms, self.sysid, self.config.autopilot_component, mavlink2.MAV_FRAME_LOCAL_NED,
+            _LOCAL_NED_MASK, tgt.x_m, tgt.y_m, tgt.z_m, tgt.vx_mps, tgt.vy_mps, tgt.vz_mps,
+            0.0, 0.0, 0.0, tgt.yaw_rad, tgt.yaw_rate_rad_s))
+        self._record_tracking(sp)
+
+    def _send_ardupilot(self, st: _Stream, sp: SetpointLike) -> None:
+        pos = self._predicted_position()
+        if pos is None:
+            return
+        prev = st.guidance
+        cmd = course_speed_command(
+            sp, pos[0], pos[1], self.config.guidance,
+            integral_rad=prev.integral_rad if prev else 0.0,
+            dt_s=sp.t_s - st.guidance_t_s if prev else 0.0)
+        st.guidance, st.guidance_t_s = cmd, sp.t_s
+        self._tracking = TrackingError(sp.t_s, cmd.cross_track_m, cmd.along_track_m)
+        host = self._monotonic()
+        refresh = self.clock.host_seconds(self.config.refresh_s)
+        last = st.last_course
+        if (last is None or host - st.last_course_host_s >= refresh
+                or abs(cmd.course_compass_deg - last.course_compass_deg) % 360.0
+                > self.config.course_deadband_deg):
+            self._send(self._tx.command_int_encode(
+                self.sysid, self.config.autopilot_component, mavlink2.MAV_FRAME_GLOBAL,
+                mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING, 0, 0,
+                mavlink2.HEADING_TYPE_COURSE_OVER_GROUND, cmd.course_compass_deg,
+                cmd.accel_limit_mps2, 0, 0, 0, 0))
+            st.last_course, st.last_course_host_s = cmd, host
+        if (host - st.last_speed_host_s >= refresh or not
+                abs(cmd.speed_mps - st.last_speed_sent) <= self.config.speed_deadband_mps):
+            self._send(self._tx.command_int_encode(
+                self.sysid, self.config.autopilot_component, mavlink2.MAV_FRAME_GLOBAL,
+                mavlink2.MAV_CMD_GUIDED_CHANGE_SPEED, 0, 0, mavlink2.SPEED_TYPE_AIRSPEED,
+                cmd.speed_mps, 0, 0, 0, 0, 0))
+            st.last_speed_sent, st.last_speed_host_s = cmd.speed_mps, host
+
+    def _predicted_position(self) -> tuple[float, float] | None:
+        """The vehicle's ENU position now, dead-reckoned from its last state (<= 1 s)."""
+        state = self._state
+        if state is None:
+            return None
+        dt = min(max(self.clock.now() - state.t_s, 0.0), 1.0)
+        return (state.east_m + state.vel_east_mps * dt, state.north_m + state.vel_north_mps * dt)
+
+    def _record_tracking(self, sp: SetpointLike) -> None:
+        pos = self._predicted_position()
+        if pos is None:
+            return
+        c, s = math.cos(sp.heading_rad), math.sin(sp.heading_rad)
+        de, dn = pos[0] - sp.east_m, pos[1] - sp.north_m
+        self._tracking = TrackingError(sp.t_s, -de * s + dn * c, de * c + dn * s)
+
+    # ==================================================================================
+    # helpers
+    # ==================================================================================
+    def _flavour_or_generic(self) -> Flavour:
+        return self.flavour or Flavour.GENERIC
+
+    def _mode_is(self, custom_mode: int) -> bool:
+        status = self._status
+        return status is not None and status.custom_mode == custom_mode
+
+    def _in_control(self) -> bool:
+        status = self._status
+        if status is None or not status.armed:
+            return False
+        return self._mode_is(heartbeat_custom_mode(status.flavour,
+                                                   MODES[status.flavour]["control"]))
+
+    def wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Wait (woken by telemetry) until ``predicate()`` is true; False at the deadline.
+
+        Host seconds; a condition wait with a deadline, never a fixed sleep.
+        """
+        deadline = self._monotonic() + timeout_s
+        with self._ack_cond:
+            while not predicate():
+                remaining = deadline - self._monotonic()
+                if remaining <= 0 or self._closing.is_set():
+                    return predicate()
+                self._ack_cond.wait(min(remaining, 0.05))
+            return True
+
+    def _emit(self, kind: EventKind, detail: str = "") -> None:
+        t_s = self.clock.now() if self.clock.synced else math.nan
+        event = LinkEvent(kind=kind, host_s=self._monotonic(), t_s=t_s, detail=detail)
+        log.info("link %d: %s %s", self.sysid, kind.value, detail)
+        with contextlib.suppress(queue.Full):
+            self.events.put_nowait(event)
+        if self._on_event is not None:
+            try:
+                self._on_event(event)
+            except Exception:
+                log.exception("link %d: event callback raised", self.sysid)
+
