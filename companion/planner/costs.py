@@ -17,12 +17,13 @@ no Python loop over threats. A sample point exactly on a threat gives ``inf``; a
 edge costs 0.
 
 Accuracy of the three-point rule (measured against an adaptive quadrature of alpha/d^4 in
-tests/test_planner_costs.py): for a threat abreast of the edge at a perpendicular offset of at
-least 0.6 L the error is below 2 % (the paper's "near threats", typically 0.3-1.5 %); for a
-threat anywhere whose distance from every point of the edge is at least L it is below 2 %; far
-threats (5 L) give under 0.1 %. The rule breaks down when the threat is closer than about half
-the sample spacing: 4-10 % at 0.4 L, 10-17 % at 0.3 L, and a factor 2 or more at 0.1 L (over-
-or under-estimating depending on where the threat faces the sample points).
+tests/test_planner_costs.py): for a threat abreast of the edge (the case of the two threats
+that generate a Voronoi edge) at a perpendicular offset of at least 0.6 L the error is below
+2 % (the paper's "near threats"; typically 0.2-1.5 %); a threat anywhere at least 2 L from
+every point of the edge is within 2 %, and at 5 L within a few tenths of a percent. The rule
+breaks down when the threat is close compared with the sample spacing L/3: 4-10 % abreast at
+0.4 L, 10-17 % at 0.3 L, a factor 2 or more at 0.1 L; and off the edge's end, where the end
+segment L/6 is unsampled: 5.6 % for a threat on the edge's line L beyond its end, 17 % at L/2.
 """
 
 from __future__ import annotations

@@ -13,7 +13,8 @@ in the same cell (the segment then stays in that convex cell). Joins whose eq. (
 infinite (a sample point exactly on a threat) are left out. The search is
 :mod:`companion.planner.kbest`; start edges are used only leaving the start and goal edges
 only entering the goal, which gives the same loopless paths as the undirected graph.
-A graph node equal to the start or the goal (a zero-length join) is dropped from the waypoints.
+A start or goal exactly on a graph node is joined to that node only, and the node is dropped
+from the waypoints; a start equal to the goal gives the one path ``[start, goal]`` of length 0.
 """
 
 from __future__ import annotations
@@ -114,6 +115,8 @@ def k_best_paths(
     if k < 0:
         raise ValueError(f"k must be >= 0, got {k}")
     start, goal = _point(start_m, "start_m"), _point(goal_m, "goal_m")
+    if np.array_equal(start, goal):
+        return [_point_path(start)] if k > 0 else []
     joins = _joins(graph, start, goal)
     nbrs, costs, eids = _overlay(graph, joins)
     s, t = graph.n_nodes, graph.n_nodes + 1
@@ -163,6 +166,12 @@ def _joins(graph: ThreatGraph, start: FloatArray, goal: FloatArray) -> _Joins:
     threat = edge_threat_costs(p0, p1, graph.threats_m, graph.alpha)
     cost = edge_costs(length, threat, graph.kappa)
     ok = np.isfinite(cost)
+    # A start (goal) exactly on a node is that node: its only join is the zero-length one, so
+    # no path can come back to the same point through another join.
+    for end, col in ((s, 0), (t, 1)):
+        at_end = pairs[:, col] == end
+        if np.any(at_end & (length == 0.0)):
+            ok &= ~at_end | (length == 0.0)
     return _Joins(pairs[ok], length[ok], threat[ok], cost[ok])
 
 
@@ -243,6 +252,12 @@ def _candidates(
             )
         )
     return out
+
+
+def _point_path(p: FloatArray) -> CandidatePath:
+    waypoints = np.vstack([p, p])
+    waypoints.setflags(write=False)
+    return CandidatePath(waypoints_m=waypoints, length_m=0.0, threat_cost=0.0, cost=0.0)
 
 
 def _without_repeats(path: list[int], coords: FloatArray) -> list[int]:
