@@ -331,6 +331,17 @@ def test_member_choice_reports_loiter_extension():
     assert 100.0 <= c.speed_mps <= 150.0
 
 
+def test_safe_loiterer_flies_slowest_so_its_orbits_are_shortest():
+    # Orbit length 2 pi V / c grows with V, so with no threat the best is the slowest speed on
+    # the fewest orbits that reach the other member's window: the END of a piece, not a start.
+    near = _cf([20000.0], [0.0], orbit_time_s=TAU_S, max_orbits=3)
+    far = _cf([40000.0], [0.0])
+    res = team_tot({"near": near, "far": far})
+    assert res.tot_s == pytest.approx(200.0 + 3 * TAU_S, rel=1e-12)  # near's last feasible TOT
+    assert res.choices["near"].orbits == 3
+    assert res.choices["near"].speed_mps == pytest.approx(100.0, rel=1e-9)
+
+
 # --- plan_team -----------------------------------------------------------------------------
 
 
@@ -409,3 +420,35 @@ def test_plan_team_succeeds_first_time_when_sets_overlap():
     tot, k_used, functions = plan
     assert calls == [("a", 10), ("b", 10)]
     assert k_used == 10 and set(functions) == {"a", "b"} and tot.tot_s > 0.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(members(max_k=4), min_size=1, max_size=3), st.integers(1, 3))
+def test_team_tot_with_orbits_is_optimal_within_the_chord_tolerance(team, max_orbits):
+    fs = {f"u{i}": _cf(*m, orbit_time_s=TAU_S, max_orbits=max_orbits) for i, m in enumerate(team)}
+    lo = max(min(m[0]) / m[3] for m in team)
+    hi = min(max(m[0]) / m[2] + max_orbits * TAU_S for m in team)
+    grid = np.linspace(lo, hi, 4001)
+    total = np.zeros(grid.size)
+    for lengths, threats, vmin, vmax, vnom in team:
+        best = np.full(grid.size, np.inf)
+        for n in range(max_orbits + 1):
+            for L, J in zip(lengths, threats, strict=True):
+                inside = (grid - n * TAU_S >= L / vmax) & (grid - n * TAU_S <= L / vmin)
+                cost = segment_cost(
+                    L, J, np.where(inside, grid, L / vmax + n * TAU_S), orbits=n,
+                    speed_nom_mps=vnom, kappa=KAPPA, orbit_time_s=TAU_S,
+                )  # fmt: skip
+                best = np.minimum(best, np.where(inside, cost, np.inf))
+        total += best
+    try:
+        res = team_tot(fs)
+    except NoCommonTOT:
+        assert not np.isfinite(total).any()
+        return
+    slack = sum(f.max_error for f in fs.values()) + 1e-7 * abs(res.total_cost)
+    assert res.total_cost <= float(total.min()) + slack
+    for mid, c in res.choices.items():
+        f = fs[mid]
+        assert f.speed_min_mps <= c.speed_mps <= f.speed_max_mps
+        assert c.length_m / c.speed_mps + c.orbits * TAU_S == pytest.approx(res.tot_s, rel=1e-9)
