@@ -31,7 +31,6 @@ from intercept_common import (  # noqa: E402
     SPEED_NOM_MPS,
     Candidates,
     Layout,
-    limits,
 )
 
 from companion.intercept import coordination_function, team_tot  # noqa: E402
@@ -53,7 +52,14 @@ def compute(seed: int, k: int) -> dict[str, Any]:
     members: dict[str, Any] = {}
     for uav in LAYOUT.starts_m:
         lengths, threat_costs = cands(uav, k)
-        functions[uav] = coordination_function(lengths, threat_costs, kappa=KAPPA, **limits(uav))
+        functions[uav] = coordination_function(
+            lengths,
+            threat_costs,
+            speed_min_mps=SPEED_MIN_MPS,
+            speed_max_mps=SPEED_MAX_MPS,
+            speed_nom_mps=SPEED_NOM_MPS,
+            kappa=KAPPA,
+        )
         members[uav] = {
             "lengths_m": lengths.tolist(),
             "threat_costs": threat_costs.tolist(),
