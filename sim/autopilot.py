@@ -575,15 +575,15 @@ class Autopilot:
                 handler(self, msg, t_s)
         return self.take_outbox()
 
-    def _ack(self, msg: Any, command: int, result: int) -> None:
+    def _ack(self, msg: Any, command: int, result: int, at: int | None = None) -> None:
+        """Queue COMMAND_ACK; ``at`` puts it before what the command itself queued."""
         self.counters.commands += 1
         if result != _ACCEPTED:
             self.counters.commands_refused += 1
-        self._send(
-            self.mav.command_ack_encode(
-                command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
-            )
-        )
+        ack = self.mav.command_ack_encode(
+            command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+        ).pack(self.mav)
+        self._outbox.insert(len(self._outbox) if at is None else at, ack)
 
     def _on_command_long(self, msg: Any, t_s: float) -> None:
         params = [
@@ -595,13 +595,15 @@ class Autopilot:
             msg.param6,
             msg.param7,
         ]
+        mark = len(self._outbox)
         result = self._command(msg, msg.command, params, None, t_s)
-        self._ack(msg, msg.command, result)
+        self._ack(msg, msg.command, result, mark)
 
     def _on_command_int(self, msg: Any, t_s: float) -> None:
         params = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
+        mark = len(self._outbox)
         result = self._command(msg, msg.command, params, msg.frame, t_s)
-        self._ack(msg, msg.command, result)
+        self._ack(msg, msg.command, result, mark)
 
     def _command(self, msg: Any, cmd: int, p: list[float], frame: int | None, t_s: float) -> int:
         handler = _COMMANDS.get(cmd)

@@ -15,28 +15,32 @@ mobile robot", ICRA 1990)::
     y_e' = -omega x_e + v_r sin(th_e)
     th_e' = omega_r - omega
 
-Law (Kanayama's, with the position errors normalised by ``s = sqrt(1 + (x_e^2 + y_e^2)/L^2)``
-as in the saturated tracking controllers of Lee, Cho, Hwang, Park & Choi, IEEE TCST 2001)::
+Law (Kanayama's structure, with the position errors normalised by
+``s = sqrt(1 + (x_e^2 + y_e^2)/L^2)`` and the heading error taken at half angle, as in the
+saturated global tracking controller of Lee, Cho, Hwang, Park & Choi, "Tracking control of
+unicycle-modeled mobile robots using a saturation feedback controller", IEEE TCST 2001)::
 
     v     = v_r cos(th_e) + k_x x_e / s
-    omega = omega_r + k_y v_r y_e / s + k_th sin(th_e)
+    omega = omega_r + k_y v_r y_e cos(th_e/2) / s + k_th sin(th_e/2)
 
-With ``W = k_y L^2 (s - 1) + (1 - cos th_e)`` (positive definite, radially unbounded in the
-position error)::
+With ``W = k_y L^2 (s - 1) + 4 (1 - cos(th_e/2))`` (positive definite on
+``th_e in (-pi, pi]``, radially unbounded in the position error)::
 
-    W' = -k_x k_y x_e^2 / s^2 - k_th sin^2(th_e)  <= 0
+    W' = -k_x k_y x_e^2 / s^2 - 2 k_th sin^2(th_e/2)  <= 0
 
-and LaSalle's principle (with ``v_r > 0``) leaves only the origin as invariant set for a
-vehicle that cannot fly backwards, so the tracking error converges from any initial error
-for an unconstrained unicycle.  Why this law: it uses exactly what the TG provides
-(position, heading, speed and feed-forward turn rate), it reduces to the classic linear
-Kanayama law near the reference, and the normalisation bounds the feedback terms
-(``|v - v_r cos th_e| <= k_x L``, ``|omega - omega_r| <= k_y v_r L + k_th``) so the gains
-can be sized against the margins the TG leaves below the airframe's limits.  The
-commanded speed and turn rate are finally clipped to ``[V_min, V_max]`` and
-``|omega| <= omega_max`` (saturation); the Lyapunov argument is exact only while the clip
-is inactive, so convergence from large errors (kilometres, heading errors to 180 deg) with
-saturation active is verified by tests instead.
+and by LaSalle's principle (``v_r > 0``) the only invariant set in ``W' = 0`` is the origin
+(``sin(th_e/2) = 0`` only at ``th_e = 0``, unlike Kanayama's ``sin(th_e)``, which also vanishes
+when the vehicle flies exactly away from the reference), so the tracking error converges from
+any initial error: global asymptotic stability.  Why this law: it uses exactly what the TG
+provides (position, heading, speed and feed-forward turn rate), it reduces to the classic
+linear Kanayama law near the reference, and the normalisation bounds the feedback terms
+(``|v - v_r cos th_e| <= k_x L``, ``|omega - omega_r| <= k_y v_r L + k_th``) so the gains can be
+sized against the margins the TG leaves below the airframe's limits.  The commanded speed
+and turn rate are finally clipped to ``[V_min, V_max]`` and ``|omega| <= omega_max``
+(saturation; a fixed wing cannot fly below ``V_min > 0``); the Lyapunov argument is exact
+only while the clip is inactive, so convergence from large errors (kilometres, heading
+errors up to 180 deg) with saturation active is verified by tests instead.  Catching up
+is limited by physics: a vehicle 2 km behind closes at ``V_max - v_r`` at best.
 
 Gains come from the airframe (:func:`gains_for`): a lateral natural frequency of half the
 turn-rate limit with damping 0.9, ``L`` chosen so that far from the track the vehicle
@@ -142,10 +146,11 @@ def tracking_control(
     L = gains.length_scale_m
     s = math.sqrt(1.0 + (x_e * x_e + y_e * y_e) / (L * L))
     v = ref.speed_mps * math.cos(th_e) + gains.k_x_per_s * x_e / s
+    half = 0.5 * th_e
     w = (
         ref.turn_rate_rad_s
-        + gains.k_y_per_m2 * ref.speed_mps * y_e / s
-        + gains.k_theta_per_s * math.sin(th_e)
+        + gains.k_y_per_m2 * ref.speed_mps * y_e * math.cos(half) / s
+        + gains.k_theta_per_s * math.sin(half)
     )
     return v, w
 

@@ -314,12 +314,13 @@ class SitlServer:
         dt = self.dt_s
         wall0 = self.clock() - self._k * dt / c.speedup
         self.stats.wall_started_s = self.clock()
+        max_k = math.inf if c.max_sim_time_s is None else round(c.max_sim_time_s / dt)
         try:
             while not (stop.is_set() or self._stop.is_set()):
-                if c.max_sim_time_s is not None and self.sim_time_s >= c.max_sim_time_s:
+                if self._k >= max_k:
                     break
                 now = self.clock()
-                target_k = math.floor((now - wall0) * c.speedup / dt + 1e-9)
+                target_k = min(max_k, math.floor((now - wall0) * c.speedup / dt + 1e-9))
                 burst = 0
                 while self._k < target_k and burst < 1000:
                     self._step()
@@ -386,6 +387,11 @@ class SitlServer:
                 peer = v.udp_peers[addr] = _Peer(_new_parser(), 0.0)
             peer.last_seen_wall_s = self.clock()
             self._feed(i, peer, data)
+            if peer.parser.buf_len():
+                # a MAVLink packet never spans datagrams: drop a truncated tail so it
+                # cannot swallow the next datagram's packets
+                self.stats.bad_data += 1
+                peer.parser = _new_parser()
 
     def _accept(self, i: int) -> None:
         v = self._vehicles[i]
