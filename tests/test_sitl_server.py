@@ -10,12 +10,13 @@ from contextlib import contextmanager
 
 import pymap3d
 import pytest
-from pymavlink.dialects.v20 import ardupilotmega as M
+from pymavlink.dialects.v20 import ardupilotmega
 
 from sim.autopilot import ARDUPLANE_MODES, PX4_MODES, px4_custom_mode
 from sim.client import MavClient
 from sim.server import SitlConfig, SitlServer
 
+M = ardupilotmega
 HOME = (-35.363261, 149.165230, 584.0)
 
 
@@ -154,8 +155,9 @@ def test_garbage_bytes_are_counted_and_never_stop_the_server():
         for _ in range(200):
             c.send_raw(bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 300))))
         c.send_raw(b"\xfd" + os.urandom(40))  # a truncated MAVLink 2 frame
-        good = c.mav.command_long_encode(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
-                                         M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)  # fmt: skip
+        good = c.mav.command_long_encode(
+            1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0
+        )
         raw = bytearray(good.pack(c.mav))
         raw[-3] ^= 0xFF  # bad CRC
         c.send_raw(bytes(raw))
@@ -324,7 +326,7 @@ def test_ardupilot_reposition_only_as_command_int_and_circles_the_point():
             s = server.autopilots[0].state
             if server.sim_time_s - t0 > 120.0:
                 dists.append(math.hypot(s.east_m - 1000.0, s.north_m))
-        assert dists and 130.0 < min(dists) and max(dists) < 175.0
+        assert dists and min(dists) > 130.0 and max(dists) < 175.0
 
 
 def test_ardupilot_guided_change_commands_only_as_command_int_and_held():
