@@ -581,7 +581,11 @@ class Agent:
             log.warning("%s: epoch %d agreed %.2f s after its start", self.me, self.epoch, late)
         if committed:
             return
-        if mine is None or mine not in team_msgs:
+        if not any(assignment.values()) and not self._all_visited():
+            self._hold(t_start, "nothing reachable")
+            self._complete("no open target is reachable by any vehicle", ok=False)
+            return
+        if mine is None or self.me not in team_msgs:
             self._hold(t_start, "unassigned" if mine is None else "no team message")
             return
         team = compute_team(m, mine, {u: msg for u, msg in team_msgs.items() if msg.target == mine})
