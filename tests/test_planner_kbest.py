@@ -117,6 +117,7 @@ def _threat_graph(threats, **kw):
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(point, max_size=40), point, point, st.integers(1, 25))
 def test_costs_equal_networkx_yen_on_random_threat_layouts(threats, start, goal, k):
+    assume(start != goal)  # k_best_paths then returns the point itself
     g = _threat_graph(threats)
     q = query_graph(g, start, goal)
     ref = _nx_costs(q.nodes_m.shape[0], q.edges, q.edge_cost, q.start, q.goal, k)

@@ -70,7 +70,7 @@ def edge_threat_costs(
     for lo in range(0, n_edges, chunk):
         hi = min(n_edges, lo + chunk)
         out[lo:hi] = _inverse_quartic_sums(p0[lo:hi], p1[lo:hi], threats)
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore", over="ignore"):
         cost = alpha * length / 3.0 * out
     cost[length == 0.0] = 0.0
     return cost
@@ -113,6 +113,6 @@ def _inverse_quartic_sums(
     np.multiply(dy, dy, out=dy)
     d2 += dy
     np.multiply(d2, d2, out=d2)
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", over="ignore"):  # d^4 == 0 or subnormal: infinite cost
         np.reciprocal(d2, out=d2)
     return d2.sum(axis=1).reshape(-1, 3).sum(axis=1)

@@ -168,10 +168,11 @@ def _joins(graph: ThreatGraph, start: FloatArray, goal: FloatArray) -> _Joins:
     ok = np.isfinite(cost)
     # A start (goal) exactly on a node is that node: its only join is the zero-length one, so
     # no path can come back to the same point through another join.
+    on_node = (length == 0.0) & ~((pairs[:, 0] == s) & (pairs[:, 1] == t))
     for end, col in ((s, 0), (t, 1)):
-        at_end = pairs[:, col] == end
-        if np.any(at_end & (length == 0.0)):
-            ok &= ~at_end | (length == 0.0)
+        at_end = (pairs[:, col] == end) & ~((pairs[:, 0] == s) & (pairs[:, 1] == t))
+        if np.any(at_end & on_node):
+            ok &= ~at_end | on_node
     return _Joins(pairs[ok], length[ok], threat[ok], cost[ok])
 
 

@@ -308,12 +308,13 @@ def _principal_axis(sites: FloatArray) -> tuple[FloatArray, float]:
     half_tr, det = 0.5 * (sxx + syy), sxx * syy - sxy * sxy
     disc = np.sqrt(max(half_tr * half_tr - det, 0.0))
     big, small = half_tr + disc, max(half_tr - disc, 0.0)
-    axis = (
-        np.array([sxy, big - sxx])
-        if abs(sxy) > 0.0
-        else np.array([1.0, 0.0] if sxx >= syy else [0.0, 1.0])
-    )
-    axis = axis / np.linalg.norm(axis)
+    # Two forms of the major eigenvector; the longer one is the well-conditioned one.
+    cands = (np.array([big - syy, sxy]), np.array([sxy, big - sxx]))
+    axis = max(cands, key=lambda a: float(np.hypot(*a)))
+    norm = float(np.hypot(*axis))
+    if not (np.isfinite(norm) and norm > 0.0):  # all sites coincide (or isotropic)
+        return np.array([1.0, 0.0]), 0.0 if big == 0 else 1.0
+    axis = axis / norm
     return axis, float(np.sqrt(small / big)) if big > 0 else 0.0
 
 
@@ -384,7 +385,7 @@ def _clip_ridges(
     )
     for p, q in bounds:
         reject |= (p == 0) & (q < 0)
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             ratio = q / p
         lo = np.where(p < 0, np.maximum(lo, ratio), lo)
         hi = np.where(p > 0, np.minimum(hi, ratio), hi)
