@@ -169,15 +169,20 @@ def plot(result: dict[str, Any], out_png: Path) -> None:
         "orbits": f"k = {result['k']} + orbits <= {result['max_orbits']}",
         "adaptive": f"adaptive k <= {result['k_max']} + orbits <= {result['max_orbits']}",
     }
-    for mode, style in (("fixed", "o-"), ("orbits", "^:"), ("adaptive", "s--")):
+    styles = {
+        "fixed": ("o-", "tab:blue"),
+        "orbits": ("^:", "tab:orange"),
+        "adaptive": ("s--", "tab:green"),
+    }
+    for mode, (style, color) in styles.items():
         rows = [result["counts"][str(n)][mode] for n in ns]
-        label = labels[mode]
-        axes[0].plot(ns, [r["instantiations"] for r in rows], style, label=label)
-        axes[1].plot(ns, [r["mean_total_cost"] or np.nan for r in rows], style, label=label)
-        axes[2].plot(ns, [r["mean_threat_cost"] or np.nan for r in rows], style,
+        kw = {"color": color, "label": labels[mode]}
+        axes[0].plot(ns, [r["instantiations"] for r in rows], style, **kw)
+        axes[1].plot(ns, [r["mean_total_cost"] or np.nan for r in rows], style, **kw)
+        axes[2].plot(ns, [r["mean_threat_cost"] or np.nan for r in rows], style, color=color,
                      label=f"threat, {mode}")  # fmt: skip
-        axes[2].plot(ns, [(r["mean_length_m"] or np.nan) for r in rows], style, alpha=0.5,
-                     label=f"length (m), {mode}")  # fmt: skip
+        axes[2].plot(ns, [r["mean_length_m"] or np.nan for r in rows], style, color=color,
+                     alpha=0.4, label=f"length (m), {mode}")  # fmt: skip
     axes[0].axhline(result["successes"], color="grey", lw=0.8)
     axes[0].set(xlabel="threats N", ylabel=f"instantiations for {result['successes']} successes")
     axes[1].set(xlabel="threats N", ylabel="mean team cost J at TOT*")
