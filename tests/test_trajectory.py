@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from companion.trajectory import Trajectory, build_trajectory, corner_family
@@ -180,12 +180,12 @@ def test_family_excess_decreases_from_kappa_zero_to_kappa_one(theta, frac):
 @given(st.floats(math.radians(1.0), math.pi), st.sampled_from([1.0, -1.0]), st.floats(0.0, 1.0))
 def test_fixed_kappa_corner_joins_both_legs_with_its_footprint(theta, sign, kappa):
     fam = corner_family(theta, R)
-    leg = 4.0 * fam.footprint_m(min(fam.d_of_kappa(kappa), fam.d_upper_m())) + 10.0 * R
+    leg = 4.0 * fam.footprint_m(fam.d_of_kappa(kappa)) + 10.0 * R
+    assume(leg < 1e3 * R)  # near a reversal, kappa -> 1 needs legs of R tan(theta / 2)
     w = _corner_path(sign * theta, leg)
     tr = build_trajectory(w, speed_mps=SPEED, turn_rate_rad_s=RATE, kappa=kappa)
     _assert_flyable(tr, w, None)
-    if not math.isinf(fam.d_max_m):
-        assert tr.corners[0].kappa == pytest.approx(kappa, abs=1e-9)
+    assert tr.corners[0].kappa == pytest.approx(kappa, abs=1e-9)
     turns_only = [p for p in tr.primitives if p.turn_rate_rad_s != 0.0]
     first, last = turns_only[0], turns_only[-1]
     foot = tr.corners[0].footprint_m
@@ -201,7 +201,7 @@ def test_reported_max_deviation_bounds_the_distance_to_the_path(w, h0):
     tr = build_trajectory(w, speed_mps=SPEED, turn_rate_rad_s=RATE, initial_heading_rad=h0)
     s = tr.sample_array(0.2)
     dist = _polyline_distance(np.column_stack([s["east_m"], s["north_m"]]), w)
-    assert dist.max() <= tr.max_deviation_m + 1e-5 * R
+    assert dist.max() <= tr.max_deviation_m + 1e-3 * R
 
 
 def test_single_corner_deviation_is_the_true_maximum_distance():

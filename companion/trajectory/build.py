@@ -47,6 +47,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import brentq
 
 from companion.trajectory.corner import CornerFamily, corner_family, feasible_ranges
 from companion.trajectory.dubins import Piece, dubins_pieces, pieces_length_m
@@ -173,25 +174,41 @@ def _pose(legs: _Legs, leg: int, along_m: float) -> tuple[float, float, float]:
 
 def _bridge(legs: _Legs, leg_in: int, leg_out: int, limit_in: float, limit_out: float,
             radius_m: float, start: tuple[float, float, float] | None) -> _Manoeuvre:
-    """Shortest-Dubins bridge from leg_in (or the ``start`` pose) to leg_out, least |error|."""
+    """Shortest-Dubins bridge from leg_in (or the ``start`` pose) to leg_out, least |error|.
+
+    Footprints are tried on a grid of fractions of the shares; where the signed length error
+    changes sign between two footprints on the outgoing leg, the footprint of zero error is
+    found by ``brentq`` (the bridge is then length-matched).
+    """
     skipped = float(np.sum(legs.length_m[leg_in + 1:leg_out])) if leg_in >= 0 else 0.0
     if start is not None:
         skipped = float(np.sum(legs.length_m[:leg_out]))
         limit_out = min(limit_out, _INITIAL_REACH_R * radius_m)
     ins = [0.0] if start is not None else [f * limit_in for f in _BRIDGE_FRACTIONS]
+    kind = "initial" if start is not None else "bridge"
     best: _Manoeuvre | None = None
-    best_err = math.inf
     for f_in in ins:
         a = start if start is not None else _pose(
             legs, leg_in, float(legs.length_m[leg_in]) - f_in)
-        for f_out in (f * limit_out for f in _BRIDGE_FRACTIONS):
+
+        def make(f_out: float, a: tuple[float, float, float] = a, f_in: float = f_in
+                 ) -> _Manoeuvre:
             pieces = dubins_pieces(a, _pose(legs, leg_out, f_out), radius_m)
-            err = abs(pieces_length_m(pieces) - (f_in + skipped + f_out))
-            if err < best_err - 1e-9 * radius_m:
-                best_err = err
-                best = _Manoeuvre(leg_in, leg_out, f_in, f_out,
-                                  "initial" if start is not None else "bridge",
-                                  pieces=pieces, replaced_m=f_in + skipped + f_out)
+            return _Manoeuvre(leg_in, leg_out, f_in, f_out, kind, pieces=pieces,
+                              replaced_m=f_in + skipped + f_out)
+
+        grid = [make(f * limit_out) for f in _BRIDGE_FRACTIONS]
+        for lo, hi in zip(grid, grid[1:], strict=False):
+            if lo.excess_m() * hi.excess_m() < 0.0:
+                f_out = float(brentq(lambda f: make(f).excess_m(), lo.foot_out_m,
+                                     hi.foot_out_m, xtol=1e-9 * radius_m))
+                grid.append(make(f_out))
+                break
+        for mv in grid:
+            if best is None or abs(mv.excess_m()) < abs(best.excess_m()) - 1e-9 * radius_m:
+                best = mv
+        if best is not None and abs(best.excess_m()) <= 1e-6 * radius_m:
+            break
     assert best is not None
     return best
 
@@ -213,9 +230,35 @@ def _closest_d(ranges: list[tuple[float, float]], d_want: float) -> float:
     return min(cands, key=lambda d: abs(d - d_want))
 
 
+def _total_excess(mans: list[_Manoeuvre]) -> float:
+    return sum(mv.excess_m() for mv in mans)
+
+
+def _plan_best(legs: _Legs, radius_m: float, mode: str, kappa: float | None,
+               initial_heading_rad: float | None) -> list[_Manoeuvre]:
+    """:func:`_plan`, and where the initial turn's excess is left uncompensated, the same
+    with the initial bridge joining a later leg (over at most 8 R of path), least error."""
+    best = _plan(legs, radius_m, mode, kappa, initial_heading_rad, 0)
+    if mode != "matched" or initial_heading_rad is None:
+        return best
+    reach = np.cumsum(legs.length_m)
+    for q in range(1, len(legs.length_m)):
+        if abs(_total_excess(best)) <= 1e-6 * radius_m or reach[q - 1] > 8.0 * radius_m:
+            break
+        if abs(_wrap(float(legs.heading_rad[q] - legs.heading_rad[q - 1]))) <= _MIN_TURN_RAD:
+            continue  # leg q's start share belongs to a real corner only
+        cand = _plan(legs, radius_m, mode, kappa, initial_heading_rad, q)
+        if abs(_total_excess(cand)) < abs(_total_excess(best)) - 1e-6 * radius_m:
+            best = cand
+    return best
+
+
 def _plan(legs: _Legs, radius_m: float, mode: str, kappa: float | None,
-          initial_heading_rad: float | None) -> list[_Manoeuvre]:
-    """Manoeuvres in path order, with footprints, parameters and length compensation."""
+          initial_heading_rad: float | None, initial_reach: int) -> list[_Manoeuvre]:
+    """Manoeuvres in path order, with footprints, parameters and length compensation.
+
+    ``initial_reach`` > 0 makes the initial bridge join leg ``initial_reach`` directly.
+    """
     m = len(legs.length_m)
     thetas = [_wrap(float(legs.heading_rad[j] - legs.heading_rad[j - 1])) for j in range(1, m)]
     fams: list[CornerFamily | None] = [
@@ -241,10 +284,13 @@ def _plan(legs: _Legs, radius_m: float, mode: str, kappa: float | None,
     run_start: int | None = -1 if start is not None else None  # leg_in of an open bridge
     out_short = False  # the open bridge's last corner was cut short by its outgoing leg
     for j, fam in enumerate(fams, start=1):  # corner j joins leg j-1 to leg j
+        lim_in, lim_out = shares[j - 1][1], shares[j][0]
+        if start is not None and j <= initial_reach:
+            mans[-1] = _bridge(legs, -1, j, 0.0, lim_out, radius_m, start)
+            continue
         if fam is None:
             run_start = None
             continue
-        lim_in, lim_out = shares[j - 1][1], shares[j][0]
         ranges = feasible_ranges(fam, min(lim_in, lim_out))
         if ranges:
             run_start = None
@@ -313,14 +359,16 @@ class _Builder:
         self.add(0, (point[0] - e) * math.cos(h) + (point[1] - n) * math.sin(h), source)
 
 
-def _deviation(prims: list[Primitive], legs: _Legs, lo: int, hi: int
+def _deviation(prims: list[Primitive], legs: _Legs, lo: int, hi: int, radius_m: float
                ) -> tuple[float, NDArray[np.float64]]:
-    """Max distance of the primitives from legs lo..hi (segments), and their sample points."""
+    """Max distance of the primitives from legs lo..hi (segments), and their sample points.
+
+    Sampled every 0.002 R of arc length (the distance is 1-Lipschitz, so the maximum found
+    is within 0.001 R of the true one).
+    """
     starts = np.array([p.s0_m for p in prims])
-    # 0.005 rad between samples on arcs: the sampled maximum is within 3e-6 R of the true one.
     s = np.concatenate([
-        np.linspace(p.s0_m, p.end_s_m, 3 + int(abs(p.curvature_1pm) * p.length_m / 0.005))
-        for p in prims])
+        np.linspace(p.s0_m, p.end_s_m, 2 + int(p.length_m / (0.002 * radius_m))) for p in prims])
     pts = evaluate(tuple(prims), starts, s)
     xy = np.column_stack([pts["east_m"], pts["north_m"]])
     a = legs.start_m[lo:hi + 1]
@@ -379,7 +427,7 @@ def build_trajectory(waypoints_m: ArrayLike, *, speed_mps: float, turn_rate_rad_
     w, index = _clean(waypoints_m)
     legs = _legs(w, index)
     radius_m = speed_mps / turn_rate_rad_s
-    mans = _plan(legs, radius_m, mode_used, kappa, initial_heading_rad)
+    mans = _plan_best(legs, radius_m, mode_used, kappa, initial_heading_rad)
     h_start = float(legs.heading_rad[0]) if initial_heading_rad is None else initial_heading_rad
     b = _Builder((float(w[0][0]), float(w[0][1]), h_start), speed_mps, turn_rate_rad_s)
     for _ in range(int(loiter_turns)):
@@ -394,7 +442,7 @@ def build_trajectory(waypoints_m: ArrayLike, *, speed_mps: float, turn_rate_rad_
         pieces = _family_pieces(mv) if mv.kind == "family" else mv.pieces
         for sign, length in pieces:
             b.add(sign, length, "corner" if mv.kind == "family" else mv.kind)
-        reports.update(_reports(mv, b.prims[first:], legs, w, index))
+        reports.update(_reports(mv, b.prims[first:], legs, w, index, radius_m))
     b.straight_to((float(w[-1][0]), float(w[-1][1])), "leg")
     corners = tuple(
         reports.get(i, _straight_report(i, legs, index)) for i in range(1, len(w) - 1))
@@ -410,12 +458,12 @@ def _straight_report(i: int, legs: _Legs, index: list[int]) -> CornerReport:
 
 
 def _reports(mv: _Manoeuvre, prims: list[Primitive], legs: _Legs, w: NDArray[np.float64],
-             index: list[int]) -> dict[int, CornerReport]:
+             index: list[int], radius_m: float) -> dict[int, CornerReport]:
     """Reports of the waypoints smoothed by ``mv`` (keyed by cleaned waypoint index)."""
     members = list(range(mv.leg_in + 1, mv.leg_out + 1))  # cleaned waypoint indices
     lo = max(mv.leg_in, 0)
     if prims:
-        dev, xy = _deviation(prims, legs, lo, mv.leg_out)
+        dev, xy = _deviation(prims, legs, lo, mv.leg_out, radius_m)
     else:
         dev, xy = 0.0, np.zeros((0, 2))
     group = tuple(index[i] for i in members)
