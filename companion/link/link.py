@@ -702,13 +702,21 @@ class Link:
         try:
             msgs = self._rx.parse_buffer(data) or []
         except Exception:  # robust parsing should not raise; count it if it does
-            with self._lock:
-                self._counters.rx_corrupt += 1
-            self._rx.buf = bytearray()
-            self._rx.buf_index = 0
-            return
+            msgs = []
+            self._drop_partial()
+        if self._transport.datagram and self._rx.buf_len() > 0:
+            # MAVLink over UDP never splits a packet across datagrams: a partial packet
+            # left over is garbage, and keeping it would swallow the next datagram
+            self._drop_partial()
         for msg in msgs:
             self._accept(msg, host_s)
+
+    def _drop_partial(self) -> None:
+        self._rx.buf = bytearray()
+        self._rx.buf_index = 0
+        self._rx.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        with self._lock:
+            self._counters.rx_corrupt += 1
 
     def _accept(self, msg: Any, host_s: float) -> None:
         msg_id = msg.get_msgId()

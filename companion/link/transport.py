@@ -25,6 +25,10 @@ __all__ = ["MavutilTransport", "Transport", "open_transport"]
 class Transport(Protocol):
     """Raw MAVLink bytes in and out."""
 
+    #: True when each :meth:`recv` returns whole datagrams (UDP): a partial packet left at
+    #: the end of one is garbage, not the start of the next read.
+    datagram: bool
+
     def fileno(self) -> int | None:
         """A descriptor that becomes readable when bytes arrive (None: poll)."""
         ...
@@ -45,8 +49,9 @@ class Transport(Protocol):
 class MavutilTransport:
     """A :class:`Transport` over one of ``mavutil``'s connection objects."""
 
-    def __init__(self, conn: Any) -> None:
+    def __init__(self, conn: Any, *, datagram: bool) -> None:
         self._conn = conn
+        self.datagram = datagram
 
     def fileno(self) -> int | None:
         port = getattr(self._conn, "port", None)
@@ -93,4 +98,4 @@ def open_transport(url: str, *, baud: int = 115200, sysid: int = 255,
         retries=1,
         reconnect_delay=0.5,
     )
-    return MavutilTransport(conn)
+    return MavutilTransport(conn, datagram=isinstance(conn, mavutil.mavudp))

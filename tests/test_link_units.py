@@ -1,0 +1,264 @@
+"""Pure pieces of companion.link: flavours, ENU/NED conversions, the ArduPlane law, the
+mission clock and signing key files."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.link.clock import MissionClock
+from companion.link.flavour import MODES, Flavour, detect_flavour, heartbeat_custom_mode, mode_name
+from companion.link.guidance import (
+    GuidanceConfig,
+    course_speed_command,
+    enu_heading_to_ned_yaw,
+    local_ned_target,
+    ned_yaw_to_enu_heading,
+    wrap_pi,
+)
+from companion.link.signing import SigningKeyError, load_signing_key, signing_timestamp
+
+
+@dataclass(frozen=True)
+class SP:
+    t_s: float
+    east_m: float
+    north_m: float
+    heading_rad: float
+    speed_mps: float
+    turn_rate_rad_s: float
+
+
+angles = st.floats(-10.0, 10.0, allow_nan=False)
+speeds = st.floats(0.0, 60.0, allow_nan=False)
+coords = st.floats(-5e4, 5e4, allow_nan=False)
+
+
+# -- flavours ---------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("autopilot", "flavour"),
+    [(3, Flavour.ARDUPILOT), (12, Flavour.PX4), (0, Flavour.GENERIC), (8, Flavour.GENERIC)],
+)
+def test_detect_flavour_maps_mav_autopilot(autopilot: int, flavour: Flavour) -> None:
+    assert detect_flavour(autopilot) is flavour
+
+
+def test_ardupilot_roles_use_arduplane_mode_numbers() -> None:
+    modes = MODES[Flavour.ARDUPILOT]
+    assert (modes["control"].custom_mode, modes["loiter"].custom_mode,
+            modes["takeoff"].custom_mode) == (15, 12, 13)
+
+
+def test_px4_offboard_and_loiter_pack_main_and_sub_mode() -> None:
+    assert heartbeat_custom_mode(Flavour.PX4, MODES[Flavour.PX4]["control"]) == 6 << 16
+    loiter = heartbeat_custom_mode(Flavour.PX4, MODES[Flavour.PX4]["loiter"])
+    assert loiter == (4 << 16) | (3 << 24)
+    assert mode_name(Flavour.PX4, loiter) == "AUTO.LOITER"
+
+
+def test_mode_name_of_unknown_number_is_explicit() -> None:
+    assert mode_name(Flavour.ARDUPILOT, 99) == "MODE(99)"
+
+
+# -- ENU / NED ----------------------------------------------------------------------------
+@given(angles)
+def test_heading_yaw_round_trip(heading: float) -> None:
+    back = ned_yaw_to_enu_heading(enu_heading_to_ned_yaw(heading))
+    assert abs(wrap_pi(back - heading)) < 1e-9
+
+
+def test_east_heading_is_ned_yaw_90_degrees() -> None:
+    assert enu_heading_to_ned_yaw(0.0) == pytest.approx(math.pi / 2)
+    assert enu_heading_to_ned_yaw(math.pi / 2) == pytest.approx(0.0)
+
+
+@given(coords, coords, angles, speeds, st.floats(-0.5, 0.5), st.floats(1.0, 3000.0))
+def test_local_ned_target_velocity_points_along_yaw(
+    east: float, north: float, heading: float, speed: float, turn: float, alt: float
+) -> None:
+    tgt = local_ned_target(SP(0.0, east, north, heading, speed, turn), altitude_m=alt)
+    assert (tgt.x_m, tgt.y_m, tgt.z_m) == (north, east, -alt)
+    assert tgt.vx_mps == pytest.approx(speed * math.cos(tgt.yaw_rad), abs=1e-9)
+    assert tgt.vy_mps == pytest.approx(speed * math.sin(tgt.yaw_rad), abs=1e-9)
+    assert tgt.yaw_rate_rad_s == -turn
+
+
+def test_local_ned_target_subtracts_the_autopilot_origin() -> None:
+    tgt = local_ned_target(SP(0.0, 100.0, 50.0, 0.0, 20.0, 0.0), altitude_m=80.0,
+                           origin_east_m=30.0, origin_north_m=-20.0)
+    assert (tgt.x_m, tgt.y_m) == (70.0, 70.0)
+
+
+# -- ArduPlane course / speed law -----------------------------------------------------------
+CFG = GuidanceConfig(speed_min_mps=15.0, speed_max_mps=30.0,
+                     turn_rate_max_rad_s=math.radians(10.0))
+
+
+def test_on_the_reference_the_law_commands_its_heading_and_speed() -> None:
+    cmd = course_speed_command(SP(0.0, 10.0, 20.0, 0.3, 22.0, 0.0), 10.0, 20.0, CFG)
+    assert cmd.course_rad == pytest.approx(0.3)
+    assert cmd.speed_mps == pytest.approx(22.0)
+    assert cmd.accel_limit_mps2 == pytest.approx(22.0 * math.radians(10.0))
+
+
+@given(angles, st.floats(1.0, 2000.0))
+def test_left_of_the_reference_turns_right_and_never_beyond_perpendicular(
+    heading: float, offset: float
+) -> None:
+    sp = SP(0.0, 0.0, 0.0, heading, 22.0, 0.0)
+    left = (-math.sin(heading) * offset, math.cos(heading) * offset)
+    delta = wrap_pi(course_speed_command(sp, *left, CFG).course_rad - heading)
+    assert -math.pi / 2 < delta < 0.0
+
+
+@given(st.floats(-5000.0, 5000.0), speeds)
+def test_speed_command_corrects_timing_within_limits(along: float, v_ref: float) -> None:
+    sp = SP(0.0, 0.0, 0.0, 0.0, v_ref, 0.0)
+    cmd = course_speed_command(sp, along, 0.0, CFG)
+    assert CFG.speed_min_mps <= cmd.speed_mps <= CFG.speed_max_mps
+    if along > 1.0 and v_ref > CFG.speed_min_mps + 1.0:
+        assert cmd.speed_mps < v_ref  # ahead => slower
+
+
+def test_left_turn_feeds_forward_a_left_course() -> None:
+    cmd = course_speed_command(SP(0.0, 0.0, 0.0, 0.0, 20.0, 0.1), 0.0, 0.0, CFG)
+    assert cmd.course_rad == pytest.approx(0.1 * CFG.heading_lag_s)
+
+
+def test_cross_track_integral_grows_against_a_steady_offset_and_is_clamped() -> None:
+    sp = SP(0.0, 0.0, 0.0, 0.0, 20.0, 0.0)
+    integral = 0.0
+    for _ in range(10_000):
+        integral = course_speed_command(sp, 0.0, 10.0, CFG, integral_rad=integral,
+                                        dt_s=0.05).integral_rad
+    assert integral == pytest.approx(-CFG.integral_max_rad)
+
+
+@given(angles)
+def test_course_compass_degrees_are_in_range(course: float) -> None:
+    cmd = course_speed_command(SP(0.0, 0.0, 0.0, course, 20.0, 0.0), 0.0, 0.0, CFG)
+    assert 0.0 <= cmd.course_compass_deg < 360.0
+
+
+# -- mission clock --------------------------------------------------------------------------
+class FakeHost:
+    """A host monotonic clock the test moves by hand."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _feed(clock: MissionClock, host: FakeHost, *, speedup: float, seconds: float,
+          jitter: list[float] | None = None) -> None:
+    boot0 = 5.0
+    start = host.t
+    i = 0
+    while host.t - start < seconds:
+        boot = boot0 + (host.t - start) * speedup
+        delay = jitter[i % len(jitter)] if jitter else 0.0
+        clock.observe_system_time(int((1.7e9 + boot) * 1e6), int(boot * 1000), host.t + delay)
+        host.t += 0.05
+        i += 1
+
+
+def test_clock_estimates_the_sitl_speedup() -> None:
+    host = FakeHost()
+    clock = MissionClock(host)
+    _feed(clock, host, speedup=10.0, seconds=2.0)
+    assert clock.rate == pytest.approx(10.0, rel=1e-3)
+    assert clock.rate_known
+
+
+def test_clock_extrapolates_between_messages_at_the_estimated_rate() -> None:
+    host = FakeHost()
+    clock = MissionClock(host)
+    _feed(clock, host, speedup=4.0, seconds=1.0)
+    t1 = clock.now()
+    host.t += 0.5
+    assert clock.now() - t1 == pytest.approx(2.0, rel=1e-2)
+
+
+def test_clock_reads_unix_time_from_system_time() -> None:
+    host = FakeHost()
+    clock = MissionClock(host)
+    clock.observe_system_time(int(1_767_225_600.5e6), 500, host.t)
+    assert clock.has_unix
+    assert clock.now() == pytest.approx(1_767_225_600.5)
+    assert clock.to_unix_s(1500) == pytest.approx(1_767_225_601.5)
+    assert clock.to_boot_s(1_767_225_601.5) == pytest.approx(1.5)
+
+
+def test_clock_never_runs_backwards_under_arrival_jitter() -> None:
+    host = FakeHost()
+    clock = MissionClock(host)
+    jitter = [0.0, 0.03, 0.001, 0.02, 0.0, 0.04]
+    readings = []
+    boot0, start = 5.0, host.t
+    for i in range(200):
+        boot = boot0 + (host.t - start) * 2.0
+        clock.observe_boot(int(boot * 1000), host.t + jitter[i % len(jitter)])
+        readings.append(clock.now())
+        host.t += 0.05
+    assert all(b >= a for a, b in zip(readings, readings[1:], strict=False))
+
+
+def test_clock_without_samples_is_not_synced() -> None:
+    clock = MissionClock(FakeHost())
+    assert not clock.synced
+    assert math.isnan(clock.boot_s())
+
+
+def test_clock_wait_until_gives_up_at_its_deadline() -> None:
+    clock = MissionClock()
+    clock.observe_boot(1000)
+    assert not clock.wait_until(1e9, timeout_s=0.05)
+    assert clock.wait_until(0.5, timeout_s=0.05)
+
+
+def test_clock_restarts_after_an_autopilot_reboot() -> None:
+    host = FakeHost()
+    clock = MissionClock(host)
+    _feed(clock, host, speedup=1.0, seconds=1.0)
+    clock.observe_boot(200, host.t)  # boot time went from ~6 s back to 0.2 s
+    assert clock.boot_s() == pytest.approx(0.2)
+
+
+# -- signing keys ---------------------------------------------------------------------------
+def test_signing_key_raw_32_bytes(tmp_path) -> None:
+    key = bytes(range(32))
+    (tmp_path / "k").write_bytes(key)
+    assert load_signing_key(tmp_path / "k") == key
+
+
+def test_signing_key_hex(tmp_path) -> None:
+    key = bytes(range(100, 132))
+    (tmp_path / "k").write_text(key.hex().upper() + "\n")
+    assert load_signing_key(tmp_path / "k") == key
+
+
+def test_signing_key_passphrase_is_sha256_like_mavproxy(tmp_path) -> None:
+    (tmp_path / "k").write_text("  correct horse battery staple\n")
+    assert load_signing_key(tmp_path / "k") == hashlib.sha256(
+        b"correct horse battery staple").digest()
+
+
+def test_signing_key_empty_or_missing_file_is_an_error(tmp_path) -> None:
+    (tmp_path / "k").write_text(" \n")
+    with pytest.raises(SigningKeyError):
+        load_signing_key(tmp_path / "k")
+    with pytest.raises(SigningKeyError):
+        load_signing_key(tmp_path / "missing")
+
+
+@settings(max_examples=20)
+@given(st.floats(1.5e9, 2e9))
+def test_signing_timestamp_counts_10_microseconds_since_2015(unix_s: float) -> None:
+    assert signing_timestamp(unix_s) == pytest.approx((unix_s - 1420070400) * 1e5, abs=2)
