@@ -613,9 +613,9 @@ class Autopilot:
 
     # commands ---------------------------------------------------------------
     def _cmd_arm(self, msg: Any, p: list[float], frame: int | None, t_s: float) -> int:
-        if not _finite(p[0], p[1]) or p[0] not in (0.0, 1.0):
+        if not math.isfinite(p[0]) or p[0] not in (0.0, 1.0):
             return _DENIED
-        forced = int(p[1]) == _FORCE_DISARM_MAGIC
+        forced = math.isfinite(p[1]) and int(p[1]) == _FORCE_DISARM_MAGIC  # NaN = unused
         if p[0] == 1.0:
             if self.armed:
                 return _ACCEPTED
@@ -638,12 +638,13 @@ class Autopilot:
         return _ACCEPTED
 
     def _cmd_do_set_mode(self, msg: Any, p: list[float], frame: int | None, t_s: float) -> int:
-        if not _finite(p[0], p[1], p[2]):
+        if not _finite(p[0], p[1]) or not 0.0 <= p[1] <= 255.0:
             return _DENIED
         base = int(p[0])
         if not base & _M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return _DENIED
-        custom = int(p[1]) if self.ardupilot else px4_custom_mode(int(p[1]), int(p[2]))
+        sub = int(p[2]) if math.isfinite(p[2]) and 0.0 <= p[2] <= 255.0 else 0  # NaN = unused
+        custom = int(p[1]) if self.ardupilot else px4_custom_mode(int(p[1]), sub)
         return self._mode_change(custom, t_s)
 
     def _mode_change(self, custom: int, t_s: float) -> int:
