@@ -1,0 +1,688 @@
+"""``companion run MISSION``: the whole mission on one machine, one command.
+
+::
+
+    companion run MISSION [--speedup S] [--flavor ardupilot|px4] [--out DIR] [--serve-web]
+                          [--connect UAV=URL ...] [--timeout-s T]
+
+What it does, in order:
+
+1. starts the bundled SITL (``companion sitl --mission MISSION --vehicles N --speedup S
+   --flavor F --base-port P --no-tcp``) unless every vehicle is given by ``--connect``, and
+   waits for its ready output (one ``vehicle i: sysid s  udp:HOST:PORT`` line per vehicle).
+   The SITL simulates every vehicle of the mission (vehicle i = the i-th ``[[uav]]``); those
+   given by ``--connect UAV=URL`` fly against ``URL`` instead (another SITL such as
+   ArduPlane's or PX4's, or a real autopilot) and their SITL twin stays idle on the ground;
+2. logs the world (region, threats, targets, Voronoi graph) to ``DIR/rrd/world.rrd``;
+3. starts one ``companion fly MISSION --uav ID --mavlink URL --zenoh-listen
+   tcp/127.0.0.1:P_i --zenoh-connect tcp/127.0.0.1:P_j ... --out DIR --recording-id RID
+   --speedup S`` per vehicle: free loopback ports, a full mesh of Zenoh peers (one
+   ``--zenoh-connect`` per other vehicle), one rerun recording id shared by all;
+4. shows progress (sim time, vehicles alive, targets done) from the files
+   ``DIR/vehicles/<uav>.status.json`` the fly processes rewrite about once a second;
+5. waits until every fly process has exited, or one of its processes crashed (a non-zero
+   exit of any fly, or the SITL exiting), or ``--timeout-s`` (wall seconds) passed, or
+   Ctrl-C / SIGTERM; then stops every process it started: SIGTERM to each child's process
+   group, SIGKILL after a grace period, so no orphan is left (children also get SIGTERM from
+   the kernel if the runner itself dies: ``PR_SET_PDEATHSIG`` on Linux);
+6. merges ``DIR/rrd/*.rrd`` into ``DIR/mission.rrd`` (``rerun rrd merge``) and verifies it,
+   builds the mission report from ``DIR/vehicles/<uav>.json`` (:mod:`companion.report`),
+   writes ``DIR/report.json`` atomically and prints the per-target and per-vehicle tables;
+7. with ``--serve-web``, hosts the rerun web viewer of ``DIR/mission.rrd`` on loopback
+   (``rerun --serve-web --bind 127.0.0.1``) until Ctrl-C.
+
+Children's output goes to ``DIR/logs/<name>.log``. Exit code: 0 when every target was
+visited, 1 otherwise (the reason is printed and in the report), 2 on bad input.
+
+Test hooks (hidden options): ``--fly-cmd CMD`` and ``--sitl-cmd CMD`` replace the command
+prefix the runner starts (``python -m companion.cli [--log-level L] fly`` and ``... sitl``);
+the runner appends the same arguments. Tests use them to start tiny stand-in children.
+``--grace-s S`` (default 8) is how long a child has between SIGTERM and SIGKILL.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import json
+import os
+import re
+import shlex
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from rich.console import Console, Group
+from rich.live import Live
+from rich.table import Table
+from rich.text import Text
+
+from companion.log import MissionLog, RecordingError, merge_recordings, rerun_cli, verify_recording
+from companion.mission import Mission, load_mission
+from companion.report import build_report, print_tables
+
+__all__ = [
+    "RunConfig",
+    "Supervisor",
+    "fly_argv",
+    "free_tcp_ports",
+    "free_udp_base_port",
+    "parse_connect",
+    "register",
+    "run",
+    "run_mission",
+]
+
+_SITL_LINE = re.compile(
+    r"^vehicle (?P<i>\d+): sysid (?P<sysid>\d+)\s+udp:(?P<host>[\d.]+):(?P<port>\d+)"
+)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything one ``companion run`` needs (parsed and checked)."""
+
+    mission_path: Path
+    out_dir: Path
+    speedup: float = 1.0
+    flavor: str = "px4"
+    connect: Mapping[str, str] = field(default_factory=dict)
+    timeout_s: float | None = None
+    serve_web: bool = False
+    log_level: str = "INFO"
+    fly_cmd: tuple[str, ...] | None = None
+    sitl_cmd: tuple[str, ...] | None = None
+    sitl_ready_timeout_s: float = 60.0
+    grace_s: float = 8.0
+
+
+# -- CLI -------------------------------------------------------------------------------------
+def register(sub: Any) -> None:
+    """Add the ``run`` subcommand to the ``companion`` CLI."""
+    p = sub.add_parser(
+        "run",
+        help="fly a whole mission locally: SITL + one companion per vehicle, report, .rrd",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("mission", type=Path, help="mission TOML file")
+    p.add_argument("--speedup", type=float, default=1.0, help="SITL sim time / wall time")
+    p.add_argument("--flavor", choices=("px4", "ardupilot"), default="px4")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR", help="default out/<mission>")
+    p.add_argument("--serve-web", action="store_true", help="host the rerun web viewer after")
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="UAV=URL",
+        help="fly UAV against an autopilot already running at URL (repeatable)",
+    )
+    p.add_argument("--timeout-s", type=float, default=None, help="stop after T wall seconds")
+    p.add_argument("--fly-cmd", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--sitl-cmd", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--grace-s", type=float, default=8.0, help=argparse.SUPPRESS)
+    p.set_defaults(func=run)
+
+
+def parse_connect(items: Sequence[str], mission: Mission) -> dict[str, str]:
+    """``["uav1=udpin:0.0.0.0:14550", ...]`` -> ``{"uav1": "udpin:..."}``; raise ValueError."""
+    ids = [u.id for u in mission.uavs]
+    out: dict[str, str] = {}
+    for item in items:
+        uav, sep, url = item.partition("=")
+        if not sep or not uav or not url:
+            raise ValueError(f"--connect {item!r}: expected UAV=URL")
+        if uav not in ids:
+            raise ValueError(f"--connect {item!r}: no [[uav]] {uav!r} (have {ids})")
+        if uav in out:
+            raise ValueError(f"--connect {item!r}: {uav} given twice")
+        out[uav] = url
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of ``companion run`` (exit code)."""
+    err = Console(stderr=True)
+    mission = load_mission(args.mission)  # MissionError -> exit 2 in companion.cli
+    try:
+        connect = parse_connect(args.connect, mission)
+        if not args.speedup > 0:
+            raise ValueError(f"--speedup {args.speedup}: must be > 0")
+        if args.timeout_s is not None and not args.timeout_s > 0:
+            raise ValueError(f"--timeout-s {args.timeout_s}: must be > 0")
+    except ValueError as exc:
+        err.print(f"companion run: error: {exc}", markup=False)
+        return 2
+    config = RunConfig(
+        mission_path=args.mission,
+        out_dir=args.out if args.out is not None else Path("out") / mission.name,
+        speedup=float(args.speedup),
+        flavor=args.flavor,
+        connect=connect,
+        timeout_s=args.timeout_s,
+        serve_web=bool(args.serve_web),
+        log_level=str(getattr(args, "log_level", "WARNING")),
+        fly_cmd=tuple(shlex.split(args.fly_cmd)) if args.fly_cmd else None,
+        sitl_cmd=tuple(shlex.split(args.sitl_cmd)) if args.sitl_cmd else None,
+        grace_s=float(args.grace_s),
+    )
+    return run_mission(config, mission)
+
+
+# -- ports -----------------------------------------------------------------------------------
+def free_tcp_ports(n: int) -> list[int]:
+    """``n`` distinct free TCP ports on 127.0.0.1 (held together while chosen)."""
+    with contextlib.ExitStack() as stack:
+        ports = []
+        for _ in range(n):
+            s = stack.enter_context(socket.socket(socket.AF_INET, socket.SOCK_STREAM))
+            s.bind(("127.0.0.1", 0))
+            ports.append(int(s.getsockname()[1]))
+        return ports
+
+
+def free_udp_base_port(n: int, *, stride: int = 10, tries: int = 200) -> int:
+    """A UDP port ``P`` such that ``P + stride*i`` is free on 127.0.0.1 for ``i < n``."""
+    for _ in range(tries):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.bind(("127.0.0.1", 0))
+            base = int(probe.getsockname()[1])
+        if base + stride * n >= 65535:
+            continue
+        with contextlib.ExitStack() as stack:
+            try:
+                for i in range(n):
+                    s = stack.enter_context(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
+                    s.bind(("127.0.0.1", base + stride * i))
+            except OSError:
+                continue
+        return base
+    raise OSError(f"no free UDP port block for {n} vehicles")
+
+
+# -- processes -------------------------------------------------------------------------------
+def _die_with_parent_hook() -> Callable[[], None] | None:
+    """A pre-exec hook: the child gets SIGTERM when the runner dies (Linux PR_SET_PDEATHSIG).
+
+    libc is loaded here, in the parent: the hook runs between fork and exec, where loading a
+    library could deadlock on a lock another thread of the parent held at the fork.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+    def hook() -> None:
+        prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
+
+    return hook
+
+
+@dataclass
+class Child:
+    """One process the runner started (leader of its own process group)."""
+
+    name: str
+    kind: str  # "sitl", "fly" or "viewer"
+    proc: subprocess.Popen[bytes]
+    log_path: Path
+    returncode: int | None = None
+
+    @property
+    def alive(self) -> bool:
+        return self.returncode is None
+
+
+class Supervisor:
+    """Starts children in their own process groups; stops them all, no orphans.
+
+    Parameters
+    ----------
+    log_dir
+        Each child's stdout and stderr go to ``log_dir/<name>.log``.
+    """
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.children: dict[str, Child] = {}
+        self._threads: list[threading.Thread] = []
+        self._pre_exec = _die_with_parent_hook()
+
+    def start(
+        self,
+        name: str,
+        kind: str,
+        argv: Sequence[str],
+        *,
+        on_line: Callable[[str], None] | None = None,
+        env: Mapping[str, str] | None = None,
+    ) -> Child:
+        """Start ``argv``; with ``on_line``, stdout lines are also passed to it (a thread)."""
+        log_path = self.log_dir / f"{name}.log"
+        log_file = open(log_path, "wb")  # noqa: SIM115 -- the child writes it; closed below
+        try:
+            proc = subprocess.Popen(
+                list(argv),
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE if on_line is not None else log_file,
+                stderr=log_file,
+                start_new_session=True,
+                preexec_fn=self._pre_exec,
+                env=dict(env) if env is not None else None,
+            )
+        finally:
+            if on_line is None:
+                log_file.close()
+        child = Child(name, kind, proc, log_path)
+        self.children[name] = child
+        if on_line is not None:
+            assert proc.stdout is not None
+            t = threading.Thread(
+                target=_pump, args=(proc.stdout, log_file, on_line), daemon=True, name=name
+            )
+            t.start()
+            self._threads.append(t)
+        return child
+
+    def poll(self) -> list[Child]:
+        """Children that exited since the last call (their ``returncode`` is set)."""
+        gone = []
+        for child in self.children.values():
+            if child.alive and (rc := child.proc.poll()) is not None:
+                child.returncode = rc
+                gone.append(child)
+        return gone
+
+    def alive(self, kind: str | None = None) -> list[Child]:
+        return [c for c in self.children.values() if c.alive and kind in (None, c.kind)]
+
+    def stop(self, kinds: Sequence[str] | None = None, *, grace_s: float = 8.0) -> None:
+        """SIGTERM the process groups of the children (of ``kinds``), SIGKILL after grace."""
+        chosen = [c for c in self.children.values() if kinds is None or c.kind in kinds]
+        for child in chosen:
+            _signal_group(child, signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for child in chosen:
+            remaining = max(0.0, deadline - time.monotonic())
+            try:
+                child.proc.wait(timeout=remaining)
+            except subprocess.TimeoutExpired:
+                _signal_group(child, signal.SIGKILL)
+                child.proc.wait()
+            if child.returncode is None:
+                child.returncode = child.proc.returncode
+            # members of the group that outlived their leader (grandchildren)
+            _signal_group(child, signal.SIGKILL)
+        for t in self._threads:
+            t.join(timeout=2.0)
+
+
+def _signal_group(child: Child, sig: int) -> None:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(child.proc.pid, sig)
+
+
+def _pump(stream: IO[bytes], log_file: IO[bytes], on_line: Callable[[str], None]) -> None:
+    try:
+        for raw in iter(stream.readline, b""):
+            log_file.write(raw)
+            log_file.flush()
+            with contextlib.suppress(Exception):
+                on_line(raw.decode("utf-8", "replace").rstrip("\n"))
+    finally:
+        stream.close()
+        log_file.close()
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM to the runner: handled like Ctrl-C."""
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    def handler(signum: int, frame: Any) -> None:
+        raise _Terminated()
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@contextlib.contextmanager
+def _no_interrupts() -> Iterator[None]:
+    """While stopping children: ignore further Ctrl-C / SIGTERM (stopping is bounded)."""
+    previous = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+# -- argv ------------------------------------------------------------------------------------
+def _python_cli(config: RunConfig) -> list[str]:
+    return [sys.executable, "-m", "companion.cli", "--log-level", config.log_level]
+
+
+def fly_argv(
+    prefix: Sequence[str],
+    config: RunConfig,
+    uav_id: str,
+    mavlink_url: str,
+    listen_port: int,
+    peer_ports: Sequence[int],
+    recording_id: str,
+) -> list[str]:
+    """The command line of one vehicle's ``companion fly``."""
+    argv = [
+        *prefix,
+        str(config.mission_path),
+        "--uav",
+        uav_id,
+        "--mavlink",
+        mavlink_url,
+        "--zenoh-listen",
+        f"tcp/127.0.0.1:{listen_port}",
+    ]
+    for port in peer_ports:
+        argv += ["--zenoh-connect", f"tcp/127.0.0.1:{port}"]
+    argv += [
+        "--out",
+        str(config.out_dir),
+        "--recording-id",
+        recording_id,
+        "--speedup",
+        format(config.speedup, "g"),
+    ]
+    return argv
+
+
+def _sitl_argv(config: RunConfig, mission: Mission, base_port: int) -> list[str]:
+    prefix = list(config.sitl_cmd) if config.sitl_cmd else [*_python_cli(config), "sitl"]
+    return [
+        *prefix,
+        "--mission",
+        str(config.mission_path),
+        "--vehicles",
+        str(len(mission.uavs)),
+        "--speedup",
+        format(config.speedup, "g"),
+        "--flavor",
+        config.flavor,
+        "--base-port",
+        str(base_port),
+        "--no-tcp",
+    ]
+
+
+# -- the run ---------------------------------------------------------------------------------
+@dataclass
+class _RunState:
+    events: list[dict[str, Any]] = field(default_factory=list)
+    reason: str | None = None
+    sim_time_s: float | None = None
+
+    def note(self, kind: str, text: str) -> None:
+        self.events.append({"t_s": self.sim_time_s, "kind": kind, "uav": None, "text": text})
+
+
+def _prepare_out(out: Path) -> None:
+    for sub in ("vehicles", "rrd", "logs"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    for pattern in ("vehicles/*.json", "rrd/*.rrd"):
+        for stale in out.glob(pattern):
+            stale.unlink()
+    for name in ("report.json", "mission.rrd"):
+        (out / name).unlink(missing_ok=True)
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
+def _write_json_atomic(path: Path, doc: Mapping[str, Any]) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(json.dumps(doc, indent=1, allow_nan=False))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _start_sitl(
+    sup: Supervisor, config: RunConfig, mission: Mission, state: _RunState
+) -> dict[int, str]:
+    """Start the SITL; return ``{vehicle index: pymavlink URL}`` once it is ready."""
+    n = len(mission.uavs)
+    urls: dict[int, str] = {}
+    ready = threading.Event()
+
+    def on_line(line: str) -> None:
+        m = _SITL_LINE.match(line.strip())
+        if m is not None:
+            urls[int(m.group("i"))] = f"udpout:{m.group('host')}:{m.group('port')}"
+            if len(urls) >= n:
+                ready.set()
+
+    base = free_udp_base_port(n)
+    child = sup.start("sitl", "sitl", _sitl_argv(config, mission, base), on_line=on_line)
+    deadline = time.monotonic() + config.sitl_ready_timeout_s
+    while not ready.wait(0.05):
+        if child.proc.poll() is not None:
+            raise RuntimeError(
+                f"the SITL exited with code {child.proc.returncode} before it was ready "
+                f"(log: {child.log_path})"
+            )
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the SITL was not ready in {config.sitl_ready_timeout_s:g} s")
+    state.note("sitl_ready", f"SITL ready: {n} vehicles from UDP port {base}")
+    return dict(urls)
+
+
+def _log_world(config: RunConfig, mission: Mission, recording_id: str) -> MissionLog:
+    from companion.plan import threat_graph  # the planner, only for the graph's picture
+
+    log = MissionLog(
+        config.out_dir / "rrd" / "world.rrd", recording_id=recording_id, process_name="runner"
+    )
+    graph = threat_graph(mission, mission.threats_m())
+    log.world(mission, graph.nodes_m[graph.edges])
+    return log
+
+
+def _statuses(out: Path, mission: Mission) -> dict[str, dict[str, Any]]:
+    got = {}
+    for u in mission.uavs:
+        doc = _read_json(out / "vehicles" / f"{u.id}.status.json")
+        if doc is not None:
+            got[u.id] = doc
+    return got
+
+
+def _progress(
+    mission: Mission, sup: Supervisor, statuses: Mapping[str, Mapping[str, Any]], wall_s: float
+) -> Group:
+    times = [float(s["t_s"]) for s in statuses.values() if _finite(s.get("t_s"))]
+    done = sorted({t for s in statuses.values() for t in (s.get("targets_done") or [])})
+    flies = [c for c in sup.children.values() if c.kind == "fly"]
+    head = Text(
+        f"sim time {max(times) if times else 0.0:8.1f} s   "
+        f"vehicles alive {sum(c.alive for c in flies)}/{len(flies)}   "
+        f"targets done {len(done)}/{len(mission.targets)} {' '.join(done)}   "
+        f"wall {wall_s:5.0f} s"
+    )
+    table = Table(box=None, pad_edge=False)
+    for col in ("uav", "process", "phase", "target", "sim t (s)"):
+        table.add_column(col)
+    for u in mission.uavs:
+        child = sup.children.get(u.id)
+        proc = "-" if child is None else ("running" if child.alive else f"exit {child.returncode}")
+        s: Mapping[str, Any] = statuses.get(u.id) or {}
+        t: Any = s.get("t_s")
+        table.add_row(
+            u.id,
+            proc,
+            str(s.get("phase", "-")),
+            str(s.get("target") or "-"),
+            f"{float(t):.1f}" if _finite(t) else "-",
+        )
+    return Group(head, table)
+
+
+def _finite(x: Any) -> bool:
+    try:
+        return bool(abs(float(x)) < float("inf"))
+    except (TypeError, ValueError):
+        return False
+
+
+def _watch(
+    config: RunConfig, mission: Mission, sup: Supervisor, state: _RunState, console: Console
+) -> None:
+    """Wait for the fly processes to finish; set ``state.reason`` when something went wrong."""
+    started = time.monotonic()
+    with Live(console=console, refresh_per_second=2, transient=False) as live:
+        while True:
+            statuses = _statuses(config.out_dir, mission)
+            times = [float(s["t_s"]) for s in statuses.values() if _finite(s.get("t_s"))]
+            state.sim_time_s = max(times) if times else state.sim_time_s
+            for child in sup.poll():
+                state.note("exit", f"{child.name} ({child.kind}) exited with {child.returncode}")
+                if child.kind == "sitl" or child.returncode != 0:
+                    what = "the SITL" if child.kind == "sitl" else f"{child.name}'s fly"
+                    state.reason = (
+                        f"{what} exited with code {child.returncode} (log: {child.log_path})"
+                    )
+            live.update(_progress(mission, sup, statuses, time.monotonic() - started))
+            if state.reason is not None:
+                return
+            if not sup.alive("fly"):
+                return
+            if config.timeout_s is not None and time.monotonic() - started > config.timeout_s:
+                state.reason = f"timeout: not finished after {config.timeout_s:g} s (wall)"
+                return
+            time.sleep(0.2)
+
+
+def _start_flies(
+    sup: Supervisor,
+    config: RunConfig,
+    mission: Mission,
+    urls: Mapping[str, str],
+    recording_id: str,
+) -> None:
+    ports = free_tcp_ports(len(mission.uavs))
+    prefix = list(config.fly_cmd) if config.fly_cmd else [*_python_cli(config), "fly"]
+    for i, u in enumerate(mission.uavs):
+        peers = [p for j, p in enumerate(ports) if j != i]
+        argv = fly_argv(prefix, config, u.id, urls[u.id], ports[i], peers, recording_id)
+        sup.start(u.id, "fly", argv)
+
+
+def _finish(
+    config: RunConfig, mission: Mission, state: _RunState, console: Console
+) -> dict[str, Any]:
+    """Merge the recording, build and write the report, print the tables."""
+    out = config.out_dir
+    parts = sorted((out / "rrd").glob("*.rrd"))
+    recording_error = None
+    try:
+        merge_recordings(parts, out / "mission.rrd")
+        verify_recording(out / "mission.rrd")
+    except RecordingError as exc:
+        recording_error = f"recording: {exc}"
+        state.note("recording_failed", recording_error)
+    vehicles = {u.id: _read_json(out / "vehicles" / f"{u.id}.json") for u in mission.uavs}
+    report = build_report(
+        mission, vehicles, reason=state.reason or recording_error, extra_events=state.events
+    )
+    _write_json_atomic(out / "report.json", report)
+    print_tables(console, report)
+    console.print(f"report: {out / 'report.json'}   recording: {out / 'mission.rrd'}")
+    return report
+
+
+def _serve_web(config: RunConfig, sup: Supervisor, console: Console) -> None:
+    web_port, grpc_port = free_tcp_ports(2)
+    argv = [
+        rerun_cli(),
+        "--serve-web",
+        "--bind",
+        "127.0.0.1",
+        "--web-viewer-port",
+        str(web_port),
+        "--port",
+        str(grpc_port),
+        str(config.out_dir / "mission.rrd"),
+    ]
+    child = sup.start("viewer", "viewer", argv)
+    console.print(f"rerun web viewer: http://127.0.0.1:{web_port}  (Ctrl-C to stop)")
+    while child.proc.poll() is None:
+        time.sleep(0.5)
+
+
+def run_mission(config: RunConfig, mission: Mission) -> int:
+    """Fly ``mission`` as :mod:`companion.runner` describes; return the exit code."""
+    console = Console()
+    err = Console(stderr=True)
+    out = config.out_dir
+    _prepare_out(out)
+    recording_id = f"{mission.name}-{uuid.uuid4().hex[:12]}"
+    state = _RunState()
+    sup = Supervisor(out / "logs")
+    world: MissionLog | None = None
+    with _sigterm_as_interrupt():
+        try:
+            urls = dict(config.connect)
+            if any(u.id not in urls for u in mission.uavs):
+                sitl = _start_sitl(sup, config, mission, state)
+                for i, u in enumerate(mission.uavs):
+                    urls.setdefault(u.id, sitl[i])
+            world = _log_world(config, mission, recording_id)
+            _start_flies(sup, config, mission, urls, recording_id)
+            state.note("started", f"{len(mission.uavs)} fly processes, recording {recording_id}")
+            _watch(config, mission, sup, state, err)
+        except KeyboardInterrupt as exc:
+            why = "SIGTERM" if isinstance(exc, _Terminated) else "Ctrl-C"
+            state.reason = f"interrupted ({why})"
+        except (RuntimeError, OSError) as exc:
+            state.reason = str(exc)
+        finally:
+            with _no_interrupts():
+                sup.stop(["fly"], grace_s=config.grace_s)
+                sup.stop(["sitl"], grace_s=config.grace_s)
+                if world is not None:
+                    for note in state.events:
+                        world.event(note["t_s"] or 0.0, str(note["text"]))
+                    world.close()
+    if state.reason is not None:
+        err.print(f"companion run: {state.reason}", markup=False)
+    report = _finish(config, mission, state, console)
+    if config.serve_web and (out / "mission.rrd").is_file():
+        with _sigterm_as_interrupt():
+            try:
+                _serve_web(config, sup, console)
+            except KeyboardInterrupt:
+                pass
+            finally:
+                with _no_interrupts():
+                    sup.stop(["viewer"], grace_s=3.0)
+    return 0 if report["status"] == "complete" else 1

@@ -1,0 +1,277 @@
+"""companion/runner.py: process supervision, report and recording, with real child processes.
+
+The children are ``tests/runner_fake_fly.py`` (through the runner's ``--fly-cmd`` test hook)
+and, in one test, the real bundled SITL. Vehicles given by ``--connect`` need no SITL.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from companion.cli import main as cli_main
+from companion.log import recording_entities, uav_path, verify_recording
+from companion.mission import load_mission
+from companion.runner import RunConfig, fly_argv, free_tcp_ports, free_udp_base_port, run_mission
+
+ROOT = Path(__file__).resolve().parents[1]
+CASE = ROOT / "missions" / "case_study.toml"
+FAKE = (sys.executable, str(ROOT / "tests" / "runner_fake_fly.py"))
+UAVS = [u.id for u in load_mission(CASE).uavs]
+
+
+def _alive(pid: int | None) -> bool:
+    """True while ``pid`` runs (a zombie waiting for a reaper counts as gone)."""
+    if pid is None:
+        return False
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+
+
+def _wait_for(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.05)
+
+
+def _records(d: Path) -> dict[str, dict[str, Any]]:
+    return {p.stem: json.loads(p.read_text()) for p in d.glob("*.json")}
+
+
+@pytest.fixture
+def fake(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Callable[[dict[str, str]], Path]:
+    def setup(modes: dict[str, str]) -> Path:
+        record = tmp_path / "record"
+        record.mkdir(exist_ok=True)
+        monkeypatch.setenv("FAKE_FLY_DIR", str(record))
+        monkeypatch.setenv("FAKE_FLY_MODES", json.dumps(modes))
+        monkeypatch.setenv("PYTHONPATH", str(ROOT))
+        return record
+
+    return setup
+
+
+def _config(tmp_path: Path, **kw: Any) -> RunConfig:
+    connect = {u: f"udpout:127.0.0.1:{9 + i}" for i, u in enumerate(UAVS)}
+    base: dict[str, Any] = {
+        "mission_path": CASE,
+        "out_dir": tmp_path / "out",
+        "connect": connect,
+        "fly_cmd": FAKE,
+        "grace_s": 1.0,
+        "timeout_s": 120.0,
+    }
+    base.update(kw)
+    return RunConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def completed(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunConfig, int, Path]:
+    """One run where every (fake) fly completes its share of the targets."""
+    tmp = tmp_path_factory.mktemp("completed")
+    record = tmp / "record"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("FAKE_FLY_DIR", str(record))
+        mp.setenv("FAKE_FLY_MODES", json.dumps({"*": "complete"}))
+        mp.setenv("PYTHONPATH", str(ROOT))
+        config = _config(tmp)
+        rc = run_mission(config, load_mission(CASE))
+    return config, rc, record
+
+
+def test_every_vehicle_completing_exits_0_with_a_complete_report(completed: tuple) -> None:
+    config, rc, _record = completed
+    assert rc == 0
+    report = json.loads((config.out_dir / "report.json").read_text())
+    assert report["status"] == "complete"
+    assert all(t["visited"] for t in report["targets"].values())
+    assert set(report["vehicles"]) == set(UAVS)
+
+
+def test_the_merged_recording_has_the_world_and_every_vehicle(completed: tuple) -> None:
+    config, _rc, _record = completed
+    rrd = config.out_dir / "mission.rrd"
+    verify_recording(rrd)
+    recordings = recording_entities(rrd)
+    assert len(recordings) == 1  # one recording id for every process
+    entities = next(iter(recordings.values()))
+    assert "/map/graph" in entities and "/map/targets/radar" in entities
+    for uav in UAVS:
+        assert uav_path(uav, "track") in entities
+        assert uav_path(uav, "pose") in entities
+
+
+def test_fly_processes_get_a_full_loopback_zenoh_mesh_and_one_recording_id(
+    completed: tuple,
+) -> None:
+    config, _rc, record = completed
+    argvs = {u: r["argv"] for u, r in _records(record).items()}
+    assert set(argvs) == set(UAVS)
+
+    def opt(argv: list[str], name: str) -> list[str]:
+        return [argv[i + 1] for i, a in enumerate(argv) if a == name]
+
+    listens = {u: opt(a, "--zenoh-listen")[0] for u, a in argvs.items()}
+    assert len(set(listens.values())) == len(UAVS)
+    for u, argv in argvs.items():
+        assert all(ep.startswith("tcp/127.0.0.1:") for ep in opt(argv, "--zenoh-connect"))
+        assert set(opt(argv, "--zenoh-connect")) == set(listens.values()) - {listens[u]}
+        assert opt(argv, "--mavlink") == [config.connect[u]]
+    assert len({opt(a, "--recording-id")[0] for a in argvs.values()}) == 1
+
+
+def test_a_crashing_fly_stops_every_other_process_and_exits_1(
+    tmp_path: Path, fake: Callable
+) -> None:
+    record = fake({"uav2": "crash", "uav4": "stubborn", "*": "hang"})
+    config = _config(tmp_path)
+    assert run_mission(config, load_mission(CASE)) == 1
+    records = _records(record)
+    assert set(records) == set(UAVS)
+    for uav, r in records.items():
+        assert not _alive(r["pid"]), uav
+        assert not _alive(r["grandchild"]), f"{uav}'s grandchild"
+    report = json.loads((config.out_dir / "report.json").read_text())
+    assert report["status"] == "incomplete"
+    assert "uav2" in report["reason"] and "code 3" in report["reason"]
+
+
+def test_the_timeout_stops_every_process_and_says_so(tmp_path: Path, fake: Callable) -> None:
+    record = fake({"*": "hang"})
+    config = _config(tmp_path, timeout_s=2.0)
+    assert run_mission(config, load_mission(CASE)) == 1
+    assert not any(_alive(r["pid"]) for r in _records(record).values())
+    report = json.loads((config.out_dir / "report.json").read_text())
+    assert report["reason"].startswith("timeout")
+
+
+def test_sigint_to_the_runner_stops_every_child_and_grandchild(
+    tmp_path: Path, fake: Callable
+) -> None:
+    record = fake({"uav1": "stubborn", "*": "hang"})
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "companion.cli", "run", str(CASE), "--out", str(out)]
+    for i, u in enumerate(UAVS):
+        argv += ["--connect", f"{u}=udpout:127.0.0.1:{9 + i}"]
+    argv += ["--fly-cmd", " ".join(FAKE), "--grace-s", "1"]
+    runner = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait_for(lambda: len(_records(record)) == len(UAVS), 60.0, "every fake fly to start")
+        runner.send_signal(signal.SIGINT)
+        rc = runner.wait(timeout=60.0)
+    finally:
+        if runner.poll() is None:
+            runner.kill()
+            runner.wait()
+    assert rc == 1
+    for uav, r in _records(record).items():
+        assert not _alive(r["pid"]), uav
+        assert not _alive(r["grandchild"]), f"{uav}'s grandchild"
+    report = json.loads((out / "report.json").read_text())
+    assert report["reason"] == "interrupted (Ctrl-C)"
+
+
+@pytest.mark.slow
+def test_the_bundled_sitl_is_started_for_unconnected_vehicles_and_stopped(
+    tmp_path: Path, fake: Callable
+) -> None:
+    record = fake({"*": "complete"})
+    connect = {"uav1": "udpout:127.0.0.1:9"}
+    config = _config(tmp_path, connect=connect, speedup=5.0)
+    assert run_mission(config, load_mission(CASE)) == 0
+    urls = {u: r["argv"][r["argv"].index("--mavlink") + 1] for u, r in _records(record).items()}
+    assert urls["uav1"] == "udpout:127.0.0.1:9"
+    ports = sorted(int(urls[u].rsplit(":", 1)[1]) for u in UAVS[1:])
+    assert all(urls[u].startswith("udpout:127.0.0.1:") for u in UAVS[1:])
+    assert [b - a for a, b in zip(ports, ports[1:], strict=False)] == [10] * (len(ports) - 1)
+    log = (config.out_dir / "logs" / "sitl.log").read_text()
+    assert "SITL stopped at sim time" in log  # it shut down on SIGTERM, cleanly
+
+
+def test_connect_with_an_unknown_vehicle_exits_2(tmp_path: Path) -> None:
+    rc = cli_main(["run", str(CASE), "--out", str(tmp_path), "--connect", "nobody=udp:1.2.3.4:5"])
+    assert rc == 2
+    assert not (tmp_path / "report.json").exists()
+
+
+def test_connect_without_a_url_exits_2(tmp_path: Path) -> None:
+    assert cli_main(["run", str(CASE), "--out", str(tmp_path), "--connect", "uav1"]) == 2
+
+
+def test_a_bad_mission_file_exits_2(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[mission\n")
+    assert cli_main(["run", str(bad), "--out", str(tmp_path / "out")]) == 2
+
+
+def test_a_non_positive_speedup_exits_2(tmp_path: Path) -> None:
+    assert cli_main(["run", str(CASE), "--out", str(tmp_path), "--speedup", "0"]) == 2
+
+
+def test_fly_argv_carries_the_contracted_options() -> None:
+    config = RunConfig(mission_path=CASE, out_dir=Path("o"), speedup=20.0)
+    argv = fly_argv(["fly"], config, "uav3", "udpout:127.0.0.1:14570", 7001, [7002, 7003], "R")
+    assert argv == [
+        "fly",
+        str(CASE),
+        "--uav",
+        "uav3",
+        "--mavlink",
+        "udpout:127.0.0.1:14570",
+        "--zenoh-listen",
+        "tcp/127.0.0.1:7001",
+        "--zenoh-connect",
+        "tcp/127.0.0.1:7002",
+        "--zenoh-connect",
+        "tcp/127.0.0.1:7003",
+        "--out",
+        "o",
+        "--recording-id",
+        "R",
+        "--speedup",
+        "20",
+    ]
+
+
+def test_free_ports_are_distinct_and_bindable() -> None:
+    ports = free_tcp_ports(5)
+    assert len(set(ports)) == 5
+    base = free_udp_base_port(5)
+    assert base > 0 and base + 40 < 65536
+
+
+def test_children_die_with_the_runner_even_when_it_is_killed(
+    tmp_path: Path, fake: Callable
+) -> None:
+    # SIGKILL leaves the runner no chance to clean up: PR_SET_PDEATHSIG must do it.
+    record = fake({"*": "hang"})
+    argv = [sys.executable, "-m", "companion.cli", "run", str(CASE), "--out", str(tmp_path / "o")]
+    for i, u in enumerate(UAVS):
+        argv += ["--connect", f"{u}=udpout:127.0.0.1:{9 + i}"]
+    argv += ["--fly-cmd", " ".join(FAKE)]
+    runner = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait_for(lambda: len(_records(record)) == len(UAVS), 60.0, "every fake fly to start")
+    finally:
+        runner.kill()
+        runner.wait()
+    pids = [r["pid"] for r in _records(record).values()]
+    _wait_for(lambda: not any(_alive(p) for p in pids), 10.0, "the orphans to exit")
+    # their grandchildren are out of reach of the kernel hook (documented); clean them up here
+    for r in _records(record).values():
+        if _alive(r["grandchild"]):
+            os.kill(r["grandchild"], signal.SIGKILL)
