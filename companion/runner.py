@@ -634,7 +634,12 @@ def _serve_web(config: RunConfig, sup: Supervisor, console: Console) -> None:
         str(config.out_dir / "mission.rrd"),
     ]
     child = sup.start("viewer", "viewer", argv)
-    console.print(f"rerun web viewer: http://127.0.0.1:{web_port}  (Ctrl-C to stop)")
+    proxy = f"rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
+    console.print(
+        f"rerun web viewer: http://127.0.0.1:{web_port}/?url={proxy}  (Ctrl-C to stop)",
+        markup=False,
+        soft_wrap=True,
+    )
     while child.proc.poll() is None:
         time.sleep(0.5)
 

@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
+import urllib.request
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -275,3 +277,42 @@ def test_children_die_with_the_runner_even_when_it_is_killed(
     for r in _records(record).values():
         if _alive(r["grandchild"]):
             os.kill(r["grandchild"], signal.SIGKILL)
+
+
+def test_serve_web_hosts_the_viewer_on_loopback_until_ctrl_c(
+    tmp_path: Path, fake: Callable
+) -> None:
+    fake({"*": "complete"})
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "companion.cli", "run", str(CASE), "--out", str(out)]
+    for i, u in enumerate(UAVS):
+        argv += ["--connect", f"{u}=udpout:127.0.0.1:{9 + i}"]
+    argv += ["--fly-cmd", " ".join(FAKE), "--serve-web"]
+    log = tmp_path / "runner.out"
+    with open(log, "wb") as f:
+        runner = subprocess.Popen(argv, cwd=ROOT, stdout=f, stderr=subprocess.DEVNULL)
+    try:
+        found: list[str] = []
+
+        def announced() -> bool:
+            m = re.search(r"http://127\.0\.0\.1:(\d+)/\?url=", log.read_text())
+            found[:] = [m.group(1)] if m else []
+            return bool(m)
+
+        _wait_for(announced, 60.0, "the viewer's address")
+
+        def serving() -> bool:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{found[0]}/", timeout=1) as r:
+                    return bool(r.status == 200)
+            except OSError:
+                return False
+
+        _wait_for(serving, 30.0, "the web viewer to answer")
+        runner.send_signal(signal.SIGINT)
+        assert runner.wait(timeout=30.0) == 0
+    finally:
+        if runner.poll() is None:
+            runner.kill()
+            runner.wait()
+    assert not serving()

@@ -1,0 +1,157 @@
+"""End to end: ``companion run`` flies whole missions on the bundled SITL (issue 8's proof).
+
+Each module fixture runs one real mission (SITL + one ``companion fly`` per vehicle + Zenoh on
+loopback) at a speed-up that keeps the suite reasonable, then the tests read its
+``report.json``, ``mission.rrd`` and compare with ``companion plan``.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from companion.log import recording_entities, uav_path, verify_recording
+from companion.mission import load_mission
+
+pytestmark = pytest.mark.slow
+
+ROOT = Path(__file__).resolve().parents[1]
+CASE = ROOT / "missions" / "case_study.toml"
+POPUP = ROOT / "missions" / "popup.toml"
+SPEEDUP = 20.0
+TIMEOUT_S = 420.0
+
+
+def _run(mission: Path, out: Path, *extra: str) -> tuple[int, dict[str, Any], str]:
+    argv = [
+        sys.executable,
+        "-m",
+        "companion.cli",
+        "run",
+        str(mission),
+        "--out",
+        str(out),
+        "--speedup",
+        format(SPEEDUP, "g"),
+        "--timeout-s",
+        format(TIMEOUT_S, "g"),
+        *extra,
+    ]
+    proc = subprocess.run(
+        argv, cwd=ROOT, capture_output=True, text=True, timeout=TIMEOUT_S + 120, check=False
+    )
+    report_path = out / "report.json"
+    report = json.loads(report_path.read_text()) if report_path.exists() else {}
+    return proc.returncode, report, proc.stdout + proc.stderr
+
+
+@pytest.fixture(scope="module", params=["px4", "ardupilot"])
+def case_run(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Any:
+    out = tmp_path_factory.mktemp(f"case_{request.param}")
+    rc, report, text = _run(CASE, out, "--flavor", request.param)
+    return request.param, rc, report, text, out
+
+
+@pytest.fixture(scope="module")
+def popup_run(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    out = tmp_path_factory.mktemp("popup")
+    rc, report, text = _run(POPUP, out)
+    return rc, report, text, out
+
+
+@pytest.fixture(scope="module")
+def plan_json(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    out = tmp_path_factory.mktemp("plan") / "plan.json"
+    subprocess.run(
+        [sys.executable, "-m", "companion.cli", "plan", str(CASE), "--json", str(out)],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+        timeout=120,
+    )
+    return dict(json.loads(out.read_text()))
+
+
+def test_case_study_visits_every_target_and_exits_0(case_run: Any) -> None:
+    flavor, rc, report, text, _out = case_run
+    assert rc == 0, f"{flavor}: {report.get('reason')}\n{text[-3000:]}"
+    assert report["status"] == "complete"
+    assert all(t["visited"] for t in report["targets"].values())
+
+
+def test_case_study_every_team_arrives_within_one_second(case_run: Any) -> None:
+    flavor, _rc, report, _text, _out = case_run
+    for tid, t in report["targets"].items():
+        assert t["missing"] == [], f"{flavor} {tid}: members without an arrival"
+        assert t["spread_s"] is not None and t["spread_s"] < 1.0, (flavor, tid, t)
+
+
+def test_case_study_no_commanded_turn_rate_above_the_limit(case_run: Any) -> None:
+    flavor, _rc, report, _text, _out = case_run
+    for uav, v in report["vehicles"].items():
+        cmd = v["max_commanded_turn_rate_deg_s"]
+        assert cmd is not None and cmd <= v["turn_rate_limit_deg_s"] + 1e-9, (flavor, uav, v)
+
+
+def test_case_study_no_vehicle_inside_a_lethal_radius(case_run: Any) -> None:
+    flavor, _rc, report, _text, _out = case_run
+    for uav, v in report["vehicles"].items():
+        assert v["inside_lethal"] is False, (flavor, uav, v["lethal_margin_threat_id"])
+
+
+def test_case_study_planned_values_equal_companion_plan(
+    case_run: Any, plan_json: dict[str, Any]
+) -> None:
+    flavor, _rc, report, _text, _out = case_run
+    planned = report["planned"]
+    assert planned["assignment"] == plan_json["assignment"], flavor
+    for tid, team in plan_json["teams"].items():
+        if team["tot_s"] is None:
+            continue
+        mine = planned["teams"][tid]
+        assert mine["members"] == sorted(team["members"]), (flavor, tid)
+        assert mine["tot_from_start_s"] == pytest.approx(team["tot_s"], rel=1e-6), (flavor, tid)
+
+
+def test_case_study_recording_has_every_vehicle(case_run: Any) -> None:
+    _flavor, _rc, _report, _text, out = case_run
+    rrd = out / "mission.rrd"
+    verify_recording(rrd)
+    recordings = recording_entities(rrd)
+    assert len(recordings) == 1
+    entities = next(iter(recordings.values()))
+    for u in load_mission(CASE).uavs:
+        for leaf in ("pose", "track", "path", "trajectory"):
+            assert uav_path(u.id, leaf) in entities, (u.id, leaf)
+
+
+def test_popup_both_threats_detected_replanned_and_second_target_reached(popup_run: Any) -> None:
+    rc, report, text, _out = popup_run
+    assert rc == 0, f"{report.get('reason')}\n{text[-3000:]}"
+    v = report["vehicles"]["uav1"]
+    assert v["popups_detected"] == ["P1", "P2"]
+    assert v["replans"] >= 2
+    assert report["targets"]["T2"]["visited"]
+    assert report["targets"]["T1"]["visited"]
+
+
+def test_popup_new_path_avoids_the_popups(popup_run: Any) -> None:
+    _rc, report, _text, out = popup_run
+    mission = load_mission(POPUP)
+    v = report["vehicles"]["uav1"]
+    assert v["inside_lethal"] is False
+    # closest approach to each pop-up, from the flown track, outside its lethal circle
+    doc = json.loads((out / "vehicles" / "uav1.json").read_text())
+    from companion.report import closest_approach
+
+    track = doc["track"]
+    for p, pid in zip(mission.popup_threats, mission.popup_ids(), strict=True):
+        d = closest_approach(track["east_m"], track["north_m"], [p.position_m])[0]
+        assert d > p.lethal_radius_m, pid
+    kinds = [e["kind"] for e in report["events"]]
+    assert kinds.count("popup_detected") >= 2
