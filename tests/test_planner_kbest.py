@@ -201,3 +201,9 @@ def test_one_graph_answers_many_queries_like_fresh_graphs():
 def test_bad_point_is_rejected():
     with pytest.raises(ValueError, match="start_m"):
         k_best_paths(_threat_graph([]), (np.nan, 0.0), (1.0, 1.0), 3)
+
+
+def test_start_outside_the_region_still_gets_paths_from_its_cell():
+    g = _threat_graph([(20e3, 20e3), (40e3, 20e3), (30e3, 40e3)])
+    paths = k_best_paths(g, (-5e3, 30e3), (55e3, 55e3), 3)
+    assert paths and np.array_equal(paths[0].waypoints_m[0], (-5e3, 30e3))

@@ -25,6 +25,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
@@ -119,24 +120,10 @@ def plot_scene(scene: Scene, out: Path) -> list[CandidatePath]:
             f"J {p.cost * km:.1f}",
         )
     for uid, s in scene.starts_m.items():
-        ax.plot(*(s * km), "^", color="tab:blue", ms=9 if uid == scene.start else 6, zorder=20)
-        ax.annotate(
-            uid,
-            (float(s[0]) * km, float(s[1]) * km),
-            textcoords="offset points",
-            xytext=(5, 5),
-            fontsize=8,
-        )
+        _mark(ax, uid, s * km, "^", "tab:blue", 9 if uid == scene.start else 6)
     for tid, (pos, radius) in scene.targets_m.items():
         ax.add_patch(Circle(tuple(pos * km), radius * km, fill=False, ls="--", color="tab:green"))
-        ax.plot(*(pos * km), "*", color="tab:green", ms=12 if tid == scene.target else 8, zorder=20)
-        ax.annotate(
-            tid,
-            (float(pos[0]) * km, float(pos[1]) * km),
-            textcoords="offset points",
-            xytext=(5, 5),
-            fontsize=8,
-        )
+        _mark(ax, tid, pos * km, "*", "tab:green", 12 if tid == scene.target else 8)
     ax.set_xlim(e0 * km - 1, e1 * km + 1)
     ax.set_ylim(n0 * km - 1, n1 * km + 1)
     ax.set_aspect("equal")
@@ -162,6 +149,12 @@ def plot_scene(scene: Scene, out: Path) -> list[CandidatePath]:
     fig.savefig(out)
     plt.close(fig)
     return paths
+
+
+def _mark(ax: Axes, label: str, xy: np.ndarray, marker: str, colour: str, size: float) -> None:
+    x, y = float(xy[0]), float(xy[1])
+    ax.plot([x], [y], marker, color=colour, ms=size, zorder=20)
+    ax.annotate(label, (x, y), textcoords="offset points", xytext=(5, 5), fontsize=8)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -263,8 +263,8 @@ def _point_path(p: FloatArray) -> CandidatePath:
 
 def _without_repeats(path: list[int], coords: FloatArray) -> list[int]:
     """Drop a node equal to the start or to the goal (only joins can have zero length)."""
-    if len(path) > 2 and np.array_equal(coords[path[0]], coords[path[1]]):
+    if len(path) > 2 and coords[path[0]].tolist() == coords[path[1]].tolist():
         path = [path[0], *path[2:]]
-    if len(path) > 2 and np.array_equal(coords[path[-1]], coords[path[-2]]):
+    if len(path) > 2 and coords[path[-1]].tolist() == coords[path[-2]].tolist():
         path = [*path[:-2], path[-1]]
     return path
