@@ -59,6 +59,7 @@ from companion.plan import (
     assign_targets,
     boundary_candidates,
     cost_row,
+    flyable_candidates,
     member_limits,
     team_plan,
     threat_graph,
@@ -311,6 +312,7 @@ class Agent:
         self.pending: list[TeamEvent] = []
         self.track = _Track()
         self.max_cmd_turn_rate = 0.0
+        self._xte: list[float] = []  # |cross-track error| samples (m), from the link
         self.replans = 0
         self.status = "starting"
         self.reason = ""
@@ -404,6 +406,9 @@ class Agent:
             )
 
     def _record(self, state: Any) -> None:
+        tracking = getattr(self.link, "tracking", None)
+        if tracking is not None:
+            self._xte.append(abs(float(tracking.cross_track_m)))
         if state.t_s - self._last_track_t >= 0.5:
             self.track.t_s.append(state.t_s)
             self.track.east_m.append(state.east_m)
@@ -540,7 +545,9 @@ class Agent:
             start_e = self._start_at(t_start)
             k_max = max(m.planner.k, m.intercept.k_max)
             wide = vehicle_candidates(graph, m, start_e, [mine], k=k_max)[mine]
-            bc = boundary_candidates(m, mine, wide, threats)
+            bc = flyable_candidates(
+                m, self.me, start_e, boundary_candidates(m, mine, wide, threats), m.planner.k
+            )
             ctx["boundary"] = bc
             ctx["start"] = start_e
             if self.rr is not None:
@@ -697,6 +704,12 @@ class Agent:
             },
             "replans": self.replans,
             "epochs": self.epoch,
+            "tracking": {
+                "cross_track_max_m": max(self._xte, default=0.0),
+                "cross_track_rms_m": float(np.sqrt(np.mean(np.square(self._xte))))
+                if self._xte
+                else 0.0,
+            },
         }
 
     def _finish(self) -> None:

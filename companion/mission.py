@@ -13,7 +13,9 @@ Tables (defaults in brackets)::
                 cost is a length in metres: at the default, one metre flown 5 km from a single
                 threat costs as much as one metre of length ((5 km)^4 = 6.25e14 m^4)
     [assignment] epsilon [0.01] tie-break weight of V(G); selectivity [1.0] the b_i of eq. (6)
-    [intercept] k_max [80] adaptive-k limit; max_orbits [4] loiter orbits a member may add
+    [intercept] k_max [80] adaptive-k limit; max_orbits [4] loiter orbits a member may add;
+                speed_margin [0.02] share of the speed range kept in reserve at each end
+                when TOT* is chosen (it absorbs what the TG cannot length-match)
     [trajectory] turn_rate_margin [0.9] TG turn rate c as a share of the vehicle's limit
     [link]      setpoint_rate_hz [20]
     [[uav]]     id, start_m, heading_deg, altitude_m, speed_min_mps, speed_max_mps,
@@ -112,6 +114,7 @@ class Assignment(_Strict):
 class Intercept(_Strict):
     k_max: Annotated[int, msgspec.Meta(ge=1, le=1000)] = 80
     max_orbits: Annotated[int, msgspec.Meta(ge=0, le=100)] = 4
+    speed_margin: Annotated[float, msgspec.Meta(ge=0.0, le=0.2)] = 0.02
 
 
 class TrajectoryConfig(_Strict):
@@ -311,11 +314,11 @@ def _check_semantics(m: Mission, source: str) -> None:
         if sysids.index(s) != i:
             fail(f"uav[{i}].sysid", s, "duplicate MAVLink system id")
     for i, u in enumerate(m.uavs):
-        if u.speed_min_mps > u.speed_max_mps:
+        if u.speed_min_mps >= u.speed_max_mps:
             fail(
                 f"uav[{i}].speed_min_mps",
                 u.speed_min_mps,
-                f"must be <= speed_max_mps ({u.speed_max_mps})",
+                f"must be < speed_max_mps ({u.speed_max_mps}): TOT coordination needs a speed range",
             )
         if not r.contains(u.start_m):
             fail(f"uav[{i}].start_m", u.start_m, "vehicle starts outside mission.region_m")

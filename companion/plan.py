@@ -54,6 +54,7 @@ __all__ = [
     "VehicleStart",
     "assign_targets",
     "boundary_candidates",
+    "flyable_candidates",
     "cost_row",
     "initial_starts",
     "plan_epoch",
@@ -202,6 +203,31 @@ def boundary_candidates(
     return BoundaryCandidates(cut, lengths.reshape(-1), threat.reshape(-1))
 
 
+def flyable_candidates(
+    mission: Mission, uav_id: str, start: VehicleStart, bc: BoundaryCandidates, n: int
+) -> BoundaryCandidates:
+    """The first ``n`` candidates' lengths replaced by their TG trajectories' lengths.
+
+    The TG keeps a path's length wherever geometry allows (Anderson & Beard's length-matched
+    corners), but not always: an initial turn from the vehicle's heading onto the first leg
+    (a replan can start with a U-turn) or legs too short for their corners leave an excess.
+    Planning TOT on the flyable length keeps arrival simultaneous there too. Computed at the
+    nominal speed; the small dependence of the turn radius on speed is absorbed by
+    :func:`vehicle_trajectory`'s speed re-solve.
+    """
+    u = mission.uav(uav_id)
+    lengths = bc.lengths_m.copy()
+    for j in range(min(n, len(lengths))):
+        traj = build_trajectory(
+            bc.waypoints[j],
+            speed_mps=u.speed_nom_mps,
+            turn_rate_rad_s=_tg_turn_rate_rad_s(mission, u),
+            initial_heading_rad=start.heading_rad,
+        )
+        lengths[j] = traj.length_m
+    return BoundaryCandidates(bc.waypoints, lengths, bc.threat_costs)
+
+
 def _tg_turn_rate_rad_s(mission: Mission, uav: Uav) -> float:
     return mission.trajectory.turn_rate_margin * uav.turn_rate_max_rad_s
 
@@ -209,14 +235,17 @@ def _tg_turn_rate_rad_s(mission: Mission, uav: Uav) -> float:
 def member_limits(
     mission: Mission, uav_id: str, start: VehicleStart, threats_m: np.ndarray
 ) -> dict[str, float]:
-    """A member's envelope for its coordination function: speeds, orbit time ``2 pi / c`` of
-    the TG's turn rate, and the threat cost per metre of a loiter orbit at its start."""
+    """A member's envelope for its coordination function: its speed range less the reserve
+    ``intercept.speed_margin`` at each end (kept for :func:`vehicle_trajectory`'s speed
+    re-solve), the orbit time ``2 pi / c`` of the TG's turn rate, and the threat cost per metre
+    of a loiter orbit at its start."""
     u = mission.uav(uav_id)
     p = np.asarray(start.position_m, dtype=float)
     probe = np.array([[0.0, 0.0], [1.0, 0.0]]) + p  # 1 m: threat cost per metre there
+    reserve = mission.intercept.speed_margin * (u.speed_max_mps - u.speed_min_mps)
     return {
-        "speed_min_mps": u.speed_min_mps,
-        "speed_max_mps": u.speed_max_mps,
+        "speed_min_mps": u.speed_min_mps + reserve,
+        "speed_max_mps": u.speed_max_mps - reserve,
         "speed_nom_mps": u.speed_nom_mps,
         "orbit_time_s": 2.0 * math.pi / _tg_turn_rate_rad_s(mission, u),
         "orbit_threat_per_m": polyline_threat_cost(probe, threats_m, mission.planner.alpha),
@@ -331,7 +360,8 @@ def plan_epoch(epoch: EpochInput) -> MissionPlan:
             continue
         for u in members:
             wide = vehicle_candidates(graph, mission, epoch.starts[u], [tid], k=k_max)[tid]
-            boundary[u] = boundary_candidates(mission, tid, wide, epoch.threats_m)
+            bc = boundary_candidates(mission, tid, wide, epoch.threats_m)
+            boundary[u] = flyable_candidates(mission, u, epoch.starts[u], bc, mission.planner.k)
         limits = {u: member_limits(mission, u, epoch.starts[u], epoch.threats_m) for u in members}
         teams[tid] = team_plan(mission, tid, limits, boundary)
     timings["intercept_s"] = time.perf_counter() - t

@@ -94,6 +94,12 @@ def test_speed_min_above_speed_max_is_refused() -> None:
     assert err.field == "uav[0].speed_min_mps" and "speed_max_mps" in err.reason
 
 
+def test_equal_speed_limits_are_refused() -> None:
+    raw = _raw()
+    raw["uav"][1]["speed_min_mps"] = raw["uav"][1]["speed_max_mps"]
+    assert _error(raw).field == "uav[1].speed_min_mps"
+
+
 def test_missing_required_field_is_named() -> None:
     raw = _raw()
     del raw["target"][0]["radar_radius_m"]

@@ -1,0 +1,101 @@
+"""Shared fixtures: a bundled SITL on ephemeral loopback ports, and mission helpers."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tomllib
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from companion.mission import load_mission
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSIONS = ROOT / "missions"
+
+
+@contextmanager
+def sitl_for_mission(mission_path: Path, **overrides: Any) -> Iterator[Any]:
+    """A SITL thread flying every vehicle of a mission, on ephemeral 127.0.0.1 UDP ports."""
+    from sim.cli import specs_from_mission
+    from sim.server import SitlConfig, SitlServer
+
+    mission = load_mission(mission_path)
+    home = mission.mission.home
+    specs = specs_from_mission(mission)
+    config = dict(
+        vehicles=len(specs),
+        specs=specs,
+        base_port=0,
+        tcp_base_port=None,
+        speedup=20.0,
+        home_lat_deg=home.lat_deg,
+        home_lon_deg=home.lon_deg,
+        home_alt_m=home.alt_m,
+        airborne=True,
+    )
+    config.update(overrides)
+    server = SitlServer(SitlConfig(**config))
+    thread = server.start()
+    try:
+        yield server
+    finally:
+        server.stop()
+        thread.join(timeout=5)
+        server.close()
+
+
+def write_mission_variant(src: Path, dst: Path, drop: tuple[str, ...] = (), **tables: Any) -> Path:
+    """Copy a mission TOML, dropping whole tables/arrays (e.g. ``popup_threat``)."""
+    raw = tomllib.loads(src.read_text())
+    for key in drop:
+        raw.pop(key, None)
+    raw.update(tables)
+    dst.write_text(_to_toml(raw))
+    return dst
+
+
+def _to_toml(raw: dict[str, Any]) -> str:
+    lines: list[str] = []
+    scalars = {k: v for k, v in raw.items() if not isinstance(v, dict | list) or _is_inline(v)}
+    for k, v in scalars.items():
+        lines.append(f"{k} = {_val(v)}")
+    for k, v in raw.items():
+        if isinstance(v, dict):
+            lines.append(f"\n[{k}]")
+            lines += [f"{kk} = {_val(vv)}" for kk, vv in v.items()]
+        elif isinstance(v, list) and v and isinstance(v[0], dict):
+            for item in v:
+                lines.append(f"\n[[{k}]]")
+                lines += [f"{kk} = {_val(vv)}" for kk, vv in item.items()]
+    return "\n".join(lines) + "\n"
+
+
+def _is_inline(v: Any) -> bool:
+    return isinstance(v, list) and not (v and isinstance(v[0], dict))
+
+
+def _val(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_val(x)}" for k, x in v.items()) + " }"
+    if isinstance(v, list):
+        return "[" + ", ".join(_val(x) for x in v) + "]"
+    return repr(v)
+
+
+def companion(*args: str, timeout: float = 300.0, **kw: Any) -> subprocess.CompletedProcess[str]:
+    """Run the ``companion`` CLI in a subprocess (as a user would)."""
+    return subprocess.run(
+        [sys.executable, "-m", "companion.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=ROOT,
+        **kw,
+    )
