@@ -57,7 +57,7 @@ from companion.trajectory.trajectory import CornerReport, Trajectory
 __all__ = ["build_trajectory"]
 
 _MODES = ("matched", "min_time", "through")
-_MIN_TURN_RAD = 1e-9
+_MIN_TURN_RAD = 1e-12
 _BRIDGE_FRACTIONS = (0.125, 0.25, 0.5, 0.75, 1.0)
 _INITIAL_REACH_R = 4.0
 
@@ -90,6 +90,15 @@ class _Manoeuvre:
     d_m: float = math.nan
     pieces: list[Piece] = field(default_factory=list)
     replaced_m: float = 0.0
+    limit_m: float = math.nan  # family: footprint reserved on each leg (ranges lie within)
+
+    def reserved_in_m(self) -> float:
+        """Length of leg_out's start this manoeuvre may use (now or when compensating)."""
+        return self.limit_m if self.fam is not None else self.foot_out_m
+
+    def reserved_out_m(self) -> float:
+        """Length of leg_in's end this manoeuvre may use."""
+        return self.limit_m if self.fam is not None else self.foot_in_m
 
     def excess_m(self) -> float:
         if self.fam is not None:
@@ -121,8 +130,14 @@ def _wrap(a: float) -> float:
     return math.remainder(a, 2.0 * math.pi)
 
 
-def _validate(speed_mps: float, turn_rate_rad_s: float, loiter_turns: int,
-              loiter_direction: int, mode: str, kappa: float | None) -> str:
+def _validate(
+    speed_mps: float,
+    turn_rate_rad_s: float,
+    loiter_turns: int,
+    loiter_direction: int,
+    mode: str,
+    kappa: float | None,
+) -> str:
     if not (math.isfinite(speed_mps) and speed_mps > 0.0):
         raise ValueError(f"speed_mps must be positive, got {speed_mps!r}")
     if not (math.isfinite(turn_rate_rad_s) and turn_rate_rad_s > 0.0):
@@ -149,8 +164,9 @@ def _desired_d(fam: CornerFamily, mode: str, kappa: float | None) -> float:
     return fam.d_of_kappa(k)
 
 
-def _shares(wants: list[tuple[float | None, float | None]], length_m: NDArray[np.float64]
-            ) -> list[tuple[float, float]]:
+def _shares(
+    wants: list[tuple[float | None, float | None]], length_m: NDArray[np.float64]
+) -> list[tuple[float, float]]:
     """Per leg, the footprint limits of the manoeuvres at its start and at its end."""
     out = []
     for (a, b), ell in zip(wants, length_m, strict=True):
@@ -172,15 +188,22 @@ def _pose(legs: _Legs, leg: int, along_m: float) -> tuple[float, float, float]:
     return e, n, float(legs.heading_rad[leg])
 
 
-def _bridge(legs: _Legs, leg_in: int, leg_out: int, limit_in: float, limit_out: float,
-            radius_m: float, start: tuple[float, float, float] | None) -> _Manoeuvre:
+def _bridge(
+    legs: _Legs,
+    leg_in: int,
+    leg_out: int,
+    limit_in: float,
+    limit_out: float,
+    radius_m: float,
+    start: tuple[float, float, float] | None,
+) -> _Manoeuvre:
     """Shortest-Dubins bridge from leg_in (or the ``start`` pose) to leg_out, least |error|.
 
     Footprints are tried on a grid of fractions of the shares; where the signed length error
     changes sign between two footprints on the outgoing leg, the footprint of zero error is
     found by ``brentq`` (the bridge is then length-matched).
     """
-    skipped = float(np.sum(legs.length_m[leg_in + 1:leg_out])) if leg_in >= 0 else 0.0
+    skipped = float(np.sum(legs.length_m[leg_in + 1 : leg_out])) if leg_in >= 0 else 0.0
     if start is not None:
         skipped = float(np.sum(legs.length_m[:leg_out]))
         limit_out = min(limit_out, _INITIAL_REACH_R * radius_m)
@@ -188,20 +211,25 @@ def _bridge(legs: _Legs, leg_in: int, leg_out: int, limit_in: float, limit_out: 
     kind = "initial" if start is not None else "bridge"
     best: _Manoeuvre | None = None
     for f_in in ins:
-        a = start if start is not None else _pose(
-            legs, leg_in, float(legs.length_m[leg_in]) - f_in)
+        a = start if start is not None else _pose(legs, leg_in, float(legs.length_m[leg_in]) - f_in)
 
-        def make(f_out: float, a: tuple[float, float, float] = a, f_in: float = f_in
-                 ) -> _Manoeuvre:
+        def make(f_out: float, a: tuple[float, float, float] = a, f_in: float = f_in) -> _Manoeuvre:
             pieces = dubins_pieces(a, _pose(legs, leg_out, f_out), radius_m)
-            return _Manoeuvre(leg_in, leg_out, f_in, f_out, kind, pieces=pieces,
-                              replaced_m=f_in + skipped + f_out)
+            return _Manoeuvre(
+                leg_in, leg_out, f_in, f_out, kind, pieces=pieces, replaced_m=f_in + skipped + f_out
+            )
 
         grid = [make(f * limit_out) for f in _BRIDGE_FRACTIONS]
         for lo, hi in zip(grid, grid[1:], strict=False):
             if lo.excess_m() * hi.excess_m() < 0.0:
-                f_out = float(brentq(lambda f: make(f).excess_m(), lo.foot_out_m,
-                                     hi.foot_out_m, xtol=1e-9 * radius_m))
+                f_out = float(
+                    brentq(
+                        lambda f: make(f).excess_m(),
+                        lo.foot_out_m,
+                        hi.foot_out_m,
+                        xtol=1e-9 * radius_m,
+                    )
+                )
                 grid.append(make(f_out))
                 break
         for mv in grid:
@@ -213,8 +241,7 @@ def _bridge(legs: _Legs, leg_in: int, leg_out: int, limit_in: float, limit_out: 
     return best
 
 
-def _closest_excess(fam: CornerFamily, ranges: list[tuple[float, float]], target_m: float
-                    ) -> float:
+def _closest_excess(fam: CornerFamily, ranges: list[tuple[float, float]], target_m: float) -> float:
     """Centre distance within ``ranges`` whose excess is closest to ``target_m``."""
     best_d, best_gap = math.nan, math.inf
     for lo, hi in ranges:
@@ -234,8 +261,9 @@ def _total_excess(mans: list[_Manoeuvre]) -> float:
     return sum(mv.excess_m() for mv in mans)
 
 
-def _plan_best(legs: _Legs, radius_m: float, mode: str, kappa: float | None,
-               initial_heading_rad: float | None) -> list[_Manoeuvre]:
+def _plan_best(
+    legs: _Legs, radius_m: float, mode: str, kappa: float | None, initial_heading_rad: float | None
+) -> list[_Manoeuvre]:
     """:func:`_plan`, and where the initial turn's excess is left uncompensated, the same
     with the initial bridge joining a later leg (over at most 8 R of path), least error."""
     best = _plan(legs, radius_m, mode, kappa, initial_heading_rad, 0)
@@ -253,8 +281,14 @@ def _plan_best(legs: _Legs, radius_m: float, mode: str, kappa: float | None,
     return best
 
 
-def _plan(legs: _Legs, radius_m: float, mode: str, kappa: float | None,
-          initial_heading_rad: float | None, initial_reach: int) -> list[_Manoeuvre]:
+def _plan(
+    legs: _Legs,
+    radius_m: float,
+    mode: str,
+    kappa: float | None,
+    initial_heading_rad: float | None,
+    initial_reach: int,
+) -> list[_Manoeuvre]:
     """Manoeuvres in path order, with footprints, parameters and length compensation.
 
     ``initial_reach`` > 0 makes the initial bridge join leg ``initial_reach`` directly.
@@ -262,7 +296,8 @@ def _plan(legs: _Legs, radius_m: float, mode: str, kappa: float | None,
     m = len(legs.length_m)
     thetas = [_wrap(float(legs.heading_rad[j] - legs.heading_rad[j - 1])) for j in range(1, m)]
     fams: list[CornerFamily | None] = [
-        corner_family(abs(t), radius_m) if abs(t) > _MIN_TURN_RAD else None for t in thetas]
+        corner_family(abs(t), radius_m) if abs(t) > _MIN_TURN_RAD else None for t in thetas
+    ]
     wants_corner = [f.footprint_m(_desired_d(f, mode, kappa)) if f else None for f in fams]
     theta0 = None
     if initial_heading_rad is not None:
@@ -271,8 +306,10 @@ def _plan(legs: _Legs, radius_m: float, mode: str, kappa: float | None,
             theta0 = None
     want0 = min(_INITIAL_REACH_R * radius_m, float(legs.length_m[0])) if theta0 else None
     # wants[i] = (manoeuvre at the start of leg i, manoeuvre at its end)
-    wants = [(want0 if i == 0 else wants_corner[i - 1],
-              wants_corner[i] if i < m - 1 else None) for i in range(m)]
+    wants = [
+        (want0 if i == 0 else wants_corner[i - 1], wants_corner[i] if i < m - 1 else None)
+        for i in range(m)
+    ]
     shares = _shares(wants, legs.length_m)
 
     mans: list[_Manoeuvre] = []
@@ -294,10 +331,25 @@ def _plan(legs: _Legs, radius_m: float, mode: str, kappa: float | None,
         ranges = feasible_ranges(fam, min(lim_in, lim_out))
         if ranges:
             run_start = None
-            d = (_closest_excess(fam, ranges, 0.0) if mode == "matched"
-                 else _closest_d(ranges, _desired_d(fam, mode, kappa)))
-            mans.append(_Manoeuvre(j - 1, j, fam.footprint_m(d), fam.footprint_m(d), "family",
-                                   theta_rad=thetas[j - 1], fam=fam, ranges=ranges, d_m=d))
+            d = (
+                _closest_excess(fam, ranges, 0.0)
+                if mode == "matched"
+                else _closest_d(ranges, _desired_d(fam, mode, kappa))
+            )
+            mans.append(
+                _Manoeuvre(
+                    j - 1,
+                    j,
+                    fam.footprint_m(d),
+                    fam.footprint_m(d),
+                    "family",
+                    theta_rad=thetas[j - 1],
+                    fam=fam,
+                    ranges=ranges,
+                    d_m=d,
+                    limit_m=min(lim_in, lim_out),
+                )
+            )
             continue
         need = fam.min_footprint_m()
         # Bridge over leg j-1 only if that leg is what is too short (look-ahead over short
@@ -308,11 +360,45 @@ def _plan(legs: _Legs, radius_m: float, mode: str, kappa: float | None,
             run_start = j - 1
         out_short = lim_out < need
         limit_in = shares[run_start][1] if run_start >= 0 else 0.0
-        mans.append(_bridge(legs, run_start, j, limit_in, lim_out, radius_m,
-                            start if run_start == -1 else None))
+        mans.append(
+            _bridge(
+                legs, run_start, j, limit_in, lim_out, radius_m, start if run_start == -1 else None
+            )
+        )
+    _relax(mans, legs, mode, kappa)
     if mode == "matched":
         _compensate(mans, 1e-10 * radius_m)
     return mans
+
+
+def _relax(mans: list[_Manoeuvre], legs: _Legs, mode: str, kappa: float | None) -> None:
+    """Hand each family corner the leg length its neighbours left unused, then re-pick it.
+
+    One forward sweep: a corner may grow up to the leg length minus what the previous
+    manoeuvre now uses on its incoming leg and what the next one uses on its outgoing leg, so
+    manoeuvres still never overlap.
+    """
+    for k, mv in enumerate(mans):
+        if mv.fam is None:
+            continue
+        prev = mans[k - 1] if k else None
+        nxt = mans[k + 1] if k + 1 < len(mans) else None
+        prev_out = prev.reserved_in_m() if prev is not None and prev.leg_out == mv.leg_in else 0.0
+        next_in = nxt.reserved_out_m() if nxt is not None and nxt.leg_in == mv.leg_out else 0.0
+        limit = min(
+            float(legs.length_m[mv.leg_in]) - prev_out, float(legs.length_m[mv.leg_out]) - next_in
+        )
+        ranges = feasible_ranges(mv.fam, limit)
+        if not ranges:
+            continue
+        mv.ranges = ranges
+        mv.limit_m = limit
+        mv.d_m = (
+            _closest_excess(mv.fam, ranges, 0.0)
+            if mode == "matched"
+            else _closest_d(ranges, _desired_d(mv.fam, mode, kappa))
+        )
+        mv.foot_in_m = mv.foot_out_m = mv.fam.footprint_m(mv.d_m)
 
 
 def _compensate(mans: list[_Manoeuvre], tol_m: float) -> None:
@@ -348,8 +434,9 @@ class _Builder:
     def add(self, turn_sign: int, length_m: float, source: str) -> None:
         if length_m <= 1e-12:
             return
-        p = make_primitive(self.state, self.s_m, length_m, turn_sign, self.speed_mps,
-                           self.rate, source)
+        p = make_primitive(
+            self.state, self.s_m, length_m, turn_sign, self.speed_mps, self.rate, source
+        )
         self.prims.append(p)
         self.state = end_state(p)
         self.s_m += length_m
@@ -359,21 +446,23 @@ class _Builder:
         self.add(0, (point[0] - e) * math.cos(h) + (point[1] - n) * math.sin(h), source)
 
 
-def _deviation(prims: list[Primitive], legs: _Legs, lo: int, hi: int, radius_m: float
-               ) -> tuple[float, NDArray[np.float64]]:
+def _deviation(
+    prims: list[Primitive], legs: _Legs, lo: int, hi: int, radius_m: float
+) -> tuple[float, NDArray[np.float64]]:
     """Max distance of the primitives from legs lo..hi (segments), and their sample points.
 
     Sampled every 0.002 R of arc length (the distance is 1-Lipschitz, so the maximum found
     is within 0.001 R of the true one).
     """
     starts = np.array([p.s0_m for p in prims])
-    s = np.concatenate([
-        np.linspace(p.s0_m, p.end_s_m, 2 + int(p.length_m / (0.002 * radius_m))) for p in prims])
+    s = np.concatenate(
+        [np.linspace(p.s0_m, p.end_s_m, 2 + int(p.length_m / (0.002 * radius_m))) for p in prims]
+    )
     pts = evaluate(tuple(prims), starts, s)
     xy = np.column_stack([pts["east_m"], pts["north_m"]])
-    a = legs.start_m[lo:hi + 1]
-    u = legs.unit[lo:hi + 1]
-    ell = legs.length_m[lo:hi + 1]
+    a = legs.start_m[lo : hi + 1]
+    u = legs.unit[lo : hi + 1]
+    ell = legs.length_m[lo : hi + 1]
     rel = xy[:, None, :] - a[None, :, :]
     along = np.clip(np.einsum("pkd,kd->pk", rel, u), 0.0, ell[None, :])
     near = a[None, :, :] + along[..., None] * u[None, :, :]
@@ -381,10 +470,17 @@ def _deviation(prims: list[Primitive], legs: _Legs, lo: int, hi: int, radius_m: 
     return float(dist.max()), xy
 
 
-def build_trajectory(waypoints_m: ArrayLike, *, speed_mps: float, turn_rate_rad_s: float,
-                     initial_heading_rad: float | None = None, loiter_turns: int = 0,
-                     loiter_direction: int = +1, mode: str = "matched",
-                     kappa: float | None = None) -> Trajectory:
+def build_trajectory(
+    waypoints_m: ArrayLike,
+    *,
+    speed_mps: float,
+    turn_rate_rad_s: float,
+    initial_heading_rad: float | None = None,
+    loiter_turns: int = 0,
+    loiter_direction: int = +1,
+    mode: str = "matched",
+    kappa: float | None = None,
+) -> Trajectory:
     """Turn a waypoint path into a flyable trajectory (paper Sec. III-D, Algorithms 1 and 2).
 
     Parameters
@@ -422,8 +518,7 @@ def build_trajectory(waypoints_m: ArrayLike, *, speed_mps: float, turn_rate_rad_
     >>> abs(tr.length_m - 2000.0) < 1e-6, round(tr.duration_s, 6)
     (True, 40.0)
     """
-    mode_used = _validate(speed_mps, turn_rate_rad_s, loiter_turns, loiter_direction, mode,
-                          kappa)
+    mode_used = _validate(speed_mps, turn_rate_rad_s, loiter_turns, loiter_direction, mode, kappa)
     w, index = _clean(waypoints_m)
     legs = _legs(w, index)
     radius_m = speed_mps / turn_rate_rad_s
@@ -436,29 +531,44 @@ def build_trajectory(waypoints_m: ArrayLike, *, speed_mps: float, turn_rate_rad_
     reports: dict[int, CornerReport] = {}
     for mv in mans:
         if mv.leg_in >= 0:
-            b.straight_to(legs.point(mv.leg_in, float(legs.length_m[mv.leg_in]) - mv.foot_in_m),
-                          "leg")
+            b.straight_to(
+                legs.point(mv.leg_in, float(legs.length_m[mv.leg_in]) - mv.foot_in_m), "leg"
+            )
         first = len(b.prims)
         pieces = _family_pieces(mv) if mv.kind == "family" else mv.pieces
         for sign, length in pieces:
             b.add(sign, length, "corner" if mv.kind == "family" else mv.kind)
         reports.update(_reports(mv, b.prims[first:], legs, w, index, radius_m))
     b.straight_to((float(w[-1][0]), float(w[-1][1])), "leg")
-    corners = tuple(
-        reports.get(i, _straight_report(i, legs, index)) for i in range(1, len(w) - 1))
-    return Trajectory(np.asarray(waypoints_m, dtype=float), speed_mps, turn_rate_rad_s,
-                      tuple(b.prims), corners, reports.get(0), float(np.sum(legs.length_m)),
-                      loiter_m, mode_used)
+    corners = tuple(reports.get(i, _straight_report(i, legs, index)) for i in range(1, len(w) - 1))
+    return Trajectory(
+        np.asarray(waypoints_m, dtype=float),
+        speed_mps,
+        turn_rate_rad_s,
+        tuple(b.prims),
+        corners,
+        reports.get(0),
+        float(np.sum(legs.length_m)),
+        loiter_m,
+        mode_used,
+    )
 
 
 def _straight_report(i: int, legs: _Legs, index: list[int]) -> CornerReport:
     theta = _wrap(float(legs.heading_rad[i] - legs.heading_rad[i - 1]))
-    return CornerReport(index[i], theta, "straight", math.nan, math.nan, 0.0, 0.0, 0.0, 0.0,
-                        (index[i],))
+    return CornerReport(
+        index[i], theta, "straight", math.nan, math.nan, 0.0, 0.0, 0.0, 0.0, (index[i],)
+    )
 
 
-def _reports(mv: _Manoeuvre, prims: list[Primitive], legs: _Legs, w: NDArray[np.float64],
-             index: list[int], radius_m: float) -> dict[int, CornerReport]:
+def _reports(
+    mv: _Manoeuvre,
+    prims: list[Primitive],
+    legs: _Legs,
+    w: NDArray[np.float64],
+    index: list[int],
+    radius_m: float,
+) -> dict[int, CornerReport]:
     """Reports of the waypoints smoothed by ``mv`` (keyed by cleaned waypoint index)."""
     members = list(range(mv.leg_in + 1, mv.leg_out + 1))  # cleaned waypoint indices
     lo = max(mv.leg_in, 0)
@@ -473,11 +583,21 @@ def _reports(mv: _Manoeuvre, prims: list[Primitive], legs: _Legs, w: NDArray[np.
         if mv.kind == "family":
             assert mv.fam is not None
             miss = mv.d_m - mv.fam.radius_m
-        theta = (_wrap(float(legs.heading_rad[i] - legs.heading_rad[i - 1])) if i > 0
-                 else _wrap(float(legs.heading_rad[0]) - float(prims[0].heading_rad)))
+        theta = (
+            _wrap(float(legs.heading_rad[i] - legs.heading_rad[i - 1]))
+            if i > 0
+            else _wrap(float(legs.heading_rad[0]) - float(prims[0].heading_rad))
+        )
         out[i] = CornerReport(
-            index[i], theta, mv.kind,
+            index[i],
+            theta,
+            mv.kind,
             mv.fam.kappa(mv.d_m) if mv.fam else math.nan,
             mv.d_m - mv.fam.radius_m if mv.fam else math.nan,
-            mv.foot_in_m, mv.excess_m() if k == 0 else 0.0, dev, miss, group)
+            mv.foot_in_m,
+            mv.excess_m() if k == 0 else 0.0,
+            dev,
+            miss,
+            group,
+        )
     return out

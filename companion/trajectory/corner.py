@@ -131,9 +131,10 @@ class CornerFamily:
         ``beta``, so no length match lies further out; this caps the reversal's infinite range.
         """
         s = math.sin(self.theta_rad / 2.0)
-        bound = self.radius_m * (self.theta_rad + 4.0 * self.beta_rad(self.d_min_m)) / (
-            2.0 * s
-        ) + self.radius_m
+        bound = (
+            self.radius_m * (self.theta_rad + 4.0 * self.beta_rad(self.d_min_m)) / (2.0 * s)
+            + self.radius_m
+        )
         return min(self.d_max_m, bound)
 
     def d_peak_m(self) -> float:

@@ -46,8 +46,9 @@ def _heading_on_circle(ce: float, cn: float, pe: float, pn: float, s: int) -> fl
     return math.atan2((pe - ce) * s, -(pn - cn) * s)
 
 
-def _csc(start: tuple[float, float, float], end: tuple[float, float, float], s1: int, s2: int,
-         r: float) -> list[Piece] | None:
+def _csc(
+    start: tuple[float, float, float], end: tuple[float, float, float], s1: int, s2: int, r: float
+) -> list[Piece] | None:
     c1 = _centre(*start, s1, r)
     c2 = _centre(*end, s2, r)
     de, dn = c2[0] - c1[0], c2[1] - c1[1]
@@ -65,8 +66,9 @@ def _csc(start: tuple[float, float, float], end: tuple[float, float, float], s1:
     return [(s1, r * a1), (0, straight), (s2, r * a2)]
 
 
-def _ccc(start: tuple[float, float, float], end: tuple[float, float, float], s: int,
-         r: float) -> list[list[Piece]]:
+def _ccc(
+    start: tuple[float, float, float], end: tuple[float, float, float], s: int, r: float
+) -> list[list[Piece]]:
     c1 = _centre(*start, s, r)
     c3 = _centre(*end, s, r)
     de, dn = c3[0] - c1[0], c3[1] - c1[1]
@@ -95,8 +97,9 @@ def pieces_length_m(pieces: list[Piece]) -> float:
     return sum(length for _, length in pieces)
 
 
-def dubins_pieces(start: tuple[float, float, float], end: tuple[float, float, float],
-                  radius_m: float) -> list[Piece]:
+def dubins_pieces(
+    start: tuple[float, float, float], end: tuple[float, float, float], radius_m: float
+) -> list[Piece]:
     """The shortest Dubins path from pose ``start`` to pose ``end``.
 
     Parameters

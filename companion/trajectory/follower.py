@@ -114,8 +114,14 @@ class TrajectoryFollower:
         self._sp = sample_table(self._tab, i, t)
         return self._sp
 
-    def restart(self, trajectory: Trajectory, *, t_s: float = 0.0,
-                tolerance_m: float = 1e-6, tolerance_rad: float = 1e-9) -> Setpoint:
+    def restart(
+        self,
+        trajectory: Trajectory,
+        *,
+        t_s: float = 0.0,
+        tolerance_m: float = 1e-6,
+        tolerance_rad: float = 1e-9,
+    ) -> Setpoint:
         """Switch to ``trajectory`` at its time ``t_s``, checking there is no jump.
 
         Raises

@@ -71,8 +71,9 @@ class Primitive:
         return self.s0_m + self.length_m
 
 
-def _advance(e0: float, n0: float, h0: float, curvature: float, length: float
-             ) -> tuple[float, float, float]:
+def _advance(
+    e0: float, n0: float, h0: float, curvature: float, length: float
+) -> tuple[float, float, float]:
     dh = curvature * length
     half = 0.5 * dh
     # Chord of the arc: length * sinc(dh/2) along the mean heading (exact, no cancellation).
@@ -86,16 +87,31 @@ def end_state(p: Primitive) -> tuple[float, float, float]:
     return _advance(p.east_m, p.north_m, p.heading_rad, p.curvature_1pm, p.length_m)
 
 
-def make_primitive(state: tuple[float, float, float], s0_m: float, length_m: float,
-                   turn_sign: int, speed_mps: float, turn_rate_rad_s: float, source: str
-                   ) -> Primitive:
+def make_primitive(
+    state: tuple[float, float, float],
+    s0_m: float,
+    length_m: float,
+    turn_sign: int,
+    speed_mps: float,
+    turn_rate_rad_s: float,
+    source: str,
+) -> Primitive:
     """Primitive starting at ``state`` turning with ``turn_sign`` (+1, -1, 0) at rate c."""
-    return Primitive(s0_m, length_m, state[0], state[1], state[2],
-                     float(turn_sign) * turn_rate_rad_s, speed_mps, source)
+    return Primitive(
+        s0_m,
+        length_m,
+        state[0],
+        state[1],
+        state[2],
+        float(turn_sign) * turn_rate_rad_s,
+        speed_mps,
+        source,
+    )
 
 
-def evaluate(prims: tuple[Primitive, ...], starts_m: NDArray[np.float64], s_m: NDArray[np.float64]
-             ) -> dict[str, NDArray[np.float64]]:
+def evaluate(
+    prims: tuple[Primitive, ...], starts_m: NDArray[np.float64], s_m: NDArray[np.float64]
+) -> dict[str, NDArray[np.float64]]:
     """Sample the primitives at the arc lengths ``s_m`` (vectorised).
 
     Parameters

@@ -121,8 +121,9 @@ def make_table(prims: tuple[Primitive, ...], speed_mps: float) -> _Table:
     h0.append(h_end)
     w.append(0.0)
     r.append(0.0)
-    return _Table(t0, e0, n0, h0, [math.sin(h) for h in h0], [math.cos(h) for h in h0], w, r,
-                  speed_mps)
+    return _Table(
+        t0, e0, n0, h0, [math.sin(h) for h in h0], [math.cos(h) for h in h0], w, r, speed_mps
+    )
 
 
 def sample_table(tab: _Table, i: int, t_s: float) -> Setpoint:
@@ -132,13 +133,24 @@ def sample_table(tab: _Table, i: int, t_s: float) -> Setpoint:
     if w == 0.0:
         h = tab.h0[i]
         dist = tab.v * tau
-        return Setpoint(t_s, tab.e0[i] + dist * tab.cos0[i], tab.n0[i] + dist * tab.sin0[i],
-                        math.remainder(h, _TWO_PI), tab.v, 0.0)
+        return Setpoint(
+            t_s,
+            tab.e0[i] + dist * tab.cos0[i],
+            tab.n0[i] + dist * tab.sin0[i],
+            math.remainder(h, _TWO_PI),
+            tab.v,
+            0.0,
+        )
     h = tab.h0[i] + w * tau
     r = tab.r[i]
-    return Setpoint(t_s, tab.e0[i] + r * (math.sin(h) - tab.sin0[i]),
-                    tab.n0[i] - r * (math.cos(h) - tab.cos0[i]),
-                    math.remainder(h, _TWO_PI), tab.v, w)
+    return Setpoint(
+        t_s,
+        tab.e0[i] + r * (math.sin(h) - tab.sin0[i]),
+        tab.n0[i] - r * (math.cos(h) - tab.cos0[i]),
+        math.remainder(h, _TWO_PI),
+        tab.v,
+        w,
+    )
 
 
 @dataclass(frozen=True, eq=False)
