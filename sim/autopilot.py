@@ -12,7 +12,7 @@ pymavlink's message classes; it never touches a socket or a clock of its own.  T
   scheduled in *sim* time, so at ``--speedup 10`` a 10 Hz stream arrives at 100 Hz wall).
 
 Frames: the vehicle lives in ENU metres from ``home`` (ENU math heading); MAVLink sees
-NED (LOCAL_POSITION_NED with origin = home), lat/lon (pymap3d, WGS-84) and compass
+NED (LOCAL_POSITION_NED with origin = home), lat/lon (WGS-84, :mod:`sim.geodesy`) and compass
 headings.  ``time_boot_ms`` everywhere is sim time; SYSTEM_TIME carries
 ``time_unix_usec = epoch + sim time``.
 
@@ -66,7 +66,6 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
-import pymap3d
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim.control import (
@@ -77,6 +76,7 @@ from sim.control import (
     orbit_control,
     tracking_control,
 )
+from sim.geodesy import LocalFrame
 from sim.vehicle import Noise, VehicleParams, VehicleState, ground_velocity, step_vehicle
 
 FLAVORS = ("ardupilot", "px4")
@@ -312,7 +312,9 @@ class Autopilot:
         self.target = _Target()
         self.failsafe = False
         self._outbox: list[bytes] = []
+        self.frame = LocalFrame(options.home_lat_deg, options.home_lon_deg, options.home_alt_m)
         self.streams: dict[int, _Stream] = self._default_streams()
+        self._next_due_t_s = 0.0
         if options.airborne:
             self._start_airborne()
 
@@ -721,9 +723,7 @@ class Autopilot:
                 if up is None:
                     return None
         o = self.options
-        e, n, _ = pymap3d.geodetic2enu(
-            lat, lon, o.home_alt_m, o.home_lat_deg, o.home_lon_deg, o.home_alt_m
-        )
+        e, n, _ = self.frame.geodetic_to_enu(lat, lon, o.home_alt_m)
         if math.hypot(float(e), float(n)) > 1e6:
             return None
         return float(e), float(n), up
@@ -802,15 +802,18 @@ class Autopilot:
         if msg_id not in _ENCODERS:
             return _UNSUPPORTED
         if interval_us == -1.0:
-            self.streams.setdefault(msg_id, _Stream(-1.0)).interval_s = -1.0
+            self.streams[msg_id] = _Stream(-1.0)
+            self._next_due_t_s = 0.0
             return _ACCEPTED
         if interval_us == 0.0:
             defaults = self._default_streams()
             self.streams[msg_id] = defaults.get(msg_id, _Stream(-1.0))
+            self._next_due_t_s = 0.0
             return _ACCEPTED
         if interval_us < 1000.0 or interval_us > 60e6:
             return _DENIED
         self.streams[msg_id] = _Stream(interval_us * 1e-6, t_s)
+        self._next_due_t_s = 0.0
         return _ACCEPTED
 
     def _cmd_request_message(self, msg: Any, p: list[float], frame: int | None, t_s: float) -> int:
@@ -876,9 +879,7 @@ class Autopilot:
             self.counters.setpoints_malformed += 1
             return
         o = self.options
-        e, n, _ = pymap3d.geodetic2enu(
-            lat, lon, o.home_alt_m, o.home_lat_deg, o.home_lon_deg, o.home_alt_m
-        )
+        e, n, _ = self.frame.geodetic_to_enu(lat, lon, o.home_alt_m)
         self._setpoint(msg, (float(e), float(n), up if up is not None else math.nan), t_s)
 
     def _alt_to_up(self, alt: float, frame: int) -> float | None:
@@ -985,14 +986,21 @@ class Autopilot:
         interval = 1.0 / msg.req_message_rate if msg.start_stop else -1.0
         for mid in _POSITION_GROUP:
             self.streams[mid] = _Stream(interval, t_s)
+        self._next_due_t_s = 0.0
 
     # ------------------------------------------------------------------ telemetry
     def due(self, t_s: float) -> list[bytes]:
         """Packed telemetry due at sim time ``t_s`` plus anything queued."""
-        for mid, s in self.streams.items():
-            if s.interval_s > 0.0 and t_s + 1e-9 >= s.next_t_s:
-                s.next_t_s = max(s.next_t_s + s.interval_s, t_s)
-                self._send(_ENCODERS[mid](self, t_s))
+        if t_s + 1e-9 >= self._next_due_t_s:
+            upcoming = math.inf
+            for mid, s in self.streams.items():
+                if s.interval_s <= 0.0:
+                    continue
+                if t_s + 1e-9 >= s.next_t_s:
+                    s.next_t_s = max(s.next_t_s + s.interval_s, t_s)
+                    self._send(_ENCODERS[mid](self, t_s))
+                upcoming = min(upcoming, s.next_t_s)
+            self._next_due_t_s = upcoming
         return self.take_outbox()
 
     def reported_state(self) -> VehicleState:
@@ -1024,11 +1032,7 @@ class Autopilot:
 
     def geodetic(self, st: VehicleState) -> tuple[float, float, float]:
         """(lat_deg, lon_deg, alt_amsl_m) of an ENU state."""
-        o = self.options
-        lat, lon, alt = pymap3d.enu2geodetic(
-            st.east_m, st.north_m, st.up_m, o.home_lat_deg, o.home_lon_deg, o.home_alt_m
-        )
-        return float(lat), float(lon), float(alt)
+        return self.frame.enu_to_geodetic(st.east_m, st.north_m, st.up_m)
 
 
 # ---------------------------------------------------------------------- encoders

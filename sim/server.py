@@ -17,8 +17,9 @@ A port of 0 asks the OS for free ports (tests); :attr:`SitlServer.endpoints` tel
 
 Clock: physics runs on fixed steps of ``1 / physics_hz`` sim seconds; sim time advances at
 ``speedup`` times the wall clock.  Every step is computed exactly whatever the speed-up;
-if the process cannot keep up, sim time lags (it never skips or stretches a step), the
-backlog is dropped, and a warning is logged and sent as STATUSTEXT (at most every 10 s).
+if the process cannot keep up, sim time lags (it never skips or stretches a step, and
+never races ahead to catch up: a backlog beyond 0.1 s of sim time is dropped), and a
+warning is logged and sent as STATUSTEXT (at most every 10 s of wall time).
 One thread, one ``selectors`` loop; garbage on a socket is counted
 (:attr:`SitlServer.stats`), never raised.
 
@@ -315,27 +316,28 @@ class SitlServer:
         wall0 = self.clock() - self._k * dt / c.speedup
         self.stats.wall_started_s = self.clock()
         max_k = math.inf if c.max_sim_time_s is None else round(c.max_sim_time_s / dt)
+        max_lag_steps = max(2, round(0.1 / dt))  # tolerate 0.1 s of sim-time jitter
         try:
             while not (stop.is_set() or self._stop.is_set()):
                 if self._k >= max_k:
                     break
                 now = self.clock()
                 target_k = min(max_k, math.floor((now - wall0) * c.speedup / dt + 1e-9))
-                burst = 0
-                while self._k < target_k and burst < 1000:
+                if target_k - self._k > max_lag_steps:
+                    # behind: never race to catch up (the peers' clocks follow ours);
+                    # sim time lags the wall clock instead
+                    wall0 = self._report_lag(now)
+                    target_k = self._k + 1
+                while self._k < target_k:
                     self._step()
-                    burst += 1
-                    if burst % 4 == 0:
-                        self._poll(0.0)
-                if target_k - self._k > max(5, int(0.25 / dt)):
-                    wall0 = self._report_lag(now, wall0)
+                    self._poll(0.0)
                 next_wall = wall0 + (self._k + 1) * dt / c.speedup
                 self._poll(min(0.05, max(0.0, next_wall - self.clock())))
         finally:
             if stop_event is None:
                 self.close()
 
-    def _report_lag(self, now: float, wall0: float) -> float:
+    def _report_lag(self, now: float) -> float:
         self.stats.lag_events += 1
         c = self.config
         elapsed = max(now - self.stats.wall_started_s, 1e-9)

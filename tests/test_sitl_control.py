@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import math
 
+import pymap3d
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sim.control import Reference, gains_for, orbit_control, tracking_control
+from sim.geodesy import LocalFrame
 from sim.vehicle import VehicleParams, VehicleState, step_vehicle
 
 PARAMS = VehicleParams()
@@ -118,3 +120,22 @@ def test_orbit_settles_on_the_requested_circle():
         if k * DT > 200.0:
             dists.append(math.hypot(state.east_m, state.north_m))
     assert min(dists) > radius - 10.0 and max(dists) < radius + 10.0
+
+
+@given(
+    east=st.floats(-2e5, 2e5),
+    north=st.floats(-2e5, 2e5),
+    up=st.floats(-100.0, 10000.0),
+    lat0=st.floats(-80.0, 80.0),
+    lon0=st.floats(-180.0, 180.0),
+)
+@settings(max_examples=100, deadline=None)
+def test_local_frame_agrees_with_pymap3d(east, north, up, lat0, lon0):
+    frame = LocalFrame(lat0, lon0, 100.0)
+    lat, lon, alt = frame.enu_to_geodetic(east, north, up)
+    ref = pymap3d.enu2geodetic(east, north, up, lat0, lon0, 100.0)
+    assert lat == pytest.approx(float(ref[0]), abs=1e-9)
+    assert math.remainder(lon - float(ref[1]), 360.0) == pytest.approx(0.0, abs=1e-9)
+    assert alt == pytest.approx(float(ref[2]), abs=1e-4)
+    back = frame.geodetic_to_enu(lat, lon, alt)
+    assert back == pytest.approx((east, north, up), abs=1e-4)
