@@ -1,0 +1,540 @@
+"""One vehicle's attachment to the team's Zenoh key space: membership, inbox, publications.
+
+Contract
+--------
+:class:`CoopBus` wraps a :class:`zenoh.Session` for one vehicle (``uav``) of one mission:
+
+- *membership*: it declares the liveliness token ``coop/<mission>/alive/<uav>`` and follows
+  every token of the mission (``history=True``, so tokens older than the bus count too). A
+  vehicle is a member while its token lives. :meth:`members` is the live set (the bus's own
+  vehicle always in it); :meth:`on_membership` registers callbacks, :meth:`drain_events`
+  returns the changes (and new threat reports, new peer states) in arrival order.
+- *inbox*: a subscriber on ``coop/<mission>/**`` (remote publications only) decodes every
+  sample strictly (``companion.comms.messages.decode``) and checks it against its key, the
+  mission's vehicle ids and the epoch window. A rejected sample is dropped, counted per
+  :class:`~companion.comms.messages.DropReason` (:attr:`drops`) and logged (the first few of
+  each reason at WARNING, then every 100th), never raised. Accepted negotiation messages are
+  stored per epoch under a condition variable; :meth:`wait` blocks until a predicate over the
+  store holds or a deadline of the bus's clock passes (no sleeps as synchronisation).
+- *retention*: what the bus publishes is kept (threat reports, its latest state, the
+  negotiation messages of the current and previous epoch) and served by a queryable, so a
+  vehicle that connected late or missed a message fetches it (:meth:`fetch`).
+- *threats*: reports on ``threats/<report-id>`` merged by report id (the earliest ``t_s``
+  wins, ties by reporter id, so every vehicle keeps the same one).
+
+Zenoh callbacks run on Zenoh's threads; everything they touch is behind one lock.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter, deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import zenoh
+
+from companion.comms.keys import KeyKind, ParsedKey, TeamKeys, parse_key
+from companion.comms.messages import (
+    WIRE_VERSION,
+    AssignmentDigest,
+    CoordinationMsg,
+    CostsMsg,
+    DecodeError,
+    DropReason,
+    Message,
+    StateMsg,
+    ThreatReport,
+    TotDigest,
+    decode,
+    encode,
+)
+
+__all__ = [
+    "BusEvent",
+    "Clock",
+    "CoopBus",
+    "MembershipChange",
+    "MonotonicClock",
+]
+
+log = logging.getLogger(__name__)
+
+_LOG_FIRST = 5  # drops logged at WARNING per reason before thinning out
+_LOG_EVERY = 100
+_EPOCH_WINDOW = 1024  # epochs ahead of the current one still buffered
+_POLL_S = 0.02  # longest real wait between deadline checks (a sim clock may run fast)
+_KIND_TYPES: dict[KeyKind, type] = {
+    KeyKind.COSTS: CostsMsg,
+    KeyKind.ASSIGNMENT: AssignmentDigest,
+    KeyKind.CF: CoordinationMsg,
+    KeyKind.TOT: TotDigest,
+    KeyKind.THREAT: ThreatReport,
+    KeyKind.STATE: StateMsg,
+}
+
+
+class Clock(Protocol):
+    """Seconds on some monotonic time base (mission time, or wall time for networking)."""
+
+    def now(self) -> float: ...
+
+
+class MonotonicClock:
+    """The host's monotonic clock: the default time base for negotiation deadlines."""
+
+    def now(self) -> float:
+        return time.monotonic()
+
+
+@dataclass(frozen=True)
+class MembershipChange:
+    """A vehicle's token appeared (``joined``) or vanished; ``members`` after the change."""
+
+    uav: str
+    joined: bool
+    members: frozenset[str]
+    t_s: float
+
+
+BusEvent = MembershipChange | ThreatReport | StateMsg
+
+
+class CoopBus:
+    """A vehicle's view of the team over one Zenoh session (see the module docstring).
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        An open session. The bus closes it in :meth:`close` only if ``own_session``.
+    mission : str
+        Mission id: the key space root ``coop/<mission>``.
+    uav : str
+        This vehicle's id (one of ``mission_uavs``).
+    mission_uavs : iterable of str
+        Every vehicle id of the mission; anything else is an unknown sender.
+    clock : Clock
+        Time base of deadlines and timestamps.
+    extra_sources : iterable of str
+        Non-vehicle ids allowed to send threat reports (a ground station, a sensor).
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        mission: str,
+        uav: str,
+        mission_uavs: Iterable[str],
+        clock: Clock,
+        *,
+        extra_sources: Iterable[str] = (),
+        own_session: bool = False,
+    ) -> None:
+        self.keys = TeamKeys(mission)
+        self.mission = mission
+        self.uav = uav
+        self.uavs = frozenset(mission_uavs)
+        if uav not in self.uavs:
+            raise ValueError(f"uav {uav!r} is not a vehicle of the mission ({sorted(self.uavs)})")
+        self.sources = self.uavs | frozenset(extra_sources)
+        self.clock = clock
+        self.session = session
+        self._own_session = own_session
+        self._lock = threading.RLock()
+        self._cond = threading.Condition(self._lock)
+        self._closed = False
+        self._members: set[str] = {uav}
+        self._callbacks: list[Callable[[MembershipChange], None]] = []
+        self._events: deque[BusEvent] = deque()
+        self._drops: Counter[str] = Counter()
+        self._floor = 0
+        self._epoch_seen: dict[str, int] = {}
+        self._store: dict[tuple[Any, ...], Message] = {}
+        self._threats: dict[str, ThreatReport] = {}
+        self._states: dict[str, StateMsg] = {}
+        self._retained: dict[str, bytes] = {}
+        self._bytes_out = 0
+        self._bytes_in = 0
+        self._msgs_out = 0
+        self._msgs_in = 0
+        self._sub = session.declare_subscriber(
+            self.keys.everything, self._on_sample, allowed_origin=zenoh.Locality.REMOTE
+        )
+        self._queryable = session.declare_queryable(
+            self.keys.everything, self._on_query, allowed_origin=zenoh.Locality.REMOTE
+        )
+        self._alive_sub = session.liveliness().declare_subscriber(
+            self.keys.alive_all, self._on_alive, history=True
+        )
+        self._token = session.liveliness().declare_token(self.keys.alive(uav))
+
+    @classmethod
+    def open(
+        cls,
+        config: zenoh.Config,
+        mission: str,
+        uav: str,
+        mission_uavs: Iterable[str],
+        clock: Clock,
+        **kwargs: Any,
+    ) -> CoopBus:
+        """Open a session from ``config`` and attach a bus to it (closed with the bus)."""
+        session = zenoh.open(config)
+        try:
+            return cls(session, mission, uav, mission_uavs, clock, own_session=True, **kwargs)
+        except BaseException:
+            session.close()
+            raise
+
+    def close(self) -> None:
+        """Withdraw the token (the team sees this vehicle leave) and undeclare everything."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._cond.notify_all()
+        for entity in (self._token, self._alive_sub, self._queryable, self._sub):
+            try:
+                entity.undeclare()
+            except Exception:  # the session may already be gone
+                log.debug("undeclare failed", exc_info=True)
+        if self._own_session:
+            self.session.close()
+
+    def __enter__(self) -> CoopBus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- membership -------------------------------------------------------------------------
+    def members(self) -> frozenset[str]:
+        """Vehicles whose liveliness token currently lives (this one included)."""
+        with self._lock:
+            return frozenset(self._members)
+
+    def on_membership(self, callback: Callable[[MembershipChange], None]) -> None:
+        """Call ``callback(change)`` on every join / loss (from a Zenoh thread: keep it short)."""
+        with self._lock:
+            self._callbacks.append(callback)
+
+    def wait_for_members(self, expected: Iterable[str], timeout_s: float) -> bool:
+        """Wait until every id of ``expected`` is a member (or ``timeout_s`` on the clock)."""
+        want = frozenset(expected)
+        return self.wait(lambda: want <= self._members, self.clock.now() + timeout_s)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        parsed = parse_key(str(sample.key_expr))
+        if parsed is None or parsed.kind is not KeyKind.ALIVE or parsed.uav is None:
+            self.count_drop(DropReason.UNKNOWN_KEY, str(sample.key_expr), "liveliness")
+            return
+        uav = parsed.uav
+        if uav not in self.uavs:
+            self.count_drop(DropReason.UNKNOWN_SENDER, str(sample.key_expr), "liveliness token")
+            return
+        if uav == self.uav:
+            return
+        joined = sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            if joined == (uav in self._members):
+                return
+            if joined:
+                self._members.add(uav)
+            else:
+                self._members.discard(uav)
+            change = MembershipChange(uav, joined, frozenset(self._members), self.clock.now())
+            self._events.append(change)
+            callbacks = list(self._callbacks)
+            self._cond.notify_all()
+        log.info(
+            "%s: %s %s the team (%s)",
+            self.uav,
+            uav,
+            "joined" if joined else "left",
+            sorted(change.members),
+        )
+        for cb in callbacks:
+            try:
+                cb(change)
+            except Exception:
+                log.exception("membership callback failed")
+
+    # -- receiving --------------------------------------------------------------------------
+    @property
+    def drops(self) -> dict[str, int]:
+        """Dropped messages per reason so far."""
+        with self._lock:
+            return dict(self._drops)
+
+    @property
+    def traffic(self) -> dict[str, int]:
+        """Messages and payload bytes published and accepted by this bus."""
+        with self._lock:
+            return {
+                "msgs_out": self._msgs_out,
+                "bytes_out": self._bytes_out,
+                "msgs_in": self._msgs_in,
+                "bytes_in": self._bytes_in,
+            }
+
+    def count_drop(self, reason: DropReason, key: str, detail: str) -> None:
+        """Count and log a dropped message (also for payloads rejected downstream)."""
+        with self._lock:
+            self._drops[reason.value] += 1
+            n = self._drops[reason.value]
+        # a straggler of the previous epoch is routine; anything else is worth a warning
+        level = logging.INFO if reason is DropReason.STALE_EPOCH else logging.WARNING
+        if n <= _LOG_FIRST or n % _LOG_EVERY == 0:
+            log.log(
+                level,
+                "%s: dropped %s on %s (%s; %d so far)",
+                self.uav, reason.value, key, detail[:200], n,
+            )
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        try:
+            self.ingest(key, sample.payload.to_bytes())
+        except Exception:  # a bug here must not kill Zenoh's thread
+            log.exception("%s: failed to handle a sample on %s", self.uav, key)
+
+    def ingest(self, key: str, data: bytes) -> Message | None:
+        """Validate and store one received message; ``None`` if it was dropped."""
+        parsed = parse_key(key)
+        if parsed is None or parsed.kind is KeyKind.ALIVE:
+            self.count_drop(DropReason.UNKNOWN_KEY, key, "not a key of the team's space")
+            return None
+        if parsed.mission != self.mission:
+            self.count_drop(DropReason.OTHER_MISSION, key, "key of another mission")
+            return None
+        try:
+            msg = decode(data, self.mission)
+        except DecodeError as exc:
+            self.count_drop(exc.reason, key, exc.detail)
+            return None
+        reason = self._check(parsed, msg)
+        if reason is not None:
+            self.count_drop(reason, key, f"{type(msg).__name__} from {msg.uav!r}")
+            return None
+        self._accept(parsed, msg, len(data))
+        return msg
+
+    def _check(self, parsed: ParsedKey, msg: Message) -> DropReason | None:
+        if not isinstance(msg, _KIND_TYPES[parsed.kind]):
+            return DropReason.KEY_MISMATCH
+        allowed = self.sources if isinstance(msg, ThreatReport) else self.uavs
+        if msg.uav not in allowed:
+            return DropReason.UNKNOWN_SENDER
+        if msg.uav == self.uav:
+            return DropReason.IMPERSONATION
+        if isinstance(msg, ThreatReport):
+            return None if msg.report_id == parsed.report_id else DropReason.KEY_MISMATCH
+        if msg.uav != parsed.uav:
+            return DropReason.KEY_MISMATCH
+        if isinstance(msg, StateMsg):
+            return None
+        if msg.epoch != parsed.epoch or getattr(msg, "target", None) != parsed.target:
+            return DropReason.KEY_MISMATCH
+        with self._lock:
+            if msg.epoch < self._floor:
+                return DropReason.STALE_EPOCH
+            if msg.epoch > self._floor + _EPOCH_WINDOW:
+                return DropReason.FUTURE_EPOCH
+        return None
+
+    def _accept(self, parsed: ParsedKey, msg: Message, size: int) -> None:
+        event: BusEvent | None = None
+        with self._lock:
+            self._msgs_in += 1
+            self._bytes_in += size
+            if isinstance(msg, ThreatReport):
+                event = self._merge_threat(msg)
+            elif isinstance(msg, StateMsg):
+                self._states[msg.uav] = msg
+                self._note_epoch(msg.uav, msg.epoch)
+                event = msg
+            else:
+                self._store[_store_key(msg)] = msg
+                self._note_epoch(msg.uav, msg.epoch)
+            if event is not None:
+                self._events.append(event)
+            self._cond.notify_all()
+
+    def _note_epoch(self, uav: str, epoch: int) -> None:
+        if epoch > self._epoch_seen.get(uav, -1):
+            self._epoch_seen[uav] = epoch
+
+    def _merge_threat(self, report: ThreatReport) -> ThreatReport | None:
+        old = self._threats.get(report.report_id)
+        if old is not None and (old.t_s, old.uav) <= (report.t_s, report.uav):
+            return None
+        self._threats[report.report_id] = report
+        return report if old is None else None
+
+    # -- the store, for the negotiator (all under the lock; predicates may call these) ------
+    def wait(self, predicate: Callable[[], bool], deadline_t_s: float) -> bool:
+        """Block until ``predicate()`` holds (True) or the clock passes the deadline (False).
+
+        The predicate runs under the bus's lock, re-evaluated whenever a message or a
+        membership change arrives.
+        """
+        with self._cond:
+            while True:
+                if predicate():
+                    return True
+                remaining = deadline_t_s - self.clock.now()
+                if remaining <= 0 or self._closed:
+                    return False
+                self._cond.wait(min(remaining, _POLL_S))
+
+    def begin_epoch(self, epoch: int) -> None:
+        """Messages of older epochs are stale from now on; forget them."""
+        with self._lock:
+            self._floor = max(self._floor, epoch)
+            self._store = {k: m for k, m in self._store.items() if k[1] >= self._floor}
+            keep = self._floor - 1
+            self._retained = {
+                k: v
+                for k, v in self._retained.items()
+                if (p := parse_key(k)) is None or p.epoch is None or p.epoch >= keep
+            }
+
+    def received(self, kind: type, epoch: int, target: str | None = None) -> dict[str, Any]:
+        """Latest message of ``kind`` per sender for an epoch (and target), this one excluded.
+
+        For digests, the value is a dict ``round -> message``.
+        """
+        out: dict[str, Any] = {}
+        with self._lock:
+            for k, msg in self._store.items():
+                if k[0] is not kind or k[1] != epoch or k[2] != target:
+                    continue
+                if kind in (AssignmentDigest, TotDigest):
+                    out.setdefault(msg.uav, {})[k[4]] = msg
+                else:
+                    out[msg.uav] = msg
+        return out
+
+    def epoch_seen(self, uav: str) -> int:
+        """Highest epoch seen in any message of ``uav`` (-1: none)."""
+        with self._lock:
+            return self._epoch_seen.get(uav, -1)
+
+    def highest_epoch(self) -> int:
+        """Highest epoch seen from any other vehicle (-1: none)."""
+        with self._lock:
+            return max(self._epoch_seen.values(), default=-1)
+
+    # -- publishing ---------------------------------------------------------------------------
+    def publish(self, key: str, msg: Message) -> int:
+        """Publish (reliably, without batching delay) and retain; returns the bytes sent."""
+        data = encode(msg)
+        with self._lock:
+            if self._closed:
+                return 0
+            self._retained[key] = data
+            self._msgs_out += 1
+            self._bytes_out += len(data)
+            if isinstance(msg, ThreatReport):
+                self._merge_threat(msg)
+        self.session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+        return len(data)
+
+    def header(self) -> dict[str, Any]:
+        """The common fields of a message sent by this vehicle."""
+        return {"version": WIRE_VERSION, "mission": self.mission, "uav": self.uav}
+
+    def report_threat(
+        self,
+        report_id: str,
+        position_m: tuple[float, float],
+        *,
+        lethal_radius_m: float,
+        detect_radius_m: float,
+        t_s: float,
+    ) -> ThreatReport:
+        """Publish a pop-up threat (ENU metres) under ``threats/<report_id>``."""
+        msg = ThreatReport(
+            **self.header(),
+            report_id=report_id,
+            east_m=float(position_m[0]),
+            north_m=float(position_m[1]),
+            lethal_radius_m=float(lethal_radius_m),
+            detect_radius_m=float(detect_radius_m),
+            t_s=float(t_s),
+        )
+        self.publish(self.keys.threat(report_id), msg)
+        return msg
+
+    def threats(self) -> dict[str, ThreatReport]:
+        """Every threat report known (own and received), by report id."""
+        with self._lock:
+            return dict(self._threats)
+
+    def publish_state(self, **fields: Any) -> StateMsg:
+        """Publish this vehicle's state (``StateMsg`` fields; ``epoch`` defaults to current)."""
+        fields.setdefault("epoch", self._floor)
+        fields.setdefault("t_s", self.clock.now())
+        msg = StateMsg(**self.header(), **fields)
+        self.publish(self.keys.state(self.uav), msg)
+        return msg
+
+    def states(self) -> dict[str, StateMsg]:
+        """Latest state of every other vehicle heard from."""
+        with self._lock:
+            return dict(self._states)
+
+    def drain_events(self) -> list[BusEvent]:
+        """Membership changes, new threat reports and peer states since the last call."""
+        with self._lock:
+            out = list(self._events)
+            self._events.clear()
+            return out
+
+    # -- fetching what was missed ---------------------------------------------------------------
+    def _on_query(self, query: zenoh.Query) -> None:
+        try:
+            wanted = query.key_expr
+            with self._lock:
+                items = list(self._retained.items())
+            for key, data in items:
+                if zenoh.KeyExpr(key).intersects(wanted):
+                    query.reply(key, data)
+        except Exception:
+            log.exception("%s: failed to answer a query", self.uav)
+
+    def fetch(self, selector: str, timeout_s: float = 2.0) -> None:
+        """Ask the team for retained messages matching ``selector``; replies are ingested."""
+        if self._closed:
+            return
+        self.session.get(selector, self._on_reply, timeout=timeout_s)
+
+    def fetch_now(self, selector: str, timeout_s: float) -> int:
+        """Like :meth:`fetch`, but block until every peer answered (or ``timeout_s``, wall)."""
+        n = 0
+        for reply in self.session.get(selector, timeout=timeout_s):
+            if reply.ok is not None:
+                self._on_sample(reply.ok)
+                n += 1
+        return n
+
+    def _on_reply(self, reply: zenoh.Reply) -> None:
+        if reply.ok is not None:
+            self._on_sample(reply.ok)
+
+    def discover_epoch(self, timeout_s: float = 1.0) -> int:
+        """Highest epoch the team is in (-1 when nobody answers): asks every state and threat."""
+        self.fetch_now(self.keys.threats_all, timeout_s)
+        self.fetch_now(self.keys.state_all, timeout_s)
+        return self.highest_epoch()
+
+
+def _store_key(msg: Message) -> tuple[Any, ...]:
+    target = getattr(msg, "target", None)
+    rnd = getattr(msg, "round", 0)
+    return (type(msg), getattr(msg, "epoch", -1), target, msg.uav, rnd)
