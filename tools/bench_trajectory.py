@@ -9,8 +9,9 @@ Prints, each measured in this process:
 2. the cost of solving the length-matched kappa of one corner (``brentq``) and of
    ``build_trajectory`` per corner;
 3. on the case study (``missions/case_study.toml``): every vehicle's k-best candidates to every
-   target, cut at the radar circle and smoothed at the nominal speed with the TG's turn rate and
-   the vehicle's initial heading: corners, how they were flown, length errors.
+   target, cut at the radar circle and smoothed at the nominal speed with the TG's turn rate,
+   without and with the vehicle's initial heading: corners, how they were flown, length errors
+   (with a heading, corners compensate the initial turn, so their own errors are not zero).
 
 Usage::
 
@@ -86,8 +87,12 @@ def bench_kappa(corners: int = 2000) -> dict[str, float]:
     return {"solve_us": solve_us, "build_us_per_corner": build_us}
 
 
-def bench_case_study(path: Path) -> dict[str, float]:
-    """Length errors of the TG on every candidate of the case study (needs the planner)."""
+def bench_case_study(path: Path, *, with_heading: bool) -> dict[str, float]:
+    """Length errors of the TG on every candidate of the case study (needs the planner).
+
+    ``with_heading``: start each trajectory with the vehicle's mission heading (then the turn
+    onto the first leg adds length that only the path's corners can give back).
+    """
     from companion.geometry import truncate_at_circle
     from companion.mission import load_mission
     from companion.plan import initial_starts, threat_graph, vehicle_candidates
@@ -97,11 +102,13 @@ def bench_case_study(path: Path) -> dict[str, float]:
     graph = threat_graph(mission, threats)
     starts = initial_starts(mission)
     targets = [t.id for t in mission.targets]
-    counts = {"paths": 0, "corners": 0, "family": 0, "bridge": 0, "initial": 0, "straight": 0}
+    counts = {"paths": 0, "corners": 0, "family": 0, "bridge": 0, "initial": 0, "straight": 0,
+              "paths_over": 0}
     worst_corner_rel, worst_path_rel, worst_dev, build_s = 0.0, 0.0, 0.0, 0.0
     for uav in mission.uavs:
         c = mission.trajectory.turn_rate_margin * uav.turn_rate_max_rad_s
         cands = vehicle_candidates(graph, mission, starts[uav.id], targets)
+        h0 = starts[uav.id].heading_rad if with_heading else None
         for tid, paths in cands.items():
             tgt = next(t for t in mission.targets if t.id == tid)
             for cand in paths:
@@ -109,10 +116,12 @@ def bench_case_study(path: Path) -> dict[str, float]:
                                        tgt.radar_radius_m)
                 t0 = time.perf_counter()
                 tr = build_trajectory(w, speed_mps=uav.speed_nom_mps, turn_rate_rad_s=c,
-                                      initial_heading_rad=starts[uav.id].heading_rad)
+                                      initial_heading_rad=h0)
                 build_s += time.perf_counter() - t0
                 counts["paths"] += 1
-                worst_path_rel = max(worst_path_rel, abs(tr.length_error_m) / tr.path_length_m)
+                rel = abs(tr.length_error_m) / tr.path_length_m
+                counts["paths_over"] += rel > 1e-3
+                worst_path_rel = max(worst_path_rel, rel)
                 worst_dev = max(worst_dev, tr.max_deviation_m)
                 for corner in tr.corners:
                     counts["corners"] += 1
@@ -144,14 +153,17 @@ def main(argv: list[str] | None = None) -> int:
     console.print(f"kappa solve (brentq) per corner: {kp['solve_us']:.1f} us; "
                   f"build_trajectory per corner (50 corners): {kp['build_us_per_corner']:.1f} us")
     if args.mission.exists():
-        cs = bench_case_study(args.mission)
-        console.print(
-            f"case study {args.mission}: {cs['paths']:.0f} paths, {cs['corners']:.0f} corners "
-            f"({cs['family']:.0f} family, {cs['bridge'] + cs['initial']:.0f} bridged, "
-            f"{cs['straight']:.0f} straight); worst corner length error "
-            f"{100 * cs['worst_corner_rel']:.2g} % of its path, worst path "
-            f"{100 * cs['worst_path_rel']:.2g} %, worst deviation {cs['worst_deviation_m']:.0f} m"
-            f", build {cs['build_ms_per_path']:.2f} ms/path")
+        for with_heading in (False, True):
+            cs = bench_case_study(args.mission, with_heading=with_heading)
+            console.print(
+                f"case study {args.mission}, "
+                f"{'mission start headings' if with_heading else 'no initial heading'}: "
+                f"{cs['paths']:.0f} paths, {cs['corners']:.0f} corners ({cs['family']:.0f} "
+                f"family, {cs['bridge'] + cs['initial']:.0f} bridged); worst corner error "
+                f"{100 * cs['worst_corner_rel']:.2g} % of its path, worst path "
+                f"{100 * cs['worst_path_rel']:.2g} %, paths over 0.1 %: "
+                f"{cs['paths_over']:.0f}; worst deviation {cs['worst_deviation_m']:.0f} m; "
+                f"build {cs['build_ms_per_path']:.2f} ms/path")
     return 0
 
 

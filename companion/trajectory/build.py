@@ -446,28 +446,39 @@ class _Builder:
         self.add(0, (point[0] - e) * math.cos(h) + (point[1] - n) * math.sin(h), source)
 
 
-def _deviation(
-    prims: list[Primitive], legs: _Legs, lo: int, hi: int, radius_m: float
-) -> tuple[float, NDArray[np.float64]]:
-    """Max distance of the primitives from legs lo..hi (segments), and their sample points.
+def _distance_to_legs(xy: NDArray[np.float64], legs: _Legs, lo: int, hi: int
+                      ) -> NDArray[np.float64]:
+    a = legs.start_m[lo:hi + 1]
+    u = legs.unit[lo:hi + 1]
+    ell = legs.length_m[lo:hi + 1]
+    along = np.clip(np.einsum("pkd,kd->pk", xy[:, None, :] - a[None, :, :], u), 0.0, ell[None, :])
+    near = a[None, :, :] + along[..., None] * u[None, :, :]
+    return np.hypot(*(xy[:, None, :] - near).transpose(2, 0, 1)).min(axis=1)
 
-    Sampled every 0.002 R of arc length (the distance is 1-Lipschitz, so the maximum found
-    is within 0.001 R of the true one).
+
+def _deviation(prims: list[Primitive], legs: _Legs, lo: int, hi: int, radius_m: float
+               ) -> tuple[float, NDArray[np.float64]]:
+    """Max distance of the primitives from legs lo..hi (segments), and the sample points.
+
+    Sampled every 0.02 R of arc length, then every 0.0005 R around the largest sample (the
+    distance is 1-Lipschitz: within 0.00025 R of the true maximum unless two separate maxima
+    lie within 0.01 R of each other).
     """
     starts = np.array([p.s0_m for p in prims])
-    s = np.concatenate(
-        [np.linspace(p.s0_m, p.end_s_m, 2 + int(p.length_m / (0.002 * radius_m))) for p in prims]
-    )
-    pts = evaluate(tuple(prims), starts, s)
-    xy = np.column_stack([pts["east_m"], pts["north_m"]])
-    a = legs.start_m[lo : hi + 1]
-    u = legs.unit[lo : hi + 1]
-    ell = legs.length_m[lo : hi + 1]
-    rel = xy[:, None, :] - a[None, :, :]
-    along = np.clip(np.einsum("pkd,kd->pk", rel, u), 0.0, ell[None, :])
-    near = a[None, :, :] + along[..., None] * u[None, :, :]
-    dist = np.hypot(*(xy[:, None, :] - near).transpose(2, 0, 1)).min(axis=1)
-    return float(dist.max()), xy
+    tup = tuple(prims)
+
+    def at(s: NDArray[np.float64]) -> NDArray[np.float64]:
+        pts = evaluate(tup, starts, s)
+        return np.column_stack([pts["east_m"], pts["north_m"]])
+
+    step = 0.02 * radius_m
+    s = np.concatenate([np.linspace(p.s0_m, p.end_s_m, 2 + int(p.length_m / step))
+                        for p in prims])
+    xy = at(s)
+    dist = _distance_to_legs(xy, legs, lo, hi)
+    s_best = float(s[int(np.argmax(dist))])
+    fine = np.clip(np.linspace(s_best - step, s_best + step, 81), s[0], s[-1])
+    return max(float(dist.max()), float(_distance_to_legs(at(fine), legs, lo, hi).max())), xy
 
 
 def build_trajectory(
