@@ -75,7 +75,7 @@ __all__ = [
     "AgentConfig",
     "Channel",
     "CostTable",
-    "EpochPlan",
+    "EpochOutcome",
     "SoloChannel",
     "TeamEvent",
     "TeamMessage",
@@ -113,26 +113,14 @@ class TeamMessage(msgspec.Struct, frozen=True, kw_only=True):
 
 @dataclass(frozen=True)
 class TeamEvent:
-    """Something that starts a new epoch: ``kind`` in {popup, visited, joined, lost}."""
+    """Something that may start a new epoch: ``kind`` in {popup, visited, joined, lost,
+    epoch (the team is in epoch ``subject``), retry (the last epoch was not agreed)}."""
 
     kind: str
     t_s: float
     subject: str
     position_m: tuple[float, float] | None = None
     lethal_radius_m: float = 0.0
-
-
-@dataclass(frozen=True)
-class EpochPlan:
-    """The agreed outcome of an epoch, as this vehicle sees it."""
-
-    epoch: int
-    t_start_s: float
-    members: tuple[str, ...]
-    assignment: dict[str, str | None]
-    value: float
-    team: TeamResult | None  # this vehicle's team (None when unassigned or committed)
-    teams_tot_s: dict[str, float]  # absolute TOT per target planned in this epoch
 
 
 def compute_assignment(
@@ -198,18 +186,43 @@ def compute_team(mission: Mission, target: str, messages: Mapping[str, TeamMessa
 
 # -- the team channel -----------------------------------------------------------------------
 
+AssignmentFn = Callable[[Mapping[str, CostTable]], Mapping[str, str | None]]
+TeamMessageFn = Callable[[dict[str, str | None], Mapping[str, CostTable]], TeamMessage | None]
+TotFn = Callable[[str, Mapping[str, TeamMessage]], Any]
+
+
+@dataclass(frozen=True)
+class EpochOutcome:
+    """What a channel returns for one epoch (the comms negotiator's result, or a solo one)."""
+
+    epoch: int
+    tables: dict[str, CostTable]
+    assignment: dict[str, str | None]
+    agreed: bool
+    target: str | None = None
+    cfs: dict[str, TeamMessage] = field(default_factory=dict)
+    tot: Any = None
+    tot_failure: str | None = None
+    detail: str = ""
+
 
 class Channel(Protocol):
-    """How a vehicle reaches its team. ``negotiate`` blocks until the epoch is agreed."""
+    """How a vehicle reaches its team. ``run_epoch`` blocks until the epoch is decided.
 
-    def members(self) -> tuple[str, ...]: ...
+    The planning is passed in as pure, deterministic functions; the channel's job is that
+    every member computes them on the same inputs (see ``companion.comms.negotiate``).
+    """
 
-    def negotiate(
+    def next_epoch(self, at_least: int) -> int: ...
+
+    def run_epoch(
         self,
         epoch: int,
         table: CostTable,
-        make_team_message: Callable[[dict[str, str | None], float], TeamMessage | None],
-    ) -> tuple[dict[str, CostTable], dict[str, TeamMessage]]: ...
+        compute_assignment: AssignmentFn,
+        make_team_message: TeamMessageFn,
+        compute_tot: TotFn,
+    ) -> EpochOutcome: ...
 
     def publish_event(self, event: TeamEvent) -> None: ...
 
@@ -226,18 +239,32 @@ class SoloChannel:
     def __init__(self, uav_id: str) -> None:
         self._uav = uav_id
 
-    def members(self) -> tuple[str, ...]:
-        return (self._uav,)
+    def next_epoch(self, at_least: int) -> int:
+        return at_least
 
-    def negotiate(
+    def run_epoch(
         self,
         epoch: int,
         table: CostTable,
-        make_team_message: Callable[[dict[str, str | None], float], TeamMessage | None],
-    ) -> tuple[dict[str, CostTable], dict[str, TeamMessage]]:
+        compute_assignment: AssignmentFn,
+        make_team_message: TeamMessageFn,
+        compute_tot: TotFn,
+    ) -> EpochOutcome:
         tables = {self._uav: table}
-        msg = make_team_message({}, table.t_propose_s)
-        return tables, ({self._uav: msg} if msg is not None else {})
+        assignment = dict(compute_assignment(tables))
+        target = assignment.get(self._uav)
+        out = EpochOutcome(epoch, tables, assignment, True, target)
+        if target is None:
+            return out
+        msg = make_team_message(assignment, tables)
+        if msg is None:
+            return out
+        cfs = {self._uav: msg}
+        try:
+            tot = compute_tot(target, cfs)
+        except Exception as exc:  # the same failure a team would agree on
+            return EpochOutcome(epoch, tables, assignment, True, target, cfs, None, str(exc))
+        return EpochOutcome(epoch, tables, assignment, True, target, cfs, tot)
 
     def publish_event(self, event: TeamEvent) -> None:
         pass
@@ -307,6 +334,7 @@ class Agent:
         self.target: str | None = None
         self.tot_s: float | None = None
         self.team_members: tuple[str, ...] = ()
+        self.members_used: tuple[str, ...] = ()
         self.teams_log: list[dict[str, Any]] = []
         self.events: list[dict[str, Any]] = []
         self.pending: list[TeamEvent] = []
@@ -459,9 +487,12 @@ class Agent:
             self._event("target_visited", target=e.subject, t_s=e.t_s)
             return True
         if e.kind in ("joined", "lost"):
-            self._event(f"member_{e.kind}", uav=e.subject)
-            return True
-        return False
+            self._event(f"member_{e.kind}", uav=e.subject, t_s=e.t_s)
+            was_in = e.subject in self.members_used
+            return was_in != (e.kind == "joined")  # a change against the last epoch's team
+        if e.kind == "epoch":  # the team moved on to a later epoch: join it
+            return int(e.subject) > self.epoch
+        return e.kind == "retry"
 
     def _check_arrival(self, state: Any) -> None:
         prev = self._prev_pos
@@ -509,16 +540,15 @@ class Agent:
 
     def _replan(self, t_event: float, why: str) -> None:
         """Run one epoch: plan, agree, and switch the reference at the agreed start."""
-        self.epoch += 1
+        self.epoch = self.channel.next_epoch(self.epoch + 1)
         t_wall = time.perf_counter()
         m = self.mission
         t_prop = max(t_event, self.link.clock.now()) + self.cfg.lead_s
         committed = self._committed(t_prop)
         threats = self._threats_m()
         graph = threat_graph(m, threats)
-        start = self._start_at(t_prop)
         targets = [t.id for t in m.targets if t.id not in self.visited]
-        cands = vehicle_candidates(graph, m, start, targets) if not committed else {}
+        cands = {} if committed else vehicle_candidates(graph, m, self._start_at(t_prop), targets)
         ml, mt = cost_row(cands, targets) if cands else (np.zeros(0), np.zeros(0))
         table = CostTable(
             uav=self.me,
@@ -530,30 +560,24 @@ class Agent:
             committed_to=self.target if committed else None,
         )
         self._event("epoch", epoch=self.epoch, why=why, t_propose_s=t_prop, committed=committed)
-        ctx: dict[str, Any] = {}
+        ctx: dict[str, Any] = {"teams": {}}
+
+        def assignment_fn(tables: Mapping[str, CostTable]) -> dict[str, str | None]:
+            return compute_assignment(m, tables)[0]
 
         def make_team_message(
-            assignment: dict[str, str | None], t_start: float
+            assignment: dict[str, str | None], tables: Mapping[str, CostTable]
         ) -> TeamMessage | None:
-            if not assignment:  # solo: assign from its own table
-                assignment, _, _ = compute_assignment(m, {self.me: table})
-            ctx["assignment"] = assignment
-            ctx["t_start"] = t_start
             mine = assignment.get(self.me)
             if committed or mine is None:
                 return None
-            start_e = self._start_at(t_start)
+            start_e = self._start_at(_epoch_start(tables))
             k_max = max(m.planner.k, m.intercept.k_max)
             wide = vehicle_candidates(graph, m, start_e, [mine], k=k_max)[mine]
             bc = flyable_candidates(
                 m, self.me, start_e, boundary_candidates(m, mine, wide, threats), m.planner.k
             )
-            ctx["boundary"] = bc
-            ctx["start"] = start_e
-            if self.rr is not None:
-                self.rr.candidates(
-                    self.me, mine, [p.waypoints_m for p in wide[: m.planner.k]], t_start
-                )
+            ctx.update(boundary=bc, start=start_e, wide=wide)
             cf = coordination_function(
                 bc.lengths_m[: m.planner.k],
                 bc.threat_costs[: m.planner.k],
@@ -568,50 +592,68 @@ class Agent:
                 boundary_threats=[float(x) for x in bc.threat_costs],
             )
 
-        tables, team_msgs = self.channel.negotiate(self.epoch, table, make_team_message)
-        assignment = ctx.get("assignment") or compute_assignment(m, tables)[0]
-        t_start = float(ctx.get("t_start", t_prop))
+        def tot_fn(target: str, cfs: Mapping[str, TeamMessage]) -> Any:
+            team = compute_team(m, target, cfs)
+            ctx["teams"][target] = team
+            if team.tot is None:
+                raise RuntimeError(team.failure or f"no common TOT for {target}")
+            return team.tot
+
+        out = self.channel.run_epoch(self.epoch, table, assignment_fn, make_team_message, tot_fn)
+        t_start = _epoch_start(out.tables) if out.tables else t_prop
+        assignment = out.assignment
         mine = assignment.get(self.me)
+        self.members_used = tuple(sorted(out.tables))
         self.replans += 1 if self.epoch > 1 else 0
-        elapsed = time.perf_counter() - t_wall
         late = self.link.clock.now() - t_start
         self._event(
             "plan",
             epoch=self.epoch,
+            agreed=out.agreed,
             assignment=assignment,
             t_start_s=t_start,
-            members=sorted(tables),
-            wall_s=elapsed,
+            members=list(self.members_used),
+            wall_s=time.perf_counter() - t_wall,
             late_s=late,
+            detail=out.detail,
         )
         if late > 0:
             log.warning("%s: epoch %d agreed %.2f s after its start", self.me, self.epoch, late)
+        if not out.agreed:  # never fly a disagreement: hold, and try again
+            self._hold(t_start, f"epoch {self.epoch} not agreed: {out.detail}")
+            self.pending.append(TeamEvent("retry", self.link.clock.now(), self.me))
+            return
         if committed:
             return
         if not any(assignment.values()) and not self._all_visited():
             self._hold(t_start, "nothing reachable")
             self._complete("no open target is reachable by any vehicle", ok=False)
             return
-        if mine is None or self.me not in team_msgs:
-            self._hold(t_start, "unassigned" if mine is None else "no team message")
+        if mine is None or "boundary" not in ctx:
+            self._hold(t_start, "unassigned")
             return
-        team = compute_team(m, mine, {u: msg for u, msg in team_msgs.items() if msg.target == mine})
-        if team.tot is None:
-            self._event("team_failed", target=mine, reason=team.failure)
+        team = ctx["teams"].get(mine) or compute_team(m, mine, out.cfs)
+        if out.tot is None or team.tot is None:
+            self._event("team_failed", target=mine, reason=out.tot_failure or team.failure)
             self._hold(t_start, f"no common TOT for {mine}")
             return
+        self._fly(t_start, mine, team, ctx)
+
+    def _fly(self, t_start: float, target: str, team: TeamResult, ctx: dict[str, Any]) -> None:
+        """Switch the reference to this vehicle's part of the team's plan."""
+        assert team.tot is not None and self.reference is not None
+        m = self.mission
         bc = ctx["boundary"]
         traj = vehicle_trajectory(m, self.me, ctx["start"], bc, team)
-        assert self.reference is not None
         self.reference.switch(t_start, traj)
-        self.target = mine
+        self.target = target
         self.tot_s = t_start + team.tot.tot_s
         self.team_members = team.members
         choice = team.tot.choices[self.me]
         self.teams_log.append(
             {
                 "epoch": self.epoch,
-                "target": mine,
+                "target": target,
                 "members": list(team.members),
                 "t_start_s": t_start,
                 "tot_s": self.tot_s,
@@ -624,10 +666,12 @@ class Agent:
         )
         if self.rr is not None:
             samples = traj.sample_array(1.0)
-            self.rr.chosen_path(self.me, mine, bc.waypoints[choice.candidate], t_start)
+            wide = ctx["wide"][: m.planner.k]
+            self.rr.candidates(self.me, target, [p.waypoints_m for p in wide], t_start)
+            self.rr.chosen_path(self.me, target, bc.waypoints[choice.candidate], t_start)
             self.rr.trajectory(self.me, samples["east_m"], samples["north_m"], t_start)
             self.rr.team(
-                mine,
+                target,
                 list(team.members),
                 self.tot_s,
                 {u: [list(s) for s in f.segments] for u, f in team.functions.items()},
@@ -724,6 +768,11 @@ class Agent:
                 now = math.nan
             self._write_status(now, force=True)
             _write_json(self.cfg.out_dir / "vehicles" / f"{self.me}.json", self.report())
+
+
+def _epoch_start(tables: Mapping[str, CostTable]) -> float:
+    """The epoch's start: the latest start any member proposed (the same for every member)."""
+    return max(t.t_propose_s for t in tables.values())
 
 
 def _crossing_fraction(p0: Sequence[float], p1: Sequence[float], c: np.ndarray, r: float) -> float:
