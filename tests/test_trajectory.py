@@ -15,7 +15,7 @@ from companion.trajectory.primitives import end_state
 SPEED = 50.0
 RATE = 0.25  # rad/s -> R = 200 m
 R = SPEED / RATE
-PROPS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+PROPS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 turns = st.one_of(st.floats(-math.pi, math.pi), st.sampled_from([math.pi, -math.pi, 0.0]))
 

@@ -21,12 +21,16 @@ Algorithm
    path survives smoothing.
 2. Look-ahead over short legs: a manoeuvre may use at most its share of each adjacent leg
    (what both neighbours want if it fits, the slack split evenly; proportional to their
-   wants if not), so manoeuvres never overlap. A corner whose share admits no family member is
-   bridged, together with its directly neighbouring infeasible corners, by one shortest Dubins
-   path from its incoming leg to the first leg after the run (the footprints on both ends chosen
-   from a few fractions of the shares, least length error first).
+   wants if not), so manoeuvres never overlap; one forward sweep then hands each corner what
+   its neighbours left unused. A corner whose share admits no family member is bridged by one
+   shortest Dubins path from its incoming to its outgoing leg; consecutive such corners share
+   one bridge when the leg between them is what is too short (a long leg keeps them apart).
+   A bridge's footprints are tried on a few fractions of its shares, and where its signed
+   length error changes sign the footprint of zero error is found by ``brentq``.
 3. ``initial_heading_rad``: the trajectory starts at the first waypoint with that heading and a
-   Dubins path joins the first leg within its share (at most 4 R along it).
+   Dubins path joins the first leg within its share (at most 4 R along it). If the length
+   that turn adds cannot be compensated (step 4), the same is tried with the turn joining
+   leg 1, 2, ... directly (within 8 R of path), least remaining error kept.
 4. Length bookkeeping: each manoeuvre's length error (manoeuvre length minus the path length
    it replaces) is known in closed form; in ``"matched"`` mode the sum of the errors of
    bridges, of the initial turn and of corners clamped by their share is compensated by moving
