@@ -30,8 +30,11 @@ handles directly, at the stream rate:
   the error does, never overshooting 90 degrees); ``omega_r * tau`` is the TG's feed-forward
   turn rate times the autopilot's heading lag, so turns are not entered late; ``I`` is a
   slow, clamped integral of the cross-track error (``dI/dt = -e_cross / (L * integral_s)``,
-  only while ``|e_cross| < L``), which removes the steady offset in a constant-rate turn
-  whatever the real autopilot's course lag is (unknown to the companion);
+  only while ``|e_cross| < L``), which removes the steady offset in a constant-rate turn;
+- the autopilot's course lag ``tau`` is not known to the companion (ArduPlane's depends on
+  its tuning), so :class:`CourseLagEstimator` measures it in flight: it fits the
+  first-order course-hold model ``omega = (chi_cmd - chi) / tau`` to telemetry (course,
+  turn rate) and the commands in force, using only informative, unsaturated samples;
 - longitudinal: ``V_cmd = V_r - e_along / along_time_s``, saturated to
   ``[speed_min, speed_max]``: ahead of the reference slows down, behind speeds up;
 - the turn is limited through 43002's ``param3`` (lateral acceleration) to
@@ -50,6 +53,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 __all__ = [
+    "CourseLagEstimator",
     "CourseSpeed",
     "GuidanceConfig",
     "LocalNedTarget",
@@ -155,6 +159,7 @@ class GuidanceConfig:
         Look-ahead of the cross-track law: ``L = max(V_r * lookahead_s, lookahead_min_m)``.
     heading_lag_s : float
         The autopilot's course response time; the TG turn rate times it is fed forward.
+        The prior of the in-flight estimate (:class:`CourseLagEstimator`).
     along_time_s : float
         Time constant of the along-track (timing) correction.
     integral_s, integral_max_rad : float
@@ -166,7 +171,7 @@ class GuidanceConfig:
     turn_rate_max_rad_s: float = math.radians(12.0)
     lookahead_s: float = 4.0
     lookahead_min_m: float = 40.0
-    heading_lag_s: float = 1.0
+    heading_lag_s: float = 2.0
     along_time_s: float = 8.0
     integral_s: float = 12.0
     integral_max_rad: float = math.radians(20.0)
@@ -198,6 +203,7 @@ def course_speed_command(
     *,
     integral_rad: float = 0.0,
     dt_s: float = 0.0,
+    heading_lag_s: float | None = None,
 ) -> CourseSpeed:
     """Course and airspeed that bring the vehicle onto the moving reference ``sp``.
 
@@ -212,6 +218,9 @@ def course_speed_command(
     integral_rad, dt_s : float
         The previous step's :attr:`CourseSpeed.integral_rad` and the autopilot seconds
         since it (0 disables the integral update).
+    heading_lag_s : float, optional
+        The autopilot's course lag (e.g. from :class:`CourseLagEstimator`); default
+        ``config.heading_lag_s``.
     """
     c, s = math.cos(sp.heading_rad), math.sin(sp.heading_rad)
     de, dn = east_m - sp.east_m, north_m - sp.north_m
@@ -224,7 +233,8 @@ def course_speed_command(
     lim = config.integral_max_rad
     integral_rad = min(max(integral_rad, -lim), lim)
     course = sp.heading_rad - math.atan(cross / lookahead) + integral_rad
-    course += sp.turn_rate_rad_s * config.heading_lag_s
+    lag = config.heading_lag_s if heading_lag_s is None else heading_lag_s
+    course += sp.turn_rate_rad_s * lag
     speed = v_ref - along / config.along_time_s
     speed = min(max(speed, config.speed_min_mps), config.speed_max_mps)
     return CourseSpeed(
@@ -244,3 +254,64 @@ def lead_point(sp: SetpointLike, *, lead_s: float, min_lead_m: float = 0.0) -> t
         sp.east_m + dist * math.cos(sp.heading_rad),
         sp.north_m + dist * math.sin(sp.heading_rad),
     )
+
+
+class CourseLagEstimator:
+    """Online estimate of an autopilot's course-hold time constant ``tau``.
+
+    Model: ``omega = (chi_cmd - chi) / tau`` (a proportional course hold, what ArduPlane's
+    GUIDED heading control and the bundled SITL both are to first order). ``1 / tau`` is the
+    exponentially weighted least-squares slope of measured turn rate on course error, fed
+    only with samples whose error is between ``min_error_rad`` (informative) and
+    ``max_error_rad`` (the turn is not saturated by the bank limit). Until
+    ``min_weight`` seconds of such samples came in, :attr:`lag_s` is the prior; forgetting
+    scales both sums alike, so a long straight leg without information keeps the estimate.
+
+    Parameters
+    ----------
+    prior_s : float
+        Lag used before the estimate is trusted.
+    bounds_s : tuple of float
+        Clamp of the estimate.
+    memory_s : float
+        Autopilot seconds of exponential forgetting.
+    """
+
+    def __init__(self, prior_s: float, *, bounds_s: tuple[float, float] = (0.2, 6.0),
+                 memory_s: float = 30.0, min_error_rad: float = math.radians(1.5),
+                 max_error_rad: float = math.radians(25.0), min_weight: float = 2.0) -> None:
+        self._prior_s = prior_s
+        self._bounds_s = bounds_s
+        self._memory_s = memory_s
+        self._min_error, self._max_error = min_error_rad, max_error_rad
+        self._min_weight = min_weight
+        self._see = 0.0  # sum of e^2
+        self._swe = 0.0  # sum of omega * e
+        self._weight = 0.0  # seconds of informative samples
+        self._trusted = False
+
+    @property
+    def lag_s(self) -> float:
+        """The current estimate of ``tau`` in seconds."""
+        if not self._trusted or self._swe <= 0.0:
+            return self._prior_s
+        lo, hi = self._bounds_s
+        return min(max(self._see / self._swe, lo), hi)
+
+    def update(self, course_cmd_rad: float, course_rad: float, turn_rate_rad_s: float,
+               dt_s: float) -> None:
+        """Add one telemetry sample taken ``dt_s`` after the previous one."""
+        if not (dt_s > 0.0 and math.isfinite(turn_rate_rad_s)):
+            return
+        dt = min(dt_s, 1.0)
+        decay = math.exp(-dt / self._memory_s)
+        self._see *= decay
+        self._swe *= decay
+        self._weight *= decay
+        err = wrap_pi(course_cmd_rad - course_rad)
+        if not self._min_error <= abs(err) <= self._max_error:
+            return
+        self._see += err * err * dt
+        self._swe += turn_rate_rad_s * err * dt
+        self._weight += dt
+        self._trusted = self._trusted or self._weight >= self._min_weight

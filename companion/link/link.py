@@ -72,6 +72,7 @@ from companion.link.flavour import (
     mode_name,
 )
 from companion.link.guidance import (
+    CourseLagEstimator,
     CourseSpeed,
     GuidanceConfig,
     SetpointLike,
@@ -256,6 +257,8 @@ class Link:
         self._generation = 0
         self._mode_request: _ModeRequest | None = None
         self._tracking: TrackingError | None = None
+        self._course_lag = CourseLagEstimator(self.config.guidance.heading_lag_s)
+        self._lag_sample_t_s = -math.inf
         self._closing = threading.Event()
         self._stream_wake = threading.Event()
         self._handlers: dict[int, Callable[[Any, float], None]] = {
@@ -975,10 +978,12 @@ class Link:
         if pos is None:
             return
         prev = st.guidance
+        self._observe_course_lag(st)
         cmd = course_speed_command(
             sp, pos[0], pos[1], self.config.guidance,
             integral_rad=prev.integral_rad if prev else 0.0,
-            dt_s=sp.t_s - st.guidance_t_s if prev else 0.0)
+            dt_s=sp.t_s - st.guidance_t_s if prev else 0.0,
+            heading_lag_s=self._course_lag.lag_s)
         st.guidance, st.guidance_t_s = cmd, sp.t_s
         self._tracking = TrackingError(sp.t_s, cmd.cross_track_m, cmd.along_track_m)
         host = self._monotonic()
@@ -1000,6 +1005,22 @@ class Link:
                 mavlink2.MAV_CMD_GUIDED_CHANGE_SPEED, 0, 0, mavlink2.SPEED_TYPE_AIRSPEED,
                 cmd.speed_mps, 0, 0, 0, 0, 0))
             st.last_speed_sent, st.last_speed_host_s = cmd.speed_mps, host
+
+    def _observe_course_lag(self, st: _Stream) -> None:
+        """Feed the course-lag estimator with each new telemetry sample in GUIDED."""
+        state = self._state
+        if state is None or st.last_course is None or state.t_s <= self._lag_sample_t_s:
+            return
+        dt = state.t_s - self._lag_sample_t_s
+        self._lag_sample_t_s = state.t_s
+        if dt < 2.0 and state.ground_speed_mps > 1.0 and self._in_control():
+            self._course_lag.update(st.last_course.course_rad, state.course_rad,
+                                    state.turn_rate_rad_s, dt)
+
+    @property
+    def course_lag_s(self) -> float:
+        """ArduPilot: the estimated course-hold lag of the autopilot (s)."""
+        return self._course_lag.lag_s
 
     def _predicted_position(self) -> tuple[float, float] | None:
         """The vehicle's ENU position now, dead-reckoned from its last state (<= 1 s)."""

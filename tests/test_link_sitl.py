@@ -1,0 +1,188 @@
+"""companion.link against the bundled SITL (sim/), both flavours, over real UDP and TCP.
+
+The reference is planned from wherever the vehicle is when the stream starts (as the
+companion does): a straight leg, a 90 degree left turn at 5 deg/s (the vehicle's limit is
+10 deg/s), another straight leg. Tracking is judged on the SITL's own telemetry against the
+reference at the same mission time.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import pytest
+
+from companion.link import EventKind, Flavour, Geodetic, GuidanceConfig, Link, LinkConfig
+
+server = pytest.importorskip("sim.server")
+
+SPEEDUP = 10.0
+
+SPEED_MPS = 22.0
+TURN_RAD_S = math.radians(5.0)
+LEG_S = 25.0
+TURN_S = (math.pi / 2) / TURN_RAD_S  # 18 s
+
+
+@dataclass(frozen=True)
+class SP:
+    t_s: float
+    east_m: float
+    north_m: float
+    heading_rad: float
+    speed_mps: float
+    turn_rate_rad_s: float
+
+
+class LegTurnLeg:
+    """Straight, left turn, straight, starting at the vehicle's pose on the first call."""
+
+    def __init__(self, link: Link) -> None:
+        self._link = link
+        self.origin: tuple[float, float, float, float] | None = None  # t, east, north, psi
+        self._lock = threading.Lock()
+
+    def __call__(self, t_s: float) -> SP | None:
+        with self._lock:
+            if self.origin is None:
+                state = self._link.state
+                if state is None:
+                    return None
+                self.origin = (t_s, state.east_m, state.north_m, state.course_rad)
+        return self.at(t_s)
+
+    def at(self, t_abs_s: float) -> SP:
+        t0, e0, n0, psi0 = self.origin or (0.0, 0.0, 0.0, 0.0)
+        t_s = t_abs_s - t0
+        sp = self._at(t_s, e0, n0, psi0)
+        return SP(t_abs_s, sp.east_m, sp.north_m, sp.heading_rad, sp.speed_mps,
+                  sp.turn_rate_rad_s)
+
+    @staticmethod
+    def _at(t_s: float, e0: float, n0: float, psi0: float) -> SP:
+        v, w = SPEED_MPS, TURN_RAD_S
+        if t_s <= LEG_S:
+            return SP(t_s, e0 + v * t_s * math.cos(psi0), n0 + v * t_s * math.sin(psi0), psi0,
+                      v, 0.0)
+        e1, n1 = e0 + v * LEG_S * math.cos(psi0), n0 + v * LEG_S * math.sin(psi0)
+        r = v / w
+        ce, cn = e1 - r * math.sin(psi0), n1 + r * math.cos(psi0)  # centre on the left
+        if t_s <= LEG_S + TURN_S:
+            psi = psi0 + w * (t_s - LEG_S)
+            return SP(t_s, ce + r * math.sin(psi), cn - r * math.cos(psi), psi, v, w)
+        psi = psi0 + math.pi / 2
+        e2, n2 = ce + r * math.sin(psi), cn - r * math.cos(psi)
+        d = v * (t_s - LEG_S - TURN_S)
+        return SP(t_s, e2 + d * math.cos(psi), n2 + d * math.sin(psi), psi, v, 0.0)
+
+
+@contextmanager
+def sitl(flavor: str, **overrides: float) -> Iterator[tuple[object, Link]]:
+    cfg = server.SitlConfig(vehicles=1, flavor=flavor, base_port=0, tcp_base_port=0,
+                            speedup=SPEEDUP, **overrides)
+    srv = server.SitlServer(cfg)
+    thread = srv.start()
+    ep = srv.endpoints[0]
+    p = server.default_specs(1)[0].params
+    guidance = GuidanceConfig(speed_min_mps=p.speed_min_mps, speed_max_mps=p.speed_max_mps,
+                              turn_rate_max_rad_s=p.turn_rate_max_rad_s)
+    home = Geodetic(cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
+    link = Link.open(ep.udp_url, ep.sysid, home=home, config=LinkConfig(guidance=guidance))
+    try:
+        yield srv, link
+    finally:
+        link.close()
+        srv.stop()
+        thread.join(timeout=5.0)
+
+
+def wait(predicate: Callable[[], bool], timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)  # polling a condition with a deadline
+    return predicate()
+
+
+def fly_and_measure(link: Link, ref: LegTurnLeg, origin_s: float,
+                    until_s: float) -> list[tuple[float, float, float]]:
+    """(reference t, cross-track m, along-track m) of the SITL's telemetry vs the reference."""
+    out: list[tuple[float, float, float]] = []
+    last_t = -math.inf
+    while True:
+        state = link.state
+        if state is not None and state.t_s > last_t and ref.origin is not None:
+            last_t = state.t_s
+            sp = ref.at(state.t_s - origin_s)
+            t = sp.t_s - ref.origin[0]
+            de, dn = state.east_m - sp.east_m, state.north_m - sp.north_m
+            c, s = math.cos(sp.heading_rad), math.sin(sp.heading_rad)
+            out.append((t, -de * s + dn * c, de * c + dn * s))
+            if t > until_s:
+                return out
+        time.sleep(0.005)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+def test_link_takes_off_hands_over_and_tracks_a_turning_reference_in_the_sitl(
+    flavor: str,
+) -> None:
+    with sitl(flavor) as (_srv, link):
+        assert link.wait_ready(10.0) is Flavour(flavor)
+        ref = LegTurnLeg(link)
+        origin = link.clock.now()
+        link.arm_and_start(ref, altitude_m=100.0, time_origin_s=origin, timeout_s=30.0)
+        samples = fly_and_measure(link, ref, origin, 2 * LEG_S + TURN_S)
+        settled = [(c, a) for t, c, a in samples if t > 15.0]
+        assert settled
+        worst_cross = max(abs(c) for c, _ in settled)
+        worst_along = max(abs(a) for _, a in settled)
+        assert worst_cross < 8.0, f"cross-track up to {worst_cross:.1f} m"
+        assert worst_along < 15.0, f"along-track up to {worst_along:.1f} m"
+        status = link.status
+        assert status is not None and status.mode == ("OFFBOARD" if flavor == "px4" else
+                                                      "GUIDED")
+
+
+@pytest.mark.parametrize(("flavor", "loiter"), [("px4", "AUTO.LOITER"), ("ardupilot", "LOITER")])
+def test_watchdog_puts_the_sitl_in_loiter_when_the_planner_stalls(flavor: str,
+                                                                  loiter: str) -> None:
+    # the SITL's own failsafes are pushed out of the way: the LOITER must be the link's
+    with sitl(flavor, guided_timeout_s=0.0, offboard_loss_timeout_s=1000.0) as (_srv, link):
+        link.wait_ready(10.0)
+        ref = LegTurnLeg(link)
+        planner_dead = threading.Event()
+
+        def stalling(t_s: float) -> SP | None:
+            return None if planner_dead.is_set() else ref(t_s)
+
+        link.arm_and_start(stalling, altitude_m=100.0, time_origin_s=link.clock.now(),
+                           timeout_s=30.0)
+        assert link.status is not None and link.status.mode != loiter
+        planner_dead.set()
+        assert wait(lambda: bool(link.status and link.status.mode == loiter), 5.0)
+        kinds = []
+        while not link.events.empty():
+            kinds.append(link.events.get_nowait().kind)
+        assert EventKind.LOITER_COMMANDED in kinds
+
+
+def test_link_over_tcp_detects_the_sitl_flavour() -> None:
+    cfg = server.SitlConfig(vehicles=1, flavor="ardupilot", base_port=0, tcp_base_port=0)
+    srv = server.SitlServer(cfg)
+    thread = srv.start()
+    try:
+        ep = srv.endpoints[0]
+        with Link.open(f"tcp:127.0.0.1:{ep.tcp_port}", ep.sysid) as link:
+            assert link.wait_ready(10.0) is Flavour.ARDUPILOT
+            assert link.home is not None  # from the SITL's HOME_POSITION
+    finally:
+        srv.stop()
+        thread.join(timeout=5.0)
