@@ -28,7 +28,8 @@ Times ``*_s`` are mission time (the autopilot's clock, seconds) unless said othe
       "commanded_turn_rate_max_deg_s": float,   # max |turn rate| of the setpoints it sent
       "turn_rate_limit_deg_s": float,           # optional (the mission's value is used)
       "popups_known": {"P1": [east_m, north_m]},  # optional: pop-ups it knew of
-      "replans": int, "epochs": int
+      "replans": int, "epochs": int,
+      "tracking": {"cross_track_max_m": float, "cross_track_rms_m": float}   # optional
     }
 
 Only ``uav``, ``status`` and ``track`` are required; a missing key is an empty value. Floats
@@ -45,7 +46,8 @@ Mission report (:func:`build_report`)
 "vehicles": {UAV: {"status", "reason", "distance_m", "flight_time_s",
 "max_turn_rate_deg_s", "turn_rate_limit_deg_s", "max_commanded_turn_rate_deg_s",
 "closest_threat_m", "closest_threat_id", "lethal_margin_m", "lethal_margin_threat_id",
-"inside_lethal", "replans", "epochs", "targets_visited", "popups_detected"}},
+"inside_lethal", "cross_track_max_m", "cross_track_rms_m", "replans", "epochs",
+"targets_visited", "popups_detected", "samples"}},
 "events": [... every vehicle's events and the runner's, sorted by t_s (unknown last)],
 "planned": {"epoch", "assignment": {UAV: T | null}, "teams": {T: {"members", "tot_s",
 "t_start_s", "tot_from_start_s"}}}}``.
@@ -197,6 +199,8 @@ def _vehicle(mission: Mission, uav_id: str, doc: Mapping[str, Any] | None) -> di
         "lethal_margin_m": None,
         "lethal_margin_threat_id": None,
         "inside_lethal": False,
+        "cross_track_max_m": _f((doc.get("tracking") or {}).get("cross_track_max_m")),
+        "cross_track_rms_m": _f((doc.get("tracking") or {}).get("cross_track_rms_m")),
         "replans": int(doc.get("replans", 0) or 0),
         "epochs": int(doc.get("epochs", 0) or 0),
         "targets_visited": sorted((doc.get("arrivals_s") or {}).keys()),
@@ -375,10 +379,11 @@ def print_tables(console: Console, report: Mapping[str, Any]) -> None:
     for col in (
         "uav",
         "status",
-        "distance km",
+        "km flown",
         "max turn deg/s (cmd) / limit",
         "closest threat m",
         "lethal margin m",
+        "cross-track max m",
         "replans",
         "targets",
     ):
@@ -395,6 +400,7 @@ def print_tables(console: Console, report: Mapping[str, Any]) -> None:
             f"{_num(v.get('turn_rate_limit_deg_s'), '.1f')}",
             f"{_num(v.get('closest_threat_m'), '.0f')} {v.get('closest_threat_id') or ''}",
             f"[{m_style}]{_num(margin, '.0f')}[/{m_style}]" if margin is not None else "-",
+            _num(v.get("cross_track_max_m"), ".1f"),
             str(v.get("replans", "-")),
             ", ".join(v.get("targets_visited", [])) or "-",
         )

@@ -582,6 +582,11 @@ def _watch(
             time.sleep(0.2)
 
 
+def _end_live(console: Console) -> None:
+    if not console.is_terminal:  # a non-terminal Live leaves its last line open
+        console.line()
+
+
 def _start_flies(
     sup: Supervisor,
     config: RunConfig,
@@ -647,6 +652,8 @@ def _serve_web(config: RunConfig, sup: Supervisor, console: Console) -> None:
 def run_mission(config: RunConfig, mission: Mission) -> int:
     """Fly ``mission`` as :mod:`companion.runner` describes; return the exit code."""
     console = Console()
+    if not console.is_terminal:  # a log file or a pipe: room for the tables
+        console = Console(width=120)
     err = Console(stderr=True)
     out = config.out_dir
     _prepare_out(out)
@@ -664,7 +671,10 @@ def run_mission(config: RunConfig, mission: Mission) -> int:
             world = _log_world(config, mission, recording_id)
             _start_flies(sup, config, mission, urls, recording_id)
             state.note("started", f"{len(mission.uavs)} fly processes, recording {recording_id}")
-            _watch(config, mission, sup, state, err)
+            try:
+                _watch(config, mission, sup, state, err)
+            finally:
+                _end_live(err)
         except KeyboardInterrupt as exc:
             why = "SIGTERM" if isinstance(exc, _Terminated) else "Ctrl-C"
             state.reason = f"interrupted ({why})"
