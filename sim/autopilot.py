@@ -1088,11 +1088,12 @@ def _encode_local_position(ap: Autopilot, t_s: float) -> Any:
 
 def _encode_attitude(ap: Autopilot, t_s: float) -> Any:
     st = ap.state
+    # coordinated turn: NED roll = atan(V * yaw rate / g), NED yaw rate = -ENU turn rate
     roll = math.atan2(st.speed_mps * -st.turn_rate_rad_s, 9.80665) if not ap.on_ground else 0.0
     pitch = math.atan2(st.climb_mps, max(st.speed_mps, 1.0))
     yaw = math.remainder(math.pi / 2.0 - st.heading_rad, math.tau)
     return ap.mav.attitude_encode(
-        int(t_s * 1000.0), -roll, pitch, yaw, 0.0, 0.0, -st.turn_rate_rad_s
+        int(t_s * 1000.0), roll, pitch, yaw, 0.0, 0.0, -st.turn_rate_rad_s
     )
 
 

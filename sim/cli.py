@@ -1,7 +1,7 @@
 """``companion sitl``: run the bundled SITL from the shell.
 
 ``companion sitl --vehicles N [--mission M] [--speedup S] [--flavor ardupilot|px4]
-[--base-port P] [--tcp-base-port P | --no-tcp] [--airborne]``
+[--base-port P] [--tcp-base-port P | --no-tcp] [--airborne] [--wind E,N] [--noise-m S]``
 
 Prints one line per vehicle (sysid and endpoints), runs until SIGINT/SIGTERM (or
 ``--duration`` sim seconds) and shuts down cleanly (exit 0).  With ``--mission`` each
@@ -74,6 +74,23 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, help="stop after this many sim seconds")
     p.add_argument("--noise-m", type=float, default=0.0, help="reported-position noise std (m)")
     p.add_argument("--seed", type=int, default=0, help="noise seed")
+    p.add_argument(
+        "--wind",
+        type=_wind,
+        default=(0.0, 0.0),
+        metavar="EAST,NORTH",
+        help="constant wind in m/s, ENU components (default 0,0)",
+    )
+
+
+def _wind(text: str) -> tuple[float, float]:
+    try:
+        east, north = (float(x) for x in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected EAST,NORTH in m/s, got {text!r}") from exc
+    if not (math.isfinite(east) and math.isfinite(north)):
+        raise argparse.ArgumentTypeError(f"wind must be finite, got {text!r}")
+    return east, north
 
 
 def specs_from_mission(mission: Any) -> tuple[VehicleSpec, ...]:
@@ -131,6 +148,8 @@ def config_from_args(args: argparse.Namespace) -> SitlConfig:
         position_noise_m=args.noise_m,
         seed=args.seed,
         max_sim_time_s=args.duration,
+        wind_east_mps=args.wind[0],
+        wind_north_mps=args.wind[1],
     )
 
 

@@ -18,7 +18,7 @@ A port of 0 asks the OS for free ports (tests); :attr:`SitlServer.endpoints` tel
 Clock: physics runs on fixed steps of ``1 / physics_hz`` sim seconds; sim time advances at
 ``speedup`` times the wall clock.  Every step is computed exactly whatever the speed-up;
 if the process cannot keep up, sim time lags (it never skips or stretches a step, and
-never races ahead to catch up: a backlog beyond 0.1 s of sim time is dropped), and a
+never races ahead by more than 0.25 s of sim time: a larger backlog is dropped), and a
 warning is logged and sent as STATUSTEXT (at most every 10 s of wall time).
 One thread, one ``selectors`` loop; garbage on a socket is counted
 (:attr:`SitlServer.stats`), never raised.
@@ -54,7 +54,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -112,6 +112,8 @@ class SitlConfig:
     offboard_loss_timeout_s: float = 1.0
     loiter_radius_m: float = 0.0
     position_noise_m: float = 0.0
+    wind_east_mps: float = 0.0  # constant wind added to every vehicle's own (if any)
+    wind_north_mps: float = 0.0
     seed: int = 0
     epoch_unix_s: float = 1767225600.0
     peer_timeout_wall_s: float = 30.0
@@ -237,7 +239,14 @@ class SitlServer:
             position_noise_m=c.position_noise_m,
             noise_seed=c.seed + i,
         )
-        ap = Autopilot(options, spec.params, spec.start)
+        params = spec.params
+        if c.wind_east_mps or c.wind_north_mps:
+            params = replace(
+                params,
+                wind_east_mps=params.wind_east_mps + c.wind_east_mps,
+                wind_north_mps=params.wind_north_mps + c.wind_north_mps,
+            )
+        ap = Autopilot(options, params, spec.start)
         udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         udp.setblocking(False)
         udp.bind((c.host, c.base_port + 10 * i if c.base_port else 0))
@@ -316,7 +325,7 @@ class SitlServer:
         wall0 = self.clock() - self._k * dt / c.speedup
         self.stats.wall_started_s = self.clock()
         max_k = math.inf if c.max_sim_time_s is None else round(c.max_sim_time_s / dt)
-        max_lag_steps = max(2, round(0.1 / dt))  # tolerate 0.1 s of sim-time jitter
+        max_lag_steps = max(2, round(0.25 / dt))  # catch up at most 0.25 s of sim time
         try:
             while not (stop.is_set() or self._stop.is_set()):
                 if self._k >= max_k:

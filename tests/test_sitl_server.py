@@ -385,3 +385,38 @@ def _free_port_block(n: int) -> int:
             for s in socks:
                 s.close()
     raise RuntimeError("no free port block")
+
+
+def test_set_mode_message_is_acknowledged_with_its_message_id():
+    with sitl(flavor="ardupilot", airborne=True) as server, client(server) as c:
+        c.send(
+            c.mav.set_mode_encode(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUPLANE_MODES["RTL"])
+        )
+        assert c.ack(M.MAVLINK_MSG_ID_SET_MODE) == M.MAV_RESULT_ACCEPTED
+        _mode(c, ARDUPLANE_MODES["RTL"])
+
+
+def test_disarm_in_flight_is_refused_unless_forced():
+    with sitl(flavor="px4", airborne=True) as server, client(server) as c:
+        c.command_long(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+        assert c.ack(M.MAV_CMD_COMPONENT_ARM_DISARM) == M.MAV_RESULT_FAILED
+        assert server.autopilots[0].armed
+        c.command_long(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0)
+        assert c.ack(M.MAV_CMD_COMPONENT_ARM_DISARM) == M.MAV_RESULT_ACCEPTED
+        assert not server.autopilots[0].armed
+
+
+def test_wind_and_seeded_noise_are_reproducible():
+    runs = []
+    for _ in range(2):
+        server = SitlServer(
+            SitlConfig(base_port=0, tcp_base_port=None, speedup=100.0, airborne=True,
+                       wind_east_mps=4.0, position_noise_m=3.0, seed=11, max_sim_time_s=5.0)
+        )  # fmt: skip
+        server.run()
+        ap = server.autopilots[0]
+        runs.append((ap.state, ap.reported_state()))
+    assert runs[0] == runs[1]
+    true_state, reported = runs[0]
+    assert reported != true_state  # noise only on what is reported
+    assert server.autopilots[0].params.wind_east_mps == 4.0
