@@ -35,6 +35,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+import msgspec
 import zenoh
 
 from companion.comms.keys import KeyKind, ParsedKey, TeamKeys, parse_key
@@ -156,6 +157,7 @@ class CoopBus:
         self._threats: dict[str, ThreatReport] = {}
         self._states: dict[str, StateMsg] = {}
         self._retained: dict[str, bytes] = {}
+        self._last_state: StateMsg | None = None
         self._bytes_out = 0
         self._bytes_in = 0
         self._msgs_out = 0
@@ -403,6 +405,11 @@ class CoopBus:
                 for k, v in self._retained.items()
                 if (p := parse_key(k)) is None or p.epoch is None or p.epoch >= keep
             }
+            # what a newcomer's state query gets back: this vehicle's latest state, at this epoch
+            last = self._last_state or StateMsg(**self.header(), t_s=self.clock.now(), epoch=0)
+            state = msgspec.structs.replace(last, epoch=self._floor, phase="negotiating")
+            self._last_state = state
+            self._retained[self.keys.state(self.uav)] = encode(state)
 
     def received(self, kind: type, epoch: int, target: str | None = None) -> dict[str, Any]:
         """Latest message of ``kind`` per sender for an epoch (and target), this one excluded.
@@ -481,6 +488,8 @@ class CoopBus:
         fields.setdefault("epoch", self._floor)
         fields.setdefault("t_s", self.clock.now())
         msg = StateMsg(**self.header(), **fields)
+        with self._lock:
+            self._last_state = msg
         self.publish(self.keys.state(self.uav), msg)
         return msg
 

@@ -1,0 +1,100 @@
+"""Membership by liveliness tokens: how fast a lost vehicle leaves the team (real peers).
+
+Three ways to lose a vehicle: its bus closes (token withdrawn), its process is killed (the
+kernel closes its sockets), its process freezes (nothing closes: only the link lease, 2 s by
+default, notices). The issue's target is "out of the plan within 3 s".
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from collections.abc import Iterator
+
+import pytest
+
+from companion.comms import CoopBus, MembershipChange, MonotonicClock
+from companion.comms.local import free_ports, loopback_endpoints, open_loopback_bus
+
+MISSION = "m1"
+UAVS = ["u0", "u1"]
+CLOCK = MonotonicClock()
+LOST_WITHIN_S = 3.0
+
+PEER = textwrap.dedent(
+    """
+    import sys
+    from companion.comms import MonotonicClock
+    from companion.comms.local import open_loopback_bus
+    endpoints = sys.argv[1].split(",")
+    bus = open_loopback_bus("m1", "u1", ["u0", "u1"], 1, endpoints, MonotonicClock())
+    print("ready", flush=True)
+    sys.stdin.read()  # until the test closes our stdin (or kills us)
+    bus.close()
+    """
+)
+
+
+@pytest.fixture
+def endpoints() -> list[str]:
+    return loopback_endpoints(free_ports(2))
+
+
+@pytest.fixture
+def watcher(endpoints: list[str]) -> Iterator[CoopBus]:
+    bus = open_loopback_bus(MISSION, "u0", UAVS, 0, endpoints, CLOCK)
+    yield bus
+    bus.close()
+
+
+@pytest.fixture
+def peer_process(endpoints: list[str]) -> Iterator[subprocess.Popen[str]]:
+    proc = subprocess.Popen(
+        [sys.executable, "-c", PEER, ",".join(endpoints)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+    )
+    yield proc
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGCONT)
+        proc.kill()
+    proc.wait(10)
+    for stream in (proc.stdin, proc.stdout):
+        if stream is not None:
+            stream.close()
+
+
+def _lost_after(bus: CoopBus, t_lost: float) -> float:
+    assert bus.wait(lambda: "u1" not in bus.members(), t_lost + 10.0), "u1 never left"
+    return CLOCK.now() - t_lost
+
+
+def test_a_closed_bus_leaves_the_team_at_once_and_callbacks_see_it(watcher, endpoints):
+    changes: list[MembershipChange] = []
+    watcher.on_membership(changes.append)
+    other = open_loopback_bus(MISSION, "u1", UAVS, 1, endpoints, CLOCK)
+    assert watcher.wait_for_members(UAVS, 10.0)
+    t = CLOCK.now()
+    other.close()
+    assert _lost_after(watcher, t) < 1.0
+    assert [(c.uav, c.joined) for c in changes] == [("u1", True), ("u1", False)]
+    assert changes[-1].members == frozenset({"u0"})
+
+
+def test_a_killed_vehicle_process_is_out_within_3_s(watcher, peer_process):
+    assert peer_process.stdout is not None and peer_process.stdout.readline().strip() == "ready"
+    assert watcher.wait_for_members(UAVS, 10.0)
+    t = CLOCK.now()
+    peer_process.kill()
+    assert _lost_after(watcher, t) < LOST_WITHIN_S
+
+
+def test_a_frozen_vehicle_process_is_out_within_3_s_by_the_link_lease(watcher, peer_process):
+    assert peer_process.stdout is not None and peer_process.stdout.readline().strip() == "ready"
+    assert watcher.wait_for_members(UAVS, 10.0)
+    t = CLOCK.now()
+    os.kill(peer_process.pid, signal.SIGSTOP)  # no FIN, no keep-alive: a dead radio link
+    lost_s = _lost_after(watcher, t)
+    assert 1.0 < lost_s < LOST_WITHIN_S  # it was the lease (2 s), not a closed socket

@@ -1,0 +1,257 @@
+"""Epoch negotiation over real Zenoh peers on loopback (peer mode, multicast off, 127.0.0.1)."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+import msgspec
+import pytest
+import zenoh
+
+from companion.comms import (
+    CoopBus,
+    CostsMsg,
+    MembershipChange,
+    MonotonicClock,
+    Negotiator,
+    StateMsg,
+    TeamKeys,
+    ThreatReport,
+    encode,
+    peer_config,
+)
+from companion.comms.local import free_ports, loopback_endpoints, open_loopback_bus
+
+MISSION = "m1"
+CLOCK = MonotonicClock()
+
+
+class Table(msgspec.Struct, frozen=True):
+    uav: str
+    costs: dict[str, float]
+
+
+class CF(msgspec.Struct, frozen=True):
+    lo_s: float
+    hi_s: float
+
+
+def assign_cheapest(tables: dict[str, Table]) -> dict[str, str | None]:
+    return {u: min(t.costs, key=lambda k: (t.costs[k], k)) for u, t in tables.items()}
+
+
+def common_tot(target: str, cfs: dict[str, CF]) -> dict[str, Any]:
+    lo = max(c.lo_s for c in cfs.values())
+    if lo > min(c.hi_s for c in cfs.values()):
+        raise ValueError("no common TOT")
+    return {"tot_s": lo, "members": sorted(cfs)}
+
+
+def table_of(i: int, uav: str, epoch: int = 0) -> Table:
+    return Table(uav, {f"T{j}": float((3 * i + 2 * j + epoch) % 4) for j in range(3)})
+
+
+def cf_of(i: int) -> Callable[[Any, Any], CF]:
+    return lambda assignment, tables: CF(10.0 + i, 50.0 + i)
+
+
+class Team:
+    """Buses of a loopback team; ``endpoints[-1]`` is kept free for an extra peer."""
+
+    def __init__(self, uavs: Sequence[str], spare: int = 1) -> None:
+        self.uavs = list(uavs)
+        self.endpoints = loopback_endpoints(free_ports(len(uavs) + spare))
+        self.buses: dict[str, CoopBus] = {}
+
+    def open(self, uav: str, **kw: Any) -> CoopBus:
+        i = self.uavs.index(uav)
+        bus = open_loopback_bus(MISSION, uav, self.uavs, i, self.endpoints, CLOCK, **kw)
+        self.buses[uav] = bus
+        return bus
+
+    def close(self) -> None:
+        for bus in self.buses.values():
+            bus.close()
+
+
+@pytest.fixture
+def team_factory() -> Iterator[Callable[..., Team]]:
+    teams: list[Team] = []
+
+    def make(n: int, spare: int = 1) -> Team:
+        team = Team([f"u{i}" for i in range(n)], spare)
+        teams.append(team)
+        return team
+
+    yield make
+    for t in teams:
+        t.close()
+
+
+def open_all(team: Team, uavs: Sequence[str] | None = None) -> list[CoopBus]:
+    uavs = team.uavs if uavs is None else uavs
+    buses = [team.open(u) for u in uavs]
+    for b in buses:
+        assert b.wait_for_members(uavs, 10.0), f"{b.uav} sees only {sorted(b.members())}"
+    return buses
+
+
+def run_all(
+    buses: Sequence[CoopBus],
+    epoch: int,
+    *,
+    assign: Callable[..., Any] = assign_cheapest,
+    assign_of: dict[str, Callable[..., Any]] | None = None,
+    deadline_s: float = 3.0,
+) -> dict[str, Any]:
+    results: dict[str, Any] = {}
+    errors: list[BaseException] = []
+
+    def run(i: int, bus: CoopBus) -> None:
+        try:
+            neg = Negotiator(bus, Table, CF)
+            fn = (assign_of or {}).get(bus.uav, assign)
+            results[bus.uav] = neg.run_epoch(
+                epoch, table_of(i, bus.uav, epoch), fn, cf_of(i), common_tot, deadline_s
+            )
+        except BaseException as exc:  # surfaced in the test thread
+            errors.append(exc)
+
+    threads = [threading.Thread(target=run, args=(int(b.uav[1:]), b)) for b in buses]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30.0)
+    assert not errors, errors
+    return results
+
+
+def test_five_vehicles_agree_on_one_assignment_and_one_tot_per_team(team_factory):
+    buses = open_all(team_factory(5))
+    results = run_all(buses, 0)
+    tables = {b.uav: table_of(int(b.uav[1:]), b.uav) for b in buses}
+    expected = assign_cheapest(tables)
+    assert all(r.agreed for r in results.values())
+    assert {r.assignment_phase.digest for r in results.values()} == {
+        results["u0"].assignment_phase.digest
+    }
+    for u, r in results.items():
+        assert r.assignment == expected and r.target == expected[u]
+        team = sorted(v for v, t in expected.items() if t == r.target)
+        assert r.tot == common_tot(r.target, {v: CF(10.0 + int(v[1:]), 50.0 + int(v[1:]))
+                                              for v in team})
+        assert r.tot_phase.members == tuple(team)
+
+
+def test_a_vehicle_closed_during_negotiation_is_left_out_by_the_rest(team_factory):
+    team = team_factory(5)
+    buses = open_all(team)
+    rest, leaving = buses[:4], buses[4]
+    out: dict[str, Any] = {}
+    runner = threading.Thread(target=lambda: out.update(run_all(rest, 0, deadline_s=10.0)))
+    runner.start()
+    # the others are waiting for u4's table: close it then
+    assert rest[0].wait(lambda: {"u1", "u2", "u3"} <= set(_tables_seen(rest[0], 0)),
+                        CLOCK.now() + 10.0)
+    leaving.close()
+    runner.join(30.0)
+    assert set(out) == {"u0", "u1", "u2", "u3"}
+    for r in out.values():
+        assert r.agreed and "u4" not in r.assignment and "u4" not in r.assignment_phase.members
+        assert r.left_out == ()  # it was dropped because it left, not by the deadline
+
+
+def _tables_seen(bus: CoopBus, epoch: int) -> dict[str, Any]:
+    return bus.received(CostsMsg, epoch)
+
+
+def test_a_disagreement_is_detected_and_never_reported_as_agreed(team_factory):
+    buses = open_all(team_factory(3))
+
+    def skewed(tables: dict[str, Table]) -> dict[str, str | None]:
+        return {u: "T2" for u in tables}  # another software version, say
+
+    results = run_all(buses, 0, assign_of={"u2": skewed}, deadline_s=2.0)
+    assert not any(r.agreed for r in results.values())
+    assert results["u0"].assignment_phase.disagreeing == ("u2",)
+    assert results["u2"].assignment_phase.disagreeing == ("u0", "u1")
+
+
+def test_messages_of_another_mission_and_random_bytes_are_dropped_logged_and_counted(
+    team_factory, caplog
+):
+    team = team_factory(2)
+    buses = open_all(team)
+    keys = TeamKeys(MISSION)
+    head = {"version": 1, "mission": MISSION, "uav": "u1"}
+    junk = [
+        (keys.state("u1"), encode(StateMsg(**{**head, "mission": "other"}, t_s=0.0, epoch=0))),
+        (keys.costs(0, "u1"), b"\x93\x01random bytes"),
+        (keys.state("u9"), encode(StateMsg(**{**head, "uav": "u9"}, t_s=0.0, epoch=0))),
+        (keys.state("u1"), msgspec.msgpack.encode({**head, "version": 7, "type": "state"})),
+        (keys.state("u0"), encode(StateMsg(**{**head, "uav": "u0"}, t_s=0.0, epoch=0))),
+        (keys.costs(0, "u1"), encode(StateMsg(**head, t_s=0.0, epoch=0))),
+        (f"coop/{MISSION}/nonsense", b"x"),
+    ]
+    expected = {"other_mission": 1, "malformed": 1, "unknown_sender": 1, "bad_version": 1,
+                "impersonation": 1, "key_mismatch": 1, "unknown_key": 1}
+    conf = peer_config([team.endpoints[-1]], team.endpoints[:2])
+    caplog.set_level(logging.WARNING, logger="companion.comms.bus")
+    with zenoh.open(conf) as intruder:
+        target = buses[0]
+        assert target.wait(lambda: len(intruder.info.peers_zid()) >= 2, CLOCK.now() + 10.0)
+        for key, data in junk:
+            intruder.put(key, data)
+        assert target.wait(lambda: sum(target.drops.values()) >= len(junk), CLOCK.now() + 10.0)
+    assert target.drops == expected
+    assert target.states() == {}
+    assert sum("dropped" in r.getMessage() for r in caplog.records) >= len(junk)
+    results = run_all(buses, 0)  # the team still works
+    assert all(r.agreed for r in results.values())
+
+
+def test_stale_epoch_messages_are_dropped(team_factory):
+    buses = open_all(team_factory(2))
+    run_all(buses, 0)
+    run_all(buses, 1)
+    stale = CostsMsg(version=1, mission=MISSION, uav="u1", epoch=0, sent_t_s=0.0,
+                     table=msgspec.Raw(msgspec.msgpack.encode(table_of(1, "u1"))))
+    assert buses[0].ingest(TeamKeys(MISSION).costs(0, "u1"), encode(stale)) is None
+    assert buses[0].drops.get("stale_epoch", 0) >= 1
+
+
+def test_a_late_joiner_learns_the_epoch_and_joins_the_next_one_cleanly(team_factory):
+    team = team_factory(5)
+    early = open_all(team, team.uavs[:4])
+    first = run_all(early, 0)
+    assert all(r.agreed and "u4" not in r.assignment for r in first.values())
+    for b in early:
+        b.drain_events()
+    newcomer = team.open("u4")
+    assert newcomer.wait_for_members(team.uavs, 10.0)
+    joined = newcomer.discover_epoch(2.0)
+    assert joined == 0
+    epoch = Negotiator(newcomer, Table, CF).next_epoch()
+    assert epoch == 1
+    for b in early:  # each of the others sees it join: that is what starts epoch 1 there
+        assert b.wait(lambda b=b: any(isinstance(e, MembershipChange) and e.uav == "u4"
+                                      for e in list(b._events)), CLOCK.now() + 10.0)
+    second = run_all([*early, newcomer], epoch)
+    assert set(second) == set(team.uavs)
+    assert all(r.agreed and set(r.assignment) == set(team.uavs) for r in second.values())
+    assert len({r.assignment_phase.digest for r in second.values()}) == 1
+
+
+def test_threat_reports_reach_everyone_and_late_vehicles_fetch_them(team_factory):
+    team = team_factory(3)
+    a, b = open_all(team, team.uavs[:2])
+    a.report_threat("p1", (100.0, -50.0), lethal_radius_m=500.0, detect_radius_m=2000.0, t_s=1.0)
+    assert b.wait(lambda: "p1" in b.threats(), CLOCK.now() + 10.0)
+    assert any(isinstance(e, ThreatReport) and e.report_id == "p1" for e in b.drain_events())
+    c = team.open("u2")
+    assert c.wait_for_members(team.uavs, 10.0)
+    c.discover_epoch(2.0)
+    assert c.threats()["p1"].east_m == 100.0

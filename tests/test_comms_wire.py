@@ -1,0 +1,152 @@
+"""Key space, wire messages and Zenoh configuration of companion.comms (no network)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import msgspec
+import pytest
+
+from companion.comms import (
+    WIRE_VERSION,
+    AssignmentDigest,
+    CostsMsg,
+    DropReason,
+    KeyKind,
+    StateMsg,
+    TeamKeys,
+    add_zenoh_arguments,
+    decode,
+    encode,
+    parse_key,
+    zenoh_config,
+)
+from companion.comms.messages import DecodeError, digest_of
+
+HEAD = {"version": WIRE_VERSION, "mission": "m1", "uav": "u1"}
+
+
+def _conf_json(conf, key):
+    raw = conf.get_json(key)
+    return json.loads(raw) if isinstance(raw, str) else raw
+
+
+@pytest.mark.parametrize(
+    ("key", "kind", "fields"),
+    [
+        (TeamKeys("m1").alive("u1"), KeyKind.ALIVE, {"uav": "u1"}),
+        (TeamKeys("m1").threat("p7"), KeyKind.THREAT, {"report_id": "p7"}),
+        (TeamKeys("m1").costs(3, "u1"), KeyKind.COSTS, {"uav": "u1", "epoch": 3}),
+        (TeamKeys("m1").assignment(3, "u1"), KeyKind.ASSIGNMENT, {"uav": "u1", "epoch": 3}),
+        (TeamKeys("m1").cf(4, "T2", "u1"), KeyKind.CF, {"uav": "u1", "epoch": 4, "target": "T2"}),
+        (TeamKeys("m1").tot(4, "T2", "u1"), KeyKind.TOT, {"uav": "u1", "epoch": 4, "target": "T2"}),
+        (TeamKeys("m1").state("u1"), KeyKind.STATE, {"uav": "u1"}),
+    ],
+)
+def test_every_built_key_parses_back_to_its_parts(key, kind, fields):
+    parsed = parse_key(key)
+    assert parsed is not None and parsed.kind is kind and parsed.mission == "m1"
+    for name, value in fields.items():
+        assert getattr(parsed, name) == value
+
+
+def test_keys_follow_the_design_key_space():
+    k = TeamKeys("case_study")
+    assert k.alive("uav1") == "coop/case_study/alive/uav1"
+    assert k.costs(2, "uav1") == "coop/case_study/epoch/2/costs/uav1"
+    assert k.cf(2, "T1", "uav1") == "coop/case_study/epoch/2/cf/T1/uav1"
+    assert k.cf(2, "T1") == "coop/case_study/epoch/2/cf/T1/*"
+
+
+@pytest.mark.parametrize(
+    "key",
+    ["coop/m1", "other/m1/alive/u1", "coop/m1/epoch/x/costs/u1", "coop/m1/epoch/1/costs",
+     "coop/m1/epoch/1/cf/u1", "coop/m1/alive/u1/extra", "coop/m1/unknown/u1", ""],
+)
+def test_keys_outside_the_space_parse_to_none(key):
+    assert parse_key(key) is None
+
+
+@pytest.mark.parametrize("bad", ["", "a/b", "a*", "$x", " a"])
+def test_ids_that_are_not_one_key_chunk_are_refused(bad):
+    with pytest.raises(ValueError, match="key chunk"):
+        TeamKeys("m1").alive(bad)
+
+
+def test_messages_round_trip_with_their_tag():
+    msg = AssignmentDigest(
+        **HEAD, epoch=2, round=0, final=False, members=["u1", "u2"], digest="ab",
+        assignment={"u1": "T1", "u2": None},
+    )
+    assert decode(encode(msg), "m1") == msg
+    raw = msgspec.msgpack.encode({"x": [1.5, 2.5]})
+    costs = decode(encode(CostsMsg(**HEAD, epoch=1, sent_t_s=0.5, table=msgspec.Raw(raw))), "m1")
+    assert isinstance(costs, CostsMsg) and msgspec.msgpack.decode(costs.table) == {"x": [1.5, 2.5]}
+
+
+@pytest.mark.parametrize(
+    ("data", "reason"),
+    [
+        (b"\x00\xff garbage", DropReason.MALFORMED),
+        (msgspec.msgpack.encode({**HEAD, "version": 99, "type": "state"}), DropReason.BAD_VERSION),
+        (encode(StateMsg(**{**HEAD, "mission": "m2"}, t_s=0.0, epoch=0)),
+         DropReason.OTHER_MISSION),
+        (msgspec.msgpack.encode({**HEAD, "type": "state", "t_s": 0.0, "epoch": 0, "evil": 1}),
+         DropReason.MALFORMED),
+        (msgspec.msgpack.encode({**HEAD, "type": "nope"}), DropReason.MALFORMED),
+        (msgspec.msgpack.encode({**HEAD, "type": "state", "t_s": "x", "epoch": 0}),
+         DropReason.MALFORMED),
+    ],
+)
+def test_decode_classifies_what_it_rejects(data, reason):
+    with pytest.raises(DecodeError) as info:
+        decode(data, "m1")
+    assert info.value.reason is reason
+
+
+def test_digest_does_not_depend_on_map_order():
+    a = digest_of("assignment", 1, {"u1": "T1", "u2": None})
+    b = digest_of("assignment", 1, {"u2": None, "u1": "T1"})
+    assert a == b != digest_of("assignment", 1, {"u1": "T2", "u2": None})
+
+
+def test_default_config_is_a_loopback_peer_without_multicast_and_with_a_short_lease():
+    conf = zenoh_config(argparse.Namespace())
+    assert _conf_json(conf, "mode") == "peer"
+    assert _conf_json(conf, "scouting/multicast/enabled") is False
+    assert _conf_json(conf, "listen/endpoints") == ["tcp/127.0.0.1:0"]
+    assert _conf_json(conf, "transport/link/tx/lease") == 2000
+
+
+def test_command_line_options_reach_the_zenoh_config(tmp_path):
+    pw = tmp_path / "pw"
+    pw.write_text("s3cret\n")
+    parser = argparse.ArgumentParser()
+    add_zenoh_arguments(parser)
+    args = parser.parse_args([
+        "--zenoh-connect", "tls/10.0.0.1:7447", "--zenoh-listen", "tcp/127.0.0.1:7451",
+        "--zenoh-tls-root-ca", "/ca.pem", "--zenoh-user", "uav1", "--zenoh-password-file",
+        str(pw), "--zenoh-lease-ms", "1500", "--zenoh-set", "transport/unicast/max_links=2",
+    ])
+    conf = zenoh_config(args)
+    assert _conf_json(conf, "connect/endpoints") == ["tls/10.0.0.1:7447"]
+    assert _conf_json(conf, "listen/endpoints") == ["tcp/127.0.0.1:7451"]
+    assert _conf_json(conf, "transport/link/tls/root_ca_certificate") == "/ca.pem"
+    assert _conf_json(conf, "transport/auth/usrpwd/user") == "uav1"
+    assert _conf_json(conf, "transport/auth/usrpwd/password") == "s3cret"
+    assert _conf_json(conf, "transport/link/tx/lease") == 1500
+    assert _conf_json(conf, "transport/unicast/max_links") == 2
+
+
+def test_config_file_comes_first_and_options_override_it(tmp_path):
+    path = tmp_path / "z.json5"
+    path.write_text('{ mode: "peer", connect: { endpoints: ["tcp/127.0.0.1:9999"] } }')
+    conf = zenoh_config(argparse.Namespace(zenoh_config=path, zenoh_lease_ms=1000))
+    assert _conf_json(conf, "connect/endpoints") == ["tcp/127.0.0.1:9999"]
+    assert _conf_json(conf, "transport/link/tx/lease") == 1000
+
+
+def test_a_malformed_override_names_the_option():
+    with pytest.raises(ValueError, match="--zenoh-set"):
+        zenoh_config(argparse.Namespace(zenoh_set=["no-equals-sign"]))
