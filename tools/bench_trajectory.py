@@ -53,21 +53,23 @@ def bench_realtime(vehicles: int, seconds: float) -> dict[str, float]:
         for f in followers:
             f.step(0.02)
     step_rate = steps * vehicles / (time.perf_counter() - t0)
-    times = np.random.default_rng(0).uniform(0.0, tr.duration_s, 100_000).tolist()
+    n_at = max(1000, min(100_000, steps * vehicles))
+    times = np.random.default_rng(0).uniform(0.0, tr.duration_s, n_at).tolist()
     f = followers[0]
     t0 = time.perf_counter()
     for t in times:
         f.at(t)
     at_rate = len(times) / (time.perf_counter() - t0)
     starts = np.array([p.s0_m for p in tr.primitives])
+    n_base = min(5000, n_at)
     t0 = time.perf_counter()
-    for t in times[:5000]:
+    for t in times[:n_base]:
         evaluate(tr.primitives, starts, np.array([t * tr.speed_mps]))
-    base_rate = 5000 / (time.perf_counter() - t0)
+    base_rate = n_base / (time.perf_counter() - t0)
     return {"step": step_rate, "at": at_rate, "numpy_per_point": base_rate}
 
 
-def bench_kappa(corners: int = 2000) -> dict[str, float]:
+def bench_kappa(corners: int = 2000, reps: int = 20) -> dict[str, float]:
     """Microseconds to solve one corner's matched kappa, and build time per corner."""
     rng = np.random.default_rng(1)
     thetas = rng.uniform(math.radians(1.0), math.pi, corners).tolist()
@@ -79,7 +81,6 @@ def bench_kappa(corners: int = 2000) -> dict[str, float]:
     h = np.cumsum(rng.uniform(-math.pi, math.pi, 50))
     legs = rng.uniform(8e3, 2e4, 50)[:, None] * np.column_stack([np.cos(h), np.sin(h)])
     w = np.vstack([[0.0, 0.0], np.cumsum(legs, axis=0)])
-    reps = 20
     t0 = time.perf_counter()
     for _ in range(reps):
         build_trajectory(w, speed_mps=100.0, turn_rate_rad_s=0.2)
@@ -139,6 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--vehicles", type=int, default=200)
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds at 50 Hz")
     ap.add_argument("--mission", type=Path, default=Path("missions/case_study.toml"))
+    ap.add_argument("--build-reps", type=int, default=20, help="builds of the 50-corner path")
     args = ap.parse_args(argv)
     console = Console()
     rt = bench_realtime(args.vehicles, args.seconds)
@@ -149,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
         table.add_row(name, f"{rt[name]:,.0f}", f"{rt[name] / rt['numpy_per_point']:.1f}",
                       f"{rt[name] / 50:,.0f}")
     console.print(table)
-    kp = bench_kappa()
+    kp = bench_kappa(reps=args.build_reps)
     console.print(f"kappa solve (brentq) per corner: {kp['solve_us']:.1f} us; "
                   f"build_trajectory per corner (50 corners): {kp['build_us_per_corner']:.1f} us")
     if args.mission.exists():
