@@ -35,6 +35,7 @@ Entity paths (see the ``PATH_*`` constants)::
     /assignment                      TextDocument (markdown) of the agreed assignment
     /teams/<T>                       TextDocument (markdown) of a team's TOT and functions
     /events/<process>                TextLog
+    /report                          TextDocument (markdown) of the mission report
 
 The coordination functions are drawn in a 2D plot space with x = TOT (s) and y = cost scaled
 so the plot is about square (:func:`coordination_strips`); the true costs are in the team's
@@ -74,6 +75,7 @@ __all__ = [
     "PATH_PLOTS",
     "PATH_POPUP",
     "PATH_REGION",
+    "PATH_REPORT",
     "PATH_TARGETS",
     "PATH_TEAMS",
     "PATH_THREATS",
@@ -106,6 +108,7 @@ PATH_PLOTS = "/plots"
 PATH_ASSIGNMENT = "/assignment"
 PATH_TEAMS = "/teams"
 PATH_EVENTS = "/events"
+PATH_REPORT = "/report"
 
 #: Quantities that get their own plot in the default blueprint (others are logged anyway).
 PLOT_QUANTITIES = ("tot_s", "arrival_spread_s", "cross_track_m", "turn_rate_deg_s", "speed_mps")
@@ -207,6 +210,7 @@ def default_blueprint() -> rrb.Blueprint:
                     rrb.TextLogView(origin=PATH_EVENTS, name="Events"),
                     rrb.TextDocumentView(origin=PATH_ASSIGNMENT, name="Assignment"),
                     rrb.TextDocumentView(origin=PATH_TEAMS, name="Teams"),
+                    rrb.TextDocumentView(origin=PATH_REPORT, name="Report"),
                 ),
                 row_shares=[3, 2],
             ),
@@ -542,6 +546,11 @@ class MissionLog:
             indexes=[rr.TimeColumn(TIMELINE, duration=t)],
             columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=float)),
         )
+
+    def report(self, markdown: str, t_s: float) -> None:
+        """The mission report (markdown), shown from mission time ``t_s`` on."""
+        self._at(t_s)
+        self._rec.log(PATH_REPORT, rr.TextDocument(markdown, media_type="text/markdown"))
 
     def event(self, t_s: float, text: str, *, level: str = "INFO") -> None:
         """A text log entry of this process at mission time ``t_s``."""

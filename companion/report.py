@@ -81,6 +81,7 @@ __all__ = [
     "closest_approach",
     "json_safe",
     "print_tables",
+    "report_markdown",
     "track_distance_m",
     "track_turn_rate_max_rad_s",
 ]
@@ -409,3 +410,41 @@ def print_tables(console: Console, report: Mapping[str, Any]) -> None:
         console.print("[green]complete: every target visited[/green]")
     else:
         console.print(f"[red]incomplete: {report['reason']}[/red]")
+
+
+def report_markdown(report: Mapping[str, Any]) -> str:
+    """The report's outcome and tables as markdown (for the recording's ``/report``)."""
+    outcome = (
+        "complete: every target visited"
+        if report["status"] == "complete"
+        else (f"incomplete: {report['reason']}")
+    )
+    lines = [
+        f"# {report['mission']}: {outcome}",
+        "",
+        "| target | team | planned TOT (s) | arrivals (s) | spread (s) |",
+        "|---|---|---|---|---|",
+    ]
+    for tid, t in report["targets"].items():
+        arrivals = ", ".join(f"{u} {_num(a)}" for u, a in t["arrivals_s"].items()) or "-"
+        lines.append(
+            f"| {tid} | {', '.join(t['members']) or '-'} | {_num(t['tot_s'])} | {arrivals} "
+            f"| {_num(t['spread_s'], '.3f')} |"
+        )
+    lines += [
+        "",
+        "| uav | status | km flown | max turn (cmd) / limit deg/s | closest threat m "
+        "| lethal margin m | replans |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for uav, v in report["vehicles"].items():
+        km = None if v.get("distance_m") is None else v["distance_m"] / 1000.0
+        lines.append(
+            f"| {uav} | {v.get('status')} | {_num(km, '.1f')} "
+            f"| {_num(v.get('max_turn_rate_deg_s'), '.1f')} "
+            f"({_num(v.get('max_commanded_turn_rate_deg_s'), '.1f')}) / "
+            f"{_num(v.get('turn_rate_limit_deg_s'), '.1f')} "
+            f"| {_num(v.get('closest_threat_m'), '.0f')} {v.get('closest_threat_id') or ''} "
+            f"| {_num(v.get('lethal_margin_m'), '.0f')} | {v.get('replans', '-')} |"
+        )
+    return "\n".join(lines) + "\n"

@@ -68,7 +68,7 @@ from rich.text import Text
 
 from companion.log import MissionLog, RecordingError, merge_recordings, rerun_cli, verify_recording
 from companion.mission import Mission, load_mission
-from companion.report import build_report, print_tables
+from companion.report import build_report, print_tables, report_markdown
 
 __all__ = [
     "RunConfig",
@@ -602,23 +602,38 @@ def _start_flies(
         sup.start(u.id, "fly", argv)
 
 
+def _log_outcome(world: MissionLog, report: Mapping[str, Any], state: _RunState) -> None:
+    """The runner's notes, each team's arrival spread and the report, into the recording."""
+    for note in state.events:
+        world.event(note["t_s"] or 0.0, str(note["text"]))
+    for tid, t in report["targets"].items():
+        if t["spread_s"] is not None and t["arrivals_s"]:
+            world.scalars(tid, max(t["arrivals_s"].values()), arrival_spread_s=t["spread_s"])
+    world.report(report_markdown(report), state.sim_time_s or 0.0)
+
+
 def _finish(
-    config: RunConfig, mission: Mission, state: _RunState, console: Console
+    config: RunConfig,
+    mission: Mission,
+    state: _RunState,
+    world: MissionLog | None,
+    console: Console,
 ) -> dict[str, Any]:
-    """Merge the recording, build and write the report, print the tables."""
+    """Build the report, close the recording, merge and verify it, write and print."""
     out = config.out_dir
-    parts = sorted((out / "rrd").glob("*.rrd"))
-    recording_error = None
+    vehicles = {u.id: _read_json(out / "vehicles" / f"{u.id}.json") for u in mission.uavs}
+    report = build_report(mission, vehicles, reason=state.reason, extra_events=state.events)
+    if world is not None:
+        _log_outcome(world, report, state)
+        world.close()
     try:
-        merge_recordings(parts, out / "mission.rrd")
+        merge_recordings(sorted((out / "rrd").glob("*.rrd")), out / "mission.rrd")
         verify_recording(out / "mission.rrd")
     except RecordingError as exc:
-        recording_error = f"recording: {exc}"
-        state.note("recording_failed", recording_error)
-    vehicles = {u.id: _read_json(out / "vehicles" / f"{u.id}.json") for u in mission.uavs}
-    report = build_report(
-        mission, vehicles, reason=state.reason or recording_error, extra_events=state.events
-    )
+        state.note("recording_failed", f"recording: {exc}")
+        report = build_report(
+            mission, vehicles, reason=state.reason or f"recording: {exc}", extra_events=state.events
+        )
     _write_json_atomic(out / "report.json", report)
     print_tables(console, report)
     console.print(f"report: {out / 'report.json'}   recording: {out / 'mission.rrd'}")
@@ -684,13 +699,10 @@ def run_mission(config: RunConfig, mission: Mission) -> int:
             with _no_interrupts():
                 sup.stop(["fly"], grace_s=config.grace_s)
                 sup.stop(["sitl"], grace_s=config.grace_s)
-                if world is not None:
-                    for note in state.events:
-                        world.event(note["t_s"] or 0.0, str(note["text"]))
-                    world.close()
     if state.reason is not None:
         err.print(f"companion run: {state.reason}", markup=False)
-    report = _finish(config, mission, state, console)
+    with _no_interrupts():
+        report = _finish(config, mission, state, world, console)
     if config.serve_web and (out / "mission.rrd").is_file():
         with _sigterm_as_interrupt():
             try:

@@ -115,6 +115,8 @@ def test_the_merged_recording_has_the_world_and_every_vehicle(completed: tuple) 
     for uav in UAVS:
         assert uav_path(uav, "track") in entities
         assert uav_path(uav, "pose") in entities
+    assert "/report" in entities and "/events/runner" in entities
+    assert "/plots/arrival_spread_s/T1" in entities
 
 
 def test_fly_processes_get_a_full_loopback_zenoh_mesh_and_one_recording_id(

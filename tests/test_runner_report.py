@@ -19,6 +19,7 @@ from companion.report import (
     closest_approach,
     json_safe,
     print_tables,
+    report_markdown,
     track_distance_m,
     track_turn_rate_max_rad_s,
 )
@@ -262,3 +263,10 @@ def test_closest_approach_matches_a_dense_direct_walk(
 def test_json_safe_turns_nan_and_numpy_into_plain_values() -> None:
     doc = json_safe({"a": np.float64("nan"), "b": np.arange(2), "c": (np.int64(3), np.bool_(1))})
     assert doc == {"a": None, "b": [0, 1], "c": [3, True]}
+
+
+def test_report_markdown_has_a_row_per_target_and_vehicle(vehicles: dict) -> None:
+    text = report_markdown(build_report(_mission(), vehicles))
+    assert text.startswith("# hand: complete")
+    for row in ("| T1 | a, b |", "| T2 | c |", "| a | complete |", "| c | complete |"):
+        assert row in text
