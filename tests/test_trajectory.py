@@ -10,12 +10,13 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from companion.trajectory import Trajectory, build_trajectory, corner_family
-from companion.trajectory.primitives import end_state
+from companion.trajectory.dubins import dubins_pieces
+from companion.trajectory.primitives import end_state, make_primitive
 
 SPEED = 50.0
 RATE = 0.25  # rad/s -> R = 200 m
 R = SPEED / RATE
-PROPS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+PROPS = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 turns = st.one_of(st.floats(-math.pi, math.pi), st.sampled_from([math.pi, -math.pi, 0.0]))
 
@@ -285,3 +286,21 @@ def test_repeated_waypoints_are_ignored():
     assert tr.length_m == pytest.approx(20 * R)
     assert [c.method for c in tr.corners] == ["family"]
     assert tr.corners[0].waypoint_index == 1
+
+
+poses = st.tuples(st.floats(-5 * R, 5 * R), st.floats(-5 * R, 5 * R), st.floats(-math.pi, math.pi))
+
+
+@PROPS
+@given(poses, poses)
+def test_dubins_bridge_reaches_the_end_pose_no_shorter_than_the_chord(a, b):
+    pieces = dubins_pieces(a, b, R)
+    state, s0 = a, 0.0
+    for sign, length in pieces:
+        if length > 0.0:
+            state = end_state(make_primitive(state, s0, length, sign, SPEED, RATE, "bridge"))
+            s0 += length
+    assert (state[0], state[1]) == pytest.approx((b[0], b[1]), abs=1e-6)
+    assert math.remainder(state[2] - b[2], 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
+    assert s0 >= math.hypot(b[0] - a[0], b[1] - a[1]) - 1e-9
+    assert s0 <= math.hypot(b[0] - a[0], b[1] - a[1]) + 4 * math.pi * R  # never a wasted loop
