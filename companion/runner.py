@@ -170,7 +170,8 @@ def run(args: argparse.Namespace) -> int:
         connect=connect,
         timeout_s=args.timeout_s,
         serve_web=bool(args.serve_web),
-        log_level=str(getattr(args, "log_level", "WARNING")),
+        # children log to files: INFO there is cheap and what a post-mortem needs
+        log_level="DEBUG" if str(getattr(args, "log_level", "")).upper() == "DEBUG" else "INFO",
         fly_cmd=tuple(shlex.split(args.fly_cmd)) if args.fly_cmd else None,
         sitl_cmd=tuple(shlex.split(args.sitl_cmd)) if args.sitl_cmd else None,
         grace_s=float(args.grace_s),

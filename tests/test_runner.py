@@ -318,3 +318,32 @@ def test_serve_web_hosts_the_viewer_on_loopback_until_ctrl_c(
             runner.kill()
             runner.wait()
     assert not serving()
+
+
+FAKE_SITL = (sys.executable, str(ROOT / "tests" / "runner_fake_sitl.py"))
+
+
+def test_a_sitl_that_dies_before_it_is_ready_stops_the_run_with_exit_1(
+    tmp_path: Path, fake: Callable, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    record = fake({"*": "hang"})
+    monkeypatch.setenv("FAKE_SITL_MODE", "die-early")
+    config = _config(tmp_path, connect={}, sitl_cmd=FAKE_SITL)
+    assert run_mission(config, load_mission(CASE)) == 1
+    assert _records(record) == {}  # no fly was started
+    report = json.loads((config.out_dir / "report.json").read_text())
+    assert "SITL exited with code 5 before it was ready" in report["reason"]
+
+
+def test_a_sitl_crash_mid_flight_stops_every_fly(
+    tmp_path: Path, fake: Callable, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    record = fake({"uav3": "stubborn", "*": "hang"})
+    monkeypatch.setenv("FAKE_SITL_MODE", "die-later")
+    config = _config(tmp_path, connect={}, sitl_cmd=FAKE_SITL)
+    assert run_mission(config, load_mission(CASE)) == 1
+    records = _records(record)
+    assert set(records) == set(UAVS)
+    assert not any(_alive(r["pid"]) or _alive(r["grandchild"]) for r in records.values())
+    report = json.loads((config.out_dir / "report.json").read_text())
+    assert report["reason"].startswith("the SITL exited with code 6")
