@@ -567,7 +567,7 @@ def _watch(
             state.sim_time_s = max(times) if times else state.sim_time_s
             for child in sup.poll():
                 state.note("exit", f"{child.name} ({child.kind}) exited with {child.returncode}")
-                if child.kind == "sitl" or child.returncode != 0:
+                if state.reason is None and (child.kind == "sitl" or child.returncode != 0):
                     what = "the SITL" if child.kind == "sitl" else f"{child.name}'s fly"
                     state.reason = (
                         f"{what} exited with code {child.returncode} (log: {child.log_path})"
