@@ -246,3 +246,11 @@ def test_bad_input_is_rejected_with_a_clear_message(kwargs, message):
         build_threat_graph(
             args["threats_m"], args["region_m"], alpha=args["alpha"], kappa=args["kappa"]
         )
+
+
+def test_sites_collinear_up_to_rounding_use_the_collinear_layout():
+    t = np.linspace(-1.0, 1.0, 10)[:, None]
+    line = t * np.array([0.8, 0.6]) * 1e4 + np.array([-2e3, 4e3])  # rounding makes it not exact
+    g = _graph(line)
+    assert g.layout == "collinear"
+    assert g.n_edges >= 9

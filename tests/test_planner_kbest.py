@@ -207,3 +207,13 @@ def test_start_outside_the_region_still_gets_paths_from_its_cell():
     g = _threat_graph([(20e3, 20e3), (40e3, 20e3), (30e3, 40e3)])
     paths = k_best_paths(g, (-5e3, 30e3), (55e3, 55e3), 3)
     assert paths and np.array_equal(paths[0].waypoints_m[0], (-5e3, 30e3))
+
+
+def test_goal_exactly_on_a_region_corner_off_the_graph_is_still_reached():
+    g = _threat_graph([(20e3, 30e3), (40e3, 30e3)])  # one bisector, corners only joined
+    corner = (REGION[1], REGION[2])
+    paths = k_best_paths(g, (5e3, 50e3), corner, 4)
+    assert paths and np.array_equal(paths[0].waypoints_m[-1], corner)
+    q = query_graph(g, (5e3, 50e3), corner)
+    ref = _nx_costs(q.nodes_m.shape[0], q.edges, q.edge_cost, q.start, q.goal, 4)
+    assert np.allclose([p.cost for p in paths], ref)

@@ -13,8 +13,9 @@ in the same cell (the segment then stays in that convex cell). Joins whose eq. (
 infinite (a sample point exactly on a threat) are left out. The search is
 :mod:`companion.planner.kbest`; start edges are used only leaving the start and goal edges
 only entering the goal, which gives the same loopless paths as the undirected graph.
-A start or goal exactly on a graph node is joined to that node only, and the node is dropped
-from the waypoints; a start equal to the goal gives the one path ``[start, goal]`` of length 0.
+A start (goal) exactly on a graph node is merged with that node: the node's edges become the
+start's (goal's), so no path passes through the start's point twice; a start equal to the goal
+gives the one path ``[start, goal]`` of length 0.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.planner.costs import edge_costs, edge_threat_costs
-from companion.planner.kbest import reverse_tree, search
+from companion.planner.kbest import k_shortest_simple_paths, reverse_tree, search
 from companion.planner.voronoi import ThreatGraph
 
 __all__ = ["CandidatePath", "QueryGraph", "k_best_paths", "query_graph"]
@@ -61,7 +62,9 @@ class CandidatePath:
 class QueryGraph:
     """The threat graph plus one start and one goal: nodes ``V`` (start) and ``V + 1`` (goal).
 
-    ``edges`` are the graph's edges followed by the start and goal joins (undirected pairs).
+    ``edges`` are the graph's edges followed by the start and goal joins (undirected pairs);
+    a node exactly at the start or goal is merged into it (its edges renamed, see
+    :func:`k_best_paths`).
     """
 
     nodes_m: FloatArray
@@ -76,16 +79,7 @@ class QueryGraph:
 def query_graph(graph: ThreatGraph, start_m: ArrayLike, goal_m: ArrayLike) -> QueryGraph:
     """The graph that :func:`k_best_paths` searches, as arrays (for plotting and baselines)."""
     start, goal = _point(start_m, "start_m"), _point(goal_m, "goal_m")
-    joins = _joins(graph, start, goal)
-    return QueryGraph(
-        nodes_m=np.vstack([graph.nodes_m, start, goal]),
-        edges=np.vstack([graph.edges, joins.pairs]),
-        edge_length_m=np.concatenate([graph.edge_length_m, joins.length]),
-        edge_threat_cost=np.concatenate([graph.edge_threat_cost, joins.threat]),
-        edge_cost=np.concatenate([graph.edge_cost, joins.cost]),
-        start=graph.n_nodes,
-        goal=graph.n_nodes + 1,
-    )
+    return _query_arrays(graph, start, goal, _joins(graph, start, goal))
 
 
 def k_best_paths(
@@ -118,14 +112,22 @@ def k_best_paths(
     if np.array_equal(start, goal):
         return [_point_path(start)] if k > 0 else []
     joins = _joins(graph, start, goal)
-    nbrs, costs, eids = _overlay(graph, joins)
-    s, t = graph.n_nodes, graph.n_nodes + 1
-    h, nxt = _goal_tree(graph, joins, nbrs, costs)
-    found = search(nbrs, costs, h, nxt, s, t, k)
     coords = np.vstack([graph.nodes_m, start, goal])
-    lengths = np.concatenate([graph.edge_length_m, joins.length])
-    threats = np.concatenate([graph.edge_threat_cost, joins.threat])
-    out = _candidates([p for _, p in found], nbrs, eids, coords, lengths, threats, graph.kappa)
+    s, t = graph.n_nodes, graph.n_nodes + 1
+    if joins.start_node < 0 and joins.goal_node < 0:
+        nbrs, costs, eids = _overlay(graph, joins)
+        h, nxt = _goal_tree(graph, joins, nbrs, costs)
+        found = [p for _, p in search(nbrs, costs, h, nxt, s, t, k)]
+        edge_ids = [[eids[u][nbrs[u].index(w)] for u, w in itertools.pairwise(p)] for p in found]
+        lengths = np.concatenate([graph.edge_length_m, joins.length])
+        threats = np.concatenate([graph.edge_threat_cost, joins.threat])
+    else:  # start or goal exactly on a node: search the contracted graph (rare, slower)
+        q = _query_arrays(graph, start, goal, joins)
+        found = [p for _, p in k_shortest_simple_paths(len(coords), q.edges, q.edge_cost, s, t, k)]
+        index = {(min(u, w), max(u, w)): i for i, (u, w) in enumerate(q.edges.tolist())}
+        edge_ids = [[index[min(u, w), max(u, w)] for u, w in itertools.pairwise(p)] for p in found]
+        lengths, threats = q.edge_length_m, q.edge_threat_cost
+    out = _candidates(found, edge_ids, coords, lengths, threats, graph.kappa)
     out.sort(key=lambda c: c.cost)  # keys and re-summed costs may differ in the last ulp
     return out
 
@@ -139,6 +141,8 @@ class _Joins:
     length: FloatArray
     threat: FloatArray
     cost: FloatArray
+    start_node: int  # the node exactly at the start, or -1
+    goal_node: int  # the node exactly at the goal, or -1
 
 
 def _point(p: ArrayLike, name: str) -> FloatArray:
@@ -166,14 +170,53 @@ def _joins(graph: ThreatGraph, start: FloatArray, goal: FloatArray) -> _Joins:
     threat = edge_threat_costs(p0, p1, graph.threats_m, graph.alpha)
     cost = edge_costs(length, threat, graph.kappa)
     ok = np.isfinite(cost)
-    # A start (goal) exactly on a node is that node: its only join is the zero-length one, so
-    # no path can come back to the same point through another join.
-    on_node = (length == 0.0) & ~((pairs[:, 0] == s) & (pairs[:, 1] == t))
-    for end, col in ((s, 0), (t, 1)):
-        at_end = (pairs[:, col] == end) & ~((pairs[:, 0] == s) & (pairs[:, 1] == t))
-        if np.any(at_end & on_node):
-            ok &= ~at_end | on_node
-    return _Joins(pairs[ok], length[ok], threat[ok], cost[ok])
+    pairs, length, threat, cost = pairs[ok], length[ok], threat[ok], cost[ok]
+    zero = (length == 0.0) & ~((pairs[:, 0] == s) & (pairs[:, 1] == t))
+    at_start = np.flatnonzero(zero & (pairs[:, 0] == s))
+    at_goal = np.flatnonzero(zero & (pairs[:, 1] == t))
+    return _Joins(
+        pairs,
+        length,
+        threat,
+        cost,
+        start_node=int(pairs[at_start[0], 1]) if at_start.size else -1,
+        goal_node=int(pairs[at_goal[0], 0]) if at_goal.size else -1,
+    )
+
+
+def _query_arrays(
+    graph: ThreatGraph, start: FloatArray, goal: FloatArray, joins: _Joins
+) -> QueryGraph:
+    """Graph edges + joins; a node exactly at the start (goal) is merged into the start (goal).
+
+    Merging keeps every path from coming back to the start's (goal's) point through that node;
+    of two parallel edges after the merge the cheaper is kept.
+    """
+    s, t = graph.n_nodes, graph.n_nodes + 1
+    edges = np.vstack([graph.edges, joins.pairs])
+    length = np.concatenate([graph.edge_length_m, joins.length])
+    threat = np.concatenate([graph.edge_threat_cost, joins.threat])
+    cost = np.concatenate([graph.edge_cost, joins.cost])
+    if joins.start_node >= 0 or joins.goal_node >= 0:
+        edges = edges.copy()
+        for node, end in ((joins.start_node, s), (joins.goal_node, t)):
+            if node >= 0:
+                edges[edges == node] = end
+        lo, hi = edges.min(axis=1), edges.max(axis=1)
+        order = np.lexsort((cost, hi, lo))
+        first = np.ones(order.shape[0], dtype=bool)
+        first[1:] = (lo[order][1:] != lo[order][:-1]) | (hi[order][1:] != hi[order][:-1])
+        keep = order[first & (lo[order] != hi[order])]
+        edges, length, threat, cost = edges[keep], length[keep], threat[keep], cost[keep]
+    return QueryGraph(
+        nodes_m=np.vstack([graph.nodes_m, start, goal]),
+        edges=edges,
+        edge_length_m=length,
+        edge_threat_cost=threat,
+        edge_cost=cost,
+        start=s,
+        goal=t,
+    )
 
 
 def _overlay(
@@ -226,8 +269,7 @@ def _goal_tree(
 
 def _candidates(
     paths: list[list[int]],
-    nbrs: list[tuple[int, ...]],
-    eids: list[tuple[int, ...]],
+    edge_ids: list[list[int]],
     coords: FloatArray,
     lengths: FloatArray,
     threats: FloatArray,
@@ -236,13 +278,13 @@ def _candidates(
     """Sum lengths and threat costs of all paths at once (one reduceat per quantity)."""
     if not paths:
         return []
-    edge_ids = [eids[u][nbrs[u].index(w)] for p in paths for u, w in itertools.pairwise(p)]
-    starts = np.cumsum([0] + [len(p) - 1 for p in paths[:-1]])
-    length = np.add.reduceat(lengths[edge_ids], starts).tolist()
-    threat = np.add.reduceat(threats[edge_ids], starts).tolist()
+    flat = [e for ids in edge_ids for e in ids]
+    starts = np.cumsum([0] + [len(ids) for ids in edge_ids[:-1]])
+    length = np.add.reduceat(lengths[flat], starts).tolist()
+    threat = np.add.reduceat(threats[flat], starts).tolist()
     out = []
     for p, ln, th in zip(paths, length, threat, strict=True):
-        waypoints = coords[_without_repeats(p, coords)]
+        waypoints = coords[p]
         waypoints.setflags(write=False)
         out.append(
             CandidatePath(
@@ -259,12 +301,3 @@ def _point_path(p: FloatArray) -> CandidatePath:
     waypoints = np.vstack([p, p])
     waypoints.setflags(write=False)
     return CandidatePath(waypoints_m=waypoints, length_m=0.0, threat_cost=0.0, cost=0.0)
-
-
-def _without_repeats(path: list[int], coords: FloatArray) -> list[int]:
-    """Drop a node equal to the start or to the goal (only joins can have zero length)."""
-    if len(path) > 2 and coords[path[0]].tolist() == coords[path[1]].tolist():
-        path = [path[0], *path[2:]]
-    if len(path) > 2 and coords[path[-1]].tolist() == coords[path[-2]].tolist():
-        path = [*path[:-2], path[-1]]
-    return path

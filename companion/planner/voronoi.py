@@ -25,6 +25,7 @@ Construction
 - Cells: the cell of site ``i`` (clipped to the region) has as vertices the end points of its
   clipped ridges plus the region corners that are nearest to ``i``. A query point belongs to the
   cell of its nearest site and is joined to all of that cell's vertices.
+- Edges whose eq. (1) cost is infinite (a sample point exactly on a threat) are left out.
 - Region-boundary edges (the sides of the rectangle between consecutive boundary nodes and
   corners): ``boundary_edges=None`` (default) adds them only when the clipped Voronoi edges
   alone do not form one connected graph (0, 1, 2 or collinear threats, or threats whose
@@ -200,6 +201,8 @@ def build_threat_graph(
     length = np.hypot(*(p1 - p0).T)
     threat = edge_threat_costs(p0, p1, threats, alpha)
     cost = edge_costs(length, threat, kappa)
+    usable = np.isfinite(cost)  # a sample point exactly on a threat: the edge is unusable
+    edges, length, threat, cost = edges[usable], length[usable], threat[usable], cost[usable]
     nbrs, ncost, neid, csr = _adjacency(nodes.shape[0], edges, cost)
     arrays = [nodes, edges, length, threat, cost, threats, sites, cell_ptr, cell_nodes, *csr]
     for a in arrays:
@@ -297,17 +300,16 @@ def _ridges(sites: FloatArray) -> tuple[str, FloatArray, _Ridges]:
     try:
         vor = Voronoi(sites)
     except QhullError:
-        vor = Voronoi(sites, qhull_options="Qbb Qc Qz QJ")
+        vor = Voronoi(sites, qhull_options="Qbb QJ")
     return "voronoi", np.asarray(vor.vertices, dtype=float), _voronoi_ridges(vor, sites)
 
 
 def _principal_axis(sites: FloatArray) -> tuple[FloatArray, float]:
-    """Unit main axis of the sites and the ratio of minor to major spread (0 = collinear)."""
+    """Unit main axis of the sites and the ratio of their extent across it to along it."""
     c = sites - sites.mean(axis=0)
     sxx, syy, sxy = float(c[:, 0] @ c[:, 0]), float(c[:, 1] @ c[:, 1]), float(c[:, 0] @ c[:, 1])
     half_tr, det = 0.5 * (sxx + syy), sxx * syy - sxy * sxy
-    disc = np.sqrt(max(half_tr * half_tr - det, 0.0))
-    big, small = half_tr + disc, max(half_tr - disc, 0.0)
+    big = half_tr + np.sqrt(max(half_tr * half_tr - det, 0.0))
     # Two forms of the major eigenvector; the longer one is the well-conditioned one.
     cands = (np.array([big - syy, sxy]), np.array([sxy, big - sxx]))
     axis = max(cands, key=lambda a: float(np.hypot(*a)))
@@ -315,7 +317,11 @@ def _principal_axis(sites: FloatArray) -> tuple[FloatArray, float]:
     if not (np.isfinite(norm) and norm > 0.0):  # all sites coincide (or isotropic)
         return np.array([1.0, 0.0]), 0.0 if big == 0 else 1.0
     axis = axis / norm
-    return axis, float(np.sqrt(small / big)) if big > 0 else 0.0
+    # Spread across / along the axis from the residuals (the small eigenvalue itself would
+    # lose all its digits to cancellation for nearly collinear sites).
+    across = float(np.abs(c @ np.array([-axis[1], axis[0]])).max())
+    along = float(np.abs(c @ axis).max())
+    return axis, across / along
 
 
 def _empty_ridges() -> _Ridges:
@@ -343,6 +349,9 @@ def _collinear_ridges(sites: FloatArray, axis: FloatArray) -> _Ridges:
 def _voronoi_ridges(vor: Voronoi, sites: FloatArray) -> _Ridges:
     rv = np.asarray(vor.ridge_vertices, dtype=np.intp).reshape(-1, 2)
     rp = np.asarray(vor.ridge_points, dtype=np.intp).reshape(-1, 2)
+    # qhull's "Qz" point at infinity (index n, added for co-circular input) is no threat.
+    real = np.all(rp < sites.shape[0], axis=1)
+    rv, rp = rv[real], rp[real]
     # Put the finite vertex first so that a ray is vertex[0] + t * direction, t >= 0.
     swap = rv[:, 0] < 0
     rv[swap] = rv[swap][:, ::-1]
