@@ -29,7 +29,8 @@ Entity paths (see the ``PATH_*`` constants)::
     /map/uavs/<uav>/trajectory       LineStrips2D TG plan (sampled trajectory)
     /map/uavs/<uav>/track            LineStrips2D flown track (accumulated, decimated)
     /map/uavs/<uav>/pose             Arrows2D current pose (10 Hz, batched)
-    /coordination/<T>/<uav>          LineStrips2D coordination function segments
+    /coordination/<T>/<uav>          LineStrips2D coordination function segments (x: TOT
+                                     from the epoch start, s)
     /coordination/<T>/tot            LineStrips2D vertical marker at TOT*
     /plots/<quantity>/<uav>          Scalars (tot_s, cross_track_m, turn_rate_deg_s, ...)
     /assignment                      TextDocument (markdown) of the agreed assignment
@@ -450,13 +451,16 @@ class MissionLog:
         coordination: Mapping[str, Sequence[Sequence[float]]],
         t_s: float,
     ) -> None:
-        """A team's TOT* and its members' coordination functions.
+        """A team's TOT* and its members' coordination functions, logged at the epoch start.
 
-        ``coordination`` maps each member to segments ``[[tot_lo_s, tot_hi_s, cost_at_lo,
-        cost_at_hi], ...]`` with the same time origin as ``tot_s``.
+        ``t_s`` is the epoch's start (mission time) and ``tot_s`` the team's TOT* as mission
+        time; ``coordination`` maps each member to segments ``[[tot_lo_s, tot_hi_s,
+        cost_at_lo, cost_at_hi], ...]`` whose TOTs are durations from the epoch start (as
+        :mod:`companion.intercept` returns them). The plot's x axis is that duration.
         """
         self._at(t_s)
-        strips, marker, scale = coordination_strips(coordination, tot_s)
+        tot_rel_s = None if tot_s is None else float(tot_s) - float(t_s)
+        strips, marker, scale = coordination_strips(coordination, tot_rel_s)
         for member, member_strips in strips.items():
             self._rec.log(
                 f"{PATH_COORDINATION}/{target_id}/{member}",
@@ -470,16 +474,22 @@ class MissionLog:
         if marker is not None:
             self._rec.log(
                 f"{PATH_COORDINATION}/{target_id}/tot",
-                rr.LineStrips2D([marker], colors=[(0, 0, 0)], labels=[f"TOT* {tot_s:.2f} s"]),
+                rr.LineStrips2D(
+                    [marker], colors=[(0, 0, 0)], labels=[f"TOT* = start + {tot_rel_s:.2f} s"]
+                ),
             )
-        tot_text = "none (no common TOT)" if tot_s is None else f"{tot_s:.2f} s"
+        tot_text = (
+            "none (no common TOT)"
+            if tot_s is None
+            else f"{tot_s:.2f} s (epoch start + {tot_rel_s:.2f} s)"
+        )
         lines = [
-            f"## Team {target_id} at t = {t_s:.1f} s",
+            f"## Team {target_id}, epoch start t = {t_s:.2f} s",
             "",
             f"members: {', '.join(members)}; TOT* = {tot_text}",
-            f"(plot: y = cost x {scale:.3g})",
+            f"(plot: x = TOT from the epoch start, y = cost x {scale:.3g})",
             "",
-            "| member | TOT lo (s) | TOT hi (s) | cost lo | cost hi |",
+            "| member | TOT lo (s from start) | TOT hi | cost lo | cost hi |",
             "|---|---|---|---|---|",
         ]
         for member, segs in sorted(coordination.items()):
