@@ -1,5 +1,5 @@
-"""The agent's Zenoh channel with the real blocks: five vehicles of the case study agree on
-the plan ``companion plan`` computes in one process (real Zenoh peers on loopback)."""
+"""Negotiation with the real blocks: five vehicles of the case study, each on its own Zenoh
+peer (loopback), agree on the plan ``companion plan`` computes in one process."""
 
 from __future__ import annotations
 
@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 
 from companion import agent
-from companion.comms import MonotonicClock, ZenohChannel
-from companion.comms.channel import team_summary
+from companion.comms import CoopBus, MonotonicClock, Negotiator
 from companion.comms.local import open_loopback_team
 from companion.intercept import coordination_function
 from companion.mission import load_mission
@@ -21,6 +20,7 @@ from companion.plan import (
     EpochInput,
     boundary_candidates,
     cost_row,
+    flyable_candidates,
     initial_starts,
     member_limits,
     plan_epoch,
@@ -58,7 +58,10 @@ class CaseStudy:
             return None
         k_max = max(m.planner.k, m.intercept.k_max)
         wide = vehicle_candidates(self.graph, m, self.starts[uav], [mine], k=k_max)[mine]
-        bc = boundary_candidates(m, mine, wide, self.threats)
+        bc = flyable_candidates(
+            m, uav, self.starts[uav], boundary_candidates(m, mine, wide, self.threats),
+            m.planner.k,
+        )
         cf = coordination_function(
             bc.lengths_m[: m.planner.k], bc.threat_costs[: m.planner.k], kappa=m.planner.kappa,
             **member_limits(m, uav, self.starts[uav], self.threats),
@@ -69,14 +72,14 @@ class CaseStudy:
             boundary_threats=[float(x) for x in bc.threat_costs],
         )
 
-    def channel(self, bus: Any) -> ZenohChannel:
-        m = self.mission
-        return ZenohChannel(
-            bus, agent.CostTable, agent.TeamMessage,
-            lambda tables: agent.compute_assignment(m, tables)[0],
-            lambda target, msgs: team_summary(agent.compute_team(m, target, msgs)),
-            deadline_s=5.0,
-        )
+    def compute_assignment(self, tables: Any) -> dict[str, str | None]:
+        return agent.compute_assignment(self.mission, tables)[0]
+
+    def compute_tot(self, target: str, msgs: Any) -> Any:
+        team = agent.compute_team(self.mission, target, msgs)
+        if team.tot is None:
+            raise RuntimeError(team.failure or "no common TOT")
+        return team.tot
 
 
 @pytest.fixture(scope="module")
@@ -85,27 +88,28 @@ def case() -> CaseStudy:
 
 
 @pytest.fixture
-def channels(case: CaseStudy) -> Iterator[dict[str, ZenohChannel]]:
-    buses = open_loopback_team(case.mission.mission.name, case.uavs, MonotonicClock())
-    chans = {b.uav: case.channel(b) for b in buses}
-    yield chans
-    for c in chans.values():
-        c.close()
+def buses(case: CaseStudy) -> Iterator[list[CoopBus]]:
+    team = open_loopback_team(case.mission.mission.name, case.uavs, MonotonicClock())
+    yield team
+    for b in team:
+        b.close()
 
 
-def negotiate_all(case: CaseStudy, chans: dict[str, ZenohChannel]) -> dict[str, Any]:
+def negotiate_all(case: CaseStudy, buses: list[CoopBus]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     errors: list[BaseException] = []
 
-    def run(u: str) -> None:
+    def run(bus: CoopBus) -> None:
         try:
-            out[u] = chans[u].negotiate(
-                1, case.table(u), lambda a, t_start, u=u: case.team_message(u, a)
+            neg = Negotiator(bus, agent.CostTable, agent.TeamMessage)
+            out[bus.uav] = neg.run_epoch(
+                0, case.table(bus.uav), case.compute_assignment,
+                lambda a, tables, u=bus.uav: case.team_message(u, a), case.compute_tot, 5.0,
             )
         except BaseException as exc:
             errors.append(exc)
 
-    threads = [threading.Thread(target=run, args=(u,)) for u in chans]
+    threads = [threading.Thread(target=run, args=(b,)) for b in buses]
     for t in threads:
         t.start()
     for t in threads:
@@ -114,51 +118,16 @@ def negotiate_all(case: CaseStudy, chans: dict[str, ZenohChannel]) -> dict[str, 
     return out
 
 
-def test_five_agents_agree_on_the_assignment_and_tots_companion_plan_computes(case, channels):
-    out = negotiate_all(case, channels)
-    m = case.mission
-    plan = plan_epoch(EpochInput(m, case.threats, case.starts, tuple(case.targets)))
-    for u, (tables, msgs) in out.items():
-        assert sorted(tables) == sorted(case.uavs)
-        assignment = agent.compute_assignment(m, tables)[0]
-        assert assignment == plan.assigned
-        mine = assignment[u]
-        assert mine is not None and set(msgs) == {v for v, t in assignment.items() if t == mine}
-        team = agent.compute_team(m, mine, msgs)
-        assert team.tot is not None and plan.teams[mine].tot is not None
-        assert team.tot.tot_s == pytest.approx(plan.teams[mine].tot.tot_s, rel=1e-9)
-    results = [c.last_result for c in channels.values()]
-    assert all(r is not None and r.agreed and r.epoch == 0 for r in results)
-
-
-def test_pop_up_threats_and_visited_targets_become_team_events(case, channels):
-    a, b = channels[case.uavs[0]], channels[case.uavs[1]]
-    a.publish_event(agent.TeamEvent("popup", 12.5, "popup1", (-15000.0, -2000.0), 800.0))
-    a.publish_event(agent.TeamEvent("visited", 30.0, case.targets[0]))
-    events: list[Any] = []
-
-    def both_seen() -> bool:
-        events.extend(b.poll_events())
-        return {e.kind for e in events} >= {"popup", "visited"}
-
-    assert b.bus.wait(both_seen, b.bus.clock.now() + 10.0)
-    popup = next(e for e in events if e.kind == "popup")
-    assert (popup.subject, popup.position_m, popup.lethal_radius_m) == (
-        "popup1", (-15000.0, -2000.0), 800.0
-    )
-    visited = next(e for e in events if e.kind == "visited")
-    assert (visited.subject, visited.t_s) == (case.targets[0], 30.0)
-
-
-def test_a_lost_vehicle_becomes_a_lost_event(case, channels):
-    a, gone = channels[case.uavs[0]], channels[case.uavs[-1]]
-    a.poll_events()
-    gone.close()
-    events: list[Any] = []
-
-    def lost() -> bool:
-        events.extend(a.poll_events())
-        return any(e.kind == "lost" for e in events)
-
-    assert a.bus.wait(lost, a.bus.clock.now() + 10.0)
-    assert [e.subject for e in events if e.kind == "lost"] == [case.uavs[-1]]
+def test_five_vehicles_agree_on_the_assignment_and_tots_companion_plan_computes(case, buses):
+    out = negotiate_all(case, buses)
+    plan = plan_epoch(EpochInput(case.mission, case.threats, case.starts, tuple(case.targets)))
+    assert set(out) == set(case.uavs)
+    for u, r in out.items():
+        assert r.agreed and sorted(r.tables) == sorted(case.uavs)
+        assert r.assignment == plan.assigned
+        mine = r.target
+        assert mine == plan.assigned[u] and mine is not None
+        assert set(r.cfs) == {v for v, t in plan.assigned.items() if t == mine}
+        assert plan.teams[mine].tot is not None
+        assert r.tot.tot_s == pytest.approx(plan.teams[mine].tot.tot_s, rel=1e-9)
+    assert len({r.assignment_phase.digest for r in out.values()}) == 1

@@ -217,3 +217,18 @@ def test_goal_exactly_on_a_region_corner_off_the_graph_is_still_reached():
     q = query_graph(g, (5e3, 50e3), corner)
     ref = _nx_costs(q.nodes_m.shape[0], q.edges, q.edge_cost, q.start, q.goal, 4)
     assert np.allclose([p.cost for p in paths], ref)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(point, min_size=2, max_size=30), st.integers(0, 10_000), point, st.booleans())
+def test_costs_equal_networkx_when_an_end_sits_exactly_on_a_node(threats, pick, other, at_goal):
+    g = _threat_graph(threats)
+    node = tuple(g.nodes_m[pick % g.n_nodes])
+    start, goal = (other, node) if at_goal else (node, other)
+    assume(start != goal)
+    q = query_graph(g, start, goal)
+    ref = _nx_costs(q.nodes_m.shape[0], q.edges, q.edge_cost, q.start, q.goal, 12)
+    found = k_best_paths(g, start, goal, 12)
+    assert np.allclose([p.cost for p in found], ref, rtol=1e-9)
+    for p in found:
+        assert np.unique(p.waypoints_m, axis=0).shape[0] == p.waypoints_m.shape[0]

@@ -67,8 +67,7 @@ def test_mavsdk_reads_position_and_flight_mode_and_arms(flavor, transport, mode_
             pos = telemetry.position()
             assert pos.latitude_deg == pytest.approx(server.config.home_lat_deg, abs=1e-5)
             assert pos.longitude_deg == pytest.approx(server.config.home_lon_deg, abs=1e-5)
-            if flavor == "px4":  # MAVSDK decodes PX4 custom modes; ArduPilot's less so
-                assert telemetry.flight_mode() == FlightMode[mode_name]
+            assert telemetry.flight_mode() == FlightMode[mode_name]  # decoded per flavour
             assert server.autopilots[0].mode_name() == mode_name
             assert _until(lambda: server.autopilots[0].prearm_ok(server.sim_time_s), 5.0)
             action.arm()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 import random
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -420,3 +421,25 @@ def test_wind_and_seeded_noise_are_reproducible():
     true_state, reported = runs[0]
     assert reported != true_state  # noise only on what is reported
     assert server.autopilots[0].params.wind_east_mps == 4.0
+
+
+def test_signed_sitl_refuses_unsigned_setpoints_and_accepts_signed_ones():
+    key = bytes(range(32))
+    with sitl(flavor="px4", airborne=True, signing_key=key) as server:
+        ep = server.endpoints[0]
+        with MavClient(ep.host, ep.udp_port) as unsigned:
+            for _ in range(5):
+                unsigned.command_long(1, M.MAV_CMD_REQUEST_MESSAGE, 148)
+                unsigned.local_ned_setpoint(1, 0.0, 0.0, -100.0)
+            with pytest.raises(TimeoutError):  # not even telemetry: not a valid peer
+                unsigned.wait(timeout_s=1.0)
+        assert server.stats.signature_refused >= 10
+        assert server.autopilots[0].counters.setpoints == 0
+        with MavClient(ep.host, ep.udp_port) as signed:
+            signed.mav.signing.secret_key = key
+            signed.mav.signing.sign_outgoing = True
+            signed.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+            signed.command_long(1, M.MAV_CMD_REQUEST_MESSAGE, 148)
+            ack = signed.wait("COMMAND_ACK", lambda a: a.command == M.MAV_CMD_REQUEST_MESSAGE)
+            assert ack.result == M.MAV_RESULT_ACCEPTED
+            assert ack._signed  # noqa: SLF001 - the SITL signs what it sends

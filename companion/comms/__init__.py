@@ -9,11 +9,12 @@ Contract
 - ``bus``: :class:`CoopBus`, one vehicle's session: liveliness membership, validated inbox,
   threat reports, state, retained copies served to late vehicles.
 - ``negotiate``: :class:`Negotiator`, one epoch (tables -> agreed G* -> per team agreed TOT*).
-- ``channel``: :class:`ZenohChannel`, the agent's ``Channel`` on top of those.
+- ``local``: a whole team of loopback peers in one process (tests, benchmarks).
+
+The agent's channel on top of these is ``companion.team.ZenohChannel``.
 """
 
 from companion.comms.bus import BusEvent, Clock, CoopBus, MembershipChange, MonotonicClock
-from companion.comms.channel import NegotiationError, ZenohChannel, open_team_channel
 from companion.comms.config import (
     DEFAULT_LEASE_MS,
     add_zenoh_arguments,
@@ -50,7 +51,6 @@ __all__ = [
     "KeyKind",
     "MembershipChange",
     "MonotonicClock",
-    "NegotiationError",
     "Negotiator",
     "ParsedKey",
     "PhaseResult",
@@ -58,12 +58,10 @@ __all__ = [
     "TeamKeys",
     "ThreatReport",
     "TotDigest",
-    "ZenohChannel",
     "add_zenoh_arguments",
     "decode",
     "encode",
     "loopback_mesh",
-    "open_team_channel",
     "parse_key",
     "peer_config",
     "zenoh_config",
