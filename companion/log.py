@@ -111,8 +111,9 @@ PATH_TEAMS = "/teams"
 PATH_EVENTS = "/events"
 PATH_REPORT = "/report"
 
-#: Quantities that get their own plot in the default blueprint (others are logged anyway).
-PLOT_QUANTITIES = ("tot_s", "arrival_spread_s", "cross_track_m", "turn_rate_deg_s", "speed_mps")
+#: Quantities that get their own plot in the default blueprint (the names the agent and the
+#: runner log; any other name is logged too and shows in the "all plots" view).
+PLOT_QUANTITIES = ("tot_s", "arrival_spread_s", "tracking_error_m", "turn_rate_cmd_deg_s")
 
 _PALETTE = (
     (31, 119, 180),
@@ -205,6 +206,7 @@ def default_blueprint() -> rrb.Blueprint:
             rrb.Vertical(
                 rrb.Tabs(
                     *plots,
+                    rrb.TimeSeriesView(origin=PATH_PLOTS, name="all plots"),
                     rrb.Spatial2DView(origin=PATH_COORDINATION, name="Coordination (TOT s)"),
                 ),
                 rrb.Tabs(
