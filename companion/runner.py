@@ -17,7 +17,8 @@ What it does, in order:
 3. starts one ``companion fly MISSION --uav ID --mavlink URL --zenoh-listen
    tcp/127.0.0.1:P_i --zenoh-connect tcp/127.0.0.1:P_j ... --out DIR --recording-id RID
    --speedup S`` per vehicle: free loopback ports, a full mesh of Zenoh peers (one
-   ``--zenoh-connect`` per other vehicle), one rerun recording id shared by all;
+   ``--zenoh-connect`` per other vehicle), one rerun recording id shared by all; a mission
+   of one vehicle runs it with ``--solo`` instead of the Zenoh options;
 4. shows progress (sim time, vehicles alive, targets done) from the files
    ``DIR/vehicles/<uav>.status.json`` the fly processes rewrite about once a second;
 5. waits until every fly process has exited, or one of its processes crashed (a non-zero
@@ -388,19 +389,14 @@ def fly_argv(
     peer_ports: Sequence[int],
     recording_id: str,
 ) -> list[str]:
-    """The command line of one vehicle's ``companion fly``."""
-    argv = [
-        *prefix,
-        str(config.mission_path),
-        "--uav",
-        uav_id,
-        "--mavlink",
-        mavlink_url,
-        "--zenoh-listen",
-        f"tcp/127.0.0.1:{listen_port}",
-    ]
-    for port in peer_ports:
-        argv += ["--zenoh-connect", f"tcp/127.0.0.1:{port}"]
+    """The command line of one vehicle's ``companion fly`` (``--solo`` when it has no peer)."""
+    argv = [*prefix, str(config.mission_path), "--uav", uav_id, "--mavlink", mavlink_url]
+    if peer_ports:
+        argv += ["--zenoh-listen", f"tcp/127.0.0.1:{listen_port}"]
+        for port in peer_ports:
+            argv += ["--zenoh-connect", f"tcp/127.0.0.1:{port}"]
+    else:
+        argv.append("--solo")
     argv += [
         "--out",
         str(config.out_dir),

@@ -251,6 +251,13 @@ def test_fly_argv_carries_the_contracted_options() -> None:
     ]
 
 
+def test_a_lone_vehicle_flies_solo_without_zenoh_options() -> None:
+    config = RunConfig(mission_path=CASE, out_dir=Path("o"))
+    argv = fly_argv(["fly"], config, "uav1", "udpout:127.0.0.1:14550", 7001, [], "R")
+    assert "--solo" in argv
+    assert not any(a.startswith("--zenoh") for a in argv)
+
+
 def test_free_ports_are_distinct_and_bindable() -> None:
     ports = free_tcp_ports(5)
     assert len(set(ports)) == 5
