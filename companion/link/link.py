@@ -54,13 +54,14 @@ import select
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import msgspec
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.link.clock import MissionClock
+from companion.link.config import LinkConfig, LinkError
 from companion.link.events import EventKind, LinkEvent
 from companion.link.flavour import (
     MODES,
@@ -71,16 +72,9 @@ from companion.link.flavour import (
     mode_by_name,
     mode_name,
 )
-from companion.link.guidance import (
-    CourseLagEstimator,
-    CourseSpeed,
-    GuidanceConfig,
-    SetpointLike,
-    course_speed_command,
-    local_ned_target,
-    ned_yaw_to_enu_heading,
-)
+from companion.link.guidance import ned_yaw_to_enu_heading
 from companion.link.signing import signing_timestamp
+from companion.link.streaming import SetpointSource, SetpointStreamer, TrackingError
 from companion.link.telemetry import (
     AutopilotStatus,
     Geodetic,
@@ -94,8 +88,6 @@ __all__ = ["Link", "LinkConfig", "LinkError", "SetpointSource", "TrackingError"]
 
 log = logging.getLogger(__name__)
 
-SetpointSource = Callable[[float], SetpointLike | None]
-
 COMPONENT_ID = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 _PREARM_BIT = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
 _ARMED_FLAG = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
@@ -107,94 +99,8 @@ _NOT_AUTOPILOTS = {
     mavlink2.MAV_TYPE_CAMERA,
 }
 _ACK_OK = {mavlink2.MAV_RESULT_ACCEPTED, mavlink2.MAV_RESULT_IN_PROGRESS}
-# position + velocity + yaw + yaw rate; accelerations ignored
-_LOCAL_NED_MASK = (
-    mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
-    | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE
-    | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-)
 _MODE_RETRY_S = 1.0
 _MODE_GIVE_UP_S = 15.0
-
-
-class LinkError(RuntimeError):
-    """A facade operation failed (timeout, refused command, wrong state)."""
-
-
-@dataclass(frozen=True)
-class LinkConfig:
-    """Rates, timeouts and guidance of a :class:`Link` (autopilot seconds unless noted).
-
-    Attributes
-    ----------
-    rate_hz : float
-        Setpoints per autopilot second (the stream follows a SITL's speed-up).
-    max_host_rate_hz : float
-        Cap on setpoints per host second.
-    heartbeat_hz : float
-        Companion HEARTBEATs per second (of the faster of host and autopilot time).
-    telemetry_hz : float
-        Rate requested (MAV_CMD_SET_MESSAGE_INTERVAL) for position and attitude.
-    link_timeout_s : float
-        Host seconds without an autopilot HEARTBEAT before LINK_LOST.
-    stall_timeout_s : float
-        Mission seconds without a fresh setpoint before the watchdog stops the stream.
-    autopilot_component : int
-        Component id of the autopilot (MAV_COMP_ID_AUTOPILOT1 = 1).
-    command_timeout_s, command_retries : float, int
-        Host seconds to wait for a COMMAND_ACK, and attempts.
-    auto_reengage : bool
-        After a link loss, request the control mode again if the autopilot left it.
-    guidance : GuidanceConfig
-        The ArduPlane course + speed law's gains and the vehicle's limits.
-    course_deadband_deg, speed_deadband_mps, refresh_s : float
-        ArduPlane: a 43002 / 43000 is re-sent when it changed by more than these, and at
-        least every ``refresh_s``.
-    """
-
-    rate_hz: float = 20.0
-    max_host_rate_hz: float = 200.0
-    heartbeat_hz: float = 1.0
-    telemetry_hz: float = 10.0
-    link_timeout_s: float = 3.0
-    stall_timeout_s: float = 1.0
-    autopilot_component: int = 1
-    command_timeout_s: float = 1.0
-    command_retries: int = 3
-    auto_reengage: bool = True
-    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
-    course_deadband_deg: float = 0.2
-    speed_deadband_mps: float = 0.2
-    refresh_s: float = 1.0
-
-
-class TrackingError(msgspec.Struct, frozen=True):
-    """Vehicle vs reference at one stream tick (metres; + cross = left, + along = ahead)."""
-
-    t_s: float
-    cross_track_m: float
-    along_track_m: float
-
-
-@dataclass
-class _Stream:
-    """State of the active setpoint stream (guarded by ``Link._lock``)."""
-
-    source: SetpointSource
-    time_origin_s: float
-    altitude_m: float
-    generation: int
-    started_t_s: float
-    last_fresh_t_s: float
-    first_sent_t_s: float | None = None
-    last_sp_t_s: float = -math.inf
-    sent: int = 0
-    guidance: CourseSpeed | None = None  # last ArduPlane law step (carries the integral)
-    guidance_t_s: float = 0.0
-    last_course: CourseSpeed | None = None
-    last_course_host_s: float = -math.inf
-    last_speed_sent: float = math.nan
-    last_speed_host_s: float = -math.inf
 
 
 @dataclass
@@ -253,14 +159,8 @@ class Link:
         self._last_hb_host_s: float | None = None
         self._lost = False
         self._lost_mode: int | None = None
-        self._stream: _Stream | None = None
-        self._generation = 0
         self._mode_request: _ModeRequest | None = None
-        self._tracking: TrackingError | None = None
-        self._course_lag = CourseLagEstimator(self.config.guidance.heading_lag_s)
-        self._lag_sample_t_s = -math.inf
         self._closing = threading.Event()
-        self._stream_wake = threading.Event()
         self._handlers: dict[int, Callable[[Any, float], None]] = {
             mavlink2.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
             mavlink2.MAVLINK_MSG_ID_SYS_STATUS: self._on_sys_status,
@@ -276,10 +176,8 @@ class Link:
         }
         self._io_thread = threading.Thread(target=self._io_loop, name=f"link-io-{sysid}",
                                            daemon=True)
-        self._stream_thread = threading.Thread(target=self._stream_loop,
-                                               name=f"link-stream-{sysid}", daemon=True)
+        self._streamer = SetpointStreamer(self, monotonic=monotonic)
         self._io_thread.start()
-        self._stream_thread.start()
 
     # ==================================================================================
     # facade
@@ -329,16 +227,12 @@ class Link:
         """Stop streaming (commanding LOITER if in control and ``hand_back``) and shut down."""
         if self._closing.is_set():
             return
-        if hand_back and self._stream is not None and self._in_control():
+        if hand_back and self._streamer.active and self.in_control():
             self._send_mode(MODES[self._flavour_or_generic()]["loiter"])
-        with self._lock:
-            self._stream = None
-            self._generation += 1
+        self._streamer.close()
         self._closing.set()
-        self._stream_wake.set()
-        for thread in (self._stream_thread, self._io_thread):
-            if thread is not threading.current_thread():
-                thread.join(timeout=2.0)
+        if self._io_thread is not threading.current_thread():
+            self._io_thread.join(timeout=2.0)
         self._transport.close()
 
     @property
@@ -370,18 +264,28 @@ class Link:
     @property
     def streaming(self) -> bool:
         """True while a setpoint source is active."""
-        return self._stream is not None
+        return self._streamer.active
 
     @property
     def tracking(self) -> TrackingError | None:
         """Cross/along-track error of the vehicle against the reference at the last tick."""
-        return self._tracking
+        return self._streamer.tracking
+
+    @property
+    def course_lag_s(self) -> float:
+        """ArduPilot: the autopilot's course-hold lag as estimated in flight (s)."""
+        return self._streamer.course_lag_s
+
+    @property
+    def local_origin_en(self) -> tuple[float, float] | None:
+        """The autopilot's LOCAL_NED origin in mission ENU metres (None: not yet seen)."""
+        return self._local_origin_en
 
     @property
     def counters(self) -> LinkCounters:
         """A copy of the packet counters."""
         with self._lock:
-            return msgspec.structs.replace(self._counters)
+            return msgspec.structs.replace(self._counters, tx_setpoints=self._streamer.sent)
 
     def wait_ready(self, timeout_s: float = 30.0) -> Flavour:
         """Block until HEARTBEAT, clock (and its rate) and position are in; return the flavour.
@@ -475,24 +379,14 @@ class Link:
         time_origin_s : float
             Mission-clock time that the source's ``t_s = 0`` refers to.
         """
-        now = self.clock.now()
-        with self._lock:
-            self._generation += 1
-            self._stream = _Stream(source=source, time_origin_s=time_origin_s,
-                                   altitude_m=altitude_m, generation=self._generation,
-                                   started_t_s=now, last_fresh_t_s=now)
+        self._streamer.start(source, altitude_m=altitude_m, time_origin_s=time_origin_s)
         self._emit(EventKind.STREAM_STARTED, f"rate {self.config.rate_hz} Hz")
-        self._stream_wake.set()
 
     def stop_stream(self, *, loiter: bool = True) -> None:
         """Stop streaming; command LOITER if the vehicle is in the control mode and ``loiter``."""
-        with self._lock:
-            had = self._stream is not None
-            self._stream = None
-            self._generation += 1
-        if had:
+        if self._streamer.stop():
             self._emit(EventKind.STREAM_STOPPED, "on request")
-        if loiter and self._in_control():
+        if loiter and self.in_control():
             self._request_mode(MODES[self._flavour_or_generic()]["loiter"], "stop_stream")
 
     def engage(self, *, timeout_s: float = 10.0) -> None:
@@ -501,7 +395,7 @@ class Link:
         PX4 / generic: waits until setpoints have flowed for more than 1 s of autopilot
         time (its OFFBOARD precondition) first.
         """
-        if self._stream is None:
+        if not self._streamer.active:
             raise LinkError("engage() needs an active stream()")
         from companion.link.sequences import OFFBOARD_PRESTREAM_S
 
@@ -516,7 +410,7 @@ class Link:
         Returns False (not an error) when no echo with that value came in time.
         """
         sent_at = self._monotonic()
-        self._send(self._tx.param_set_encode(self.sysid, self.config.autopilot_component,
+        self.send(self._tx.param_set_encode(self.sysid, self.config.autopilot_component,
                                              name.encode("ascii"), float(value),
                                              mavlink2.MAV_PARAM_TYPE_REAL32))
 
@@ -545,12 +439,7 @@ class Link:
 
     def streamed_for_s(self) -> float:
         """Autopilot seconds since the current stream's first setpoint was sent (0: none)."""
-        with self._lock:
-            st = self._stream
-            first = st.first_sent_t_s if st is not None else None
-        if first is None:
-            return 0.0
-        return self.clock.now() - first
+        return self._streamer.streamed_for_s()
 
     # ==================================================================================
     # commands
@@ -561,7 +450,7 @@ class Link:
         attempts = max(1, self.config.command_retries if retries is None else retries)
         for attempt in range(attempts):
             sent_at = self._monotonic()
-            self._send(build(attempt))
+            self.send(build(attempt))
             result = self._wait_ack(command, sent_at, timeout)
             if result is not None:
                 return result
@@ -594,7 +483,7 @@ class Link:
 
     def _send_mode(self, spec: ModeSpec) -> None:
         """Fire-and-forget MAV_CMD_DO_SET_MODE (used by the I/O thread: no ack wait)."""
-        self._send(self._tx.command_long_encode(
+        self.send(self._tx.command_long_encode(
             self.sysid, self.config.autopilot_component, mavlink2.MAV_CMD_DO_SET_MODE, 0,
             spec.base_mode, spec.custom_mode, spec.custom_sub_mode, 0, 0, 0, 0))
 
@@ -632,7 +521,8 @@ class Link:
         self._rx.signing.timestamp = signing_timestamp(wall_s)
         self._rx.signing.allow_unsigned_callback = None  # refuse every unsigned packet
 
-    def _send(self, msg: Any) -> None:
+    def send(self, msg: Any) -> None:
+        """Pack (signed when signing is on) and send one MAVLink message object."""
         with self._tx_lock:
             buf = msg.pack(self._tx)
             self._tx.seq = (self._tx.seq + 1) % 256
@@ -641,7 +531,7 @@ class Link:
             self._counters.tx_messages += 1
 
     def _send_heartbeat(self) -> None:
-        self._send(self._tx.heartbeat_encode(
+        self.send(self._tx.heartbeat_encode(
             mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
             mavlink2.MAV_STATE_ACTIVE))
 
@@ -657,10 +547,10 @@ class Link:
         if self._flavour_or_generic() is not Flavour.ARDUPILOT:
             wanted[mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED] = hz
         for msg_id, rate in wanted.items():
-            self._send(self._tx.command_long_encode(
+            self.send(self._tx.command_long_encode(
                 self.sysid, self.config.autopilot_component,
                 mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 1e6 / rate, 0, 0, 0, 0, 0))
-        self._send(self._tx.command_long_encode(
+        self.send(self._tx.command_long_encode(
             self.sysid, self.config.autopilot_component, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
             mavlink2.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0))
 
@@ -766,18 +656,11 @@ class Link:
             self._emit(EventKind.LINK_LOST, f"no heartbeat for {host_s - last:.1f} s")
 
     def _check_stream(self) -> None:
-        with self._lock:
-            st = self._stream
-            if st is None:
-                return
-            now = self.clock.now()
-            if not now - st.last_fresh_t_s > self.config.stall_timeout_s:
-                return
-            self._stream = None
-            self._generation += 1
-        self._emit(EventKind.STREAM_STALLED,
-                   f"no fresh setpoint for {now - st.last_fresh_t_s:.2f} s")
-        if self._in_control():
+        age = self._streamer.check_stall()
+        if age is None:
+            return
+        self._emit(EventKind.STREAM_STALLED, f"no fresh setpoint for {age:.2f} s")
+        if self.in_control():
             spec = MODES[self._flavour_or_generic()]["loiter"]
             self._send_mode(spec)
             self._request_mode(spec, "watchdog")
@@ -818,7 +701,7 @@ class Link:
         self.clock.resync()
         self._request_telemetry()
         control = MODES[status.flavour]["control"]
-        if (self.config.auto_reengage and self._stream is not None and status.armed
+        if (self.config.auto_reengage and self._streamer.active and status.armed
                 and status.custom_mode != heartbeat_custom_mode(status.flavour, control)):
             self._request_mode(control, "re-engage after link loss")
 
@@ -913,132 +796,6 @@ class Link:
         self._emit(EventKind.STATUSTEXT, text.rstrip("\x00"))
 
     # ==================================================================================
-    # stream thread
-    # ==================================================================================
-    def _stream_loop(self) -> None:
-        next_tick = self._monotonic()
-        while not self._closing.is_set():
-            st = self._stream
-            if st is None:
-                self._stream_wake.wait(0.1)
-                self._stream_wake.clear()
-                next_tick = self._monotonic()
-                continue
-            self._tick(st)
-            period = 1.0 / min(self.config.rate_hz * max(self.clock.rate, 1e-3),
-                               self.config.max_host_rate_hz)
-            next_tick += period
-            host = self._monotonic()
-            if next_tick < host - period:  # fell behind (e.g. a slow source): no burst
-                next_tick = host
-            self._closing.wait(max(0.0, next_tick - host))
-
-    def _tick(self, st: _Stream) -> None:
-        now = self.clock.now()
-        try:
-            sp = st.source(now - st.time_origin_s)
-        except Exception:
-            log.exception("link %d: setpoint source raised", self.sysid)
-            return
-        if sp is None:
-            return
-        with self._lock:
-            if self._stream is not st or st.generation != self._generation:
-                return  # stopped (or stalled) while the source ran
-            if not sp.t_s > st.last_sp_t_s:
-                return  # not fresh: never re-send a stale setpoint
-            st.last_sp_t_s = sp.t_s
-            st.last_fresh_t_s = self.clock.now()
-        if self._flavour_or_generic() is Flavour.ARDUPILOT:
-            self._send_ardupilot(st, sp)
-        else:
-            self._send_local_ned(st, sp)
-        with self._lock:
-            st.sent += 1
-            if st.first_sent_t_s is None:
-                st.first_sent_t_s = self.clock.now()
-            self._counters.tx_setpoints += 1
-
-    def _send_local_ned(self, st: _Stream, sp: SetpointLike) -> None:
-        origin = self._local_origin_en or (0.0, 0.0)
-        tgt = local_ned_target(sp, altitude_m=st.altitude_m, origin_east_m=origin[0],
-                               origin_north_m=origin[1])
-        # stamped on the autopilot's boot clock at the setpoint's own time, so an autopilot
-        # that compares it with its time (the bundled SITL does) can undo the latency
-        boot_s = self.clock.to_boot_s(sp.t_s + st.time_origin_s)
-        boot_ms = int(max(boot_s, 0.0) * 1000) & 0xFFFFFFFF
-        self._send(self._tx.set_position_target_local_ned_encode(
-            boot_ms, self.sysid, self.config.autopilot_component, mavlink2.MAV_FRAME_LOCAL_NED,
-            _LOCAL_NED_MASK, tgt.x_m, tgt.y_m, tgt.z_m, tgt.vx_mps, tgt.vy_mps, tgt.vz_mps,
-            0.0, 0.0, 0.0, tgt.yaw_rad, tgt.yaw_rate_rad_s))
-        self._record_tracking(sp)
-
-    def _send_ardupilot(self, st: _Stream, sp: SetpointLike) -> None:
-        pos = self._predicted_position()
-        if pos is None:
-            return
-        prev = st.guidance
-        self._observe_course_lag(st)
-        cmd = course_speed_command(
-            sp, pos[0], pos[1], self.config.guidance,
-            integral_rad=prev.integral_rad if prev else 0.0,
-            dt_s=sp.t_s - st.guidance_t_s if prev else 0.0,
-            heading_lag_s=self._course_lag.lag_s)
-        st.guidance, st.guidance_t_s = cmd, sp.t_s
-        self._tracking = TrackingError(sp.t_s, cmd.cross_track_m, cmd.along_track_m)
-        host = self._monotonic()
-        refresh = self.clock.host_seconds(self.config.refresh_s)
-        last = st.last_course
-        if (last is None or host - st.last_course_host_s >= refresh
-                or abs(cmd.course_compass_deg - last.course_compass_deg) % 360.0
-                > self.config.course_deadband_deg):
-            self._send(self._tx.command_int_encode(
-                self.sysid, self.config.autopilot_component, mavlink2.MAV_FRAME_GLOBAL,
-                mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING, 0, 0,
-                mavlink2.HEADING_TYPE_COURSE_OVER_GROUND, cmd.course_compass_deg,
-                cmd.accel_limit_mps2, 0, 0, 0, 0))
-            st.last_course, st.last_course_host_s = cmd, host
-        if (host - st.last_speed_host_s >= refresh or not
-                abs(cmd.speed_mps - st.last_speed_sent) <= self.config.speed_deadband_mps):
-            self._send(self._tx.command_int_encode(
-                self.sysid, self.config.autopilot_component, mavlink2.MAV_FRAME_GLOBAL,
-                mavlink2.MAV_CMD_GUIDED_CHANGE_SPEED, 0, 0, mavlink2.SPEED_TYPE_AIRSPEED,
-                cmd.speed_mps, 0, 0, 0, 0, 0))
-            st.last_speed_sent, st.last_speed_host_s = cmd.speed_mps, host
-
-    def _observe_course_lag(self, st: _Stream) -> None:
-        """Feed the course-lag estimator with each new telemetry sample in GUIDED."""
-        state = self._state
-        if state is None or st.last_course is None or state.t_s <= self._lag_sample_t_s:
-            return
-        dt = state.t_s - self._lag_sample_t_s
-        self._lag_sample_t_s = state.t_s
-        if dt < 2.0 and state.ground_speed_mps > 1.0 and self._in_control():
-            self._course_lag.update(st.last_course.course_rad, state.course_rad,
-                                    state.turn_rate_rad_s, dt)
-
-    @property
-    def course_lag_s(self) -> float:
-        """ArduPilot: the estimated course-hold lag of the autopilot (s)."""
-        return self._course_lag.lag_s
-
-    def _predicted_position(self) -> tuple[float, float] | None:
-        """The vehicle's ENU position now, dead-reckoned from its last state (<= 1 s)."""
-        state = self._state
-        if state is None:
-            return None
-        dt = min(max(self.clock.now() - state.t_s, 0.0), 1.0)
-        return (state.east_m + state.vel_east_mps * dt, state.north_m + state.vel_north_mps * dt)
-
-    def _record_tracking(self, sp: SetpointLike) -> None:
-        pos = self._predicted_position()
-        if pos is None:
-            return
-        c, s = math.cos(sp.heading_rad), math.sin(sp.heading_rad)
-        de, dn = pos[0] - sp.east_m, pos[1] - sp.north_m
-        self._tracking = TrackingError(sp.t_s, -de * s + dn * c, de * c + dn * s)
-
-    # ==================================================================================
     # helpers
     # ==================================================================================
     def _flavour_or_generic(self) -> Flavour:
@@ -1048,7 +805,8 @@ class Link:
         status = self._status
         return status is not None and status.custom_mode == custom_mode
 
-    def _in_control(self) -> bool:
+    def in_control(self) -> bool:
+        """True when the autopilot is armed and in the companion's control mode."""
         status = self._status
         if status is None or not status.armed:
             return False

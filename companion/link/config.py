@@ -1,0 +1,64 @@
+"""Configuration and errors of the link.
+
+:class:`LinkConfig` holds every rate, timeout and gain the link uses; times are autopilot
+(mission) seconds unless the name says host.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from companion.link.guidance import GuidanceConfig
+
+__all__ = ["LinkConfig", "LinkError"]
+
+
+class LinkError(RuntimeError):
+    """A facade operation failed (timeout, refused command, wrong state)."""
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """Rates, timeouts and guidance of a :class:`Link` (autopilot seconds unless noted).
+
+    Attributes
+    ----------
+    rate_hz : float
+        Setpoints per autopilot second (the stream follows a SITL's speed-up).
+    max_host_rate_hz : float
+        Cap on setpoints per host second.
+    heartbeat_hz : float
+        Companion HEARTBEATs per second (of the faster of host and autopilot time).
+    telemetry_hz : float
+        Rate requested (MAV_CMD_SET_MESSAGE_INTERVAL) for position and attitude.
+    link_timeout_s : float
+        Host seconds without an autopilot HEARTBEAT before LINK_LOST.
+    stall_timeout_s : float
+        Mission seconds without a fresh setpoint before the watchdog stops the stream.
+    autopilot_component : int
+        Component id of the autopilot (MAV_COMP_ID_AUTOPILOT1 = 1).
+    command_timeout_s, command_retries : float, int
+        Host seconds to wait for a COMMAND_ACK, and attempts.
+    auto_reengage : bool
+        After a link loss, request the control mode again if the autopilot left it.
+    guidance : GuidanceConfig
+        The ArduPlane course + speed law's gains and the vehicle's limits.
+    course_deadband_deg, speed_deadband_mps, refresh_s : float
+        ArduPlane: a 43002 / 43000 is re-sent when it changed by more than these, and at
+        least every ``refresh_s``.
+    """
+
+    rate_hz: float = 20.0
+    max_host_rate_hz: float = 200.0
+    heartbeat_hz: float = 1.0
+    telemetry_hz: float = 10.0
+    link_timeout_s: float = 3.0
+    stall_timeout_s: float = 1.0
+    autopilot_component: int = 1
+    command_timeout_s: float = 1.0
+    command_retries: int = 3
+    auto_reengage: bool = True
+    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
+    course_deadband_deg: float = 0.2
+    speed_deadband_mps: float = 0.2
+    refresh_s: float = 1.0
