@@ -12,6 +12,7 @@ import pytest
 import zenoh
 
 from companion.comms import (
+    AssignmentDigest,
     CoopBus,
     CostsMsg,
     MembershipChange,
@@ -255,3 +256,61 @@ def test_threat_reports_reach_everyone_and_late_vehicles_fetch_them(team_factory
     assert c.wait_for_members(team.uavs, 10.0)
     c.discover_epoch(2.0)
     assert c.threats()["p1"].east_m == 100.0
+
+
+def _run_one(bus: CoopBus, epoch: int, deadline_s: float, out: dict[str, Any],
+             gate: Callable[[], bool] | None = None) -> threading.Thread:
+    """Run one vehicle's epoch in a thread, once ``gate()`` holds (a condition, not a sleep)."""
+
+    def run() -> None:
+        if gate is not None:
+            assert bus.wait(gate, CLOCK.now() + 10.0)
+        i = int(bus.uav[1:])
+        out[bus.uav] = Negotiator(bus, Table, CF).run_epoch(
+            epoch, table_of(i, bus.uav, epoch), assign_cheapest, cf_of(i), common_tot, deadline_s
+        )
+
+    t = threading.Thread(target=run)
+    t.start()
+    return t
+
+
+def _digest_seen(bus: CoopBus, sender: str, final: bool = False) -> Callable[[], bool]:
+    def seen() -> bool:
+        rounds = bus.received(AssignmentDigest, 0).get(sender, {})
+        return any(m.final or not final for m in rounds.values())
+
+    return seen
+
+
+def test_differing_views_of_the_tables_are_resolved_from_their_union(team_factory):
+    u0, u1, u2 = open_all(team_factory(3))
+    out: dict[str, Any] = {}
+    # u0 gives up waiting for u2's table early; u1 waits long enough to get it
+    threads = [
+        _run_one(u0, 0, 0.5, out),
+        _run_one(u1, 0, 5.0, out),
+        _run_one(u2, 0, 5.0, out, gate=_digest_seen(u2, "u0")),
+    ]
+    for t in threads:
+        t.join(30.0)
+    assert set(out) == {"u0", "u1", "u2"}
+    assert out["u0"].left_out == ("u2",)  # its first view lacked u2 ...
+    for r in out.values():  # ... and the resolution round put u2 back in, for everyone
+        assert r.agreed and r.assignment_phase.members == ("u0", "u1", "u2")
+        assert r.assignment_phase.rounds == 2
+    assert len({r.assignment_phase.digest for r in out.values()}) == 1
+
+
+def test_a_vehicle_that_comes_after_the_team_agreed_adopts_the_final_digest(team_factory):
+    u0, u1, u2 = open_all(team_factory(3))
+    out: dict[str, Any] = {}
+    first = [_run_one(u0, 0, 0.3, out), _run_one(u1, 0, 0.3, out)]
+    for t in first:
+        t.join(30.0)
+    late = _run_one(u2, 0, 5.0, out)
+    late.join(30.0)
+    assert out["u0"].agreed and out["u0"].assignment_phase.members == ("u0", "u1")
+    r2 = out["u2"]
+    assert r2.agreed and r2.assignment_phase.adopted_from in ("u0", "u1")
+    assert r2.assignment == out["u0"].assignment and r2.target is None

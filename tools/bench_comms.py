@@ -137,7 +137,7 @@ def main() -> None:
     ap.add_argument("--targets", type=int, default=0, help="targets per table (0: 1.5 x vehicles)")
     ap.add_argument("--segments", type=int, default=10)
     args = ap.parse_args()
-    console = Console()
+    console = Console(width=140)
     out = Table(title="negotiation epoch over Zenoh on loopback (one process, full mesh)")
     for col in ("vehicles", "targets", "median ms", "p90 ms", "max ms", "x baseline",
                 "msgs/epoch", "kB/epoch", "kB/vehicle", "not agreed"):
