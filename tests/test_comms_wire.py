@@ -150,3 +150,4 @@ def test_config_file_comes_first_and_options_override_it(tmp_path):
 def test_a_malformed_override_names_the_option():
     with pytest.raises(ValueError, match="--zenoh-set"):
         zenoh_config(argparse.Namespace(zenoh_set=["no-equals-sign"]))
+

@@ -10,6 +10,8 @@ coordination functions and TOT digests, all agreed. Payloads have realistic size
 Baseline, measured in the same process: one Zenoh put -> remote callback between two of the
 same peers (the floor of any message exchange). Printed: per epoch median / p90 / max wall
 time, the ratio to the baseline, messages and bytes published per epoch (all vehicles).
+Then how long a lost vehicle stays in the team: its bus closed, its process killed, its
+process frozen (SIGSTOP: only the 2 s link lease notices).
 
     .venv/bin/python tools/bench_comms.py [--vehicles 5 20] [--epochs 20]
 """
@@ -17,7 +19,11 @@ time, the ratio to the baseline, messages and bytes published per epoch (all veh
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import statistics
+import subprocess
+import sys
 import threading
 import time
 from typing import Any
@@ -29,7 +35,12 @@ from rich.table import Table
 
 from companion.comms import MonotonicClock, Negotiator
 from companion.comms.bus import CoopBus
-from companion.comms.local import open_loopback_team
+from companion.comms.local import (
+    free_ports,
+    loopback_endpoints,
+    open_loopback_bus,
+    open_loopback_team,
+)
 
 MISSION = "bench"
 
@@ -130,13 +141,67 @@ def run_epochs(
     return walls, msgs, sizes, failures
 
 
-def main() -> None:
+_PEER = """
+import sys
+from companion.comms import MonotonicClock
+from companion.comms.local import open_loopback_bus
+bus = open_loopback_bus("bench", "uav01", ["uav00", "uav01"], 1, sys.argv[1].split(","),
+                        MonotonicClock())
+print("ready", flush=True)
+sys.stdin.read()
+bus.close()
+"""
+
+
+def membership_loss_s(how: str) -> float:
+    """Seconds from losing a peer (``close``, ``kill``, ``freeze``) to its token vanishing."""
+    endpoints = loopback_endpoints(free_ports(2))
+    clock = MonotonicClock()
+    uavs = ["uav00", "uav01"]
+    bus = open_loopback_bus("bench", "uav00", uavs, 0, endpoints, clock)
+    proc = None
+    try:
+        if how == "close":
+            other = open_loopback_bus("bench", "uav01", uavs, 1, endpoints, clock)
+        else:
+            proc = subprocess.Popen([sys.executable, "-c", _PEER, ",".join(endpoints)],
+                                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+            assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+        if not bus.wait_for_members(uavs, 10.0):
+            raise RuntimeError("peer never joined")
+        t = clock.now()
+        if how == "close":
+            other.close()
+        elif how == "kill":
+            assert proc is not None
+            proc.kill()
+        else:
+            assert proc is not None
+            os.kill(proc.pid, signal.SIGSTOP)
+        if not bus.wait(lambda: "uav01" not in bus.members(), t + 30.0):
+            raise RuntimeError("peer never left")
+        return clock.now() - t
+    finally:
+        bus.close()
+        if proc is not None:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGCONT)
+                proc.kill()
+            proc.wait(10)
+            for stream in (proc.stdin, proc.stdout):
+                if stream is not None:
+                    stream.close()
+
+
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicles", type=int, nargs="+", default=[5, 20])
     ap.add_argument("--epochs", type=int, default=20)
     ap.add_argument("--targets", type=int, default=0, help="targets per table (0: 1.5 x vehicles)")
     ap.add_argument("--segments", type=int, default=10)
-    args = ap.parse_args()
+    ap.add_argument("--skip-membership", action="store_true",
+                    help="skip the lost-vehicle timings (close / kill / freeze a peer)")
+    args = ap.parse_args(argv)
     console = Console(width=140)
     out = Table(title="negotiation epoch over Zenoh on loopback (one process, full mesh)")
     for col in ("vehicles", "targets", "median ms", "p90 ms", "max ms", "x baseline",
@@ -167,6 +232,14 @@ def main() -> None:
             console.print(f"baseline {n} vehicles: put -> remote callback {1e6 * base:.0f} us")
     console.print(out)
     console.print("kB are payload bytes published (each message reaches every other peer).")
+    if args.skip_membership:
+        return
+    lost = Table(title="a lost vehicle leaves the team (liveliness token gone), lease 2 s")
+    lost.add_column("how")
+    lost.add_column("seconds", justify="right")
+    for how in ("close", "kill", "freeze"):
+        lost.add_row(how, f"{membership_loss_s(how):.3f}")
+    console.print(lost)
 
 
 if __name__ == "__main__":

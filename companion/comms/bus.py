@@ -153,7 +153,8 @@ class CoopBus:
         self._drops: Counter[str] = Counter()
         self._floor = 0
         self._epoch_seen: dict[str, int] = {}
-        self._store: dict[tuple[Any, ...], Message] = {}
+        # (kind, epoch, target) -> (uav, round) -> message: what a wait predicate scans
+        self._store: dict[tuple[Any, ...], dict[tuple[str, int], Message]] = {}
         self._threats: dict[str, ThreatReport] = {}
         self._states: dict[str, StateMsg] = {}
         self._retained: dict[str, bytes] = {}
@@ -361,7 +362,8 @@ class CoopBus:
                 self._note_epoch(msg.uav, msg.epoch)
                 event = msg
             else:
-                self._store[_store_key(msg)] = msg
+                kind, epoch, target, uav, rnd = _store_key(msg)
+                self._store.setdefault((kind, epoch, target), {})[(uav, rnd)] = msg
                 self._note_epoch(msg.uav, msg.epoch)
             if event is not None:
                 self._events.append(event)
@@ -418,13 +420,11 @@ class CoopBus:
         """
         out: dict[str, Any] = {}
         with self._lock:
-            for k, msg in self._store.items():
-                if k[0] is not kind or k[1] != epoch or k[2] != target:
-                    continue
+            for (uav, rnd), msg in self._store.get((kind, epoch, target), {}).items():
                 if kind in (AssignmentDigest, TotDigest):
-                    out.setdefault(msg.uav, {})[k[4]] = msg
+                    out.setdefault(uav, {})[rnd] = msg
                 else:
-                    out[msg.uav] = msg
+                    out[uav] = msg
         return out
 
     def epoch_seen(self, uav: str) -> int:
