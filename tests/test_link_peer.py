@@ -442,3 +442,35 @@ def test_signed_link_refuses_a_wrong_key() -> None:
     with PeerAutopilot(key=bytes(32)) as peer, open_link(peer, signing_key=KEY) as link:
         assert wait(lambda: link.counters.rx_unsigned_refused > 5, 3.0)
         assert link.status is None
+
+
+def test_close_hands_the_vehicle_back_with_loiter() -> None:
+    with PeerAutopilot(armed=True, custom_mode=PX4_OFFBOARD) as peer:
+        link = open_link(peer)
+        link.wait_ready(5.0)
+        link.stream(east_line, altitude_m=100.0, time_origin_s=link.clock.now())
+        link.close()
+        assert wait(lambda: peer.custom_mode == PX4_LOITER, 2.0)
+
+
+def test_a_pilot_mode_change_is_reported_and_never_overridden() -> None:
+    with PeerAutopilot(armed=True, custom_mode=PX4_OFFBOARD) as peer, \
+            open_link(peer) as link:
+        link.wait_ready(5.0)
+        link.stream(east_line, altitude_m=100.0, time_origin_s=link.clock.now())
+        rtl = (4 << 16) | (5 << 24)
+        peer.custom_mode = rtl  # the pilot (or a geofence) takes over
+        assert wait(lambda: any(e.kind is EventKind.CONTROL_LOST for e in events_of(link)),
+                    3.0)
+        wait(lambda: False, 0.5)
+        assert peer.custom_mode == rtl
+        assert not [m for t, m in peer.commands(mavlink2.MAV_CMD_DO_SET_MODE)]
+
+
+def test_generic_autopilot_gets_local_ned_setpoints() -> None:
+    with PeerAutopilot(autopilot=mavlink2.MAV_AUTOPILOT_GENERIC, armed=True) as peer, \
+            open_link(peer) as link:
+        link.wait_ready(5.0)
+        link.stream(east_line, altitude_m=100.0, time_origin_s=link.clock.now())
+        msg_id = mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+        assert wait(lambda: len(peer.messages(msg_id)) > 3, 3.0)

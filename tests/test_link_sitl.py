@@ -9,6 +9,7 @@ reference at the same mission time.
 from __future__ import annotations
 
 import math
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -16,6 +17,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.link import EventKind, Flavour, Geodetic, GuidanceConfig, Link, LinkConfig
 
@@ -184,5 +186,60 @@ def test_link_over_tcp_detects_the_sitl_flavour() -> None:
             assert link.wait_ready(10.0) is Flavour.ARDUPILOT
             assert link.home is not None  # from the SITL's HOME_POSITION
     finally:
+        srv.stop()
+        thread.join(timeout=5.0)
+
+
+KEY = bytes(range(7, 39))
+
+
+def _signing_sitl(flavor: str = "px4") -> object:
+    if "signing_key" not in server.SitlConfig.__dataclass_fields__:
+        pytest.skip("the bundled SITL has no MAVLink 2 signing yet (SitlConfig.signing_key)")
+    cfg = server.SitlConfig(vehicles=1, flavor=flavor, base_port=0, tcp_base_port=None,
+                            speedup=SPEEDUP, signing_key=KEY, airborne=True)
+    return server.SitlServer(cfg)
+
+
+def _hold(link: Link) -> Callable[[float], SP | None]:
+    def source(t_s: float) -> SP | None:
+        state = link.state
+        if state is None:
+            return None
+        return SP(t_s, state.east_m, state.north_m, state.course_rad, SPEED_MPS, 0.0)
+    return source
+
+
+def test_signed_link_flies_a_signed_sitl() -> None:
+    srv = _signing_sitl()
+    thread = srv.start()
+    try:
+        ep = srv.endpoints[0]
+        with Link.open(ep.udp_url, ep.sysid, signing_key=KEY) as link:
+            assert link.wait_ready(10.0) is Flavour.PX4
+            link.stream(_hold(link), altitude_m=100.0, time_origin_s=link.clock.now())
+            assert wait(lambda: len(srv.setpoint_arrivals_wall_s(0)) > 10, 5.0)
+            assert srv.stats.signature_refused == 0
+    finally:
+        srv.stop()
+        thread.join(timeout=5.0)
+
+
+def test_a_signed_sitl_refuses_an_unsigned_setpoint() -> None:
+    srv = _signing_sitl()
+    thread = srv.start()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        ep = srv.endpoints[0]
+        unsigned = mavlink2.MAVLink(None, srcSystem=ep.sysid, srcComponent=191)
+        setpoint = unsigned.set_position_target_local_ned_encode(
+            0, ep.sysid, 1, mavlink2.MAV_FRAME_LOCAL_NED, 0b111000000, 100.0, 0.0, -100.0,
+            20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        for _ in range(20):
+            sock.sendto(bytes(setpoint.pack(unsigned)), (ep.host, ep.udp_port))
+        assert wait(lambda: srv.stats.signature_refused >= 20, 5.0)
+        assert srv.setpoint_arrivals_wall_s(0) == []
+    finally:
+        sock.close()
         srv.stop()
         thread.join(timeout=5.0)

@@ -10,7 +10,8 @@ Contract
 - ARDUPILOT: COMMAND_INT 43002 (course over ground) + 43000 (airspeed) from
   :func:`~companion.link.guidance.course_speed_command`, re-sent when they change by more
   than a dead band or every ``refresh_s``, with the autopilot's course lag estimated in
-  flight (:class:`~companion.link.guidance.CourseLagEstimator`).
+  flight (:class:`~companion.link.guidance.CourseLagEstimator`), and 43001 (altitude,
+  GLOBAL_RELATIVE_ALT_INT) every 5 ``refresh_s``.
 
 Only *fresh* setpoints are sent: one whose ``t_s`` is later than the last one sent. The
 owner's I/O thread calls :meth:`SetpointStreamer.check_stall` periodically; when no fresh
@@ -51,6 +52,7 @@ log = logging.getLogger(__name__)
 
 SetpointSource = Callable[[float], SetpointLike | None]
 
+_ALTITUDE_REFRESH = 5  # ArduPlane: 43001 every 5 refresh periods
 # position + velocity + yaw + yaw rate; accelerations ignored
 _LOCAL_NED_MASK = (
     mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
@@ -101,6 +103,7 @@ class _Stream:
     last_course_host_s: float = -math.inf
     last_speed_sent: float = math.nan
     last_speed_host_s: float = -math.inf
+    last_alt_host_s: float = -math.inf
 
 
 class SetpointStreamer:
@@ -266,6 +269,12 @@ class SetpointStreamer:
             host.send(_command_int(host, mavlink2.MAV_CMD_GUIDED_CHANGE_SPEED,
                                    mavlink2.SPEED_TYPE_AIRSPEED, cmd.speed_mps, 0.0))
             st.last_speed_sent, st.last_speed_host_s = cmd.speed_mps, now
+        if now - st.last_alt_host_s >= _ALTITUDE_REFRESH * refresh:
+            # held by ArduPlane, but a GUIDED re-entry (after a failsafe) forgets it
+            host.send(_command_int(host, mavlink2.MAV_CMD_GUIDED_CHANGE_ALTITUDE, 0.0, 0.0, 0.0,
+                                   frame=mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                   z=st.altitude_m))
+            st.last_alt_host_s = now
 
     def _observe_course_lag(self, st: _Stream) -> None:
         """Feed the course-lag estimator with each new telemetry sample in GUIDED."""
@@ -295,7 +304,8 @@ class SetpointStreamer:
         self._tracking = TrackingError(sp.t_s, -de * s + dn * c, de * c + dn * s)
 
 
-def _command_int(host: StreamHost, command: int, p1: float, p2: float, p3: float) -> Any:
+def _command_int(host: StreamHost, command: int, p1: float, p2: float, p3: float, *,
+                 frame: int = mavlink2.MAV_FRAME_GLOBAL, z: float = 0.0) -> Any:
     return mavlink2.MAVLink_command_int_message(
-        host.sysid, host.config.autopilot_component, mavlink2.MAV_FRAME_GLOBAL, command, 0, 0,
-        p1, p2, p3, 0, 0, 0, 0)
+        host.sysid, host.config.autopilot_component, frame, command, 0, 0, p1, p2, p3, 0, 0,
+        0, z)
