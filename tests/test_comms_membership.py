@@ -98,3 +98,26 @@ def test_a_frozen_vehicle_process_is_out_within_3_s_by_the_link_lease(watcher, p
     os.kill(peer_process.pid, signal.SIGSTOP)  # no FIN, no keep-alive: a dead radio link
     lost_s = _lost_after(watcher, t)
     assert 1.0 < lost_s < LOST_WITHIN_S  # it was the lease (2 s), not a closed socket
+
+
+def test_a_vehicle_frozen_during_negotiation_is_left_out_once_its_lease_expires(
+    watcher, peer_process
+):
+    import msgspec
+
+    from companion.comms import Negotiator
+
+    class Row(msgspec.Struct, frozen=True):
+        cost: float
+
+    assert peer_process.stdout is not None and peer_process.stdout.readline().strip() == "ready"
+    assert watcher.wait_for_members(UAVS, 10.0)
+    os.kill(peer_process.pid, signal.SIGSTOP)  # u1 is in the roster but will never answer
+    t = CLOCK.now()
+    result = Negotiator(watcher, Row, Row).run_epoch(
+        0, Row(1.0), lambda tables: dict.fromkeys(tables, "T1"), lambda a, tb: Row(2.0),
+        lambda target, cfs: {"tot_s": 1.0}, deadline_s=20.0,
+    )
+    took = CLOCK.now() - t
+    assert result.agreed and result.assignment == {"u0": "T1"} and result.left_out == ()
+    assert took < LOST_WITHIN_S  # out of the plan by the lease, far before the 20 s deadline

@@ -233,10 +233,9 @@ def test_a_late_joiner_learns_the_epoch_and_joins_the_next_one_cleanly(team_fact
         b.drain_events()
     newcomer = team.open("u4")
     assert newcomer.wait_for_members(team.uavs, 10.0)
-    joined = newcomer.discover_epoch(2.0)
-    assert joined == 0
-    epoch = Negotiator(newcomer, Table, CF).next_epoch()
-    assert epoch == 1
+    assert newcomer.discover_epoch(2.0) == 0  # the team's epoch, learnt from its states
+    epoch = newcomer.join_epoch(2.0)
+    assert epoch == 1 == Negotiator(newcomer, Table, CF).next_epoch()  # 0 is over: the next
     for b in early:  # each of the others sees it join: that is what starts epoch 1 there
         assert b.wait(lambda b=b: any(isinstance(e, MembershipChange) and e.uav == "u4"
                                       for e in list(b._events)), CLOCK.now() + 10.0)
@@ -314,3 +313,19 @@ def test_a_vehicle_that_comes_after_the_team_agreed_adopts_the_final_digest(team
     r2 = out["u2"]
     assert r2.agreed and r2.assignment_phase.adopted_from in ("u0", "u1")
     assert r2.assignment == out["u0"].assignment and r2.target is None
+
+
+def test_a_vehicle_joining_mid_negotiation_joins_the_epoch_in_progress(team_factory):
+    team = team_factory(3)
+    u0, u1 = open_all(team, team.uavs[:2])
+    out: dict[str, Any] = {}
+    waiting = _run_one(u0, 0, 10.0, out)  # waits for u1's table meanwhile
+    assert u1.wait(lambda: bool(u1.received(CostsMsg, 0)), CLOCK.now() + 10.0)
+    newcomer = team.open("u2")
+    assert newcomer.wait_for_members(team.uavs, 10.0)
+    assert newcomer.join_epoch(2.0) == 0
+    rest = [_run_one(u1, 0, 10.0, out), _run_one(newcomer, 0, 10.0, out)]
+    for t in [waiting, *rest]:
+        t.join(30.0)
+    assert all(r.agreed and r.assignment_phase.members == ("u0", "u1", "u2") for r in out.values())
+    assert len({r.assignment_phase.digest for r in out.values()}) == 1

@@ -407,9 +407,13 @@ class CoopBus:
                 for k, v in self._retained.items()
                 if (p := parse_key(k)) is None or p.epoch is None or p.epoch >= keep
             }
-            # what a newcomer's state query gets back: this vehicle's latest state, at this epoch
+        self.note_phase("negotiating")
+
+    def note_phase(self, phase: str) -> None:
+        """Set the epoch and phase a newcomer's state query gets back (nothing is published)."""
+        with self._lock:
             last = self._last_state or StateMsg(**self.header(), t_s=self.clock.now(), epoch=0)
-            state = msgspec.structs.replace(last, epoch=self._floor, phase="negotiating")
+            state = msgspec.structs.replace(last, epoch=self._floor, phase=phase)
             self._last_state = state
             self._retained[self.keys.state(self.uav)] = encode(state)
 
@@ -541,6 +545,21 @@ class CoopBus:
         self.fetch_now(self.keys.threats_all, timeout_s)
         self.fetch_now(self.keys.state_all, timeout_s)
         return self.highest_epoch()
+
+    def join_epoch(self, timeout_s: float = 1.0) -> int:
+        """The epoch a vehicle joining a running team starts with.
+
+        The team's current epoch while some member is still negotiating it (the newcomer may
+        still be counted in), else the next one; 0 for a team nobody has started.
+        """
+        top = self.discover_epoch(timeout_s)
+        if top < 0:
+            return 0
+        with self._lock:
+            busy = any(
+                s.epoch == top and s.phase == "negotiating" for s in self._states.values()
+            )
+        return top if busy else top + 1
 
 
 def _store_key(msg: Message) -> tuple[Any, ...]:

@@ -246,20 +246,22 @@ class Negotiator(Generic[T, C]):
         )
         target = assignment.get(me)
         if not a_phase.agreed or target is None:
-            return _finish(result, clock.now() - t0, t_tables - t0, t_assign - t_tables)
-        return self._team_phase(
-            result,
-            target,
-            make_my_cf(dict(assignment), used_tables),
-            compute_tot,
-            deadline_s,
-            t0,
-            t_tables,
-            t_assign,
+            return _done(bus, _finish(result, clock.now() - t0, t_tables - t0,
+                                      t_assign - t_tables))
+        return _done(
+            bus,
+            self._team_phase(
+                result, target, make_my_cf(dict(assignment), used_tables), compute_tot,
+                deadline_s, t0, t_tables, t_assign,
+            ),
         )
 
     def next_epoch(self, at_least: int = 0) -> int:
-        """An epoch number to start next: above every epoch the team has been seen in."""
+        """An epoch number to start next: above every epoch the team has been seen in.
+
+        A vehicle joining a running team asks :meth:`CoopBus.join_epoch` instead (it joins
+        an epoch still being negotiated).
+        """
         return max(at_least, self.bus.highest_epoch() + 1)
 
     # -- the team's TOT* -------------------------------------------------------------------------
@@ -541,3 +543,8 @@ def _name(ph: _Phase) -> str:
 def _finish(result: EpochResult[T, C], elapsed_s: float, *phases: float) -> EpochResult[T, C]:
     names = ("tables", "assignment", "cfs", "tot")
     return replace(result, elapsed_s=elapsed_s, phase_s=dict(zip(names, phases, strict=False)))
+
+
+def _done(bus: CoopBus, result: EpochResult[T, C]) -> EpochResult[T, C]:
+    bus.note_phase("agreed" if result.agreed else "failed")
+    return result
