@@ -197,6 +197,7 @@ class AutopilotOptions:
     airborne: bool = False
     position_noise_m: float = 0.0
     noise_seed: int = 0
+    signing_key: bytes | None = None  # MAVLink 2: sign everything sent (timestamp set by caller)
 
 
 @dataclass
@@ -291,6 +292,9 @@ class Autopilot:
         self.params = params
         self.gains: TrackingGains = gains_for(params)
         self.mav = mavlink.MAVLink(None, srcSystem=options.sysid, srcComponent=1)
+        if options.signing_key is not None:
+            self.mav.signing.secret_key = options.signing_key
+            self.mav.signing.sign_outgoing = True
         self.mav.robust_parsing = True
         self.counters = Counters()
         self.noise = Noise(position_std_m=options.position_noise_m, seed=options.noise_seed)

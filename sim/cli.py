@@ -75,6 +75,14 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise-m", type=float, default=0.0, help="reported-position noise std (m)")
     p.add_argument("--seed", type=int, default=0, help="noise seed")
     p.add_argument(
+        "--signing-key",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing key file (32 bytes, 64 hex digits or a passphrase, as the "
+        "companion reads it): sign everything, refuse unsigned packets",
+    )
+    p.add_argument(
         "--wind",
         type=_wind,
         default=(0.0, 0.0),
@@ -131,6 +139,11 @@ def config_from_args(args: argparse.Namespace) -> SitlConfig:
                 )
             specs = specs[: args.vehicles]
     n = len(specs) if specs else (args.vehicles or 1)
+    key = None
+    if args.signing_key is not None:
+        from companion.link.signing import load_signing_key  # one key format for both ends
+
+        key = load_signing_key(args.signing_key)
     return SitlConfig(
         vehicles=n,
         flavor=args.flavor,
@@ -150,6 +163,7 @@ def config_from_args(args: argparse.Namespace) -> SitlConfig:
         max_sim_time_s=args.duration,
         wind_east_mps=args.wind[0],
         wind_north_mps=args.wind[1],
+        signing_key=key,
     )
 
 

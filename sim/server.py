@@ -114,6 +114,7 @@ class SitlConfig:
     position_noise_m: float = 0.0
     wind_east_mps: float = 0.0  # constant wind added to every vehicle's own (if any)
     wind_north_mps: float = 0.0
+    signing_key: bytes | None = None  # MAVLink 2 signing: sign all, refuse unsigned
     seed: int = 0
     epoch_unix_s: float = 1767225600.0
     peer_timeout_wall_s: float = 30.0
@@ -167,6 +168,7 @@ class SitlStats:
     sent_datagrams: int = 0
     send_errors: int = 0
     lag_events: int = 0
+    signature_refused: int = 0
     wall_started_s: float = 0.0
 
 
@@ -188,9 +190,20 @@ class _Vehicle:
     )
 
 
-def _new_parser() -> Any:
+_SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink 2 signing timestamps: 10 us since 2015-01-01
+
+
+def _signing_timestamp() -> int:
+    # signing timestamps are wall-clock by definition (replay protection), not sim time
+    return max(int((time.time() - _SIGNING_EPOCH_UNIX_S) * 100_000), 0)
+
+
+def _new_parser(key: bytes | None = None) -> Any:
     p = mavlink.MAVLink(None)
     p.robust_parsing = True
+    if key is not None:  # refuse unsigned and badly signed packets (they parse as BAD_DATA)
+        p.signing.secret_key = key
+        p.signing.allow_unsigned_callback = None
     return p
 
 
@@ -238,6 +251,7 @@ class SitlServer:
             airborne=c.airborne,
             position_noise_m=c.position_noise_m,
             noise_seed=c.seed + i,
+            signing_key=c.signing_key,
         )
         params = spec.params
         if c.wind_east_mps or c.wind_north_mps:
@@ -247,6 +261,8 @@ class SitlServer:
                 wind_north_mps=params.wind_north_mps + c.wind_north_mps,
             )
         ap = Autopilot(options, params, spec.start)
+        if c.signing_key is not None:
+            ap.mav.signing.timestamp = _signing_timestamp()
         udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         udp.setblocking(False)
         udp.bind((c.host, c.base_port + 10 * i if c.base_port else 0))
@@ -395,14 +411,13 @@ class SitlServer:
             self.stats.datagrams_in += 1
             peer = v.udp_peers.get(addr)
             if peer is None:
-                peer = v.udp_peers[addr] = _Peer(_new_parser(), 0.0)
-            peer.last_seen_wall_s = self.clock()
-            self._feed(i, peer, data)
+                peer = v.udp_peers[addr] = _Peer(_new_parser(self.config.signing_key), -math.inf)
+            self._feed(i, peer, data)  # only a peer that sent valid MAVLink is served
             if peer.parser.buf_len():
                 # a MAVLink packet never spans datagrams: drop a truncated tail so it
                 # cannot swallow the next datagram's packets
                 self.stats.bad_data += 1
-                peer.parser = _new_parser()
+                peer.parser = _new_parser(self.config.signing_key)
 
     def _accept(self, i: int) -> None:
         v = self._vehicles[i]
@@ -413,7 +428,7 @@ class SitlServer:
             return
         conn.setblocking(False)
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        v.tcp_peers[conn] = _Peer(_new_parser(), self.clock())
+        v.tcp_peers[conn] = _Peer(_new_parser(self.config.signing_key), -math.inf)
         self._sel.register(conn, selectors.EVENT_READ, ("tcp", i))
 
     def _read_tcp(self, i: int, conn: socket.socket) -> None:
@@ -428,7 +443,6 @@ class SitlServer:
             self._drop_tcp(v, conn)
             return
         peer = v.tcp_peers[conn]
-        peer.last_seen_wall_s = self.clock()
         self._feed(i, peer, data)
 
     def _drop_tcp(self, v: _Vehicle, conn: socket.socket) -> None:
@@ -437,20 +451,27 @@ class SitlServer:
             self._sel.unregister(conn)
         conn.close()
 
-    def _feed(self, i: int, peer: _Peer, data: bytes) -> None:
+    def _feed(self, i: int, peer: _Peer, data: bytes) -> int:
+        """Parse and handle one chunk of bytes; returns the number of valid messages."""
         v = self._vehicles[i]
         try:
             msgs = peer.parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some corrupt input even when robust
             self.stats.parse_errors += 1
-            peer.parser = _new_parser()
-            return
+            peer.parser = _new_parser(self.config.signing_key)
+            return 0
         t = self.sim_time_s
+        good = 0
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
                 self.stats.bad_data += 1
+                if "signature" in str(getattr(msg, "reason", "")):
+                    self.stats.signature_refused += 1
                 continue
             self.stats.messages_in += 1
+            if not good:
+                peer.last_seen_wall_s = self.clock()  # a valid peer: served from now on
+            good += 1
             if msg.get_msgId() in _SETPOINT_IDS:
                 v.setpoint_wall_s.append(self.clock())
             try:
@@ -461,6 +482,7 @@ class SitlServer:
                 continue
             if out:
                 self._broadcast(i, out)
+        return good
 
     def _broadcast(self, i: int, packets: list[bytes]) -> None:
         v = self._vehicles[i]
@@ -479,7 +501,7 @@ class SitlServer:
                     self.stats.send_errors += 1
         for addr in stale:
             del v.udp_peers[addr]
-        for conn in list(v.tcp_peers):
+        for conn in list(v.tcp_peers):  # a TCP client is served from accept (as ArduPilot)
             for chunk in chunks:
                 try:
                     conn.send(chunk)

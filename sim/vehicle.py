@@ -112,6 +112,24 @@ def _clip(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else x
 
 
+def _arc_weights(z: complex) -> tuple[complex, complex]:
+    """phi1(z) = (e^z - 1)/z and psi(z) = int_0^1 s e^(z s) ds, without cancellation.
+
+    Small |z| (every realistic step: |w h| <= 0.01) uses the Taylor series
+    phi1 = sum z^k/(k+1)!, psi = sum z^k/(k! (k+2)); larger |z| the closed forms.
+    """
+    if abs(z) < 0.1:
+        phi1 = psi = 0j
+        term = 1.0 + 0j  # z^k / k!
+        for k in range(10):
+            phi1 += term / (k + 1)
+            psi += term / (k + 2)
+            term *= z / (k + 1)
+        return phi1, psi
+    ez = cmath.exp(z)
+    return (ez - 1.0) / z, (ez * (z - 1.0) + 1.0) / (z * z)
+
+
 def ground_velocity(state: VehicleState, params: VehicleParams) -> tuple[float, float]:
     """Ground velocity (east, north) in m/s: airspeed along the heading plus wind."""
     return (
@@ -161,15 +179,9 @@ def step_vehicle(
     psi0 = state.heading_rad
     h = dt_s
     # integral over [0, h] of (v0 + a t) exp(i (psi0 + w t)) dt
-    if abs(w * h) > 1e-6:
-        e0 = cmath.exp(1j * psi0)
-        e1 = cmath.exp(1j * (psi0 + w * h))
-        iw = 1j * w
-        disp = ((v0 + a * h) * e1 - v0 * e0) / iw - a * (e1 - e0) / (iw * iw)
-    else:
-        # second-order series of the same integral (|w h| tiny)
-        e0 = cmath.exp(1j * psi0)
-        disp = e0 * ((v0 * h + 0.5 * a * h * h) + 1j * w * (0.5 * v0 * h * h + a * h**3 / 3.0))
+    #   = exp(i psi0) (v0 h phi1(z) + a h^2 psi(z)),  z = i w h
+    phi1, psi = _arc_weights(1j * w * h)
+    disp = cmath.exp(1j * psi0) * (v0 * h * phi1 + a * h * h * psi)
     climb = _clip(
         (up_cmd_m - state.up_m) / h, -params.climb_rate_max_mps, params.climb_rate_max_mps
     )

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import math
 import multiprocessing as mp
+import os
 import socket
 import statistics
 import threading
@@ -173,11 +174,16 @@ def _pct(xs: list[float], p: float) -> float:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--vehicles", type=int, default=20)
-    ap.add_argument("--speedups", default="1,10,20,40")
+    ap.add_argument("--speedups", default="1,10,20,30")
+    ap.add_argument("--sweep", default="40,60", help="more vehicle counts, run at 10x")
     ap.add_argument("--seconds", type=float, default=6.0, help="wall seconds per SITL run")
     args = ap.parse_args(argv)
     speedups = [float(s) for s in args.speedups.split(",")]
+    cases = [(args.vehicles, s) for s in speedups]
+    cases += [(int(n), 10.0) for n in args.sweep.split(",") if n]
 
+    load1, _, _ = os.getloadavg()
+    CONSOLE.print(f"machine: {os.cpu_count()} cores, load average {load1:.2f} at start")
     base = physics_cost_s(1)
     t = Table(title="physics + telemetry per vehicle-step (no sockets)")
     for col in ("vehicles", "us / vehicle-step", "ratio to 1 vehicle", "max vehicles @50 Hz x10"):
@@ -189,13 +195,15 @@ def main(argv: list[str] | None = None) -> int:
 
     runs = []
     with Progress(console=CONSOLE) as progress:
-        task = progress.add_task("SITL under load", total=len(speedups))
-        for s in speedups:
-            runs.append(run_sitl_load(args.vehicles, s, args.seconds))
+        task = progress.add_task("SITL under load", total=len(cases))
+        for n, s in cases:
+            runs.append(run_sitl_load(n, s, args.seconds))
             progress.advance(task)
-    t = Table(title=f"one SITL process, {args.vehicles} vehicles, 50 Hz physics, 10 Hz telemetry")
-    cols = ("speed-up", "achieved", "ratio", "SITL CPU of 1 core", "lag events", "sustained",
-            "msgs in", "OFFBOARD", "veh x speed-up per core")  # fmt: skip
+    t = Table(title="one SITL process, 50 Hz physics, 10 Hz telemetry, 20 Hz setpoints in")
+    cols = (
+        "vehicles", "speed-up", "achieved", "ratio", "lag events", "sustained",
+        "SITL CPU share", "CPU s / sim s", "max speed-up, free core", "OFFBOARD",
+    )  # fmt: skip
     for col in cols:
         t.add_column(col, justify="right")
     for r in runs:
@@ -203,15 +211,14 @@ def main(argv: list[str] | None = None) -> int:
         ratio = achieved / r["speedup"]
         ok = ratio >= 0.98 and r["lag_events"] == 0
         offboard = sum(m == "OFFBOARD" for m in r["modes"])
+        cpu_per_sim = r["cpu_s"] / max(r["sim_s"], 1e-9)
         t.add_row(
-            f"{r['speedup']:g}", f"{achieved:.2f}", f"{ratio:.3f}",
-            f"{r['cpu_s'] / r['wall_s']:.0%}",
-            str(r["lag_events"]), "yes" if ok else "NO", str(r["messages_in"]),
-            f"{offboard}/{r['vehicles']}",
-            f"{r['vehicles'] * achieved / max(r['cpu_s'] / r['wall_s'], 1e-9):.0f}",
+            str(r["vehicles"]), f"{r['speedup']:g}", f"{achieved:.2f}", f"{ratio:.3f}",
+            str(r["lag_events"]), "yes" if ok else "NO", f"{r['cpu_s'] / r['wall_s']:.0%}",
+            f"{cpu_per_sim:.3f}", f"{1.0 / cpu_per_sim:.1f}", f"{offboard}/{r['vehicles']}",
         )  # fmt: skip
     CONSOLE.print(t)
-    rt = [r for r in runs if r["speedup"] == 1.0]
+    rt = [r for r in runs if r["speedup"] == 1.0 and r["vehicles"] == args.vehicles]
     if rt:
         j = rt[0]["jitter_s"]
         CONSOLE.print(
@@ -220,6 +227,8 @@ def main(argv: list[str] | None = None) -> int:
             f"max {max(j) * 1e3 if j else math.nan:.2f} ms over {len(j)} intervals"
             f" (mean {statistics.fmean(j) * 1e3 if j else math.nan:.2f} ms)"
         )
+    load1, _, _ = os.getloadavg()
+    CONSOLE.print(f"load average {load1:.2f} at the end (other processes share the 2 cores)")
     return 0
 
 
