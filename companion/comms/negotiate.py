@@ -37,8 +37,19 @@ Protocol of epoch ``n`` (keys in ``companion.comms.keys``):
    mates' functions (or the deadline), computes ``compute_tot(T, cfs)`` and agrees on its
    digest (``epoch/n/tot/T/<uav>``) exactly as in step 2.
 
-Deadlines are on the bus's clock (``deadline_s`` per phase and per resolution round); nothing
-sleeps: waits are condition waits woken by arriving messages and membership changes.
+   A live participant that stays silent until the deadline does not block the others: they
+   agree among themselves and name it in :attr:`PhaseResult.silent` (it adopts their final
+   digest when it catches up).
+
+Epoch numbers are the caller's: the same ``n`` on every vehicle (:meth:`Negotiator.next_epoch`
+after an event, :meth:`CoopBus.join_epoch` for a vehicle joining a running team). Deadlines
+are on the bus's clock (``deadline_s`` per phase and per resolution round); nothing sleeps:
+waits are condition waits woken by arriving messages and membership changes. After a wait of
+0.3 s the missing messages are asked for once more (retained copies, served by queryables).
+
+Limits: agreement is checked, not proven (no consensus protocol survives arbitrary faults).
+A vehicle whose view of a dying member lags may end "not agreed" while the others agreed;
+the member's loss starts a new epoch anyway, which re-agrees.
 """
 
 from __future__ import annotations
