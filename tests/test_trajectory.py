@@ -237,7 +237,9 @@ def test_short_middle_leg_of_a_zigzag_is_bridged_by_one_manoeuvre():
     _assert_flyable(tr, w, None)
     assert [c.method for c in tr.corners] == ["bridge", "bridge"]
     assert tr.corners[0].group == (1, 2)
-    assert tr.max_deviation_m < 0.3 * R  # an S-curve, not two loops
+    assert tr.length_m == pytest.approx(tr.path_length_m, abs=1e-6)  # a longer Dubins word
+    assert tr.max_deviation_m < 0.5 * R  # a wiggle, not two loops
+    assert all(abs(p.turn_rate_rad_s) * p.length_m / SPEED < math.pi for p in tr.primitives)
 
 
 @pytest.mark.parametrize("turns", [1, 3])

@@ -54,7 +54,13 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq
 
 from companion.trajectory.corner import CornerFamily, corner_family, feasible_ranges
-from companion.trajectory.dubins import Piece, dubins_pieces, pieces_length_m
+from companion.trajectory.dubins import (
+    WORDS,
+    Piece,
+    dubins_pieces,
+    dubins_word,
+    pieces_length_m,
+)
 from companion.trajectory.primitives import Primitive, end_state, evaluate, make_primitive
 from companion.trajectory.trajectory import CornerReport, Trajectory
 
@@ -192,56 +198,76 @@ def _pose(legs: _Legs, leg: int, along_m: float) -> tuple[float, float, float]:
     return e, n, float(legs.heading_rad[leg])
 
 
-def _bridge(
-    legs: _Legs,
-    leg_in: int,
-    leg_out: int,
-    limit_in: float,
-    limit_out: float,
-    radius_m: float,
-    start: tuple[float, float, float] | None,
-) -> _Manoeuvre:
-    """Shortest-Dubins bridge from leg_in (or the ``start`` pose) to leg_out, least |error|.
+def _bridge(legs: _Legs, leg_in: int, leg_out: int, limit_in: float, limit_out: float,
+            radius_m: float, start: tuple[float, float, float] | None) -> _Manoeuvre:
+    """Dubins bridge from leg_in (or the ``start`` pose) to leg_out, least |length error|.
 
     Footprints are tried on a grid of fractions of the shares; where the signed length error
     changes sign between two footprints on the outgoing leg, the footprint of zero error is
-    found by ``brentq`` (the bridge is then length-matched).
+    found by ``brentq`` (the bridge is then length-matched). The shortest Dubins word is
+    tried first; only if that bridge stays too short are the other words tried too.
     """
-    skipped = float(np.sum(legs.length_m[leg_in + 1 : leg_out])) if leg_in >= 0 else 0.0
+    skipped = float(np.sum(legs.length_m[leg_in + 1:leg_out])) if leg_in >= 0 else 0.0
     if start is not None:
         skipped = float(np.sum(legs.length_m[:leg_out]))
         limit_out = min(limit_out, _INITIAL_REACH_R * radius_m)
     ins = [0.0] if start is not None else [f * limit_in for f in _BRIDGE_FRACTIONS]
     kind = "initial" if start is not None else "bridge"
     best: _Manoeuvre | None = None
-    for f_in in ins:
-        a = start if start is not None else _pose(legs, leg_in, float(legs.length_m[leg_in]) - f_in)
-
-        def make(f_out: float, a: tuple[float, float, float] = a, f_in: float = f_in) -> _Manoeuvre:
-            pieces = dubins_pieces(a, _pose(legs, leg_out, f_out), radius_m)
-            return _Manoeuvre(
-                leg_in, leg_out, f_in, f_out, kind, pieces=pieces, replaced_m=f_in + skipped + f_out
-            )
-
-        grid = [make(f * limit_out) for f in _BRIDGE_FRACTIONS]
-        for lo, hi in zip(grid, grid[1:], strict=False):
-            if lo.excess_m() * hi.excess_m() < 0.0:
-                f_out = float(
-                    brentq(
-                        lambda f: make(f).excess_m(),
-                        lo.foot_out_m,
-                        hi.foot_out_m,
-                        xtol=1e-9 * radius_m,
-                    )
-                )
-                grid.append(make(f_out))
-                break
-        for mv in grid:
-            if best is None or abs(mv.excess_m()) < abs(best.excess_m()) - 1e-9 * radius_m:
-                best = mv
-        if best is not None and abs(best.excess_m()) <= 1e-6 * radius_m:
-            break
+    for words in ([None], list(range(len(WORDS)))):
+        for f_in in ins:
+            for word in words:
+                best = _better(best, _bridge_search(legs, leg_in, leg_out, f_in, limit_out,
+                                                    skipped, radius_m, start, kind, word))
+            assert best is not None
+            if abs(best.excess_m()) <= 1e-6 * radius_m:
+                return best
+        assert best is not None
+        if best.excess_m() > 0.0:
+            break  # too long: other words are longer still
     assert best is not None
+    return best
+
+
+def _better(best: _Manoeuvre | None, cand: _Manoeuvre | None) -> _Manoeuvre | None:
+    if cand is None:
+        return best
+    if best is None or abs(cand.excess_m()) < abs(best.excess_m()) - 1e-9:
+        return cand
+    return best
+
+
+def _bridge_search(legs: _Legs, leg_in: int, leg_out: int, f_in: float, limit_out: float,
+                   skipped: float, radius_m: float, start: tuple[float, float, float] | None,
+                   kind: str, word: int | None) -> _Manoeuvre | None:
+    """Best bridge of one start footprint and one Dubins word (None: the shortest)."""
+    a = start if start is not None else _pose(legs, leg_in, float(legs.length_m[leg_in]) - f_in)
+
+    def make(f_out: float) -> _Manoeuvre | None:
+        end = _pose(legs, leg_out, f_out)
+        pieces = (dubins_pieces(a, end, radius_m) if word is None
+                  else dubins_word(a, end, radius_m, word))
+        if pieces is None:
+            return None
+        return _Manoeuvre(leg_in, leg_out, f_in, f_out, kind, pieces=pieces,
+                          replaced_m=f_in + skipped + f_out)
+
+    def err(f_out: float) -> float:
+        mv = make(f_out)
+        return mv.excess_m() if mv is not None else math.nan
+
+    grid = [make(f * limit_out) for f in _BRIDGE_FRACTIONS]
+    best: _Manoeuvre | None = None
+    for lo, hi in zip(grid, grid[1:], strict=False):
+        if lo is not None and hi is not None and lo.excess_m() * hi.excess_m() < 0.0:
+            try:
+                f_out = float(brentq(err, lo.foot_out_m, hi.foot_out_m, xtol=1e-9 * radius_m))
+            except ValueError:  # the word vanished inside the bracket (NaN)
+                continue
+            best = _better(best, make(f_out))
+            break
+    for mv in grid:
+        best = _better(best, mv)
     return best
 
 

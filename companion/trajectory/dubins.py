@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["Piece", "dubins_pieces", "pieces_length_m"]
+__all__ = ["WORDS", "Piece", "dubins_pieces", "dubins_word", "pieces_length_m"]
 
 Piece = tuple[int, float]
 _TWO_PI = 2.0 * math.pi
@@ -97,9 +97,28 @@ def pieces_length_m(pieces: list[Piece]) -> float:
     return sum(length for _, length in pieces)
 
 
-def dubins_pieces(
-    start: tuple[float, float, float], end: tuple[float, float, float], radius_m: float
-) -> list[Piece]:
+# The eight Dubins words: (kind, first turn sign, second turn sign or CCC side).
+WORDS: tuple[tuple[str, int, int], ...] = (
+    ("csc", 1, 1), ("csc", -1, -1), ("csc", 1, -1), ("csc", -1, 1),
+    ("ccc", 1, 0), ("ccc", 1, 1), ("ccc", -1, 0), ("ccc", -1, 1),
+)
+
+
+def dubins_word(start: tuple[float, float, float], end: tuple[float, float, float],
+                radius_m: float, word: int) -> list[Piece] | None:
+    """The Dubins path of one word (index into :data:`WORDS`), or None where it does not exist.
+
+    Non-shortest words serve bridges that must be *longer* than the shortest path.
+    """
+    kind, a, b = WORDS[word]
+    if kind == "csc":
+        return _csc(start, end, a, b, radius_m)
+    both = _ccc(start, end, a, radius_m)
+    return both[b] if both else None
+
+
+def dubins_pieces(start: tuple[float, float, float], end: tuple[float, float, float],
+                  radius_m: float) -> list[Piece]:
     """The shortest Dubins path from pose ``start`` to pose ``end``.
 
     Parameters
@@ -112,7 +131,7 @@ def dubins_pieces(
     Returns
     -------
     list of (turn_sign, length_m)
-        Three pieces (some possibly of zero length), shortest word first found.
+        Three pieces (some possibly of zero length).
 
     Examples
     --------
@@ -120,11 +139,5 @@ def dubins_pieces(
     >>> [round(length, 9) for _, length in p]
     [0.0, 10.0, 0.0]
     """
-    candidates: list[list[Piece]] = []
-    for s1 in (1, -1):
-        for s2 in (1, -1):
-            word = _csc(start, end, s1, s2, radius_m)
-            if word is not None:
-                candidates.append(word)
-        candidates.extend(_ccc(start, end, s1, radius_m))
-    return min(candidates, key=pieces_length_m)
+    words = (dubins_word(start, end, radius_m, k) for k in range(len(WORDS)))
+    return min((w for w in words if w is not None), key=pieces_length_m)
