@@ -4,7 +4,9 @@ Prints, per scenario, the graph size, graph build time, k-best time of
 ``companion.planner.k_best_paths`` and of ``networkx.shortest_simple_paths`` (weight = eq. (3)
 edge cost, on the same query graph: the threat graph plus the start and goal joins), their
 ratio, and whether the two cost sequences agree. Both are timed in this process, one after the
-other, with ``time.perf_counter``; networkx's time excludes building its ``nx.Graph``.
+other, with ``time.perf_counter``: ours as the best of 5 runs of build + all queries, networkx
+per query as the best of 3 where one run takes under 0.2 s (else one run); networkx's time
+excludes building its ``nx.Graph``.
 
 Scenarios: a case-study-like layout (36 threats in a 60 km region, 5 starts on the border,
 6 goals inside, k = 10: all 30 queries, graph build included), ``missions/case_study.toml``
@@ -106,6 +108,8 @@ def run_scenario(
     for (s, t), mine in zip(pairs, ours, strict=True):
         g, a, b = _nx_graph(graph, s, t)
         ref, elapsed = _nx_costs(g, a, b, k)
+        if elapsed < 0.2:  # cheap enough: best of 3, like ours, so load noise favours no one
+            elapsed = min(elapsed, *(_nx_costs(g, a, b, k)[1] for _ in range(2)))
         nx_total += elapsed
         same &= len(ref) == len(mine) and bool(np.allclose(ref, mine, rtol=1e-9))
     return Row(

@@ -11,7 +11,9 @@ non-decreasing. It returns the same cost sequence as :func:`networkx.shortest_si
 
 Algorithm
 ---------
-Yen's deviation scheme with Lawler's partition, made cheap by one shortest-path tree:
+The paper used "a variation of Eppstein's k-best paths algorithm"; Eppstein enumerates walks,
+which on an undirected graph are mostly loops (go and come back along one edge), so this is
+Yen's deviation scheme with Lawler's partition instead, made cheap by one shortest-path tree:
 
 1. One Dijkstra (``scipy.sparse.csgraph``) from the target gives ``h(u)``, the exact cost from
    ``u`` to the target in the whole graph, and the tree's next hop ``nxt(u)``.

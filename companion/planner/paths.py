@@ -5,7 +5,9 @@ Contract
 :func:`k_best_paths` takes a :class:`~companion.planner.voronoi.ThreatGraph`, a start and a goal
 (ENU metres, shape (2,)) and ``k``, and returns up to ``k`` :class:`CandidatePath` (waypoints
 from start to goal, length in m, eq. (1) threat cost in m, eq. (3) cost), loopless, best first,
-``cost`` non-decreasing. The graph is not modified, so one graph serves every query.
+``cost`` non-decreasing. One graph serves every query: its arrays are not modified; it only
+memoises, per goal, the goal's joins and the shortest-path tree towards it (up to 64 goals),
+so the queries of several vehicles to one target share that work.
 
 The start and the goal are joined to the vertices of the cell that contains each (the cell of
 the nearest threat, clipped to the region), and to each other by a straight edge when they lie
@@ -79,7 +81,7 @@ class QueryGraph:
 def query_graph(graph: ThreatGraph, start_m: ArrayLike, goal_m: ArrayLike) -> QueryGraph:
     """The graph that :func:`k_best_paths` searches, as arrays (for plotting and baselines)."""
     start, goal = _point(start_m, "start_m"), _point(goal_m, "goal_m")
-    return _query_arrays(graph, start, goal, _joins(graph, start, goal))
+    return _query_arrays(graph, start, goal, _joins(graph, start, goal, _goal_side(graph, goal)))
 
 
 def k_best_paths(
@@ -111,12 +113,12 @@ def k_best_paths(
     start, goal = _point(start_m, "start_m"), _point(goal_m, "goal_m")
     if np.array_equal(start, goal):
         return [_point_path(start)] if k > 0 else []
-    joins = _joins(graph, start, goal)
+    side = _goal_side(graph, goal)
+    joins = _joins(graph, start, goal, side)
     coords = np.vstack([graph.nodes_m, start, goal])
     s, t = graph.n_nodes, graph.n_nodes + 1
     if joins.start_node < 0 and joins.goal_node < 0:
-        nbrs, costs, eids = _overlay(graph, joins)
-        h, nxt = _goal_tree(graph, joins, nbrs, costs)
+        nbrs, costs, eids, h, nxt = _start_side(graph, side, joins)
         found = [p for _, p in search(nbrs, costs, h, nxt, s, t, k)]
         edge_ids = [[eids[u][nbrs[u].index(w)] for u, w in itertools.pairwise(p)] for p in found]
         lengths = np.concatenate([graph.edge_length_m, joins.length])
@@ -137,12 +139,32 @@ def k_best_paths(
 
 @dataclass(frozen=True)
 class _Joins:
-    pairs: NDArray[np.intp]  # (J, 2): (start, w), (w, goal), maybe (start, goal)
+    pairs: NDArray[np.intp]  # (J, 2): the goal side's (w, goal), then (start, w), (start, goal)
     length: FloatArray
     threat: FloatArray
     cost: FloatArray
     start_node: int  # the node exactly at the start, or -1
     goal_node: int  # the node exactly at the goal, or -1
+
+
+@dataclass(frozen=True)
+class _GoalSide:
+    """Everything of a query that depends on the goal only (memoised on the graph)."""
+
+    cell: int
+    pairs: NDArray[np.intp]  # (J, 2) = (w, goal)
+    length: FloatArray
+    threat: FloatArray
+    cost: FloatArray
+    goal_node: int
+    nbrs: list[tuple[int, ...]]  # forward adjacency with the arcs into the goal; start slot ()
+    costs: list[tuple[float, ...]]
+    eids: list[tuple[int, ...]]
+    h: list[float]  # cost to the goal; the start's entry is filled per query
+    nxt: list[int]
+
+
+_MEMO_GOALS = 64
 
 
 def _point(p: ArrayLike, name: str) -> FloatArray:
@@ -152,35 +174,78 @@ def _point(p: ArrayLike, name: str) -> FloatArray:
     return arr
 
 
-def _joins(graph: ThreatGraph, start: FloatArray, goal: FloatArray) -> _Joins:
-    s, t = graph.n_nodes, graph.n_nodes + 1
-    cs, cg = graph.cell_of(start), graph.cell_of(goal)
-    vs, vg = graph.cell_vertices(cs), graph.cell_vertices(cg)
-    direct = [[s, t]] if cs == cg else []
-    pairs = np.vstack(
-        [
-            np.stack([np.full(vs.shape[0], s), vs], axis=1),
-            np.stack([vg, np.full(vg.shape[0], t)], axis=1),
-            np.asarray(direct, dtype=np.intp).reshape(-1, 2),
-        ]
-    ).astype(np.intp)
-    coords = np.vstack([graph.nodes_m, start, goal])
-    p0, p1 = coords[pairs[:, 0]], coords[pairs[:, 1]]
+def _segment_costs(
+    graph: ThreatGraph, p0: FloatArray, p1: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     length = np.hypot(*(p1 - p0).T)
     threat = edge_threat_costs(p0, p1, graph.threats_m, graph.alpha)
-    cost = edge_costs(length, threat, graph.kappa)
+    return length, threat, edge_costs(length, threat, graph.kappa)
+
+
+def _goal_side(graph: ThreatGraph, goal: FloatArray) -> _GoalSide:
+    """Goal joins, forward adjacency and the tree towards the goal, memoised per goal."""
+    key = goal.tobytes()
+    memo = graph.query_memo
+    hit = memo.get(key)
+    if hit is not None:
+        return hit
+    t = graph.n_nodes + 1
+    cell = graph.cell_of(goal)
+    vg = graph.cell_vertices(cell)
+    length, threat, cost = _segment_costs(graph, graph.nodes_m[vg], np.tile(goal, (vg.size, 1)))
     ok = np.isfinite(cost)
-    pairs, length, threat, cost = pairs[ok], length[ok], threat[ok], cost[ok]
-    zero = (length == 0.0) & ~((pairs[:, 0] == s) & (pairs[:, 1] == t))
-    at_start = np.flatnonzero(zero & (pairs[:, 0] == s))
-    at_goal = np.flatnonzero(zero & (pairs[:, 1] == t))
+    vg, length, threat, cost = vg[ok], length[ok], threat[ok], cost[ok]
+    on_node = np.flatnonzero(length == 0.0)
+    nbrs = [*graph.neighbours, (), ()]
+    costs = [*graph.neighbour_costs, (), ()]
+    eids = [*graph.neighbour_edges, (), ()]
+    e0 = graph.n_edges
+    for j, (w, c) in enumerate(zip(vg.tolist(), cost.tolist(), strict=True)):
+        nbrs[w] = (*nbrs[w], t)
+        costs[w] = (*costs[w], c)
+        eids[w] = (*eids[w], e0 + j)
+    # Reverse graph: base (symmetric), an empty start row, the goal row = arcs into the goal.
+    indptr, indices, data = graph.csr
+    r_indptr = np.concatenate([indptr, [indptr[-1], indptr[-1] + vg.size]])
+    h, nxt = reverse_tree(r_indptr, np.concatenate([indices, vg]), np.concatenate([data, cost]), t)
+    side = _GoalSide(
+        cell=cell,
+        pairs=np.stack([vg, np.full(vg.size, t)], axis=1).astype(np.intp),
+        length=length,
+        threat=threat,
+        cost=cost,
+        goal_node=int(vg[on_node[0]]) if on_node.size else -1,
+        nbrs=nbrs,
+        costs=costs,
+        eids=eids,
+        h=h,
+        nxt=nxt,
+    )
+    if len(memo) >= _MEMO_GOALS:
+        memo.pop(next(iter(memo)))
+    memo[key] = side
+    return side
+
+
+def _joins(graph: ThreatGraph, start: FloatArray, goal: FloatArray, side: _GoalSide) -> _Joins:
+    """The goal side's joins followed by the start's (and the direct edge in a shared cell)."""
+    s, t = graph.n_nodes, graph.n_nodes + 1
+    cs = graph.cell_of(start)
+    vs = graph.cell_vertices(cs)
+    ends = np.vstack([graph.nodes_m[vs], goal[None, :]]) if cs == side.cell else graph.nodes_m[vs]
+    length, threat, cost = _segment_costs(graph, np.tile(start, (ends.shape[0], 1)), ends)
+    targets = np.concatenate([vs, [t]]) if cs == side.cell else vs
+    ok = np.isfinite(cost)
+    targets, length, threat, cost = targets[ok], length[ok], threat[ok], cost[ok]
+    on_node = np.flatnonzero((length == 0.0) & (targets != t))
+    start_pairs = np.stack([np.full(targets.size, s), targets], axis=1).astype(np.intp)
     return _Joins(
-        pairs,
-        length,
-        threat,
-        cost,
-        start_node=int(pairs[at_start[0], 1]) if at_start.size else -1,
-        goal_node=int(pairs[at_goal[0], 0]) if at_goal.size else -1,
+        pairs=np.vstack([side.pairs, start_pairs]),
+        length=np.concatenate([side.length, length]),
+        threat=np.concatenate([side.threat, threat]),
+        cost=np.concatenate([side.cost, cost]),
+        start_node=int(targets[on_node[0]]) if on_node.size else -1,
+        goal_node=side.goal_node,
     )
 
 
@@ -219,52 +284,26 @@ def _query_arrays(
     )
 
 
-def _overlay(
-    graph: ThreatGraph, joins: _Joins
-) -> tuple[list[tuple[int, ...]], list[tuple[float, ...]], list[tuple[int, ...]]]:
-    """Forward adjacency of the query: base lists, start's out-arcs, arcs into the goal."""
+def _start_side(
+    graph: ThreatGraph, side: _GoalSide, joins: _Joins
+) -> tuple[
+    list[tuple[int, ...]], list[tuple[float, ...]], list[tuple[int, ...]], list[float], list[int]
+]:
+    """The goal side's adjacency and tree (copied) plus the start's out-arcs and cost-to-go."""
     s = graph.n_nodes
-    nbrs = [*graph.neighbours, (), ()]
-    costs = [*graph.neighbour_costs, (), ()]
-    eids = [*graph.neighbour_edges, (), ()]
-    start_arcs: tuple[list[int], list[float], list[int]] = ([], [], [])
-    e0 = graph.n_edges
-    for j, ((u, w), c) in enumerate(zip(joins.pairs.tolist(), joins.cost.tolist(), strict=True)):
-        if u == s:
-            start_arcs[0].append(w)
-            start_arcs[1].append(c)
-            start_arcs[2].append(e0 + j)
-        else:
-            nbrs[u] = (*nbrs[u], w)
-            costs[u] = (*costs[u], c)
-            eids[u] = (*eids[u], e0 + j)
-    nbrs[s], costs[s], eids[s] = tuple(start_arcs[0]), tuple(start_arcs[1]), tuple(start_arcs[2])
-    return nbrs, costs, eids
-
-
-def _goal_tree(
-    graph: ThreatGraph,
-    joins: _Joins,
-    nbrs: list[tuple[int, ...]],
-    costs: list[tuple[float, ...]],
-) -> tuple[list[float], list[int]]:
-    """Cost-to-goal ``h`` and next hop ``nxt`` for every query node (Dijkstra from the goal)."""
-    s, t = graph.n_nodes, graph.n_nodes + 1
-    indptr, indices, data = graph.csr
-    into_goal = joins.pairs[:, 1] == t
-    from_nodes = joins.pairs[into_goal, 0]
-    from_nodes, goal_costs = from_nodes[from_nodes != s], joins.cost[into_goal][from_nodes != s]
-    # Reverse graph: base (symmetric), an empty start row, the goal row = arcs into the goal.
-    r_indptr = np.concatenate([indptr, [indptr[-1], indptr[-1] + from_nodes.shape[0]]])
-    r_indices = np.concatenate([indices, from_nodes]).astype(np.intp)
-    r_data = np.concatenate([data, goal_costs])
-    h, nxt = reverse_tree(r_indptr, r_indices, r_data, t)
+    first = graph.n_edges + side.pairs.shape[0]
+    arcs = joins.pairs[side.pairs.shape[0] :, 1].tolist()
+    arc_costs = joins.cost[side.pairs.shape[0] :].tolist()
+    nbrs, costs, eids = list(side.nbrs), list(side.costs), list(side.eids)
+    nbrs[s], costs[s] = tuple(arcs), tuple(arc_costs)
+    eids[s] = tuple(range(first, first + len(arcs)))
+    h, nxt = list(side.h), list(side.nxt)
     best, hop = math.inf, -9999
-    for w, c in zip(nbrs[s], costs[s], strict=True):
+    for w, c in zip(arcs, arc_costs, strict=True):
         if c + h[w] < best:
             best, hop = c + h[w], w
     h[s], nxt[s] = best, hop
-    return h, nxt
+    return nbrs, costs, eids, h, nxt
 
 
 def _candidates(

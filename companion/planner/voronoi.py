@@ -36,6 +36,7 @@ Construction
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -106,6 +107,8 @@ class ThreatGraph:
     """Per node, the index into ``edges`` of the edge to each of ``neighbours[u]``."""
     csr: tuple[IntArray, IntArray, FloatArray] = field(repr=False)
     """``(indptr, indices, data)`` of the symmetric cost matrix (rows = ``neighbours``)."""
+    query_memo: dict[bytes, Any] = field(default_factory=dict, repr=False)
+    """Per-goal work of :func:`companion.planner.k_best_paths` (its only mutable part)."""
 
     @property
     def n_nodes(self) -> int:
