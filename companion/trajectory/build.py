@@ -199,13 +199,15 @@ def _pose(legs: _Legs, leg: int, along_m: float) -> tuple[float, float, float]:
 
 
 def _bridge(legs: _Legs, leg_in: int, leg_out: int, limit_in: float, limit_out: float,
-            radius_m: float, start: tuple[float, float, float] | None) -> _Manoeuvre:
+            radius_m: float, start: tuple[float, float, float] | None, matched: bool = True
+            ) -> _Manoeuvre:
     """Dubins bridge from leg_in (or the ``start`` pose) to leg_out, least |length error|.
 
     Footprints are tried on a grid of fractions of the shares; where the signed length error
     changes sign between two footprints on the outgoing leg, the footprint of zero error is
     found by ``brentq`` (the bridge is then length-matched). The shortest Dubins word is
-    tried first; only if that bridge stays too short are the other words tried too.
+    tried first; only if that bridge stays too short (and ``matched``) are the other words
+    tried too.
     """
     skipped = float(np.sum(legs.length_m[leg_in + 1:leg_out])) if leg_in >= 0 else 0.0
     if start is not None:
@@ -223,7 +225,7 @@ def _bridge(legs: _Legs, leg_in: int, leg_out: int, limit_in: float, limit_out: 
             if abs(best.excess_m()) <= 1e-6 * radius_m:
                 return best
         assert best is not None
-        if best.excess_m() > 0.0:
+        if best.excess_m() > 0.0 or not matched:
             break  # too long: other words are longer still
     assert best is not None
     return best
@@ -347,13 +349,14 @@ def _plan(
     if theta0 is not None:
         assert initial_heading_rad is not None
         start = (float(legs.start_m[0][0]), float(legs.start_m[0][1]), initial_heading_rad)
-        mans.append(_bridge(legs, -1, 0, 0.0, shares[0][0], radius_m, start))
+        mans.append(_bridge(legs, -1, 0, 0.0, shares[0][0], radius_m, start,
+                            mode == "matched"))
     run_start: int | None = -1 if start is not None else None  # leg_in of an open bridge
     out_short = False  # the open bridge's last corner was cut short by its outgoing leg
     for j, fam in enumerate(fams, start=1):  # corner j joins leg j-1 to leg j
         lim_in, lim_out = shares[j - 1][1], shares[j][0]
         if start is not None and j <= initial_reach:
-            mans[-1] = _bridge(legs, -1, j, 0.0, lim_out, radius_m, start)
+            mans[-1] = _bridge(legs, -1, j, 0.0, lim_out, radius_m, start, mode == "matched")
             continue
         if fam is None:
             run_start = None
@@ -390,11 +393,8 @@ def _plan(
             run_start = j - 1
         out_short = lim_out < need
         limit_in = shares[run_start][1] if run_start >= 0 else 0.0
-        mans.append(
-            _bridge(
-                legs, run_start, j, limit_in, lim_out, radius_m, start if run_start == -1 else None
-            )
-        )
+        mans.append(_bridge(legs, run_start, j, limit_in, lim_out, radius_m,
+                            start if run_start == -1 else None, mode == "matched"))
     _relax(mans, legs, mode, kappa)
     if mode == "matched":
         _compensate(mans, 1e-10 * radius_m)
