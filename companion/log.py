@@ -27,7 +27,8 @@ Entity paths (see the ``PATH_*`` constants)::
     /map/uavs/<uav>/candidates/<T>   LineStrips2D k-best candidates of an epoch
     /map/uavs/<uav>/path             LineStrips2D chosen (waypoint) path
     /map/uavs/<uav>/trajectory       LineStrips2D TG plan (sampled trajectory)
-    /map/uavs/<uav>/track            LineStrips2D flown track (accumulated, decimated)
+    /map/uavs/<uav>/track            LineStrips2D flown track, the piece being flown
+    /map/uavs/<uav>/track/<k>        LineStrips2D flown track, finished piece k
     /map/uavs/<uav>/pose             Arrows2D current pose (10 Hz, batched)
     /coordination/<T>/<uav>          LineStrips2D coordination function segments (x: TOT
                                      from the epoch start, s)
@@ -44,9 +45,11 @@ text document.
 
 Batching: :meth:`MissionLog.pose` and :meth:`MissionLog.scalars` are called at ~10 Hz; they
 are buffered and written with ``send_columns`` every ``batch_size`` samples (and on
-:meth:`MissionLog.close`). The track is re-logged as one accumulated line strip at every
-batch, decimated to one point per ``track_step_s`` of mission time, which keeps the file
-small (O(n) points per batch, not one strip per sample).
+:meth:`MissionLog.close`). The flown track is decimated to one point per ``track_step_s``
+of mission time and logged in pieces: the current piece is re-logged at every batch, and
+once it holds ``track_piece_points`` points it is logged once as ``track/<k>`` (at its last
+point's time, so scrubbing the timeline shows the track flown so far) and a new piece
+starts. The file grows linearly with the flight, not quadratically.
 """
 
 from __future__ import annotations
@@ -256,7 +259,9 @@ class MissionLog:
     batch_size
         Pose/scalar samples buffered per entity before they are written.
     track_step_s
-        Mission-time spacing of the points of the accumulated flown track.
+        Mission-time spacing of the points of the flown track.
+    track_piece_points
+        Points per finished piece of the flown track.
     """
 
     def __init__(
@@ -268,12 +273,15 @@ class MissionLog:
         blueprint: bool = True,
         batch_size: int = 100,
         track_step_s: float = 1.0,
+        track_piece_points: int = 200,
     ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.process_name = process_name
         self._batch = max(1, int(batch_size))
         self._track_step_s = float(track_step_s)
+        self._piece_points = max(2, int(track_piece_points))
+        self._pieces: dict[str, int] = {}
         self._rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
         self._rec.save(self.path, default_blueprint=default_blueprint() if blueprint else None)
         self._poses: dict[str, _Series] = {}
@@ -533,11 +541,22 @@ class MissionLog:
             indexes=[rr.TimeColumn(TIMELINE, duration=t)],
             columns=rr.Arrows2D.columns(origins=v[:, :2], vectors=vectors),
         )
-        track = np.asarray([p[1:] for p in self._tracks[uav_id]] + [tuple(v[-1, :2])])
+        piece = self._tracks[uav_id]
+        rgb = _color(uav_id)
+        if len(piece) >= self._piece_points:
+            k = self._pieces.get(uav_id, 0)
+            self._at(piece[-1][0])
+            self._rec.log(
+                uav_path(uav_id, f"track/{k}"),
+                rr.LineStrips2D([np.asarray([p[1:] for p in piece])], colors=[rgb], radii=30.0),
+            )
+            self._pieces[uav_id] = k + 1
+            self._tracks[uav_id] = piece = [piece[-1]]
+        track = np.asarray([p[1:] for p in piece] + [tuple(v[-1, :2])])
         self._at(float(t[-1]))
         self._rec.log(
             uav_path(uav_id, "track"),
-            rr.LineStrips2D([track], colors=[_color(uav_id)], radii=30.0, labels=[uav_id]),
+            rr.LineStrips2D([track], colors=[rgb], radii=30.0, labels=[uav_id]),
         )
 
     def scalars(self, uav_id: str, t_s: float, **values: float) -> None:

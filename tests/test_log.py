@@ -146,3 +146,19 @@ def test_coordination_strips_are_square_and_mark_tot() -> None:
 def test_coordination_strips_without_tot_have_no_marker() -> None:
     _strips, marker, _scale = coordination_strips({"a": [[1.0, 2.0, 3.0, 4.0]]}, None)
     assert marker is None
+
+
+def test_a_long_flight_logs_its_track_in_pieces_of_bounded_size(tmp_path: Path) -> None:
+    path = tmp_path / "long.rrd"
+    with MissionLog(
+        path, recording_id=RID, process_name="uav1", batch_size=10, track_piece_points=20
+    ) as log:
+        # 100 s at 10 Hz: 100 track points, 1 s apart. A piece holds 20 points and the next
+        # one starts at its last point: 20 + 4 * 19 = 96 points in 5 pieces, 4 left live.
+        for i in range(1000):
+            log.pose("uav1", 0.1 * i, float(i), 0.0, 0.0)
+    rows = recording_rows(path)[RID]
+    pieces = sorted(e for e in rows if e.startswith(uav_path("uav1", "track/")))
+    assert pieces == [uav_path("uav1", f"track/{k}") for k in range(5)]
+    assert all(rows[p] == 1 for p in pieces)  # each finished piece is written once
+    assert rows[uav_path("uav1", "track")] == 100  # the live piece, once per batch
