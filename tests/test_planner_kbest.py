@@ -192,10 +192,18 @@ def test_one_graph_answers_many_queries_like_fresh_graphs():
     rng = np.random.default_rng(2)
     threats = rng.uniform(0, 60e3, (36, 2))
     shared = _threat_graph(threats)
-    queries = [(rng.uniform(0, 60e3, 2), rng.uniform(0, 60e3, 2)) for _ in range(4)]
+    goals = [rng.uniform(0, 60e3, 2) for _ in range(3)]
+    queries = [(rng.uniform(0, 60e3, 2), goals[i % 3]) for i in range(9)]  # goals repeat
     first = [[p.cost for p in k_best_paths(shared, s, t, 10)] for s, t in queries]
     again = [[p.cost for p in k_best_paths(_threat_graph(threats), s, t, 10)] for s, t in queries]
     assert first == again
+
+
+def test_per_goal_memo_stays_bounded():
+    g = _threat_graph([(20e3, 20e3), (40e3, 20e3), (30e3, 40e3)])
+    for i in range(100):
+        k_best_paths(g, (5e3, 5e3), (1e3 + 500.0 * i, 55e3), 1)
+    assert len(g.query_memo) <= 64
 
 
 def test_bad_point_is_rejected():
