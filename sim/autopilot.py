@@ -43,8 +43,16 @@ Flavours (``flavor``)
     flowed at more than 2 Hz (no gap > 0.5 s) for more than 1 s; in OFFBOARD a gap longer
     than ``COM_OF_LOSS_T`` (1 s) => AUTO.LOITER around the current position + STATUSTEXT.
     MAV_CMD_NAV_TAKEOFF or mode AUTO.TAKEOFF while armed => take off, then AUTO.LOITER.
-    SET_POSITION_TARGET_LOCAL_NED and _GLOBAL_INT (position, velocity, yaw, yaw rate) are
-    tracked with :func:`sim.control.tracking_control`.
+    SET_POSITION_TARGET_LOCAL_NED (frame LOCAL_NED, origin = home) and _GLOBAL_INT:
+    position + velocity (+ yaw rate as feed-forward turn rate; yaw when the velocity is
+    ~0) => a reference unicycle tracked with :func:`sim.control.tracking_control`,
+    propagated at constant speed and turn rate from the setpoint's ``time_boot_ms`` (our
+    sim clock; arrival time if it is 0 or implausible) until the next one; position only
+    => circle that point at ``NAV_LOITER_RAD``; velocity only => hold that course and
+    speed.  MAV_CMD_DO_REPOSITION (LONG or INT) => AUTO.LOITER around the point.
+Both: a small parameter table (PARAM_REQUEST_LIST/READ/SET), MISSION_COUNT 0, legacy
+REQUEST_DATA_STREAM, SET_MESSAGE_INTERVAL / REQUEST_MESSAGE for every message above,
+forced disarm (param2 = 21196) is the only way to disarm in flight.
 
 Refusals: a command with NaN/inf or out-of-range parameters => DENIED; an unknown command
 => UNSUPPORTED; a mode change that is not allowed now => TEMPORARILY_REJECTED (PX4) or
@@ -60,6 +68,7 @@ __all__ = [
     "Autopilot",
     "px4_custom_mode",
     "FLAVORS",
+    "Counters",
 ]
 
 import math
@@ -776,6 +785,8 @@ class Autopilot:
         return _ACCEPTED
 
     def _cmd_change_speed(self, msg: Any, p: list[float], frame: int | None, t_s: float) -> int:
+        if self.ardupilot and self.behaviour not in (_GUIDED, _LOITER):
+            return _FAILED  # ArduPlane: only in GUIDED-like modes and AUTO
         speed = p[1]
         if not math.isfinite(speed):
             return _DENIED

@@ -11,7 +11,7 @@ turn-rate limits, and home is the mission's home.
 
 from __future__ import annotations
 
-__all__ = ["register", "main", "config_from_args", "specs_from_mission"]
+__all__ = ["register", "main", "config_from_args", "specs_from_mission", "SitlUsageError"]
 
 import argparse
 import logging
@@ -91,6 +91,10 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+class SitlUsageError(ValueError):
+    """A command line that cannot be run (exit status 2)."""
+
+
 def _wind(text: str) -> tuple[float, float]:
     try:
         east, north = (float(x) for x in text.split(","))
@@ -133,9 +137,8 @@ def config_from_args(args: argparse.Namespace) -> SitlConfig:
         home = (float(h.lat_deg), float(h.lon_deg), float(h.alt_m))
         if args.vehicles is not None and args.vehicles != len(specs):
             if args.vehicles > len(specs):
-                raise SystemExit(
-                    f"companion sitl: --vehicles {args.vehicles} but the mission has "
-                    f"{len(specs)} UAVs"
+                raise SitlUsageError(
+                    f"--vehicles {args.vehicles} but {args.mission} has {len(specs)} UAVs"
                 )
             specs = specs[: args.vehicles]
     n = len(specs) if specs else (args.vehicles or 1)
@@ -169,11 +172,18 @@ def config_from_args(args: argparse.Namespace) -> SitlConfig:
 
 def _run_from_args(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    config = config_from_args(args)
+    try:
+        config = config_from_args(args)
+    except (SitlUsageError, ValueError) as exc:
+        print(f"companion sitl: error: {exc}", file=sys.stderr)
+        return 2
     try:
         server = SitlServer(config)
     except OSError as exc:
         print(f"companion sitl: cannot bind: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        print(f"companion sitl: error: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()
 

@@ -125,3 +125,12 @@ def test_sitl_command_starts_vehicles_where_the_mission_puts_them():
     finally:
         _stop(proc, lines)
     assert proc.returncode == 0
+
+
+def test_sitl_command_exits_2_on_a_bad_command_line():
+    proc = subprocess.run(
+        [sys.executable, "-m", "companion.cli", "sitl", "--speedup", "0", "--no-tcp"],
+        capture_output=True, text=True, cwd=ROOT, timeout=30,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert "speedup" in proc.stderr

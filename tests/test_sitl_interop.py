@@ -18,6 +18,8 @@ import pytest
 
 from sim.server import SitlConfig, SitlServer
 
+pytestmark = pytest.mark.slow  # third-party clients: a few seconds each
+
 
 @contextmanager
 def sitl(**kw) -> Iterator[SitlServer]:

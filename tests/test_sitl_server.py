@@ -225,6 +225,7 @@ def test_px4_takeoff_command_climbs_then_loiters():
         assert gp.relative_alt == pytest.approx(60_000, abs=1500)
 
 
+@pytest.mark.slow
 def test_px4_offboard_tracks_a_moving_circle_reference():
     # reference: circle of radius 400 m about home at 23 m/s, counter-clockwise (ENU)
     radius, speed = 400.0, 23.0
@@ -309,6 +310,7 @@ def test_ardupilot_guided_ignores_lat_lon_of_global_int_setpoints():
         assert server.autopilots[0].mode_name() == "GUIDED"
 
 
+@pytest.mark.slow
 def test_ardupilot_reposition_only_as_command_int_and_circles_the_point():
     with sitl(flavor="ardupilot", airborne=True, speedup=40.0, guided_timeout_s=0.0) as server, \
             client(server) as c:  # fmt: skip
