@@ -28,9 +28,10 @@ Construction
 - Edges whose eq. (1) cost is infinite (a sample point exactly on a threat) are left out.
 - Region-boundary edges (the sides of the rectangle between consecutive boundary nodes and
   corners): ``boundary_edges=None`` (default) adds them only when the clipped Voronoi edges
-  alone do not form one connected graph (0, 1, 2 or collinear threats, or threats whose
-  diagram the region cuts apart), so that any two points of the region stay connected; ``True``
-  always adds them, ``False`` never (paths may then not exist).
+  alone do not form one connected graph (0 or 1 threat, 3 or more collinear threats, threats
+  whose diagram the region cuts apart; 2 threats give one chord, which is connected), so that
+  any two points of the region stay connected; ``True`` always adds them, ``False`` never
+  (paths may then not exist).
 """
 
 from __future__ import annotations
