@@ -196,15 +196,12 @@ class _BranchAndBound:
     def solve(self) -> tuple[tuple[int | None, ...], float, int]:
         if not self.active:
             return tuple(self.assigned), 0.0, 0
-        order = sorted(self.active, key=lambda i: (len(self.sets[i]), i))
-        self._prepare(order)
+        self._prepare(sorted(self.active, key=lambda i: (len(self.sets[i]), i)))
         v_max = self._maximum()
-        self.threshold = self.goal = v_max - _tolerance(v_max)
-        self._prepare(self.active)
-        self.found: tuple[tuple[int | None, ...], float] | None = None
-        self._dfs_first(0, math.inf)
-        assert self.found is not None, "the maximum is reachable in pass 2"
-        return self.found[0], self.found[1], self.nodes
+        threshold = v_max - _tolerance(v_max)
+        ties = [(a, v) for v, a in self.near if v >= threshold]
+        best = min(ties, key=lambda av: [av[0][i] for i in self.active])
+        return best[0], best[1], self.nodes
 
     # -- set-up -------------------------------------------------------------------------
     def _prepare(self, order: list[int]) -> None:
@@ -221,56 +218,45 @@ class _BranchAndBound:
         self.suffix_margin = suffix
         self.assigned = [None] * len(self.assigned)
 
-    # -- pass 1: the maximum ------------------------------------------------------------
+    # -- the search ---------------------------------------------------------------------
     def _maximum(self) -> float:
-        """V_max, by depth-first search with an aspiration goal below the root's bound.
+        """V_max, collecting in ``self.near`` every leaf within the tie tolerance of it.
 
-        A goal prunes every subtree whose bound is below it; if no leaf reaches it, the goal is
-        lowered (the gap to the root bound quadruples) and the search repeats. Once a leaf is
-        found, the goal follows the incumbent (strict improvement), so the result is exact.
+        Depth first, children best bound first, a subtree pruned when its bound is below
+        ``goal = max(aspiration, best - tol(best))``: no leaf within ``tol`` of the maximum is
+        ever pruned, so every candidate for G* is collected, whatever the visiting order. The
+        aspiration starts just below the root's bound; if no leaf reaches it, the gap to the
+        root bound quadruples and the search repeats (iterated aspiration windows).
         """
-        self.best = self.goal = -math.inf
+        self.goal = -math.inf
         root = self._bound(len(self.order), math.inf, 0)
         gap = self.epsilon / 8.0 if self.epsilon > 0.0 else 1e-3
+        guess = root - gap
         while True:
-            guess = root - gap
-            self.best, self.goal = -math.inf, (guess if guess > 0.0 else -math.inf)
-            self._dfs_max(0, math.inf)
-            if self.best > -math.inf:
+            self.aspiration = guess if guess > 0.0 else -math.inf
+            self.best, self.goal = -math.inf, self.aspiration
+            self.near: list[tuple[float, tuple[int | None, ...]]] = []
+            self._dfs(0, math.inf)
+            if self.near:
                 return self.best
             gap *= 4.0
+            guess = root - gap
 
-    def _dfs_max(self, depth: int, dmin: float) -> None:
+    def _dfs(self, depth: int, dmin: float) -> None:
         self._leave_pool(depth, -1)
         for ub, t, child_dmin in self._children(depth, dmin):
-            if ub <= self.best or ub < self.goal:
+            if ub < self.goal:
                 break  # children come best bound first
             self._descend(depth, t)
             if depth + 1 == len(self.order):
-                self.best = self.goal = ub  # exact value at a leaf
+                self.near.append((ub, tuple(self.assigned)))  # ub is the exact value here
+                if ub > self.best:
+                    self.best = ub
+                    self.goal = max(self.aspiration, ub - _tolerance(ub))
             else:
-                self._dfs_max(depth + 1, child_dmin)
+                self._dfs(depth + 1, child_dmin)
             self._ascend(depth, t)
         self._leave_pool(depth, +1)
-
-    # -- pass 2: the lexicographically first assignment reaching the threshold -----------
-    def _dfs_first(self, depth: int, dmin: float) -> bool:
-        self._leave_pool(depth, -1)
-        done = False
-        for ub, t, child_dmin in sorted(self._children(depth, dmin), key=lambda c: c[1]):
-            if ub < self.threshold:
-                continue
-            self._descend(depth, t)
-            if depth + 1 == len(self.order):
-                self.found = (tuple(self.assigned), ub)
-                done = True
-            else:
-                done = self._dfs_first(depth + 1, child_dmin)
-            self._ascend(depth, t)
-            if done:
-                break
-        self._leave_pool(depth, +1)
-        return done
 
     # -- helpers -----------------------------------------------------------------------
     def _leave_pool(self, depth: int, sign: int) -> None:
