@@ -101,3 +101,13 @@ def test_restart_on_a_trajectory_elsewhere_is_refused():
     with pytest.raises(ValueError, match="jump"):
         f.restart(other)
     assert f.trajectory is not other
+
+
+def test_replan_snaps_a_nearby_first_waypoint_to_the_reference():
+    f = TrajectoryFollower(_traj())
+    sp = f.at(30.0)
+    start = [sp.east_m + 5.0, sp.north_m - 5.0]  # the measured position, 7 m off
+    new = f.replan([start, [sp.east_m + 30 * R, sp.north_m]], speed_mps=SPEED,
+                   turn_rate_rad_s=RATE)
+    assert len(new.waypoints_m) == 2
+    assert tuple(new.waypoints_m[0]) == pytest.approx((sp.east_m, sp.north_m))

@@ -139,11 +139,14 @@ class TrajectoryFollower:
         self._load(trajectory)
         return self.at(t_s)
 
-    def replan(self, waypoints_m: ArrayLike, **kwargs: Any) -> Trajectory:
+    def replan(self, waypoints_m: ArrayLike, *, snap_m: float | None = None,
+               **kwargs: Any) -> Trajectory:
         """Build a trajectory from the current setpoint through ``waypoints_m`` and switch.
 
-        The current position is prepended to the waypoints (unless the first one is already
-        there) and the current heading is the new ``initial_heading_rad``; other keyword
+        The current setpoint's position becomes the first waypoint: it replaces
+        ``waypoints_m[0]`` when that is within ``snap_m`` of it (default half the turn radius:
+        a path planned from the vehicle's measured position, a tracking error away), else it
+        is prepended. The current heading is the new ``initial_heading_rad``; other keyword
         arguments go to :func:`~companion.trajectory.build_trajectory` (``speed_mps`` and
         ``turn_rate_rad_s`` are required there).
 
@@ -155,10 +158,11 @@ class TrajectoryFollower:
         sp = self._sp
         w = np.asarray(waypoints_m, dtype=float).reshape(-1, 2)
         here = np.array([[sp.east_m, sp.north_m]])
-        if len(w) == 0 or math.hypot(*(w[0] - here[0])) > 1e-9:
-            w = np.vstack([here, w])
-        else:
-            w = np.vstack([here, w[1:]])
-        traj = build_trajectory(w, initial_heading_rad=sp.heading_rad, **kwargs)
+        if snap_m is None:
+            snap_m = 0.5 * float(kwargs["speed_mps"]) / float(kwargs["turn_rate_rad_s"])
+        if len(w) and math.hypot(*(w[0] - here[0])) <= snap_m:
+            w = w[1:]
+        traj = build_trajectory(np.vstack([here, w]), initial_heading_rad=sp.heading_rad,
+                                **kwargs)
         self.restart(traj)
         return traj
