@@ -69,6 +69,7 @@ from rich.text import Text
 
 from companion.log import MissionLog, RecordingError, merge_recordings, rerun_cli, verify_recording
 from companion.mission import Mission, load_mission
+from companion.plan_cmd import write_json_atomic
 from companion.report import build_report, print_tables, report_markdown
 
 __all__ = [
@@ -455,15 +456,6 @@ def _read_json(path: Path) -> dict[str, Any] | None:
     return doc if isinstance(doc, dict) else None
 
 
-def _write_json_atomic(path: Path, doc: Mapping[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(json.dumps(doc, indent=1, allow_nan=False))
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def _start_sitl(
     sup: Supervisor, config: RunConfig, mission: Mission, state: _RunState
 ) -> dict[int, str]:
@@ -631,7 +623,7 @@ def _finish(
         report = build_report(
             mission, vehicles, reason=state.reason or f"recording: {exc}", extra_events=state.events
         )
-    _write_json_atomic(out / "report.json", report)
+    write_json_atomic(out / "report.json", report)
     print_tables(console, report)
     console.print(f"report: {out / 'report.json'}   recording: {out / 'mission.rrd'}")
     return report
