@@ -47,7 +47,8 @@ Flavours (``flavor``)
     position + velocity (+ yaw rate as feed-forward turn rate; yaw when the velocity is
     ~0) => a reference unicycle tracked with :func:`sim.control.tracking_control`,
     propagated at constant speed and turn rate from the setpoint's ``time_boot_ms`` (our
-    sim clock; arrival time if it is 0 or implausible) until the next one; position only
+    sim clock; used if within 1 s behind / 0.5 s ahead of it, else the arrival time)
+    until the next one; position only
     => circle that point at ``NAV_LOITER_RAD``; velocity only => hold that course and
     speed.  MAV_CMD_DO_REPOSITION (LONG or INT) => AUTO.LOITER around the point.
 Both: a small parameter table (PARAM_REQUEST_LIST/READ/SET), MISSION_COUNT 0, legacy
@@ -942,8 +943,10 @@ class Autopilot:
         if has_pos and math.isfinite(heading):
             ref_t = t_s
             tb = msg.time_boot_ms * 1e-3
-            if 0.0 < tb <= t_s and t_s - tb < 1.0:
-                ref_t = tb  # the companion stamped it with our clock: compensate latency
+            if tb > 0.0 and -0.5 < t_s - tb < 1.0:
+                # stamped with our clock (a companion whose clock comes from SYSTEM_TIME):
+                # the reference is valid at tb, so latency (or a small lead) is compensated
+                ref_t = tb
             v = speed if speed > 0.5 else self._cruise_speed()
             self.target = _Target("track", Reference(east, north, heading, v, turn), ref_t)
         elif has_pos:

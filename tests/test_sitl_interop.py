@@ -48,6 +48,8 @@ def _until(cond: Callable[[], bool], timeout_s: float) -> bool:
 )
 def test_mavsdk_reads_position_and_flight_mode_and_arms(flavor, transport, mode_name):
     mavsdk = pytest.importorskip("mavsdk")
+    if not hasattr(mavsdk, "Mavsdk"):
+        pytest.skip("needs the native MAVSDK binding (mavsdk >= 4)")
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
