@@ -135,7 +135,12 @@ def plot_scene(scene: Scene, out: Path) -> list[CandidatePath]:
         fontsize=10,
     )
     handles, labels = ax.get_legend_handles_labels()
-    order = sorted(range(len(labels)), key=lambda i: (not labels[i].startswith("#"), labels[i]))
+
+    def rank(i: int) -> tuple[int, str]:  # candidates "#n: ..." first, by n
+        head = labels[i].split(":")[0]
+        return (int(head[1:]), "") if head.startswith("#") else (10**9, labels[i])
+
+    order = sorted(range(len(labels)), key=rank)
     ax.legend(
         [handles[i] for i in order],
         [labels[i] for i in order],
