@@ -39,10 +39,12 @@ class PeerAutopilot:
                  speedup: float = 1.0, key: bytes | None = None, armed: bool = False,
                  custom_mode: int = 0, prearm_after_s: float = 0.0,
                  send_to: tuple[str, int] | None = None,
-                 position_en: tuple[float, float] = (0.0, 0.0)) -> None:
+                 position_en: tuple[float, float] = (0.0, 0.0),
+                 local_origin_en: tuple[float, float] | None = None) -> None:
         self.autopilot, self.sysid, self.speedup = autopilot, sysid, speedup
         self.armed, self.custom_mode, self.prearm_after_s = armed, custom_mode, prearm_after_s
         self.east_m, self.north_m = position_en
+        self.local_origin_en = local_origin_en
         self.up_m = 100.0 if armed else 0.0
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
@@ -153,6 +155,10 @@ class PeerAutopilot:
         self.send(self.tx.global_position_int_encode(
             boot_ms, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), int(self.up_m * 1000),
             2000, 0, 0, 0))  # 20 m/s north, heading north
+        if self.local_origin_en is not None:
+            oe, on = self.local_origin_en
+            self.send(self.tx.local_position_ned_encode(
+                boot_ms, self.north_m - on, self.east_m - oe, -self.up_m, 20.0, 0.0, 0.0))
 
     def _handle(self, msg: Any) -> None:
         if msg.get_msgId() in (mavlink2.MAVLINK_MSG_ID_COMMAND_LONG,
@@ -474,3 +480,16 @@ def test_generic_autopilot_gets_local_ned_setpoints() -> None:
         link.stream(east_line, altitude_m=100.0, time_origin_s=link.clock.now())
         msg_id = mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
         assert wait(lambda: len(peer.messages(msg_id)) > 3, 3.0)
+
+
+def test_px4_setpoints_are_relative_to_the_autopilot_local_origin() -> None:
+    with PeerAutopilot(armed=True, custom_mode=PX4_OFFBOARD, position_en=(300.0, 400.0),
+                       local_origin_en=(100.0, -50.0)) as peer, open_link(peer) as link:
+        link.wait_ready(5.0)
+        assert wait(lambda: link.local_origin_en is not None, 3.0)
+        link.stream(lambda t: SP(t, 1000.0, 2000.0, 0.0, 20.0, 0.0), altitude_m=100.0,
+                    time_origin_s=link.clock.now())
+        msg_id = mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+        assert wait(lambda: len(peer.messages(msg_id)) > 3, 3.0)
+        _, sp = peer.messages(msg_id)[-1]
+        assert (sp.x, sp.y) == (pytest.approx(2050.0, abs=0.5), pytest.approx(900.0, abs=0.5))

@@ -750,10 +750,12 @@ class Link:
         state = self._state
         if state is None:
             return
-        t_s = self.clock.to_unix_s(msg.time_boot_ms)
-        if abs(t_s - state.t_s) > 0.2:
+        dt = self.clock.to_unix_s(msg.time_boot_ms) - state.t_s
+        if abs(dt) > 0.5:
             return
-        offset = (state.east_m - msg.y, state.north_m - msg.x)
+        # the global fix moved to the local sample's instant: no bias from pairing them
+        offset = (state.east_m + state.vel_east_mps * dt - msg.y,
+                  state.north_m + state.vel_north_mps * dt - msg.x)
         old = self._local_origin_en
         if old is not None:  # smooth over position noise
             offset = (0.9 * old[0] + 0.1 * offset[0], 0.9 * old[1] + 0.1 * offset[1])
