@@ -18,7 +18,8 @@ import pytest
 from companion.log import recording_entities, uav_path, verify_recording
 from companion.mission import load_mission
 
-pytestmark = pytest.mark.slow
+# one xdist worker runs every flight of this module: each module fixture flies once
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("mission_e2e")]
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE = ROOT / "missions" / "case_study.toml"

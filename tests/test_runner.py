@@ -81,6 +81,10 @@ def _config(tmp_path: Path, **kw: Any) -> RunConfig:
     return RunConfig(**base)
 
 
+# the tests that read the module's one completed run share an xdist worker
+_COMPLETED = pytest.mark.xdist_group("runner_completed")
+
+
 @pytest.fixture(scope="module")
 def completed(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunConfig, int, Path]:
     """One run where every (fake) fly completes its share of the targets."""
@@ -95,6 +99,7 @@ def completed(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunConfig, int,
     return config, rc, record
 
 
+@_COMPLETED
 def test_every_vehicle_completing_exits_0_with_a_complete_report(completed: tuple) -> None:
     config, rc, _record = completed
     assert rc == 0
@@ -104,6 +109,7 @@ def test_every_vehicle_completing_exits_0_with_a_complete_report(completed: tupl
     assert set(report["vehicles"]) == set(UAVS)
 
 
+@_COMPLETED
 def test_the_merged_recording_has_the_world_and_every_vehicle(completed: tuple) -> None:
     config, _rc, _record = completed
     rrd = config.out_dir / "mission.rrd"
@@ -119,6 +125,7 @@ def test_the_merged_recording_has_the_world_and_every_vehicle(completed: tuple) 
     assert "/plots/arrival_spread_s/T1" in entities
 
 
+@_COMPLETED
 def test_fly_processes_get_a_full_loopback_zenoh_mesh_and_one_recording_id(
     completed: tuple,
 ) -> None:
