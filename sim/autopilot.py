@@ -51,7 +51,8 @@ Flavours (``flavor``)
     until the next one; position only
     => circle that point at ``NAV_LOITER_RAD``; velocity only => hold that course and
     speed.  MAV_CMD_DO_REPOSITION (LONG or INT) => AUTO.LOITER around the point.
-Both: a small parameter table (PARAM_REQUEST_LIST/READ/SET), MISSION_COUNT 0, legacy
+Both also stream GPS_RAW_INT (3D fix) and EXTENDED_SYS_STATE (landed state), and keep a
+small parameter table (PARAM_REQUEST_LIST/READ/SET), MISSION_COUNT 0, legacy
 REQUEST_DATA_STREAM, SET_MESSAGE_INTERVAL / REQUEST_MESSAGE for every message above,
 forced disarm (param2 = 21196) is the only way to disarm in flight.
 
@@ -372,6 +373,7 @@ class Autopilot:
             _M.MAVLINK_MSG_ID_VFR_HUD: 0.25,
             _M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
             _M.MAVLINK_MSG_ID_HOME_POSITION: 5.0,
+            _M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
         }
         return {k: _Stream(v) for k, v in s.items()}
 
@@ -1096,6 +1098,18 @@ def _encode_global_position(ap: Autopilot, t_s: float) -> Any:
     )
 
 
+def _encode_gps_raw(ap: Autopilot, t_s: float) -> Any:
+    st = ap.reported_state()
+    lat, lon, alt = ap.geodetic(st)
+    ve, vn = ground_velocity(st, ap.params)
+    cog = math.degrees(math.atan2(ve, vn)) % 360.0
+    return ap.mav.gps_raw_int_encode(
+        int(t_s * 1e6), _M.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)), int(round(lon * 1e7)),
+        int(round(alt * 1000.0)), 80, 120, int(round(math.hypot(ve, vn) * 100.0)),
+        int(round(cog * 100.0)) % 36000, 14,
+    )  # fmt: skip
+
+
 def _encode_local_position(ap: Autopilot, t_s: float) -> Any:
     st = ap.reported_state()
     ve, vn = ground_velocity(st, ap.params)
@@ -1165,6 +1179,7 @@ _ENCODERS = {
     _M.MAVLINK_MSG_ID_SYSTEM_TIME: _encode_system_time,
     _M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _encode_global_position,
     _M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _encode_local_position,
+    _M.MAVLINK_MSG_ID_GPS_RAW_INT: _encode_gps_raw,
     _M.MAVLINK_MSG_ID_ATTITUDE: _encode_attitude,
     _M.MAVLINK_MSG_ID_VFR_HUD: _encode_vfr_hud,
     _M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _encode_extended_sys_state,
