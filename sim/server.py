@@ -110,6 +110,10 @@ class SitlConfig:
     prearm_delay_s: float = 2.0
     guided_timeout_s: float = 3.0
     offboard_loss_timeout_s: float = 1.0
+    # Setpoint-loss timeouts never shorter than this many *wall* seconds: a companion runs on
+    # a host scheduled in wall time, and at speed-up S a 1 s (sim) COM_OF_LOSS_T would be
+    # 1/S s of wall time, shorter than a loaded host's scheduling hiccups.
+    min_wall_timeout_s: float = 0.5
     loiter_radius_m: float = 0.0
     position_noise_m: float = 0.0
     wind_east_mps: float = 0.0  # constant wind added to every vehicle's own (if any)
@@ -244,8 +248,10 @@ class SitlServer:
             home_alt_m=c.home_alt_m,
             telemetry_hz=c.telemetry_hz,
             prearm_delay_s=c.prearm_delay_s,
-            guided_timeout_s=c.guided_timeout_s,
-            offboard_loss_timeout_s=c.offboard_loss_timeout_s,
+            guided_timeout_s=max(c.guided_timeout_s, c.speedup * c.min_wall_timeout_s),
+            offboard_loss_timeout_s=max(
+                c.offboard_loss_timeout_s, c.speedup * c.min_wall_timeout_s
+            ),
             loiter_radius_m=c.loiter_radius_m,
             epoch_unix_s=c.epoch_unix_s,
             airborne=c.airborne,
