@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -162,3 +165,37 @@ def test_a_long_flight_logs_its_track_in_pieces_of_bounded_size(tmp_path: Path) 
     assert pieces == [uav_path("uav1", f"track/{k}") for k in range(5)]
     assert all(rows[p] == 1 for p in pieces)  # each finished piece is written once
     assert rows[uav_path("uav1", "track")] == 100  # the live piece, once per batch
+
+
+_WRITER = """
+import sys
+from companion.log import MissionLog
+log = MissionLog(sys.argv[1], recording_id=sys.argv[2], process_name="uav9", batch_size=10)
+i = 0
+while True:
+    log.pose("uav9", 0.1 * i, float(i), 0.0, 0.0)
+    i += 1
+    if i % 100 == 0:
+        log.flush()
+"""
+
+
+def test_a_part_cut_short_by_sigkill_still_merges_into_a_verified_file(tmp_path: Path) -> None:
+    part = tmp_path / "uav9.rrd"
+    writer = subprocess.Popen(
+        [sys.executable, "-c", _WRITER, str(part), RID], cwd=ROOT, stderr=subprocess.DEVNULL
+    )
+    try:
+        deadline = time.monotonic() + 60.0
+        while not (part.exists() and part.stat().st_size > 50_000):
+            assert writer.poll() is None, "the writer died"
+            assert time.monotonic() < deadline, "the writer wrote nothing"
+            time.sleep(0.05)
+    finally:
+        writer.kill()
+        writer.wait()
+    with pytest.raises(RecordingError):
+        verify_recording(part)  # no footer
+    out = merge_recordings([part, _write(tmp_path / "uav1.rrd", "uav1")], tmp_path / "m.rrd")
+    verify_recording(out)
+    assert recording_rows(out)[RID][uav_path("uav9", "pose")] > 0
