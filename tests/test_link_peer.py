@@ -9,6 +9,7 @@ everything it receives, so each test can check the order and content of what the
 from __future__ import annotations
 
 import math
+import os
 import random
 import select
 import socket
@@ -493,3 +494,45 @@ def test_px4_setpoints_are_relative_to_the_autopilot_local_origin() -> None:
         assert wait(lambda: len(peer.messages(msg_id)) > 3, 3.0)
         _, sp = peer.messages(msg_id)[-1]
         assert (sp.x, sp.y) == (pytest.approx(2050.0, abs=0.5), pytest.approx(900.0, abs=0.5))
+
+
+def test_serial_device_with_a_baud_rate_reaches_the_autopilot() -> None:
+    master, slave = os.openpty()
+    device = os.ttyname(slave)
+    stop = threading.Event()
+    seen_companion: list[Any] = []
+
+    def autopilot_on_the_wire() -> None:
+        tx = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+        rx = mavlink2.MAVLink(None)
+        rx.robust_parsing = True
+        t0 = time.monotonic()
+        while not stop.is_set():
+            now = time.monotonic() - t0
+            boot_ms = int(now * 1000)
+            for msg in (
+                tx.heartbeat_encode(mavlink2.MAV_TYPE_FIXED_WING,
+                                    mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0),
+                tx.system_time_encode(int((EPOCH_S + now) * 1e6), boot_ms),
+                tx.global_position_int_encode(boot_ms, int(HOME.lat_deg * 1e7),
+                                              int(HOME.lon_deg * 1e7), int(HOME.alt_m * 1e3),
+                                              0, 0, 0, 0, 0),
+            ):
+                os.write(master, bytes(msg.pack(tx)))
+            r, _, _ = select.select([master], [], [], 0.05)
+            if r:
+                seen_companion.extend(m for m in rx.parse_buffer(os.read(master, 4096)) or []
+                                      if m.get_msgId() == mavlink2.MAVLINK_MSG_ID_HEARTBEAT)
+
+    feeder = threading.Thread(target=autopilot_on_the_wire, daemon=True)
+    feeder.start()
+    try:
+        with Link.open(device, 1, baud=57600, home=HOME) as link:
+            assert link.wait_ready(5.0) is Flavour.ARDUPILOT
+            assert wait(lambda: bool(seen_companion), 3.0)
+            assert seen_companion[0].get_srcComponent() == 191
+    finally:
+        stop.set()
+        feeder.join(timeout=2.0)
+        os.close(master)
+        os.close(slave)

@@ -287,21 +287,28 @@ class Link:
         with self._lock:
             return msgspec.structs.replace(self._counters, tx_setpoints=self._streamer.sent)
 
-    def wait_ready(self, timeout_s: float = 30.0) -> Flavour:
-        """Block until HEARTBEAT, clock (and its rate) and position are in; return the flavour.
+    def wait_ready(self, timeout_s: float = 30.0, *, require_unix_time: bool = True) -> Flavour:
+        """Block until HEARTBEAT, clock (rate and, by default, Unix time) and position are in.
+
+        The Unix time (SYSTEM_TIME.time_unix_usec, GPS time on a real autopilot) is the
+        time base vehicles share for a common TOT; without it :meth:`MissionClock.now` runs
+        on the autopilot's boot time.
 
         Raises
         ------
         LinkError
-            If that does not happen within ``timeout_s`` host seconds.
+            If that does not happen within ``timeout_s`` host seconds; the message names
+            what is missing.
         """
-        ok = self.wait_for(lambda: self._status is not None and self.clock.rate_known
-                        and self._state is not None, timeout_s)
-        if not ok:
-            missing = [name for name, have in (("heartbeat", self._status is not None),
-                                               ("clock", self.clock.rate_known),
-                                               ("position", self._state is not None))
-                       if not have]
+        def checks() -> list[tuple[str, bool]]:
+            return [("heartbeat", self._status is not None),
+                    ("clock rate", self.clock.rate_known),
+                    ("Unix time (no GPS time yet?)",
+                     self.clock.has_unix or not require_unix_time),
+                    ("position", self._state is not None)]
+
+        if not self.wait_for(lambda: all(ok for _, ok in checks()), timeout_s):
+            missing = [name for name, ok in checks() if not ok]
             raise LinkError(f"autopilot {self.sysid} not ready after {timeout_s} s: "
                             f"no {', '.join(missing)}")
         flavour = self.flavour
