@@ -16,36 +16,26 @@ from companion.comms import CoopBus, MonotonicClock, Negotiator
 from companion.comms.local import open_loopback_team
 from companion.intercept import coordination_function
 from companion.mission import load_mission
-from companion.plan import (
-    EpochInput,
-    boundary_candidates,
-    cost_row,
-    flyable_candidates,
-    initial_starts,
-    member_limits,
-    plan_epoch,
-    threat_graph,
-    vehicle_candidates,
-)
+from companion.plan import EpochInput, cost_row, initial_starts, member_limits, plan_epoch
 
 MISSION_FILE = Path(__file__).resolve().parents[1] / "missions" / "case_study.toml"
 
 
 class CaseStudy:
-    """Each vehicle's own part of the case study's first epoch (as the agent computes it)."""
+    """Each vehicle's own part of the case study's first epoch, taken from the one-process
+    plan (``plan_epoch``, what ``companion plan`` runs), so the test follows the pipeline."""
 
     def __init__(self) -> None:
         self.mission = load_mission(MISSION_FILE)
         m = self.mission
         self.threats = np.array([t.position_m for t in m.threats], dtype=float).reshape(-1, 2)
-        self.graph = threat_graph(m, self.threats)
         self.starts = initial_starts(m)
         self.targets = [t.id for t in m.targets]
         self.uavs = [u.id for u in m.uavs]
+        self.plan = plan_epoch(EpochInput(m, self.threats, self.starts, tuple(self.targets)))
 
     def table(self, uav: str) -> agent.CostTable:
-        cands = vehicle_candidates(self.graph, self.mission, self.starts[uav], self.targets)
-        ml, mt = cost_row(cands, self.targets)
+        ml, mt = cost_row(self.plan.candidates[uav], self.targets)
         return agent.CostTable(
             uav=uav, t_propose_s=0.0, targets=list(self.targets),
             median_length_m=[float(x) for x in ml], median_threat=[float(x) for x in mt],
@@ -54,14 +44,9 @@ class CaseStudy:
 
     def team_message(self, uav: str, assignment: dict[str, str | None]) -> Any:
         m, mine = self.mission, assignment.get(uav)
-        if mine is None:
-            return None
-        k_max = max(m.planner.k, m.intercept.k_max)
-        wide = vehicle_candidates(self.graph, m, self.starts[uav], [mine], k=k_max)[mine]
-        bc = flyable_candidates(
-            m, uav, self.starts[uav], boundary_candidates(m, mine, wide, self.threats),
-            m.planner.k,
-        )
+        if mine is None or self.plan.assigned.get(uav) != mine:
+            return None  # only the plan's own target has boundary candidates here
+        bc = self.plan.boundary[uav]
         cf = coordination_function(
             bc.lengths_m[: m.planner.k], bc.threat_costs[: m.planner.k], kappa=m.planner.kappa,
             **member_limits(m, uav, self.starts[uav], self.threats),
@@ -120,7 +105,7 @@ def negotiate_all(case: CaseStudy, buses: list[CoopBus]) -> dict[str, Any]:
 
 def test_five_vehicles_agree_on_the_assignment_and_tots_companion_plan_computes(case, buses):
     out = negotiate_all(case, buses)
-    plan = plan_epoch(EpochInput(case.mission, case.threats, case.starts, tuple(case.targets)))
+    plan = case.plan
     assert set(out) == set(case.uavs)
     for u, r in out.items():
         assert r.agreed and sorted(r.tables) == sorted(case.uavs)
