@@ -16,7 +16,6 @@ import socket
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import pymap3d
@@ -25,6 +24,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.link import EventKind, Flavour, Geodetic, Link, LinkConfig, LinkEvent
 from companion.link.transport import open_transport
+from companion.trajectory import Setpoint
 
 HOME = Geodetic(-35.363261, 149.165230, 584.0)
 EPOCH_S = 1_767_225_600.0
@@ -179,19 +179,11 @@ class PeerAutopilot:
         self._heartbeat()
 
 
-@dataclass(frozen=True)
-class SP:
-    t_s: float
-    east_m: float
-    north_m: float
-    heading_rad: float
-    speed_mps: float
-    turn_rate_rad_s: float
 
 
-def east_line(t_s: float) -> SP:
+def east_line(t_s: float) -> Setpoint:
     """A straight reference flying east at 20 m/s."""
-    return SP(t_s, 20.0 * t_s, 0.0, 0.0, 20.0, 0.0)
+    return Setpoint(t_s, 20.0 * t_s, 0.0, 0.0, 20.0, 0.0)
 
 
 def wait(predicate: Callable[[], bool], timeout_s: float) -> bool:
@@ -282,7 +274,7 @@ def test_px4_setpoint_is_local_ned_position_velocity_yaw_and_yaw_rate() -> None:
             open_link(peer) as link:
         link.wait_ready(5.0)
         t0 = link.clock.now()
-        link.stream(lambda t: SP(t, 100.0 + 20.0 * t, 50.0, 0.0, 20.0, 0.05),
+        link.stream(lambda t: Setpoint(t, 100.0 + 20.0 * t, 50.0, 0.0, 20.0, 0.05),
                     altitude_m=120.0, time_origin_s=t0)
         msg_id = mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
         assert wait(lambda: len(peer.messages(msg_id)) > 5, 3.0)
@@ -323,19 +315,19 @@ def test_ardupilot_sequence_prearm_takeoff_arm_climb_guided_then_course_speed() 
         assert not peer.messages(mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED)
 
 
-def _stalling_sources() -> dict[str, Callable[[float], SP | None]]:
-    def none_after(t: float) -> SP | None:
+def _stalling_sources() -> dict[str, Callable[[float], Setpoint | None]]:
+    def none_after(t: float) -> Setpoint | None:
         return east_line(t) if t < 1.0 else None
 
-    def raises_after(t: float) -> SP:
+    def raises_after(t: float) -> Setpoint:
         if t >= 1.0:
             raise RuntimeError("planner crashed")
         return east_line(t)
 
-    def frozen_after(t: float) -> SP:
+    def frozen_after(t: float) -> Setpoint:
         return east_line(min(t, 1.0))
 
-    def hangs_after(t: float) -> SP:
+    def hangs_after(t: float) -> Setpoint:
         if t >= 1.0:
             time.sleep(3.0)  # a planner stuck in a computation
         return east_line(t)
@@ -488,7 +480,7 @@ def test_px4_setpoints_are_relative_to_the_autopilot_local_origin() -> None:
                        local_origin_en=(100.0, -50.0)) as peer, open_link(peer) as link:
         link.wait_ready(5.0)
         assert wait(lambda: link.local_origin_en is not None, 3.0)
-        link.stream(lambda t: SP(t, 1000.0, 2000.0, 0.0, 20.0, 0.0), altitude_m=100.0,
+        link.stream(lambda t: Setpoint(t, 1000.0, 2000.0, 0.0, 20.0, 0.0), altitude_m=100.0,
                     time_origin_s=link.clock.now())
         msg_id = mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
         assert wait(lambda: len(peer.messages(msg_id)) > 3, 3.0)

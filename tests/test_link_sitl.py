@@ -14,12 +14,12 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.link import EventKind, Flavour, Geodetic, GuidanceConfig, Link, LinkConfig
+from companion.trajectory import Setpoint
 
 server = pytest.importorskip("sim.server")
 
@@ -31,14 +31,6 @@ LEG_S = 25.0
 TURN_S = (math.pi / 2) / TURN_RAD_S  # 18 s
 
 
-@dataclass(frozen=True)
-class SP:
-    t_s: float
-    east_m: float
-    north_m: float
-    heading_rad: float
-    speed_mps: float
-    turn_rate_rad_s: float
 
 
 class LegTurnLeg:
@@ -49,7 +41,7 @@ class LegTurnLeg:
         self.origin: tuple[float, float, float, float] | None = None  # t, east, north, psi
         self._lock = threading.Lock()
 
-    def __call__(self, t_s: float) -> SP | None:
+    def __call__(self, t_s: float) -> Setpoint | None:
         with self._lock:
             if self.origin is None:
                 state = self._link.state
@@ -58,29 +50,29 @@ class LegTurnLeg:
                 self.origin = (t_s, state.east_m, state.north_m, state.course_rad)
         return self.at(t_s)
 
-    def at(self, t_abs_s: float) -> SP:
+    def at(self, t_abs_s: float) -> Setpoint:
         t0, e0, n0, psi0 = self.origin or (0.0, 0.0, 0.0, 0.0)
         t_s = t_abs_s - t0
         sp = self._at(t_s, e0, n0, psi0)
-        return SP(t_abs_s, sp.east_m, sp.north_m, sp.heading_rad, sp.speed_mps,
+        return Setpoint(t_abs_s, sp.east_m, sp.north_m, sp.heading_rad, sp.speed_mps,
                   sp.turn_rate_rad_s)
 
     @staticmethod
-    def _at(t_s: float, e0: float, n0: float, psi0: float) -> SP:
+    def _at(t_s: float, e0: float, n0: float, psi0: float) -> Setpoint:
         v, w = SPEED_MPS, TURN_RAD_S
         if t_s <= LEG_S:
-            return SP(t_s, e0 + v * t_s * math.cos(psi0), n0 + v * t_s * math.sin(psi0), psi0,
+            return Setpoint(t_s, e0 + v * t_s * math.cos(psi0), n0 + v * t_s * math.sin(psi0), psi0,
                       v, 0.0)
         e1, n1 = e0 + v * LEG_S * math.cos(psi0), n0 + v * LEG_S * math.sin(psi0)
         r = v / w
         ce, cn = e1 - r * math.sin(psi0), n1 + r * math.cos(psi0)  # centre on the left
         if t_s <= LEG_S + TURN_S:
             psi = psi0 + w * (t_s - LEG_S)
-            return SP(t_s, ce + r * math.sin(psi), cn - r * math.cos(psi), psi, v, w)
+            return Setpoint(t_s, ce + r * math.sin(psi), cn - r * math.cos(psi), psi, v, w)
         psi = psi0 + math.pi / 2
         e2, n2 = ce + r * math.sin(psi), cn - r * math.cos(psi)
         d = v * (t_s - LEG_S - TURN_S)
-        return SP(t_s, e2 + d * math.cos(psi), n2 + d * math.sin(psi), psi, v, 0.0)
+        return Setpoint(t_s, e2 + d * math.cos(psi), n2 + d * math.sin(psi), psi, v, 0.0)
 
 
 @contextmanager
@@ -162,18 +154,19 @@ def test_watchdog_puts_the_sitl_in_loiter_when_the_planner_stalls(flavor: str,
         ref = LegTurnLeg(link)
         planner_dead = threading.Event()
 
-        def stalling(t_s: float) -> SP | None:
+        def stalling(t_s: float) -> Setpoint | None:
             return None if planner_dead.is_set() else ref(t_s)
 
         link.arm_and_start(stalling, altitude_m=100.0, time_origin_s=link.clock.now(),
                            timeout_s=30.0)
         assert link.status is not None and link.status.mode != loiter
         planner_dead.set()
-        assert wait(lambda: bool(link.status and link.status.mode == loiter), 5.0)
-        kinds = []
+        in_loiter = wait(lambda: bool(link.status and link.status.mode == loiter), 5.0)
+        events = []
         while not link.events.empty():
-            kinds.append(link.events.get_nowait().kind)
-        assert EventKind.LOITER_COMMANDED in kinds
+            events.append(link.events.get_nowait())
+        assert in_loiter, f"mode {link.status and link.status.mode}, events {events}"
+        assert EventKind.LOITER_COMMANDED in [e.kind for e in events]
 
 
 def test_link_over_tcp_detects_the_sitl_flavour() -> None:
@@ -201,12 +194,12 @@ def _signing_sitl(flavor: str = "px4") -> object:
     return server.SitlServer(cfg)
 
 
-def _hold(link: Link) -> Callable[[float], SP | None]:
-    def source(t_s: float) -> SP | None:
+def _hold(link: Link) -> Callable[[float], Setpoint | None]:
+    def source(t_s: float) -> Setpoint | None:
         state = link.state
         if state is None:
             return None
-        return SP(t_s, state.east_m, state.north_m, state.course_rad, SPEED_MPS, 0.0)
+        return Setpoint(t_s, state.east_m, state.north_m, state.course_rad, SPEED_MPS, 0.0)
     return source
 
 

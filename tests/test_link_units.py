@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import hashlib
 import math
-from dataclasses import dataclass
 
 import pytest
 from hypothesis import given, settings
@@ -22,17 +21,7 @@ from companion.link.guidance import (
     wrap_pi,
 )
 from companion.link.signing import SigningKeyError, load_signing_key, signing_timestamp
-
-
-@dataclass(frozen=True)
-class SP:
-    t_s: float
-    east_m: float
-    north_m: float
-    heading_rad: float
-    speed_mps: float
-    turn_rate_rad_s: float
-
+from companion.trajectory import Setpoint
 
 angles = st.floats(-10.0, 10.0, allow_nan=False)
 speeds = st.floats(0.0, 60.0, allow_nan=False)
@@ -81,7 +70,7 @@ def test_east_heading_is_ned_yaw_90_degrees() -> None:
 def test_local_ned_target_velocity_points_along_yaw(
     east: float, north: float, heading: float, speed: float, turn: float, alt: float
 ) -> None:
-    tgt = local_ned_target(SP(0.0, east, north, heading, speed, turn), altitude_m=alt)
+    tgt = local_ned_target(Setpoint(0.0, east, north, heading, speed, turn), altitude_m=alt)
     assert (tgt.x_m, tgt.y_m, tgt.z_m) == (north, east, -alt)
     assert tgt.vx_mps == pytest.approx(speed * math.cos(tgt.yaw_rad), abs=1e-9)
     assert tgt.vy_mps == pytest.approx(speed * math.sin(tgt.yaw_rad), abs=1e-9)
@@ -89,7 +78,7 @@ def test_local_ned_target_velocity_points_along_yaw(
 
 
 def test_local_ned_target_subtracts_the_autopilot_origin() -> None:
-    tgt = local_ned_target(SP(0.0, 100.0, 50.0, 0.0, 20.0, 0.0), altitude_m=80.0,
+    tgt = local_ned_target(Setpoint(0.0, 100.0, 50.0, 0.0, 20.0, 0.0), altitude_m=80.0,
                            origin_east_m=30.0, origin_north_m=-20.0)
     assert (tgt.x_m, tgt.y_m) == (70.0, 70.0)
 
@@ -100,7 +89,7 @@ CFG = GuidanceConfig(speed_min_mps=15.0, speed_max_mps=30.0,
 
 
 def test_on_the_reference_the_law_commands_its_heading_and_speed() -> None:
-    cmd = course_speed_command(SP(0.0, 10.0, 20.0, 0.3, 22.0, 0.0), 10.0, 20.0, CFG)
+    cmd = course_speed_command(Setpoint(0.0, 10.0, 20.0, 0.3, 22.0, 0.0), 10.0, 20.0, CFG)
     assert cmd.course_rad == pytest.approx(0.3)
     assert cmd.speed_mps == pytest.approx(22.0)
     assert cmd.accel_limit_mps2 == pytest.approx(22.0 * math.radians(10.0))
@@ -110,7 +99,7 @@ def test_on_the_reference_the_law_commands_its_heading_and_speed() -> None:
 def test_left_of_the_reference_turns_right_and_never_beyond_perpendicular(
     heading: float, offset: float
 ) -> None:
-    sp = SP(0.0, 0.0, 0.0, heading, 22.0, 0.0)
+    sp = Setpoint(0.0, 0.0, 0.0, heading, 22.0, 0.0)
     left = (-math.sin(heading) * offset, math.cos(heading) * offset)
     delta = wrap_pi(course_speed_command(sp, *left, CFG).course_rad - heading)
     assert -math.pi / 2 < delta < 0.0
@@ -118,7 +107,7 @@ def test_left_of_the_reference_turns_right_and_never_beyond_perpendicular(
 
 @given(st.floats(-5000.0, 5000.0), speeds)
 def test_speed_command_corrects_timing_within_limits(along: float, v_ref: float) -> None:
-    sp = SP(0.0, 0.0, 0.0, 0.0, v_ref, 0.0)
+    sp = Setpoint(0.0, 0.0, 0.0, 0.0, v_ref, 0.0)
     cmd = course_speed_command(sp, along, 0.0, CFG)
     assert CFG.speed_min_mps <= cmd.speed_mps <= CFG.speed_max_mps
     if along > 1.0 and v_ref > CFG.speed_min_mps + 1.0:
@@ -126,12 +115,12 @@ def test_speed_command_corrects_timing_within_limits(along: float, v_ref: float)
 
 
 def test_left_turn_feeds_forward_a_left_course() -> None:
-    cmd = course_speed_command(SP(0.0, 0.0, 0.0, 0.0, 20.0, 0.1), 0.0, 0.0, CFG)
+    cmd = course_speed_command(Setpoint(0.0, 0.0, 0.0, 0.0, 20.0, 0.1), 0.0, 0.0, CFG)
     assert cmd.course_rad == pytest.approx(0.1 * CFG.heading_lag_s)
 
 
 def test_cross_track_integral_grows_against_a_steady_offset_and_is_clamped() -> None:
-    sp = SP(0.0, 0.0, 0.0, 0.0, 20.0, 0.0)
+    sp = Setpoint(0.0, 0.0, 0.0, 0.0, 20.0, 0.0)
     integral = 0.0
     for _ in range(10_000):
         integral = course_speed_command(sp, 0.0, 10.0, CFG, integral_rad=integral,
@@ -141,7 +130,7 @@ def test_cross_track_integral_grows_against_a_steady_offset_and_is_clamped() -> 
 
 @given(angles)
 def test_course_compass_degrees_are_in_range(course: float) -> None:
-    cmd = course_speed_command(SP(0.0, 0.0, 0.0, course, 20.0, 0.0), 0.0, 0.0, CFG)
+    cmd = course_speed_command(Setpoint(0.0, 0.0, 0.0, course, 20.0, 0.0), 0.0, 0.0, CFG)
     assert 0.0 <= cmd.course_compass_deg < 360.0
 
 
