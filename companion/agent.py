@@ -42,7 +42,7 @@ import math
 import os
 import tempfile
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -213,6 +213,8 @@ class Channel(Protocol):
     every member computes them on the same inputs (see ``companion.comms.negotiate``).
     """
 
+    def gather(self, expected: Iterable[str], timeout_s: float) -> tuple[str, ...]: ...
+
     def next_epoch(self, at_least: int) -> int: ...
 
     def run_epoch(
@@ -238,6 +240,9 @@ class SoloChannel:
 
     def __init__(self, uav_id: str) -> None:
         self._uav = uav_id
+
+    def gather(self, expected: Iterable[str], timeout_s: float) -> tuple[str, ...]:
+        return (self._uav,)
 
     def next_epoch(self, at_least: int) -> int:
         return at_least
@@ -292,6 +297,7 @@ class AgentConfig:
     max_mission_s: float = 7200.0
     telemetry_timeout_s: float = 10.0  # wall seconds without telemetry => give up
     poll_s: float = 0.01  # wall seconds between looks at the link's latest state
+    gather_s: float = 15.0  # wall seconds to wait for the whole team before the first epoch
 
 
 @dataclass
@@ -331,8 +337,7 @@ class Agent:
         self.arrivals: dict[str, float] = {}
         self.epoch = 0
         self.reference: Reference | None = None
-        self.target: str | None = None
-        self.tot_s: float | None = None
+        self._legs: list[tuple[float, str | None, float | None]] = []  # (t_start, target, tot)
         self.team_members: tuple[str, ...] = ()
         self.members_used: tuple[str, ...] = ()
         self.teams_log: list[dict[str, Any]] = []
@@ -340,6 +345,7 @@ class Agent:
         self.pending: list[TeamEvent] = []
         self.track = _Track()
         self.max_cmd_turn_rate = 0.0
+        self._pose: dict[str, float] = {}
         self._xte: list[float] = []  # |cross-track error| samples (m), from the link
         self.replans = 0
         self.status = "starting"
@@ -350,6 +356,23 @@ class Agent:
         self._done = False
         self._last_state_t = -math.inf
         self._stop_reason: str | None = None
+
+    # -- legs: which target the reference flies to, from when ---------------------------------
+    def _leg_at(self, t_s: float) -> tuple[str | None, float | None]:
+        """(target, TOT) of the reference piece flown at mission time ``t_s``."""
+        for t0, target, tot in reversed(self._legs):
+            if t0 <= t_s:
+                return target, tot
+        return None, None
+
+    @property
+    def target(self) -> str | None:
+        """The target of the latest plan (it may start flying only at its epoch's start)."""
+        return self._legs[-1][1] if self._legs else None
+
+    @property
+    def tot_s(self) -> float | None:
+        return self._legs[-1][2] if self._legs else None
 
     # -- public ---------------------------------------------------------------------------
     def run(self) -> int:
@@ -362,7 +385,9 @@ class Agent:
             state = self._wait_state()
             self._reset_reference(state)  # take-off may have moved the vehicle
             self._event("guided", flavour=str(self.link.flavour), t_s=state.t_s)
-            self._replan(state.t_s, "initial")
+            team = self.channel.gather([u.id for u in self.mission.uavs], self.cfg.gather_s)
+            self._event("team", members=list(team))
+            self._replan(self._wait_state().t_s, "initial")
             while not self._done:
                 self._tick()
             return 0 if self.status == "complete" else 1
@@ -404,9 +429,11 @@ class Agent:
         if self._stop_reason is not None:
             self._complete(f"stopped: {self._stop_reason}", ok=False)
             return
+        self._drain_link_events()
+        if self._done:
+            return
         state = self._wait_state()
         now = state.t_s
-        self._drain_link_events()
         self._record(state)
         for det in self.sensor.update(now, state.east_m, state.north_m):
             self._on_detection(det)
@@ -425,15 +452,25 @@ class Agent:
         self._write_status(now)
 
     def _drain_link_events(self) -> None:
-        events = getattr(self.link, "events", None)
-        while events is not None and not events.empty():
-            ev = events.get_nowait()
-            self._event(
-                f"link_{str(getattr(ev.kind, 'value', ev.kind)).lower()}",
-                detail=str(getattr(ev, "detail", "")),
-            )
+        """Log the link's events; the autopilot leaving the companion's mode ends the flight.
+
+        CONTROL_LOST is a pilot taking over or the autopilot's own failsafe: the companion
+        never fights it. This vehicle leaves the mission (its team replans without it).
+        """
+        while not self.link.events.empty():
+            ev = self.link.events.get_nowait()
+            kind = str(getattr(ev.kind, "value", ev.kind))
+            self._event(f"link_{kind}", detail=str(ev.detail), t_s=ev.t_s)
+            if kind == "control_lost" and not self._done:
+                self._complete(f"autopilot took control back: {ev.detail}", ok=False)
 
     def _record(self, state: Any) -> None:
+        self._pose = {
+            "east_m": state.east_m,
+            "north_m": state.north_m,
+            "heading_rad": state.heading_rad,
+            "speed_mps": state.ground_speed_mps,
+        }
         tracking = getattr(self.link, "tracking", None)
         if tracking is not None:
             self._xte.append(abs(float(tracking.cross_track_m)))
@@ -495,26 +532,27 @@ class Agent:
         return e.kind == "retry"
 
     def _check_arrival(self, state: Any) -> None:
+        """Detect the crossing of the radar boundary of the target flown to right now."""
         prev = self._prev_pos
         self._prev_pos = (state.t_s, state.east_m, state.north_m)
-        if self.target is None or self.target in self.arrivals or prev is None:
+        target, tot = self._leg_at(state.t_s)
+        if target is None or target in self.arrivals or prev is None:
             return
-        tgt = next(t for t in self.mission.targets if t.id == self.target)
+        tgt = next(t for t in self.mission.targets if t.id == target)
         c = np.asarray(tgt.position_m, dtype=float)
         r = tgt.radar_radius_m
-        d1 = math.hypot(state.east_m - c[0], state.north_m - c[1])
-        if d1 > r:
+        if math.hypot(state.east_m - c[0], state.north_m - c[1]) > r:
             return
         d0 = math.hypot(prev[1] - c[0], prev[2] - c[1])
         s = 1.0 if d0 <= r else _crossing_fraction(prev[1:], (state.east_m, state.north_m), c, r)
         t_arr = prev[0] + s * (state.t_s - prev[0])
-        self.arrivals[self.target] = t_arr
-        err = t_arr - self.tot_s if self.tot_s is not None else math.nan
-        self._event("arrival", target=self.target, t_s=t_arr, tot_s=self.tot_s, error_s=err)
+        self.arrivals[target] = t_arr
+        err = t_arr - tot if tot is not None else math.nan
+        self._event("arrival", target=target, t_s=t_arr, tot_s=tot, error_s=err)
         if self.rr is not None:
-            self.rr.event(t_arr, f"{self.me} on {self.target}'s radar boundary, error {err:+.2f} s")
-        if self.target not in self.visited:
-            event = TeamEvent("visited", t_arr, self.target)
+            self.rr.event(t_arr, f"{self.me} on {target}'s radar boundary, error {err:+.2f} s")
+        if target not in self.visited:
+            event = TeamEvent("visited", t_arr, target)
             self.channel.publish_event(event)
             self.pending.append(event)
 
@@ -523,11 +561,15 @@ class Agent:
 
     # -- planning -------------------------------------------------------------------------
     def _committed(self, t_e: float) -> bool:
+        """Commit rule: the team's TOT falls within ``commit_s`` after the epoch start and this
+        vehicle has not crossed yet: it keeps its target, path and TOT. (A TOT before the
+        epoch start is no commitment: the vehicle arrives on its old plan, then bids.)"""
+        target, tot = self._leg_at(t_e)
         return (
-            self.target is not None
-            and self.tot_s is not None
-            and self.target not in self.visited
-            and self.tot_s - t_e < self.cfg.commit_s
+            target is not None
+            and tot is not None
+            and target not in self.arrivals
+            and t_e < tot < t_e + self.cfg.commit_s
         )
 
     def _start_at(self, t_s: float) -> VehicleStart:
@@ -548,7 +590,8 @@ class Agent:
         threats = self._threats_m()
         graph = threat_graph(m, threats)
         targets = [t.id for t in m.targets if t.id not in self.visited]
-        cands = {} if committed else vehicle_candidates(graph, m, self._start_at(t_prop), targets)
+        start = self._start_at(t_prop)
+        cands = {} if committed else vehicle_candidates(graph, m, start, targets, uav_id=self.me)
         ml, mt = cost_row(cands, targets) if cands else (np.zeros(0), np.zeros(0))
         table = CostTable(
             uav=self.me,
@@ -557,7 +600,7 @@ class Agent:
             median_length_m=[float(x) for x in ml],
             median_threat=[float(x) for x in mt],
             visited=sorted(self.visited),
-            committed_to=self.target if committed else None,
+            committed_to=self._leg_at(t_prop)[0] if committed else None,
         )
         self._event("epoch", epoch=self.epoch, why=why, t_propose_s=t_prop, committed=committed)
         ctx: dict[str, Any] = {"teams": {}}
@@ -573,7 +616,9 @@ class Agent:
                 return None
             start_e = self._start_at(_epoch_start(tables))
             k_max = max(m.planner.k, m.intercept.k_max)
-            wide = vehicle_candidates(graph, m, start_e, [mine], k=k_max)[mine]
+            wide = vehicle_candidates(graph, m, start_e, [mine], k=k_max, uav_id=self.me)[mine]
+            if not wide:  # the agreed start moved too close to the target: abstain
+                return None
             bc = flyable_candidates(
                 m, self.me, start_e, boundary_candidates(m, mine, wide, threats), m.planner.k
             )
@@ -646,8 +691,8 @@ class Agent:
         bc = ctx["boundary"]
         traj = vehicle_trajectory(m, self.me, ctx["start"], bc, team)
         self.reference.switch(t_start, traj)
-        self.target = target
-        self.tot_s = t_start + team.tot.tot_s
+        tot_abs = t_start + team.tot.tot_s
+        self._set_leg(t_start, target, tot_abs)
         self.team_members = team.members
         choice = team.tot.choices[self.me]
         self.teams_log.append(
@@ -656,7 +701,7 @@ class Agent:
                 "target": target,
                 "members": list(team.members),
                 "t_start_s": t_start,
-                "tot_s": self.tot_s,
+                "tot_s": tot_abs,
                 "planned_length_m": float(traj.length_m),
                 "path_length_m": float(traj.path_length_m),
                 "speed_mps": float(traj.length_m / traj.duration_s),
@@ -673,11 +718,15 @@ class Agent:
             self.rr.team(
                 target,
                 list(team.members),
-                self.tot_s,
+                tot_abs,
                 {u: [list(s) for s in f.segments] for u, f in team.functions.items()},
                 t_start,
             )
-            self.rr.scalars(self.me, t_start, tot_s=self.tot_s)
+            self.rr.scalars(self.me, t_start, tot_s=tot_abs)
+
+    def _set_leg(self, t_start: float, target: str | None, tot_s: float | None) -> None:
+        self._legs = [leg for leg in self._legs if leg[0] < t_start]
+        self._legs.append((t_start, target, tot_s))
 
     def _hold(self, t_start: float, why: str) -> None:
         """Orbit where the reference will be at ``t_start`` (no target for now)."""
@@ -687,7 +736,8 @@ class Agent:
         self.reference.switch(
             t_start, Orbit(sp.east_m, sp.north_m, sp.heading_rad, self.uav.speed_min_mps, c)
         )
-        self.target, self.tot_s, self.team_members = None, None, ()
+        self._set_leg(t_start, None, None)
+        self.team_members = ()
         self._event("hold", why=why, t_s=t_start)
 
     # -- reporting ------------------------------------------------------------------------
@@ -720,6 +770,8 @@ class Agent:
             "target": self.target,
             "tot_s": self.tot_s,
             "targets_done": sorted(self.visited),
+            "visited": dict(self.visited),
+            **self._pose,
         }
         self.channel.publish_status(status)
         if self.cfg.out_dir is not None:

@@ -30,7 +30,7 @@ from typing import Any
 from companion.agent import Agent, AgentConfig, SoloChannel
 from companion.link import Link, LinkConfig, load_signing_key
 from companion.link.telemetry import Geodetic
-from companion.mission import MissionError, load_mission
+from companion.mission import Mission, MissionError, load_mission
 
 __all__ = ["register", "run"]
 
@@ -55,14 +55,38 @@ def register(sub: Any) -> None:
 
 
 def _add_zenoh(p: argparse.ArgumentParser) -> None:
-    try:
-        from companion.comms import add_zenoh_arguments
-    except ImportError:  # comms not installed in this tree yet
-        return
+    from companion.comms.config import add_zenoh_arguments
+
     add_zenoh_arguments(p)
+    p.add_argument(
+        "--negotiation-deadline-s",
+        type=float,
+        default=2.0,
+        help="longest wait of each negotiation phase (host seconds)",
+    )
+
+
+def open_team_channel(args: argparse.Namespace, mission: Mission, uav_id: str) -> Any:
+    """The Zenoh team channel of this vehicle, from the command line's Zenoh options."""
+    from companion.comms.bus import CoopBus, MonotonicClock
+    from companion.comms.config import zenoh_config
+    from companion.team import ZenohChannel
+
+    try:
+        config = zenoh_config(args)
+    except ValueError as exc:
+        raise MissionError("(command line)", "--zenoh-*", None, str(exc)) from None
+    bus = CoopBus.open(config, mission.name, uav_id, [u.id for u in mission.uavs], MonotonicClock())
+    detect = {
+        pid: p.detect_radius_m
+        for pid, p in zip(mission.popup_ids(), mission.popup_threats, strict=True)
+    }
+    return ZenohChannel(bus, deadline_s=args.negotiation_deadline_s, popup_detect_radius_m=detect)
 
 
 def run(args: argparse.Namespace) -> int:
+    # The setpoint stream runs on the link's thread beside planning: hand the GIL over often.
+    sys.setswitchinterval(0.001)
     mission = load_mission(args.mission)
     try:
         uav = mission.uav(args.uav)
@@ -91,15 +115,13 @@ def run(args: argparse.Namespace) -> int:
         baud=args.baud,
         home=home,
         signing_key=key,
-        config=LinkConfig(rate_hz=mission.link.setpoint_rate_hz),
+        config=LinkConfig(
+            rate_hz=mission.link.setpoint_rate_hz,
+            # the stall watchdog counts mission seconds: keep it >= 0.5 s of host time
+            stall_timeout_s=max(1.0, 0.5 * (args.speedup or 1.0)),
+        ),
     )
-    channel: Any
-    if args.solo:
-        channel = SoloChannel(uav.id)
-    else:
-        from companion.comms import open_team_channel
-
-        channel = open_team_channel(args, mission, uav.id)
+    channel = SoloChannel(uav.id) if args.solo else open_team_channel(args, mission, uav.id)
     mission_log = _open_log(args, uav.id)
     agent = Agent(
         AgentConfig(

@@ -153,14 +153,31 @@ def vehicle_candidates(
     start: VehicleStart,
     target_ids: Sequence[str],
     k: int | None = None,
+    *,
+    uav_id: str | None = None,
 ) -> dict[str, list[CandidatePath]]:
-    """k-best paths from one vehicle to every listed target, best first."""
+    """k-best paths from one vehicle to every listed target, best first.
+
+    With ``uav_id``, a target whose radar circle comes closer to the start than two of the
+    vehicle's turn diameters gets no candidates (it is unreachable this epoch): the initial
+    turn of a trajectory from there would cut into the radar circle long before TOT (and from
+    inside the circle there is no boundary left to arrive on).
+    """
     k = mission.planner.k if k is None else k
     start_m = np.asarray(start.position_m, dtype=float)
-    return {
-        tid: k_best_paths(graph, start_m, np.asarray(_target(mission, tid).position_m), k)
-        for tid in target_ids
-    }
+    clearance = 0.0
+    if uav_id is not None:
+        u = mission.uav(uav_id)
+        clearance = 4.0 * u.speed_max_mps / _tg_turn_rate_rad_s(mission, u)
+    out: dict[str, list[CandidatePath]] = {}
+    for tid in target_ids:
+        t = _target(mission, tid)
+        goal = np.asarray(t.position_m, dtype=float)
+        if float(np.hypot(*(goal - start_m))) <= t.radar_radius_m + clearance:
+            out[tid] = []
+        else:
+            out[tid] = k_best_paths(graph, start_m, goal, k)
+    return out
 
 
 def cost_row(
@@ -211,16 +228,18 @@ def flyable_candidates(
     The TG keeps a path's length wherever geometry allows (Anderson & Beard's length-matched
     corners), but not always: an initial turn from the vehicle's heading onto the first leg
     (a replan can start with a U-turn) or legs too short for their corners leave an excess.
-    Planning TOT on the flyable length keeps arrival simultaneous there too. Computed at the
-    nominal speed; the small dependence of the turn radius on speed is absorbed by
-    :func:`vehicle_trajectory`'s speed re-solve.
+    Planning TOT on the flyable length keeps arrival simultaneous there too. The trajectories
+    are built at the top planning speed (``member_limits``), where the turn radius and so the
+    excess are largest: at any slower agreed speed the trajectory is at most as long, and
+    :func:`vehicle_trajectory`'s speed re-solve slows down to match it.
     """
     u = mission.uav(uav_id)
+    v_top = u.speed_max_mps - mission.intercept.speed_margin * (u.speed_max_mps - u.speed_min_mps)
     lengths = bc.lengths_m.copy()
     for j in range(min(n, len(lengths))):
         traj = build_trajectory(
             bc.waypoints[j],
-            speed_mps=u.speed_nom_mps,
+            speed_mps=v_top,
             turn_rate_rad_s=_tg_turn_rate_rad_s(mission, u),
             initial_heading_rad=start.heading_rad,
         )
@@ -336,7 +355,9 @@ def plan_epoch(epoch: EpochInput) -> MissionPlan:
     targets = list(epoch.target_ids)
 
     t = time.perf_counter()
-    candidates = {u: vehicle_candidates(graph, mission, epoch.starts[u], targets) for u in uav_ids}
+    candidates = {
+        u: vehicle_candidates(graph, mission, epoch.starts[u], targets, uav_id=u) for u in uav_ids
+    }
     timings["k_best_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -359,7 +380,9 @@ def plan_epoch(epoch: EpochInput) -> MissionPlan:
         if not members:
             continue
         for u in members:
-            wide = vehicle_candidates(graph, mission, epoch.starts[u], [tid], k=k_max)[tid]
+            wide = vehicle_candidates(graph, mission, epoch.starts[u], [tid], k=k_max, uav_id=u)[
+                tid
+            ]
             bc = boundary_candidates(mission, tid, wide, epoch.threats_m)
             boundary[u] = flyable_candidates(mission, u, epoch.starts[u], bc, mission.planner.k)
         limits = {u: member_limits(mission, u, epoch.starts[u], epoch.threats_m) for u in members}

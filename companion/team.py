@@ -1,0 +1,175 @@
+"""The Zenoh team channel: ``companion.comms`` (bus + negotiator) as the agent's Channel.
+
+Contract
+--------
+:class:`ZenohChannel` implements :class:`companion.agent.Channel` for one vehicle:
+
+- ``run_epoch`` runs :class:`companion.comms.Negotiator` with the agent's pure functions
+  (tables -> G*, the own coordination function, the team's TOT*) and returns an
+  :class:`~companion.agent.EpochOutcome`; a disagreement comes back ``agreed=False``;
+- ``next_epoch(at_least)``: the team's current epoch if it is ahead (join it), else
+  ``at_least`` (start a new one);
+- events in (:meth:`poll_events`): liveliness changes (joined / lost), pop-up threat reports of
+  any source, targets visited (from the members' states), the team moving to a later epoch;
+- events out: pop-up detections (``threats/<id>``), visits and status (``state/<uav>``).
+
+It holds no planning logic and imports no Zenoh itself (``companion.comms`` does).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Iterable
+from typing import Any
+
+from companion.agent import (
+    AssignmentFn,
+    CostTable,
+    EpochOutcome,
+    TeamEvent,
+    TeamMessage,
+    TeamMessageFn,
+    TotFn,
+)
+from companion.comms.bus import CoopBus, MembershipChange
+from companion.comms.messages import StateMsg, ThreatReport
+from companion.comms.negotiate import Negotiator
+
+__all__ = ["ZenohChannel"]
+
+log = logging.getLogger(__name__)
+
+
+class ZenohChannel:
+    """One vehicle's team channel over a :class:`CoopBus` (see the module docstring).
+
+    Parameters
+    ----------
+    bus : CoopBus
+        The vehicle's bus; closed with the channel.
+    deadline_s : float
+        Longest wait of each negotiation phase (bus clock: host seconds).
+    popup_detect_radius_m : dict, optional
+        Detection radius to put in the reports of the mission's pop-ups.
+    """
+
+    def __init__(
+        self,
+        bus: CoopBus,
+        *,
+        deadline_s: float = 2.0,
+        popup_detect_radius_m: dict[str, float] | None = None,
+    ) -> None:
+        self.bus = bus
+        self.deadline_s = deadline_s
+        self.negotiator: Negotiator[CostTable, TeamMessage] = Negotiator(
+            bus, CostTable, TeamMessage
+        )
+        self._detect = dict(popup_detect_radius_m or {})
+        self._visited: dict[str, float] = {}
+        self._epoch_reported = -1
+        self._status: dict[str, Any] = {}
+
+    def gather(self, expected: Iterable[str], timeout_s: float) -> tuple[str, ...]:
+        """Wait (up to ``timeout_s``) for the expected vehicles; return the live members."""
+        self.bus.wait_for_members(expected, timeout_s)
+        self.bus.discover_epoch(timeout_s=min(1.0, timeout_s))
+        return tuple(sorted(self.bus.members()))
+
+    def next_epoch(self, at_least: int) -> int:
+        return max(at_least, self.bus.highest_epoch())
+
+    def run_epoch(
+        self,
+        epoch: int,
+        table: CostTable,
+        compute_assignment: AssignmentFn,
+        make_team_message: TeamMessageFn,
+        compute_tot: TotFn,
+    ) -> EpochOutcome:
+        r = self.negotiator.run_epoch(
+            epoch,
+            table,
+            compute_assignment,
+            make_team_message,
+            compute_tot,
+            deadline_s=self.deadline_s,
+        )
+        notes = []
+        if r.left_out:
+            notes.append(f"left out {list(r.left_out)}")
+        for phase in (r.assignment_phase, r.tot_phase):
+            if phase is not None and not phase.agreed:
+                notes.append(f"disagreeing {list(phase.disagreeing)} silent {list(phase.silent)}")
+        return EpochOutcome(
+            epoch=r.epoch,
+            tables=dict(r.tables),
+            assignment=dict(r.assignment),
+            agreed=r.agreed,
+            target=r.target,
+            cfs=dict(r.cfs),
+            tot=r.tot,
+            tot_failure=r.tot_failure,
+            detail="; ".join(notes),
+        )
+
+    def publish_event(self, event: TeamEvent) -> None:
+        if event.kind == "popup" and event.position_m is not None:
+            self.bus.report_threat(
+                event.subject,
+                event.position_m,
+                lethal_radius_m=event.lethal_radius_m,
+                detect_radius_m=self._detect.get(event.subject, 0.0),
+                t_s=event.t_s,
+            )
+        elif event.kind == "visited":
+            self._visited.setdefault(event.subject, event.t_s)
+            self._publish_state()
+
+    def poll_events(self) -> list[TeamEvent]:
+        out: list[TeamEvent] = []
+        for e in self.bus.drain_events():
+            if isinstance(e, MembershipChange):
+                out.append(TeamEvent("joined" if e.joined else "lost", -math.inf, e.uav))
+            elif isinstance(e, ThreatReport):
+                out.append(
+                    TeamEvent("popup", e.t_s, e.report_id, (e.east_m, e.north_m), e.lethal_radius_m)
+                )
+            elif isinstance(e, StateMsg):
+                for target, t_s in e.visited.items():
+                    if target not in self._visited:
+                        self._visited[target] = t_s
+                        out.append(TeamEvent("visited", t_s, target))
+        highest = self.bus.highest_epoch()
+        if highest > self._epoch_reported:
+            self._epoch_reported = highest
+            out.append(TeamEvent("epoch", -math.inf, str(highest)))
+        return out
+
+    def publish_status(self, status: dict[str, Any]) -> None:
+        self._status = status
+        self._visited.update(
+            {k: v for k, v in status.get("visited", {}).items() if k not in self._visited}
+        )
+        self._publish_state()
+
+    def _publish_state(self) -> None:
+        s = self._status
+        try:
+            self.bus.publish_state(
+                t_s=float(s.get("t_s", math.nan)),
+                phase=str(s.get("phase", "")),
+                east_m=s.get("east_m"),
+                north_m=s.get("north_m"),
+                heading_rad=s.get("heading_rad"),
+                speed_mps=s.get("speed_mps"),
+                target=s.get("target"),
+                tot_s=s.get("tot_s"),
+                visited=dict(self._visited),
+            )
+        except Exception:  # a monitor message is never worth a crash
+            log.exception("%s: could not publish state", self.bus.uav)
+
+    def close(self) -> None:
+        self.bus.close()
