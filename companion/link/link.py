@@ -158,7 +158,6 @@ class Link:
         self._local_origin_en: tuple[float, float] | None = None
         self._last_hb_host_s: float | None = None
         self._lost = False
-        self._lost_mode: int | None = None
         self._mode_request: _ModeRequest | None = None
         self._closing = threading.Event()
         self._handlers: dict[int, Callable[[Any, float], None]] = {
@@ -223,13 +222,23 @@ class Link:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def close(self, *, hand_back: bool = True) -> None:
-        """Stop streaming (commanding LOITER if in control and ``hand_back``) and shut down."""
+    def close(self, *, hand_back: bool = True, hand_back_timeout_s: float = 2.0) -> None:
+        """Stop streaming and shut down.
+
+        With ``hand_back`` and the vehicle in the companion's control mode, LOITER is
+        requested first and the HEARTBEAT awaited (at most ``hand_back_timeout_s``), so an
+        ArduPlane is not left holding the last course forever.
+        """
         if self._closing.is_set():
             return
-        if hand_back and self._streamer.active and self.in_control():
-            self._send_mode(MODES[self._flavour_or_generic()]["loiter"])
+        in_control = self.in_control()
         self._streamer.close()
+        if hand_back and in_control:
+            spec = MODES[self._flavour_or_generic()]["loiter"]
+            self._request_mode(spec, "close")
+            want = heartbeat_custom_mode(self._flavour_or_generic(), spec)
+            self._send_mode(spec)
+            self.wait_for(lambda: self._mode_is(want), hand_back_timeout_s)
         self._closing.set()
         if self._io_thread is not threading.current_thread():
             self._io_thread.join(timeout=2.0)
@@ -372,7 +381,7 @@ class Link:
         self._arm_disarm(False, timeout_s)
 
     def stream(self, source: SetpointSource, *, altitude_m: float,
-               time_origin_s: float = 0.0) -> None:
+               time_origin_s: float | None = None) -> None:
         """Start (or replace) the setpoint stream.
 
         Parameters
@@ -383,10 +392,12 @@ class Link:
             turn_rate_rad_s`` (ENU, mission frame). It is called on the stream thread.
         altitude_m : float
             Flight altitude above the autopilot's home.
-        time_origin_s : float
-            Mission-clock time that the source's ``t_s = 0`` refers to.
+        time_origin_s : float, optional
+            Mission-clock time (:meth:`MissionClock.now` scale) that the source's ``t_s = 0``
+            refers to; default: now.
         """
-        self._streamer.start(source, altitude_m=altitude_m, time_origin_s=time_origin_s)
+        origin = self.clock.now() if time_origin_s is None else time_origin_s
+        self._streamer.start(source, altitude_m=altitude_m, time_origin_s=origin)
         self._emit(EventKind.STREAM_STARTED, f"rate {self.config.rate_hz} Hz")
 
     def stop_stream(self, *, loiter: bool = True) -> None:
@@ -428,11 +439,12 @@ class Link:
         return self.wait_for(echoed, timeout_s)
 
     def arm_and_start(self, source: SetpointSource, *, altitude_m: float,
-                      takeoff_alt_m: float | None = None, time_origin_s: float = 0.0,
+                      takeoff_alt_m: float | None = None, time_origin_s: float | None = None,
                       timeout_s: float = 120.0) -> None:
         """Flavour-specific take-off (when disarmed on the ground) and hand-over.
 
-        See :func:`companion.link.sequences.start` for the sequences.
+        See :func:`companion.link.sequences.start` for the sequences. ``time_origin_s`` as
+        in :meth:`stream` (default: when the stream starts, after any take-off).
 
         Raises
         ------
@@ -657,8 +669,6 @@ class Link:
         limit = self.config.link_timeout_s * max(1.0, 1.0 / max(self.clock.rate, 1e-3))
         if host_s - last > limit:
             self._lost = True
-            status = self._status
-            self._lost_mode = status.custom_mode if status else None
             log.warning("link %d: autopilot heartbeat lost for %.1f s", self.sysid, host_s - last)
             self._emit(EventKind.LINK_LOST, f"no heartbeat for {host_s - last:.1f} s")
 
