@@ -381,7 +381,7 @@ class Link:
         self._arm_disarm(False, timeout_s)
 
     def stream(self, source: SetpointSource, *, altitude_m: float,
-               time_origin_s: float | None = None) -> None:
+               time_origin_s: float = 0.0) -> None:
         """Start (or replace) the setpoint stream.
 
         Parameters
@@ -393,11 +393,10 @@ class Link:
         altitude_m : float
             Flight altitude above the autopilot's home.
         time_origin_s : float, optional
-            Mission-clock time (:meth:`MissionClock.now` scale) that the source's ``t_s = 0``
-            refers to; default: now.
+            Subtracted from :meth:`MissionClock.now` before calling the source; the default
+            0 hands the source the mission-clock time itself (the autopilot's Unix time).
         """
-        origin = self.clock.now() if time_origin_s is None else time_origin_s
-        self._streamer.start(source, altitude_m=altitude_m, time_origin_s=origin)
+        self._streamer.start(source, altitude_m=altitude_m, time_origin_s=time_origin_s)
         self._emit(EventKind.STREAM_STARTED, f"rate {self.config.rate_hz} Hz")
 
     def stop_stream(self, *, loiter: bool = True) -> None:
@@ -439,12 +438,12 @@ class Link:
         return self.wait_for(echoed, timeout_s)
 
     def arm_and_start(self, source: SetpointSource, *, altitude_m: float,
-                      takeoff_alt_m: float | None = None, time_origin_s: float | None = None,
+                      takeoff_alt_m: float | None = None, time_origin_s: float = 0.0,
                       timeout_s: float = 120.0) -> None:
         """Flavour-specific take-off (when disarmed on the ground) and hand-over.
 
         See :func:`companion.link.sequences.start` for the sequences. ``time_origin_s`` as
-        in :meth:`stream` (default: when the stream starts, after any take-off).
+        in :meth:`stream` (default 0: the source gets the mission-clock time).
 
         Raises
         ------

@@ -42,7 +42,7 @@ _ACCEPTED = (mavlink2.MAV_RESULT_ACCEPTED, mavlink2.MAV_RESULT_IN_PROGRESS)
 
 
 def start(link: Link, source: SetpointSource, *, altitude_m: float,
-          takeoff_alt_m: float | None, time_origin_s: float | None,
+          takeoff_alt_m: float | None, time_origin_s: float,
           timeout_s: float) -> None:
     """Take off if needed and hand the vehicle to ``source`` (see the module docstring)."""
     link.wait_ready(timeout_s)
@@ -53,7 +53,7 @@ def start(link: Link, source: SetpointSource, *, altitude_m: float,
 
 
 def _start_ardupilot(link: Link, source: SetpointSource, altitude_m: float,
-                     takeoff_alt_m: float | None, time_origin_s: float | None,
+                     takeoff_alt_m: float | None, time_origin_s: float,
                      timeout_s: float) -> None:
     from companion.link.link import LinkError
 
@@ -75,7 +75,7 @@ def _start_ardupilot(link: Link, source: SetpointSource, altitude_m: float,
 
 
 def _start_offboard(link: Link, source: SetpointSource, altitude_m: float,
-                    takeoff_alt_m: float | None, time_origin_s: float | None,
+                    takeoff_alt_m: float | None, time_origin_s: float,
                     timeout_s: float) -> None:
     from companion.link.link import LinkError
 
