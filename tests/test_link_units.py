@@ -251,3 +251,14 @@ def test_signing_key_empty_or_missing_file_is_an_error(tmp_path) -> None:
 @given(st.floats(1.5e9, 2e9))
 def test_signing_timestamp_counts_10_microseconds_since_2015(unix_s: float) -> None:
     assert signing_timestamp(unix_s) == pytest.approx((unix_s - 1420070400) * 1e5, abs=2)
+
+
+def test_unknown_vehicle_limits_keep_the_speed_near_the_reference() -> None:
+    cfg = GuidanceConfig()  # no speed range, no turn rate: relative band and fallback
+    sp = Setpoint(0.0, 0.0, 0.0, 0.0, 120.0, 0.0)
+    behind = course_speed_command(sp, -5000.0, 0.0, cfg)
+    ahead = course_speed_command(sp, 5000.0, 0.0, cfg)
+    assert behind.speed_mps == pytest.approx(120.0 * (1 + cfg.speed_band))
+    assert ahead.speed_mps == pytest.approx(120.0 * (1 - cfg.speed_band))
+    assert behind.accel_limit_mps2 == pytest.approx(behind.speed_mps
+                                                    * cfg.fallback_turn_rate_rad_s)

@@ -46,6 +46,10 @@ class LinkConfig:
     course_deadband_deg, speed_deadband_mps, refresh_s : float
         ArduPlane: a 43002 / 43000 is re-sent when it changed by more than these, and at
         least every ``refresh_s``.
+    preview : bool
+        ArduPlane: also sample the source one course lag ahead (``t + tau``) to enter turns
+        on time. Needs a source that is a pure function of ``t`` (``Trajectory.sample``,
+        ``TrajectoryFollower.at``); set False for a stateful one.
     """
 
     rate_hz: float = 20.0
@@ -62,3 +66,4 @@ class LinkConfig:
     course_deadband_deg: float = 0.2
     speed_deadband_mps: float = 0.2
     refresh_s: float = 1.0
+    preview: bool = True

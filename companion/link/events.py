@@ -1,8 +1,8 @@
 """Events the link reports to the agent (queue and/or callback).
 
 Each :class:`LinkEvent` carries its kind, the host monotonic time, the mission time (the
-autopilot's time on the :class:`~companion.link.clock.MissionClock` scale, ``nan`` before the
-clock is synced) and a short human-readable detail.
+autopilot's Unix time on the :class:`~companion.link.clock.MissionClock` scale, ``nan`` before
+the autopilot's first SYSTEM_TIME with a Unix time) and a short human-readable detail.
 """
 
 from __future__ import annotations

@@ -28,7 +28,8 @@ handles directly, at the stream rate:
   ``L = max(V_r * lookahead_s, lookahead_min_m)``. For a straight reference this field is
   globally convergent (any start turns toward the line and the approach angle shrinks as
   the error does, never overshooting 90 degrees); ``omega_r * tau`` is the TG's feed-forward
-  turn rate times the autopilot's heading lag, so turns are not entered late; ``I`` is a
+  turn rate times the autopilot's heading lag (or, with a preview, the heading change of
+  the reference over the next ``tau``), so turns are not entered late; ``I`` is a
   slow, clamped integral of the cross-track error (``dI/dt = -e_cross / (L * integral_s)``,
   only while ``|e_cross| < L``), which removes the steady offset in a constant-rate turn;
 - the autopilot's course lag ``tau`` is not known to the companion (ArduPlane's depends on
@@ -151,10 +152,16 @@ class GuidanceConfig:
 
     Attributes
     ----------
-    speed_min_mps, speed_max_mps : float
-        Airspeed command saturation (the vehicle's range).
-    turn_rate_max_rad_s : float
+    speed_min_mps, speed_max_mps : float or None
+        Airspeed command saturation: pass the vehicle's range (the bundled SITL and
+        ArduPlane refuse speeds outside it). None: ``speed_band`` around the reference speed.
+    turn_rate_max_rad_s : float or None
         The vehicle's turn-rate limit; 43002's lateral-acceleration limit is V times it.
+        None: ``fallback_turn_rate_rad_s``.
+    speed_band : float
+        Relative speed band ``V_r * (1 -/+ speed_band)`` used when the range is unknown.
+    fallback_turn_rate_rad_s : float
+        Turn rate behind the acceleration limit when the vehicle's is unknown.
     lookahead_s, lookahead_min_m : float
         Look-ahead of the cross-track law: ``L = max(V_r * lookahead_s, lookahead_min_m)``.
     heading_lag_s : float
@@ -166,9 +173,11 @@ class GuidanceConfig:
         Integral time and clamp of the cross-track integral term.
     """
 
-    speed_min_mps: float = 12.0
-    speed_max_mps: float = 30.0
-    turn_rate_max_rad_s: float = math.radians(12.0)
+    speed_min_mps: float | None = None
+    speed_max_mps: float | None = None
+    turn_rate_max_rad_s: float | None = None
+    speed_band: float = 0.25
+    fallback_turn_rate_rad_s: float = math.radians(20.0)
     lookahead_s: float = 4.0
     lookahead_min_m: float = 40.0
     heading_lag_s: float = 2.0
@@ -204,6 +213,7 @@ def course_speed_command(
     integral_rad: float = 0.0,
     dt_s: float = 0.0,
     heading_lag_s: float | None = None,
+    preview: SetpointLike | None = None,
 ) -> CourseSpeed:
     """Course and airspeed that bring the vehicle onto the moving reference ``sp``.
 
@@ -221,6 +231,10 @@ def course_speed_command(
     heading_lag_s : float, optional
         The autopilot's course lag (e.g. from :class:`CourseLagEstimator`); default
         ``config.heading_lag_s``.
+    preview : SetpointLike, optional
+        The reference one lag ahead (``t + tau``). Its heading change replaces the
+        feed-forward ``omega_r * tau``, so a turn is entered (and left) ``tau`` early, as a
+        lagging autopilot needs; equal to it inside a constant-rate turn.
     """
     c, s = math.cos(sp.heading_rad), math.sin(sp.heading_rad)
     de, dn = east_m - sp.east_m, north_m - sp.north_m
@@ -234,17 +248,31 @@ def course_speed_command(
     integral_rad = min(max(integral_rad, -lim), lim)
     course = sp.heading_rad - math.atan(cross / lookahead) + integral_rad
     lag = config.heading_lag_s if heading_lag_s is None else heading_lag_s
-    course += sp.turn_rate_rad_s * lag
-    speed = v_ref - along / config.along_time_s
-    speed = min(max(speed, config.speed_min_mps), config.speed_max_mps)
+    if preview is not None and math.isfinite(preview.heading_rad):
+        course += wrap_pi(preview.heading_rad - sp.heading_rad)
+    else:
+        course += sp.turn_rate_rad_s * lag
+    lo, hi = _speed_limits(v_ref, config)
+    speed = min(max(v_ref - along / config.along_time_s, lo), hi)
+    turn_max = config.turn_rate_max_rad_s or config.fallback_turn_rate_rad_s
     return CourseSpeed(
         course_rad=wrap_pi(course),
         speed_mps=speed,
-        accel_limit_mps2=speed * config.turn_rate_max_rad_s,
+        accel_limit_mps2=speed * turn_max,
         cross_track_m=cross,
         along_track_m=along,
         integral_rad=integral_rad,
     )
+
+
+def _speed_limits(v_ref: float, config: GuidanceConfig) -> tuple[float, float]:
+    lo = config.speed_min_mps
+    hi = config.speed_max_mps
+    if lo is None:
+        lo = v_ref * (1.0 - config.speed_band)
+    if hi is None:
+        hi = v_ref * (1.0 + config.speed_band)
+    return lo, max(lo, hi)
 
 
 def lead_point(sp: SetpointLike, *, lead_s: float, min_lead_m: float = 0.0) -> tuple[float, float]:

@@ -846,7 +846,7 @@ class Link:
             return True
 
     def _emit(self, kind: EventKind, detail: str = "") -> None:
-        t_s = self.clock.now() if self.clock.synced else math.nan
+        t_s = self.clock.now() if self.clock.has_unix else math.nan
         event = LinkEvent(kind=kind, host_s=self._monotonic(), t_s=t_s, detail=detail)
         log.info("link %d: %s %s", self.sysid, kind.value, detail)
         with contextlib.suppress(queue.Full):

@@ -216,7 +216,7 @@ class SetpointStreamer:
             st.last_sp_t_s = sp.t_s
             st.last_fresh_t_s = clock.now()
         if self._host.flavour is Flavour.ARDUPILOT:
-            self._send_ardupilot(st, sp)
+            self._send_ardupilot(st, sp, self._preview(st, sp))
         else:
             self._send_local_ned(st, sp)
         with self._lock:
@@ -240,7 +240,17 @@ class SetpointStreamer:
             0.0, 0.0, 0.0, tgt.yaw_rad, tgt.yaw_rate_rad_s))
         self._record_tracking(sp)
 
-    def _send_ardupilot(self, st: _Stream, sp: SetpointLike) -> None:
+    def _preview(self, st: _Stream, sp: SetpointLike) -> SetpointLike | None:
+        """The reference one course lag ahead (ArduPilot feed-forward), or None."""
+        if not self._host.config.preview:
+            return None
+        try:
+            return st.source(sp.t_s + self._course_lag.lag_s)
+        except Exception:
+            return None
+
+    def _send_ardupilot(self, st: _Stream, sp: SetpointLike,
+                        preview: SetpointLike | None) -> None:
         host, cfg = self._host, self._host.config
         pos = self._predicted_position()
         if pos is None:
@@ -251,7 +261,7 @@ class SetpointStreamer:
             sp, pos[0], pos[1], cfg.guidance,
             integral_rad=prev.integral_rad if prev else 0.0,
             dt_s=sp.t_s - st.guidance_t_s if prev else 0.0,
-            heading_lag_s=self._course_lag.lag_s)
+            heading_lag_s=self._course_lag.lag_s, preview=preview)
         st.guidance, st.guidance_t_s = cmd, sp.t_s
         self._tracking = TrackingError(sp.t_s, cmd.cross_track_m, cmd.along_track_m)
         now = self._monotonic()
