@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from companion.link.clock import MissionClock
 from companion.link.flavour import MODES, Flavour, detect_flavour, heartbeat_custom_mode, mode_name
 from companion.link.guidance import (
+    CourseLagEstimator,
     GuidanceConfig,
     course_speed_command,
     enu_heading_to_ned_yaw,
@@ -262,3 +263,29 @@ def test_unknown_vehicle_limits_keep_the_speed_near_the_reference() -> None:
     assert ahead.speed_mps == pytest.approx(120.0 * (1 - cfg.speed_band))
     assert behind.accel_limit_mps2 == pytest.approx(behind.speed_mps
                                                     * cfg.fallback_turn_rate_rad_s)
+
+
+@pytest.mark.parametrize("tau_s", [0.8, 2.9])
+def test_course_lag_estimator_recovers_a_first_order_course_hold(tau_s: float) -> None:
+    est = CourseLagEstimator(prior_s=1.5)
+    course, dt = 0.0, 0.1
+    for k in range(600):  # 60 s of alternating course steps of 20 degrees
+        cmd = math.radians(20.0) * (1 if (k // 100) % 2 else -1)
+        rate = wrap_pi(cmd - course) / tau_s
+        est.update(cmd, course, rate, dt)
+        course += rate * dt
+    assert est.lag_s == pytest.approx(tau_s, rel=0.02)
+
+
+def test_course_lag_estimator_keeps_its_prior_without_information() -> None:
+    est = CourseLagEstimator(prior_s=1.5)
+    for _ in range(100):
+        est.update(0.3, 0.3, 0.0, 0.1)  # on course: nothing to learn
+    assert est.lag_s == 1.5
+
+
+def test_turn_preview_replaces_the_rate_feed_forward() -> None:
+    sp = Setpoint(0.0, 0.0, 0.0, 0.0, 20.0, 0.0)  # still straight...
+    ahead = Setpoint(2.0, 40.0, 0.0, 0.2, 20.0, 0.1)  # ...but turning in 2 s
+    cmd = course_speed_command(sp, 0.0, 0.0, CFG, preview=ahead)
+    assert cmd.course_rad == pytest.approx(0.2)
