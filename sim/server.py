@@ -18,7 +18,8 @@ A port of 0 asks the OS for free ports (tests); :attr:`SitlServer.endpoints` tel
 Clock: physics runs on fixed steps of ``1 / physics_hz`` sim seconds; sim time advances at
 ``speedup`` times the wall clock.  Every step is computed exactly whatever the speed-up;
 if the process cannot keep up, sim time lags (it never skips or stretches a step, and
-never races ahead by more than 0.25 s of sim time: a larger backlog is dropped), and a
+catches up at most 0.2 s of wall time (at least 0.25 s of sim time), computing every step
+in order with I/O polled between steps; a longer stall is dropped), and a
 warning is logged and sent as STATUSTEXT (at most every 10 s of wall time).
 One thread, one ``selectors`` loop; garbage on a socket is counted
 (:attr:`SitlServer.stats`), never raised.
@@ -347,7 +348,10 @@ class SitlServer:
         wall0 = self.clock() - self._k * dt / c.speedup
         self.stats.wall_started_s = self.clock()
         max_k = math.inf if c.max_sim_time_s is None else round(c.max_sim_time_s / dt)
-        max_lag_steps = max(2, round(0.25 / dt))  # catch up at most 0.25 s of sim time
+        # catch up a backlog of up to 0.2 s of wall time (at least 0.25 s of sim time): peers
+        # that extrapolate our clock at the nominal speed-up stay in step through scheduling
+        # hiccups of a loaded machine; a longer stall is dropped (sim time then lags)
+        max_lag_steps = max(2, round(max(0.25, 0.2 * c.speedup) / dt))
         try:
             while not (stop.is_set() or self._stop.is_set()):
                 if self._k >= max_k:
