@@ -624,6 +624,7 @@ def _finish(
             mission, vehicles, reason=state.reason or f"recording: {exc}", extra_events=state.events
         )
     write_json_atomic(out / "report.json", report)
+    os.chmod(out / "report.json", 0o644)  # a report to share (mkstemp makes it 0600)
     print_tables(console, report)
     console.print(f"report: {out / 'report.json'}   recording: {out / 'mission.rrd'}")
     return report
