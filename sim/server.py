@@ -21,6 +21,10 @@ if the process cannot keep up, sim time lags (it never skips or stretches a step
 catches up at most 0.2 s of wall time (at least 0.25 s of sim time), computing every step
 in order with I/O polled between steps; a longer stall is dropped), and a
 warning is logged and sent as STATUSTEXT (at most every 10 s of wall time).
+Setpoint-loss timeouts (PX4 ``COM_OF_LOSS_T``, the ArduPilot flavour's companion-stream
+timeout) are never shorter than ``min_wall_timeout_s`` (0.5 s) of *wall* time, i.e. at least
+``0.5 * speedup`` sim seconds, so a sped-up SITL does not fail safe on a loaded host's
+scheduling hiccups (a guided timeout of 0 still disables that failsafe).
 One thread, one ``selectors`` loop; garbage on a socket is counted
 (:attr:`SitlServer.stats`), never raised.
 
@@ -249,7 +253,11 @@ class SitlServer:
             home_alt_m=c.home_alt_m,
             telemetry_hz=c.telemetry_hz,
             prearm_delay_s=c.prearm_delay_s,
-            guided_timeout_s=max(c.guided_timeout_s, c.speedup * c.min_wall_timeout_s),
+            guided_timeout_s=(
+                max(c.guided_timeout_s, c.speedup * c.min_wall_timeout_s)
+                if c.guided_timeout_s > 0.0
+                else 0.0  # 0 disables the SITL's companion-stream failsafe
+            ),
             offboard_loss_timeout_s=max(
                 c.offboard_loss_timeout_s, c.speedup * c.min_wall_timeout_s
             ),
