@@ -177,6 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speedups", default="1,10,20,30")
     ap.add_argument("--sweep", default="40,60", help="more vehicle counts, run at 10x")
     ap.add_argument("--seconds", type=float, default=6.0, help="wall seconds per SITL run")
+    ap.add_argument("--physics-steps", type=int, default=2000, help="steps per physics timing")
     args = ap.parse_args(argv)
     speedups = [float(s) for s in args.speedups.split(",")]
     cases = [(args.vehicles, s) for s in speedups]
@@ -184,12 +185,12 @@ def main(argv: list[str] | None = None) -> int:
 
     load1, _, _ = os.getloadavg()
     CONSOLE.print(f"machine: {os.cpu_count()} cores, load average {load1:.2f} at start")
-    base = physics_cost_s(1)
+    base = physics_cost_s(1, args.physics_steps)
     t = Table(title="physics + telemetry per vehicle-step (no sockets)")
     for col in ("vehicles", "us / vehicle-step", "ratio to 1 vehicle", "max vehicles @50 Hz x10"):
         t.add_column(col, justify="right")
     for n in (1, 5, 20, 50):
-        cost = base if n == 1 else physics_cost_s(n)
+        cost = base if n == 1 else physics_cost_s(n, args.physics_steps)
         t.add_row(str(n), f"{cost * 1e6:.1f}", f"{cost / base:.2f}", f"{1 / (cost * 50 * 10):.0f}")
     CONSOLE.print(t)
 
