@@ -445,3 +445,13 @@ def test_signed_sitl_refuses_unsigned_setpoints_and_accepts_signed_ones():
             ack = signed.wait("COMMAND_ACK", lambda a: a.command == M.MAV_CMD_REQUEST_MESSAGE)
             assert ack.result == M.MAV_RESULT_ACCEPTED
             assert ack._signed  # noqa: SLF001 - the SITL signs what it sends
+
+
+def test_every_recent_peer_gets_the_telemetry():
+    with sitl() as server:
+        ep = server.endpoints[0]
+        with MavClient(ep.host, ep.udp_port) as a, MavClient(ep.host, ep.udp_port) as b:
+            assert a.wait("HEARTBEAT").get_srcSystem() == 1
+            assert b.wait("HEARTBEAT").get_srcSystem() == 1
+            a.command_long(1, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+            assert b.ack(M.MAV_CMD_REQUEST_MESSAGE) == M.MAV_RESULT_ACCEPTED  # replies go to all
