@@ -4,13 +4,17 @@ Facade (see :mod:`companion.link.link` for the full contract)::
 
     from companion.link import Link, Geodetic, LinkConfig
 
-    link = Link.open("udpout:127.0.0.1:14550", sysid=1, home=Geodetic(lat, lon, alt))
-    flavour = link.wait_ready()                 # HEARTBEAT, clock, position
-    link.arm_and_start(follower.at, altitude_m=100.0, time_origin_s=t0)
+    config = LinkConfig(guidance=GuidanceConfig(speed_min_mps=18.0, speed_max_mps=28.0,
+                                                turn_rate_max_rad_s=math.radians(10.0)))
+    link = Link.open("udpout:127.0.0.1:14550", 1, home=Geodetic(lat, lon, alt),
+                     config=config)
+    flavour = link.wait_ready()                 # HEARTBEAT, clock (rate, Unix time), position
+    t0 = link.clock.now()
+    link.arm_and_start(traj.sample, altitude_m=100.0, time_origin_s=t0)  # take-off, hand-over
     link.state                                  # VehicleState, ENU m from home, rad, m/s
     link.clock.now()                            # autopilot (mission) time, s
     link.events.get()                           # LinkEvent(kind=EventKind.LINK_LOST, ...)
-    link.close()
+    link.close()                                # LOITER hand-back, threads joined
 
 Modules: :mod:`~companion.link.link` (the link), :mod:`~companion.link.clock` (mission
 clock), :mod:`~companion.link.flavour` (ArduPilot / PX4 / generic numbers),

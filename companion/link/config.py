@@ -33,8 +33,10 @@ class LinkConfig:
         Rate requested (MAV_CMD_SET_MESSAGE_INTERVAL) for position and attitude.
     link_timeout_s : float
         Host seconds without an autopilot HEARTBEAT before LINK_LOST.
-    stall_timeout_s : float
-        Mission seconds without a fresh setpoint before the watchdog stops the stream.
+    stall_timeout_s, stall_min_host_s : float
+        Without a fresh setpoint for ``stall_timeout_s`` mission seconds and at least
+        ``stall_min_host_s`` host seconds, the watchdog stops the stream (the host floor keeps
+        a busy machine at a high SITL speed-up from looking like a dead planner).
     autopilot_component : int
         Component id of the autopilot (MAV_COMP_ID_AUTOPILOT1 = 1).
     command_timeout_s, command_retries : float, int
@@ -58,6 +60,7 @@ class LinkConfig:
     telemetry_hz: float = 10.0
     link_timeout_s: float = 3.0
     stall_timeout_s: float = 1.0
+    stall_min_host_s: float = 0.5
     autopilot_component: int = 1
     command_timeout_s: float = 1.0
     command_retries: int = 3

@@ -14,10 +14,9 @@ ArduPlane numbers (``Mode::Number``): MANUAL 0, CIRCLE 1, STABILIZE 2, AUTO 10, 
 LOITER 12, TAKEOFF 13, GUIDED 15. PX4 packs ``custom_mode = main << 16 | sub << 24`` with
 main modes MANUAL 1, ALTCTL 2, POSCTL 3, AUTO 4, ACRO 5, OFFBOARD 6, STABILIZED 7 and AUTO sub
 modes READY 1, TAKEOFF 2, LOITER 3, MISSION 4, RTL 5, LAND 6. The GENERIC flavour (an autopilot
-that announces ``MAV_AUTOPILOT_GENERIC``, such as a plain SITL) is driven with the PX4 numbers
-and the PX4 setpoint path (SET_POSITION_TARGET_LOCAL_NED), the most widely implemented
-convention; its loiter is requested with ``MAV_CMD_NAV_LOITER_UNLIM``, which every autopilot
-accepts.
+that announces ``MAV_AUTOPILOT_GENERIC`` or anything else) is driven exactly like PX4: its
+mode numbers (``MAV_CMD_DO_SET_MODE`` with the custom-mode flag) and its setpoint path
+(SET_POSITION_TARGET_LOCAL_NED), the most widely implemented convention.
 """
 
 from __future__ import annotations

@@ -15,7 +15,8 @@ Contract
 
 Only *fresh* setpoints are sent: one whose ``t_s`` is later than the last one sent. The
 owner's I/O thread calls :meth:`SetpointStreamer.check_stall` periodically; when no fresh
-setpoint came for ``stall_timeout_s`` mission seconds (the source raised, returned None, froze
+setpoint came for ``stall_timeout_s`` mission seconds and ``stall_min_host_s`` host seconds
+(the source raised, returned None, froze
 its time, or hangs inside the call) the stream is stopped there and then, and the owner hands
 the vehicle back. A source still running when its stream was stopped has its result
 discarded.
@@ -52,6 +53,7 @@ log = logging.getLogger(__name__)
 
 SetpointSource = Callable[[float], SetpointLike | None]
 
+_LATE_TOLERANCE = 0.5  # a tick later than half a period re-anchors the schedule
 _ALTITUDE_REFRESH = 5  # ArduPlane: 43001 every 5 refresh periods
 # position + velocity + yaw + yaw rate; accelerations ignored
 _LOCAL_NED_MASK = (
@@ -94,6 +96,7 @@ class _Stream:
     time_origin_s: float
     altitude_m: float
     last_fresh_t_s: float
+    last_fresh_host_s: float
     first_sent_t_s: float | None = None
     last_sp_t_s: float = -math.inf
     sent: int = 0
@@ -144,7 +147,8 @@ class SetpointStreamer:
     def start(self, source: SetpointSource, *, altitude_m: float, time_origin_s: float) -> None:
         """Start streaming ``source`` (replacing any current stream)."""
         stream = _Stream(source=source, time_origin_s=time_origin_s, altitude_m=altitude_m,
-                         last_fresh_t_s=self._host.clock.now())
+                         last_fresh_t_s=self._host.clock.now(),
+                         last_fresh_host_s=self._monotonic())
         with self._lock:
             self._stream = stream
         self._wake.set()
@@ -163,11 +167,18 @@ class SetpointStreamer:
         return 0.0 if first is None else self._host.clock.now() - first
 
     def check_stall(self) -> float | None:
-        """Stop a stream that produced nothing fresh for ``stall_timeout_s``; its age if so."""
-        now = self._host.clock.now()
+        """Stop a stream that produced nothing fresh for too long; its age (mission s) if so.
+
+        Too long = more than ``stall_timeout_s`` of mission time *and* more than
+        ``stall_min_host_s`` of host time: at a high SITL speed-up a busy host must not
+        look like a dead planner.
+        """
+        now, host = self._host.clock.now(), self._monotonic()
+        cfg = self._host.config
         with self._lock:
             st = self._stream
-            if st is None or not now - st.last_fresh_t_s > self._host.config.stall_timeout_s:
+            if (st is None or not now - st.last_fresh_t_s > cfg.stall_timeout_s
+                    or not host - st.last_fresh_host_s > cfg.stall_min_host_s):
                 return None
             self._stream = None
         return now - st.last_fresh_t_s
@@ -195,8 +206,10 @@ class SetpointStreamer:
             period = 1.0 / min(cfg.rate_hz * max(clock.rate, 1e-3), cfg.max_host_rate_hz)
             next_tick += period
             host = self._monotonic()
-            if next_tick < host - period:  # fell behind (a slow source): no burst
-                next_tick = host
+            if next_tick < host + _LATE_TOLERANCE * period:
+                # late (a busy host, a slow source): restart the schedule from now rather
+                # than catch up with a burst of back-to-back setpoints
+                next_tick = host + period
             self._closing.wait(max(0.0, next_tick - host))
 
     def _tick(self, st: _Stream) -> None:
@@ -215,6 +228,7 @@ class SetpointStreamer:
                 return  # not fresh: never re-send a stale setpoint
             st.last_sp_t_s = sp.t_s
             st.last_fresh_t_s = clock.now()
+            st.last_fresh_host_s = self._monotonic()
         if self._host.flavour is Flavour.ARDUPILOT:
             self._send_ardupilot(st, sp, self._preview(st, sp))
         else:
