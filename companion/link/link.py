@@ -29,9 +29,10 @@ Out
 Watchdogs (not blind re-sending)
     - The stream sends only *fresh* setpoints. When the source raises, returns None or
       returns a setpoint whose ``t_s`` does not advance for ``stall_timeout_s`` of mission
-      time -- or hangs inside the call -- the I/O thread stops the stream, reports
-      STREAM_STALLED and, if the vehicle is in the companion's control mode, commands the
-      flavour's LOITER (re-sent until the HEARTBEAT shows it), reporting LOITER_COMMANDED.
+      time (and ``stall_min_host_s`` of host time) -- or hangs inside the call -- the I/O
+      thread stops the stream, reports STREAM_STALLED and, if the vehicle is in the
+      companion's control mode, commands the flavour's LOITER (re-sent until the HEARTBEAT
+      shows it), reporting LOITER_COMMANDED. :meth:`Link.close` hands back the same way.
     - No autopilot HEARTBEAT for ``link_timeout_s`` host seconds (scaled up when the
       autopilot runs slower than real time) => LINK_LOST (event + log). The next HEARTBEAT
       => LINK_RESTORED: the clock's rate is re-estimated, telemetry re-requested and, if the
