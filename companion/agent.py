@@ -50,6 +50,7 @@ from typing import Any, Protocol
 import msgspec
 import numpy as np
 
+from companion.geometry import heading_rad_to_compass_deg
 from companion.intercept import CoordinationFunction, coordination_function
 from companion.mission import Mission
 from companion.plan import (
@@ -341,6 +342,7 @@ class Agent:
         self.team_members: tuple[str, ...] = ()
         self.members_used: tuple[str, ...] = ()
         self.teams_log: list[dict[str, Any]] = []
+        self.epochs_log: list[dict[str, Any]] = []
         self.events: list[dict[str, Any]] = []
         self.pending: list[TeamEvent] = []
         self.track = _Track()
@@ -386,8 +388,10 @@ class Agent:
             self._reset_reference(state)  # take-off may have moved the vehicle
             self._event("guided", flavour=str(self.link.flavour), t_s=state.t_s)
             team = self.channel.gather([u.id for u in self.mission.uavs], self.cfg.gather_s)
+            self.channel.poll_events()  # the members already up are no news
             self._event("team", members=list(team))
-            self._replan(self._wait_state().t_s, "initial")
+            t_first = self._synchronise(self._wait_state().t_s) if len(team) > 1 else None
+            self._replan(self._wait_state().t_s, "initial", t_start=t_first)
             while not self._done:
                 self._tick()
             return 0 if self.status == "complete" else 1
@@ -580,12 +584,48 @@ class Agent:
     def _threats_m(self) -> np.ndarray:
         return np.array([p for p, _ in self.threats.values()], dtype=float).reshape(-1, 2)
 
-    def _replan(self, t_event: float, why: str) -> None:
-        """Run one epoch: plan, agree, and switch the reference at the agreed start."""
+    def _synchronise(self, now: float) -> float:
+        """An empty epoch whose only outcome is a start time every member knows exactly.
+
+        Vehicles come up seconds apart, so the first planning epoch would otherwise start from
+        states each member took at a different time; the next epoch starts ``lead_s`` after the
+        latest proposal of this one, and every member's table is then planned from there.
+        """
+        self.epoch = self.channel.next_epoch(self.epoch + 1)
+        table = CostTable(
+            uav=self.me,
+            t_propose_s=now + self.cfg.lead_s,
+            targets=[],
+            median_length_m=[],
+            median_threat=[],
+            visited=[],
+        )
+        out = self.channel.run_epoch(
+            self.epoch,
+            table,
+            lambda tables: dict.fromkeys(tables),
+            lambda _a, _t: None,
+            lambda _target, _cfs: None,
+        )
+        t_sync = _epoch_start(out.tables) + self.cfg.lead_s
+        self._event("synchronised", epoch=self.epoch, members=sorted(out.tables), t_first_s=t_sync)
+        return t_sync
+
+    def _replan(self, t_event: float, why: str, t_start: float | None = None) -> None:
+        """Run one epoch: plan, agree, and switch the reference at the agreed start.
+
+        The start proposed is ``t_start`` when given, else the first point of a ``lead_s``
+        grid at least ``lead_s`` after the event: members reacting to one event (its time
+        travels with it) propose the same start, so their tables and coordination functions
+        are planned from the same instant.
+        """
         self.epoch = self.channel.next_epoch(self.epoch + 1)
         t_wall = time.perf_counter()
         m = self.mission
-        t_prop = max(t_event, self.link.clock.now()) + self.cfg.lead_s
+        now = self.link.clock.now()
+        q = self.cfg.lead_s
+        base = t_event if math.isfinite(t_event) and t_event > now - q else now
+        t_prop = t_start if t_start is not None else math.ceil((base + q) / q) * q
         committed = self._committed(t_prop)
         threats = self._threats_m()
         graph = threat_graph(m, threats)
@@ -651,6 +691,25 @@ class Agent:
         self.members_used = tuple(sorted(out.tables))
         self.replans += 1 if self.epoch > 1 else 0
         late = self.link.clock.now() - t_start
+        sp = self.reference.at(t_start) if self.reference is not None else None
+        self.epochs_log.append(
+            {
+                "epoch": self.epoch,
+                "t_start_s": t_start,
+                "agreed": out.agreed,
+                "members": list(self.members_used),
+                "assignment": assignment,
+                "tables_t_propose_s": {u: t.t_propose_s for u, t in out.tables.items()},
+                "start": None
+                if sp is None
+                else {
+                    "position_m": [sp.east_m, sp.north_m],
+                    "heading_deg": heading_rad_to_compass_deg(sp.heading_rad),
+                },
+                "visited": sorted(self.visited),
+                "threats": sorted(self.threats),
+            }
+        )
         self._event(
             "plan",
             epoch=self.epoch,
@@ -785,6 +844,7 @@ class Agent:
             "reason": self.reason,
             "events": self.events,
             "teams": self.teams_log,
+            "epoch_log": self.epochs_log,
             "arrivals_s": self.arrivals,
             "visited_s": self.visited,
             "track": {

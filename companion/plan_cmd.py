@@ -35,8 +35,9 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from companion.mission import Mission, load_mission
-from companion.plan import EpochInput, MissionPlan, initial_starts, plan_epoch
+from companion.geometry import compass_deg_to_heading_rad
+from companion.mission import Mission, MissionError, load_mission
+from companion.plan import EpochInput, MissionPlan, VehicleStart, initial_starts, plan_epoch
 
 __all__ = ["plan_to_json", "register", "run", "write_json_atomic"]
 
@@ -52,6 +53,14 @@ def register(sub: Any) -> None:
         metavar="DT",
         help="add each trajectory sampled every DT seconds to the JSON",
     )
+    p.add_argument(
+        "--starts",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help='plan from these states instead of the mission\'s: JSON {UAV: {"position_m": '
+        '[e, n], "heading_deg": compass}}; vehicles not listed are left out',
+    )
     p.set_defaults(func=run)
 
 
@@ -59,14 +68,10 @@ def run(args: argparse.Namespace) -> int:
     if args.samples is not None and not (args.samples > 0 and math.isfinite(args.samples)):
         raise SystemExit(f"companion plan: error: --samples must be > 0 (got {args.samples})")
     mission = load_mission(args.mission)
+    starts = initial_starts(mission) if args.starts is None else load_starts(args.starts, mission)
     t = time.perf_counter()
     plan = plan_epoch(
-        EpochInput(
-            mission,
-            mission.threats_m(),
-            initial_starts(mission),
-            tuple(t.id for t in mission.targets),
-        )
+        EpochInput(mission, mission.threats_m(), starts, tuple(t.id for t in mission.targets))
     )
     elapsed = time.perf_counter() - t
     doc = plan_to_json(mission, plan, elapsed_s=elapsed, samples_dt_s=args.samples)
@@ -74,6 +79,33 @@ def run(args: argparse.Namespace) -> int:
     if args.json is not None:
         write_json_atomic(args.json, doc)
     return 0
+
+
+def load_starts(path: Path, mission: Mission) -> dict[str, VehicleStart]:
+    """Vehicle states from a ``--starts`` JSON file (errors name the file, key and value)."""
+    source = str(path)
+    try:
+        raw = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise MissionError(source, "", None, f"cannot read starts: {exc}") from None
+    if not isinstance(raw, dict):
+        raise MissionError(source, "(top level)", raw, "expected an object {UAV: state}")
+    ids = {u.id for u in mission.uavs}
+    starts: dict[str, VehicleStart] = {}
+    for uav, st in raw.items():
+        if uav not in ids:
+            raise MissionError(source, uav, st, f"no such [[uav]] in {mission.name}")
+        try:
+            e, n = (float(x) for x in st["position_m"])
+            hdg = float(st["heading_deg"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise MissionError(
+                source, uav, st, f"needs position_m [e, n] and heading_deg ({exc})"
+            ) from None
+        if not (math.isfinite(e) and math.isfinite(n) and math.isfinite(hdg)):
+            raise MissionError(source, uav, st, "values must be finite")
+        starts[uav] = VehicleStart((e, n), compass_deg_to_heading_rad(hdg))
+    return starts
 
 
 def _f(x: float) -> float | None:
@@ -174,7 +206,7 @@ def _trajectory_json(traj: Any, samples_dt_s: float | None) -> dict[str, Any]:
         "duration_s": float(traj.duration_s),
         "speed_mps": float(traj.length_m / traj.duration_s) if traj.duration_s > 0 else 0.0,
         "max_turn_rate_deg_s": math.degrees(float(traj.max_turn_rate_rad_s)),
-        "max_deviation_m": max((float(c.max_deviation_m) for c in traj.corners), default=0.0),
+        "max_deviation_m": float(traj.max_deviation_m),
         "length_error_m": float(traj.length_m - traj.path_length_m),
     }
     if samples_dt_s is not None:

@@ -48,8 +48,8 @@ class ZenohChannel:
     ----------
     bus : CoopBus
         The vehicle's bus; closed with the channel.
-    deadline_s : float
-        Longest wait of each negotiation phase (bus clock: host seconds).
+    deadline_s, first_deadline_s : float
+        Longest wait of each negotiation phase (bus clock: host seconds); the first epoch's.
     popup_detect_radius_m : dict, optional
         Detection radius to put in the reports of the mission's pop-ups.
     """
@@ -59,10 +59,14 @@ class ZenohChannel:
         bus: CoopBus,
         *,
         deadline_s: float = 2.0,
+        first_deadline_s: float = 10.0,
         popup_detect_radius_m: dict[str, float] | None = None,
     ) -> None:
         self.bus = bus
         self.deadline_s = deadline_s
+        # vehicles come up seconds apart: the first epoch waits longer for stragglers (a dead
+        # member leaves the roster at once, so this costs nothing when everyone is there)
+        self._next_deadline_s = first_deadline_s
         self.negotiator: Negotiator[CostTable, TeamMessage] = Negotiator(
             bus, CostTable, TeamMessage
         )
@@ -94,8 +98,9 @@ class ZenohChannel:
             compute_assignment,
             make_team_message,
             compute_tot,
-            deadline_s=self.deadline_s,
+            deadline_s=self._next_deadline_s,
         )
+        self._next_deadline_s = self.deadline_s
         notes = []
         if r.left_out:
             notes.append(f"left out {list(r.left_out)}")

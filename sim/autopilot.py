@@ -945,9 +945,11 @@ class Autopilot:
         if has_pos and math.isfinite(heading):
             ref_t = t_s
             tb = msg.time_boot_ms * 1e-3
-            if tb > 0.0 and -0.5 < t_s - tb < 1.0:
+            if tb > 0.0 and -2.0 < t_s - tb < 5.0:
                 # stamped with our clock (a companion whose clock comes from SYSTEM_TIME):
-                # the reference is valid at tb, so latency (or a small lead) is compensated
+                # the reference is valid at tb, so latency (or a small lead) is compensated.
+                # The window is wide because a sped-up SITL that catches up a host stall jumps
+                # ahead of the companion's estimate of its clock by up to a few sim seconds.
                 ref_t = tb
             v = speed if speed > 0.5 else self._cruise_speed()
             self.target = _Target("track", Reference(east, north, heading, v, turn), ref_t)
