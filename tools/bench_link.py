@@ -32,12 +32,15 @@ from sim.server import SitlConfig, SitlServer, default_specs
 PERIOD_S = 0.05
 
 
-def _jitter_ms(arrivals: Sequence[float]) -> tuple[float, float, float]:
+def _jitter_ms(arrivals: Sequence[float]) -> tuple[float, float, float, float]:
+    """p50, p99, max of |interval - 50 ms| (ms), and the mean rate (Hz)."""
     dev = sorted(abs(b - a - PERIOD_S) * 1e3 for a, b in zip(arrivals, arrivals[1:],
                                                               strict=False))
     if not dev:
-        return (math.nan, math.nan, math.nan)
-    return (statistics.median(dev), dev[min(len(dev) - 1, int(0.99 * len(dev)))], dev[-1])
+        return (math.nan, math.nan, math.nan, math.nan)
+    rate = len(dev) / (arrivals[-1] - arrivals[0])
+    return (statistics.median(dev), dev[min(len(dev) - 1, int(0.99 * len(dev)))], dev[-1],
+            rate)
 
 
 def _naive_sender(host: str, port: int, sysid: int, stop: threading.Event) -> None:
@@ -54,8 +57,8 @@ def _naive_sender(host: str, port: int, sysid: int, stop: threading.Event) -> No
     sock.close()
 
 
-def bench_jitter(seconds: float) -> dict[str, tuple[float, float, float]]:
-    """Arrival jitter of the link's stream and of the naive loop (ms: p50, p99, max)."""
+def bench_jitter(seconds: float) -> dict[str, tuple[float, float, float, float]]:
+    """Arrival jitter of the link's stream and of the naive loop (see :func:`_jitter_ms`)."""
     cfg = SitlConfig(vehicles=2, flavor="px4", base_port=0, tcp_base_port=None, speedup=1.0,
                      airborne=True)
     srv = SitlServer(cfg)
@@ -162,13 +165,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     with console.status("stream jitter at real time..."):
         jitter = bench_jitter(args.seconds)
     table = Table(title=f"Setpoint arrival jitter at the SITL, |dt - 50 ms|, {args.seconds} s")
-    for col in ("sender", "p50 ms", "p99 ms", "max ms"):
+    for col in ("sender", "p50 ms", "p99 ms", "max ms", "mean rate Hz"):
         table.add_column(col)
-    for name, (p50, p99, mx) in jitter.items():
-        table.add_row(name, f"{p50:.2f}", f"{p99:.2f}", f"{mx:.2f}")
+    for name, (p50, p99, mx, rate) in jitter.items():
+        table.add_row(name, f"{p50:.2f}", f"{p99:.2f}", f"{mx:.2f}", f"{rate:.3f}")
     console.print(table)
     base, ours = jitter["naive sleep loop"][1], jitter["link (20 Hz)"][1]
-    console.print(f"p99 jitter ratio naive / link: {base / ours:.1f}x")
+    console.print(f"p99 jitter ratio naive / link: {base / ours:.2f}x (the naive loop also "
+                  "drifts: see its mean rate)")
 
     table = Table(title=f"Tracking a TG trajectory in the SITL at speed-up {args.speedup}")
     for col in ("flavour", "max cross m", "rms cross m", "max along m", "rms along m",
