@@ -77,6 +77,31 @@ def run_trial(
     return out
 
 
+def rerun_assignment(
+    medians: dict[str, np.ndarray], *, threat_counts: list[int], selectivities: list[float],
+    epsilon: float, plan_s: float = float("nan"),
+) -> list[dict[str, Any]]:
+    """The per-trial records of :func:`run_trial` from saved medians (no re-planning)."""
+    n_trials = len(next(iter(medians.values())))
+    trials: list[dict[str, Any]] = []
+    for i in range(n_trials):
+        out: dict[str, Any] = {}
+        for p in threat_counts:
+            med_len, med_thr = medians[f"P{p}"][i]
+            per_b = {}
+            for b in selectivities:
+                sat = satisficing(med_len, med_thr, selectivity=b)
+                t1 = time.perf_counter()
+                res = solve_assignment(sat, epsilon=epsilon)
+                per_b[str(b)] = {"space": res.satisficing_space, "nodes": res.nodes_visited,
+                                 "search_s": time.perf_counter() - t1,
+                                 "sizes": [len(s) for s in sat.sets],
+                                 "lowered": int(np.sum(sat.selectivity_used < b))}
+            out[str(p)] = {"plan_s": plan_s, "per_b": per_b}
+        trials.append(out)
+    return trials
+
+
 def aggregate(trials: list[dict[str, Any]], threat_counts: list[int], selectivities: list[float],
               n_vehicles: int, n_targets: int) -> dict[str, Any]:
     exhaustive = float(n_targets**n_vehicles)
@@ -160,8 +185,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--targets", type=int, default=10)
     ap.add_argument("--epsilon", type=float, default=DEFAULT_EPSILON)
     ap.add_argument("--k", type=int, default=K_PATHS)
+    ap.add_argument("--from-medians", type=Path,
+                    help="re-run only the assignment on a saved assign_complexity_medians.npz")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.from_medians:
+        return main_from_medians(args)
     fn = partial(run_trial, threat_counts=args.threats, selectivities=args.selectivity,
                  n_vehicles=args.vehicles, n_targets=args.targets, epsilon=args.epsilon,
                  k=args.k)
@@ -177,6 +206,26 @@ def main(argv: list[str] | None = None) -> int:
                         "n_targets": args.targets, "epsilon": args.epsilon, "k": args.k,
                         "alpha_m4": ALPHA_M4, "kappa": KAPPA, "world_m": 100_000.0,
                         "border_band_m": 20_000.0, "elapsed_s": time.perf_counter() - t0}
+    result["paper"] = PAPER
+    (args.out / "assign_complexity.json").write_text(json.dumps(jsonable(result), indent=1))
+    plot(result, trials, args.out / "assign_complexity.png")
+    print_table(result)
+    return 0
+
+
+def main_from_medians(args: argparse.Namespace) -> int:
+    with np.load(args.from_medians) as f:
+        medians = {key: f[key] for key in f.files}
+    args.threats = [p for p in args.threats if f"P{p}" in medians]
+    t0 = time.perf_counter()
+    trials = rerun_assignment(medians, threat_counts=args.threats,
+                              selectivities=args.selectivity, epsilon=args.epsilon)
+    n_vehicles, n_targets = medians[f"P{args.threats[0]}"].shape[2:]
+    result = aggregate(trials, args.threats, args.selectivity, n_vehicles, n_targets)
+    result["config"] = {"trials": len(trials), "from_medians": str(args.from_medians),
+                        "threat_counts": args.threats, "selectivities": args.selectivity,
+                        "n_vehicles": n_vehicles, "n_targets": n_targets,
+                        "epsilon": args.epsilon, "elapsed_s": time.perf_counter() - t0}
     result["paper"] = PAPER
     (args.out / "assign_complexity.json").write_text(json.dumps(jsonable(result), indent=1))
     plot(result, trials, args.out / "assign_complexity.png")
