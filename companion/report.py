@@ -50,7 +50,11 @@ Mission report (:func:`build_report`)
 "targets_visited", "popups_detected", "samples"}},
 "events": [... every vehicle's events and the runner's, sorted by t_s (unknown last)],
 "planned": {"epoch", "assignment": {UAV: T | null}, "teams": {T: {"members", "tot_s",
-"t_start_s", "tot_from_start_s"}}}}``.
+"t_start_s", "tot_from_start_s"}}}, "time_origin_s"}``.
+
+Times in the report are the per-vehicle reports' mission times (the autopilots' clock: Unix
+seconds with the bundled SITL); the tables print them relative to ``time_origin_s`` (T0: the
+first plan's start, else the first telemetry sample).
 
 - A team (per target) is the plan with the highest epoch that any vehicle flew to it; its
   spread is max - min of its members' radar-boundary crossings.
@@ -294,6 +298,20 @@ def _planned(vehicles: Mapping[str, Mapping[str, Any] | None]) -> dict[str, Any]
     return {"epoch": first, "assignment": assignment, "teams": teams}
 
 
+def _time_origin(
+    planned: Mapping[str, Any], vehicles: Mapping[str, Mapping[str, Any] | None]
+) -> float:
+    """T0 of the tables: the first plan's start, else the first telemetry sample, else 0."""
+    starts = [_f(t.get("t_start_s")) for t in planned["teams"].values()]
+    tracks = [((doc or {}).get("track") or {}).get("t_s") or [] for doc in vehicles.values()]
+    firsts = [_f(t[0]) for t in tracks if t]
+    for candidates in (starts, firsts):
+        got = [t for t in candidates if t is not None]
+        if got:
+            return min(got)
+    return 0.0
+
+
 def _events(
     vehicles: Mapping[str, Mapping[str, Any] | None], extra: Iterable[Mapping[str, Any]]
 ) -> list[dict[str, Any]]:
@@ -334,6 +352,7 @@ def build_report(
     """
     vehicles = {u.id: vehicles.get(u.id) for u in mission.uavs}
     targets = _targets(mission, vehicles)
+    planned = _planned(vehicles)
     unvisited = [t for t, v in targets.items() if not v["visited"]]
     if reason is None and unvisited:
         reason = f"targets not visited: {', '.join(unvisited)}"
@@ -345,7 +364,8 @@ def build_report(
             "targets": targets,
             "vehicles": {u: _vehicle(mission, u, doc) for u, doc in vehicles.items()},
             "events": _events(vehicles, extra_events),
-            "planned": _planned(vehicles),
+            "planned": planned,
+            "time_origin_s": _time_origin(planned, vehicles),
         }
     )
 
@@ -356,12 +376,17 @@ def _num(x: Any, fmt: str = ".2f", none: str = "-") -> str:
 
 def print_tables(console: Console, report: Mapping[str, Any]) -> None:
     """The per-target and per-vehicle tables and the outcome line."""
-    tt = Table(title=f"{report['mission']}: targets (times are mission seconds)")
+    t0 = float(report.get("time_origin_s") or 0.0)
+
+    def rel(t: Any) -> Any:
+        return None if t is None else float(t) - t0
+
+    tt = Table(title=f"{report['mission']}: targets (times: s after T0 = the first plan's start)")
     for col in ("target", "team", "planned TOT", "arrivals on the radar boundary", "spread"):
         tt.add_column(col, justify="right" if col in ("planned TOT", "spread") else "left")
     for tid, t in report["targets"].items():
         arrivals = ", ".join(
-            f"{u} {_num(a)} ({_num(t['tot_error_s'].get(u), '+.2f')})"
+            f"{u} {_num(rel(a))} ({_num(t['tot_error_s'].get(u), '+.2f')})"
             for u, a in t["arrivals_s"].items()
         )
         if t["missing"]:
@@ -371,7 +396,7 @@ def print_tables(console: Console, report: Mapping[str, Any]) -> None:
         tt.add_row(
             tid,
             ", ".join(t["members"]) or "-",
-            _num(t["tot_s"]),
+            _num(rel(t["tot_s"])),
             arrivals or ("-" if t["visited"] else "[red]not visited[/red]"),
             f"[{style}]{_num(spread, '.3f')}[/{style}]" if style else "-",
         )

@@ -432,7 +432,8 @@ def _sitl_argv(config: RunConfig, mission: Mission, base_port: int) -> list[str]
 class _RunState:
     events: list[dict[str, Any]] = field(default_factory=list)
     reason: str | None = None
-    sim_time_s: float | None = None
+    sim_time_s: float | None = None  # latest mission time of any status file
+    t0_s: float | None = None  # mission time of the first status seen (progress origin)
 
     def note(self, kind: str, text: str) -> None:
         self.events.append({"t_s": self.sim_time_s, "kind": kind, "uav": None, "text": text})
@@ -507,19 +508,25 @@ def _statuses(out: Path, mission: Mission) -> dict[str, dict[str, Any]]:
 
 
 def _progress(
-    mission: Mission, sup: Supervisor, statuses: Mapping[str, Mapping[str, Any]], wall_s: float
+    mission: Mission,
+    sup: Supervisor,
+    statuses: Mapping[str, Mapping[str, Any]],
+    wall_s: float,
+    t0_s: float | None,
 ) -> Group:
+    """Progress: mission time since the first status (``t0_s``), vehicles, targets done."""
     times = [float(s["t_s"]) for s in statuses.values() if _finite(s.get("t_s"))]
     done = sorted({t for s in statuses.values() for t in (s.get("targets_done") or [])})
     flies = [c for c in sup.children.values() if c.kind == "fly"]
+    base = t0_s or 0.0
     head = Text(
-        f"sim time {max(times) if times else 0.0:8.1f} s   "
+        f"mission time {max(times) - base if times else 0.0:8.1f} s   "
         f"vehicles alive {sum(c.alive for c in flies)}/{len(flies)}   "
         f"targets done {len(done)}/{len(mission.targets)} {' '.join(done)}   "
         f"wall {wall_s:5.0f} s"
     )
     table = Table(box=None, pad_edge=False)
-    for col in ("uav", "process", "phase", "target", "sim t (s)"):
+    for col in ("uav", "process", "phase", "target", "mission t (s)"):
         table.add_column(col)
     for u in mission.uavs:
         child = sup.children.get(u.id)
@@ -531,7 +538,7 @@ def _progress(
             proc,
             str(s.get("phase", "-")),
             str(s.get("target") or "-"),
-            f"{float(t):.1f}" if _finite(t) else "-",
+            f"{float(t) - base:.1f}" if _finite(t) else "-",
         )
     return Group(head, table)
 
@@ -560,7 +567,10 @@ def _watch(
                     state.reason = (
                         f"{what} exited with code {child.returncode} (log: {child.log_path})"
                     )
-            live.update(_progress(mission, sup, statuses, time.monotonic() - started))
+            if times and state.t0_s is None:
+                state.t0_s = min(times)
+            wall_s = time.monotonic() - started
+            live.update(_progress(mission, sup, statuses, wall_s, state.t0_s))
             if state.reason is not None:
                 return
             if not sup.alive("fly"):

@@ -270,3 +270,21 @@ def test_report_markdown_has_a_row_per_target_and_vehicle(vehicles: dict) -> Non
     assert text.startswith("# hand: complete")
     for row in ("| T1 | a, b |", "| T2 | c |", "| a | complete |", "| c | complete |"):
         assert row in text
+
+
+def test_tables_print_times_after_the_first_plans_start(vehicles: dict) -> None:
+    report = build_report(_mission(), vehicles)
+    assert report["time_origin_s"] == 2.0
+    console = Console(record=True, width=200)
+    print_tables(console, report)
+    text = console.export_text()
+    assert "a 89.80 (-0.20)" in text  # arrival 91.8 s, T0 = 2 s
+    assert "90.00" in text  # planned TOT 92 s
+
+
+def test_time_origin_falls_back_to_the_first_telemetry_sample(vehicles: dict) -> None:
+    for doc in vehicles.values():
+        doc["teams"] = []
+        doc["track"]["t_s"] = [t + 5.0 for t in doc["track"]["t_s"]]
+    vehicles["b"]["track"] = {"t_s": [], "east_m": [], "north_m": [], "heading_rad": []}
+    assert build_report(_mission(), vehicles)["time_origin_s"] == 5.0
