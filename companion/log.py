@@ -9,8 +9,9 @@ into the mission's ``mission.rrd``, which ``rerun mission.rrd`` opens.
 
 Frames and units
 ----------------
-The map is the mission's ENU plane in metres: 2D x = east, y = north (y up in the viewer's
-default 2D camera is not assumed; the map view is a plain 2D space). Headings are ENU
+The map is the mission's ENU plane in metres, logged in a screen frame: 2D x = east,
+y = -north, because rerun's 2D views always draw y downwards (so north is up on screen);
+:func:`_screen` is the one place that converts. Headings are ENU
 radians (0 = east, counter-clockwise). Time is the mission clock on the :data:`TIMELINE`
 timeline (``sim_time``, a duration in seconds); static data (region, known threats, targets,
 graph) has no time.
@@ -152,8 +153,16 @@ def _color(key: str) -> tuple[int, int, int]:
     return _PALETTE[zlib.crc32(key.encode()) % len(_PALETTE)]
 
 
-def _pts(a: Any) -> np.ndarray:
-    return np.asarray(a, dtype=float).reshape(-1, 2)
+def _screen(a: Any) -> np.ndarray:
+    """ENU points ``(..., 2)`` to the map's screen frame: x = east, y = -north.
+
+    Rerun's 2D views always draw y downwards (rerun issue #1387), so north is negated to put
+    it up on screen. Every map position goes through here.
+    """
+    p = np.array(a, dtype=float)
+    p = p.reshape(-1, 2) if p.ndim < 2 else p
+    p[..., 1] *= -1.0
+    return p
 
 
 def coordination_strips(
@@ -172,7 +181,8 @@ def coordination_strips(
     -------
     strips, tot_marker, cost_scale
         Per member a list of ``(2, 2)`` strips ``[[tot, y], [tot, y]]`` with
-        ``y = cost * cost_scale``; a vertical ``(2, 2)`` strip at TOT* spanning the plotted
+        ``y = -cost * cost_scale`` (negated: rerun's 2D views draw y downwards, so a higher
+        cost is drawn higher); a vertical ``(2, 2)`` strip at TOT* spanning the plotted
         costs (None without TOT*); ``cost_scale`` makes the y extent equal the x extent.
     """
     segs = {
@@ -186,12 +196,12 @@ def coordination_strips(
     c_lo, c_hi = float(every[:, 2:].min()), float(every[:, 2:].max())
     scale = x_span / ((c_hi - c_lo) or max(abs(c_hi), 1.0))
     strips = {
-        m: [np.array([[a, ca * scale], [b, cb * scale]]) for a, b, ca, cb in s if np.isfinite(ca)]
+        m: [np.array([[a, -ca * scale], [b, -cb * scale]]) for a, b, ca, cb in s if np.isfinite(ca)]
         for m, s in segs.items()
     }
     marker = None
     if tot_s is not None and np.isfinite(tot_s):
-        marker = np.array([[tot_s, c_lo * scale], [tot_s, c_hi * scale]])
+        marker = np.array([[tot_s, -c_lo * scale], [tot_s, -c_hi * scale]])
     return strips, marker, scale
 
 
@@ -332,14 +342,14 @@ class MissionLog:
         log(
             PATH_REGION,
             rr.Boxes2D(
-                mins=[[r.east_min, r.north_min]],
+                mins=_screen([[r.east_min, r.north_max]]),
                 sizes=[[r.east_max - r.east_min, r.north_max - r.north_min]],
                 labels=[mission.name],
                 colors=[(90, 90, 90)],
             ),
             static=True,
         )
-        threats = _pts([t.position_m for t in mission.threats])
+        threats = _screen([t.position_m for t in mission.threats])
         log(
             PATH_THREATS,
             rr.Points2D(threats, labels=mission.threat_ids(), colors=[_THREAT_RGB], radii=150.0),
@@ -354,7 +364,7 @@ class MissionLog:
             ),
             static=True,
         )
-        targets = _pts([t.position_m for t in mission.targets])
+        targets = _screen([t.position_m for t in mission.targets])
         log(
             PATH_TARGETS,
             rr.Points2D(
@@ -376,7 +386,7 @@ class MissionLog:
             static=True,
         )
         if graph_edges_m is not None:
-            edges = np.asarray(graph_edges_m, dtype=float).reshape(-1, 2, 2)
+            edges = _screen(np.asarray(graph_edges_m, dtype=float).reshape(-1, 2, 2))
             log(
                 PATH_GRAPH,
                 rr.LineStrips2D(list(edges), colors=[_GRAPH_RGB], radii=20.0, draw_order=-10.0),
@@ -385,7 +395,9 @@ class MissionLog:
         for u in mission.uavs:
             self._rec.log(
                 uav_path(u.id, "start"),
-                rr.Points2D([u.start_m], labels=[u.id], colors=[_color(u.id)], radii=200.0),
+                rr.Points2D(
+                    _screen([u.start_m]), labels=[u.id], colors=[_color(u.id)], radii=200.0
+                ),
                 static=True,
             )
 
@@ -397,12 +409,12 @@ class MissionLog:
         path = f"{PATH_POPUP}/{threat_id}"
         self._rec.log(
             path,
-            rr.Points2D(_pts(position_m), labels=[threat_id], colors=[_POPUP_RGB], radii=200.0),
+            rr.Points2D(_screen(position_m), labels=[threat_id], colors=[_POPUP_RGB], radii=200.0),
         )
         self._rec.log(
             f"{path}/lethal",
             rr.Ellipses2D(
-                centers=_pts(position_m),
+                centers=_screen(position_m),
                 half_sizes=_circle_half_sizes([lethal_radius_m]),
                 colors=[_POPUP_RGB],
             ),
@@ -414,7 +426,7 @@ class MissionLog:
     ) -> None:
         """A vehicle's k-best candidate paths (each ``(n, 2)`` ENU m) to one target."""
         self._at(t_s)
-        strips = [_pts(w) for w in waypoints_list]
+        strips = [_screen(w) for w in waypoints_list]
         rgb = _color(uav_id)
         self._rec.log(
             uav_path(uav_id, f"candidates/{target_id}"),
@@ -427,7 +439,7 @@ class MissionLog:
         self._rec.log(
             uav_path(uav_id, "path"),
             rr.LineStrips2D(
-                [_pts(waypoints_m)],
+                [_screen(waypoints_m)],
                 colors=[_color(uav_id)],
                 radii=45.0,
                 labels=[f"{uav_id} -> {target_id}"],
@@ -437,7 +449,7 @@ class MissionLog:
     def trajectory(self, uav_id: str, east_m: Any, north_m: Any, t_s: float) -> None:
         """The TG's planned trajectory (sampled positions, ENU m)."""
         self._at(t_s)
-        pts = np.column_stack([np.asarray(east_m, float), np.asarray(north_m, float)])
+        pts = _screen(np.column_stack([np.asarray(east_m, float), np.asarray(north_m, float)]))
         self._rec.log(
             uav_path(uav_id, "trajectory"),
             rr.LineStrips2D([pts], colors=[(*_color(uav_id), 160)], radii=25.0),
@@ -535,11 +547,11 @@ class MissionLog:
         if len(t) == 0:
             return
         v = np.asarray(values, dtype=float)
-        vectors = _ARROW_M * np.column_stack([np.cos(v[:, 2]), np.sin(v[:, 2])])
+        vectors = _ARROW_M * _screen(np.column_stack([np.cos(v[:, 2]), np.sin(v[:, 2])]))
         self._rec.send_columns(
             uav_path(uav_id, "pose"),
             indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-            columns=rr.Arrows2D.columns(origins=v[:, :2], vectors=vectors),
+            columns=rr.Arrows2D.columns(origins=_screen(v[:, :2]), vectors=vectors),
         )
         piece = self._tracks[uav_id]
         rgb = _color(uav_id)
@@ -548,11 +560,11 @@ class MissionLog:
             self._at(piece[-1][0])
             self._rec.log(
                 uav_path(uav_id, f"track/{k}"),
-                rr.LineStrips2D([np.asarray([p[1:] for p in piece])], colors=[rgb], radii=30.0),
+                rr.LineStrips2D([_screen([p[1:] for p in piece])], colors=[rgb], radii=30.0),
             )
             self._pieces[uav_id] = k + 1
             self._tracks[uav_id] = piece = [piece[-1]]
-        track = np.asarray([p[1:] for p in piece] + [tuple(v[-1, :2])])
+        track = _screen([p[1:] for p in piece] + [tuple(v[-1, :2])])
         self._at(float(t[-1]))
         self._rec.log(
             uav_path(uav_id, "track"),

@@ -143,7 +143,8 @@ def test_coordination_strips_are_square_and_mark_tot() -> None:
     assert np.ptp(pts[:, 1]) == pytest.approx(np.ptp(pts[:, 0]))
     assert marker is not None
     assert marker[:, 0].tolist() == [180.0, 180.0]
-    assert marker[:, 1].tolist() == pytest.approx([1e4 * scale, 3e4 * scale])
+    # y = -cost * scale: rerun's 2D views draw y downwards, so higher cost is drawn higher
+    assert marker[:, 1].tolist() == pytest.approx([-1e4 * scale, -3e4 * scale])
 
 
 def test_coordination_strips_without_tot_have_no_marker() -> None:
