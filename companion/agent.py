@@ -307,6 +307,8 @@ class _Track:
     east_m: list[float] = field(default_factory=list)
     north_m: list[float] = field(default_factory=list)
     heading_rad: list[float] = field(default_factory=list)
+    ref_east_m: list[float] = field(default_factory=list)  # the reference at the same times
+    ref_north_m: list[float] = field(default_factory=list)
 
 
 class Agent:
@@ -484,8 +486,11 @@ class Agent:
             self.track.north_m.append(state.north_m)
             self.track.heading_rad.append(state.heading_rad)
             self._last_track_t = state.t_s
-            if self.rr is not None and self.reference is not None:
+            if self.reference is not None:
                 ref = self.reference.at(state.t_s)
+                self.track.ref_east_m.append(ref.east_m)
+                self.track.ref_north_m.append(ref.north_m)
+            if self.rr is not None and self.reference is not None:
                 xte = math.hypot(ref.east_m - state.east_m, ref.north_m - state.north_m)
                 self.rr.pose(self.me, state.t_s, state.east_m, state.north_m, state.heading_rad)
                 self.rr.scalars(
@@ -852,6 +857,8 @@ class Agent:
                 "east_m": self.track.east_m,
                 "north_m": self.track.north_m,
                 "heading_rad": self.track.heading_rad,
+                "ref_east_m": self.track.ref_east_m,
+                "ref_north_m": self.track.ref_north_m,
             },
             "commanded_turn_rate_max_deg_s": math.degrees(self.max_cmd_turn_rate),
             "turn_rate_limit_deg_s": self.uav.turn_rate_max_deg_s,
