@@ -11,10 +11,13 @@ Frames and units
 ----------------
 The map is the mission's ENU plane in metres, logged in a screen frame: 2D x = east,
 y = -north, because rerun's 2D views always draw y downwards (so north is up on screen);
-:func:`_screen` is the one place that converts. Headings are ENU
-radians (0 = east, counter-clockwise). Time is the mission clock on the :data:`TIMELINE`
-timeline (``sim_time``, a duration in seconds); static data (region, known threats, targets,
-graph) has no time.
+:func:`_screen` is the one place that converts. Headings are ENU radians (0 = east,
+counter-clockwise). Time is the mission clock (the autopilot's) on the :data:`TIMELINE`
+timeline ``sim_time``: Unix seconds (the bundled SITL and GPS-timed autopilots give them;
+any ``t_s >= UNIX_TIME_MIN_S``) are logged as timestamps, boot/simulation seconds as
+durations; every process of one mission uses the same clock, so the parts agree. A
+non-finite ``t_s`` logs at the stream's previous time. Static data (region, known threats,
+targets, graph) has no time.
 
 Entity paths (see the ``PATH_*`` constants)::
 
@@ -34,7 +37,8 @@ Entity paths (see the ``PATH_*`` constants)::
     /coordination/<T>/<uav>          LineStrips2D coordination function segments (x: TOT
                                      from the epoch start, s)
     /coordination/<T>/tot            LineStrips2D vertical marker at TOT*
-    /plots/<quantity>/<uav>          Scalars (tot_s, cross_track_m, turn_rate_deg_s, ...)
+    /map/uavs/<uav>/start            Points2D start position, static
+    /plots/<quantity>/<uav or T>     Scalars (tot_s, tracking_error_m, arrival_spread_s...)
     /assignment                      TextDocument (markdown) of the agreed assignment
     /teams/<T>                       TextDocument (markdown) of a team's TOT and functions
     /events/<process>                TextLog
@@ -86,6 +90,7 @@ __all__ = [
     "PATH_THREATS",
     "PLOT_QUANTITIES",
     "TIMELINE",
+    "UNIX_TIME_MIN_S",
     "MissionLog",
     "RecordingError",
     "coordination_strips",
@@ -100,6 +105,9 @@ __all__ = [
 
 APPLICATION_ID = "coop_strike"
 TIMELINE = "sim_time"
+#: Mission times from this value on are Unix seconds (logged as timestamps), below it boot
+#: or simulation seconds (logged as durations). 1e9 s is 2001-09-09.
+UNIX_TIME_MIN_S = 1e9
 
 PATH_MAP = "/map"
 PATH_REGION = "/map/region"
@@ -203,6 +211,13 @@ def coordination_strips(
     if tot_s is not None and np.isfinite(tot_s):
         marker = np.array([[tot_s, -c_lo * scale], [tot_s, -c_hi * scale]])
     return strips, marker, scale
+
+
+def _time_column(t_s: np.ndarray) -> rr.TimeColumn:
+    """The :data:`TIMELINE` column of a batch (timestamps for Unix times, else durations)."""
+    if len(t_s) and float(np.min(t_s)) >= UNIX_TIME_MIN_S:
+        return rr.TimeColumn(TIMELINE, timestamp=t_s)
+    return rr.TimeColumn(TIMELINE, duration=t_s)
 
 
 def _circle_half_sizes(radii_m: Iterable[float]) -> np.ndarray:
@@ -328,7 +343,13 @@ class MissionLog:
             self._flush_scalar(path)
 
     def _at(self, t_s: float) -> None:
-        self._rec.set_time(TIMELINE, duration=float(t_s))
+        t = float(t_s)
+        if not np.isfinite(t):
+            return  # unknown time: the entry keeps the stream's previous time
+        if t >= UNIX_TIME_MIN_S:
+            self._rec.set_time(TIMELINE, timestamp=t)
+        else:
+            self._rec.set_time(TIMELINE, duration=t)
 
     # -- static world ------------------------------------------------------------------------
     def world(self, mission: Any, graph_edges_m: np.ndarray | None = None) -> None:
@@ -550,7 +571,7 @@ class MissionLog:
         vectors = _ARROW_M * _screen(np.column_stack([np.cos(v[:, 2]), np.sin(v[:, 2])]))
         self._rec.send_columns(
             uav_path(uav_id, "pose"),
-            indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+            indexes=[_time_column(t)],
             columns=rr.Arrows2D.columns(origins=_screen(v[:, :2]), vectors=vectors),
         )
         piece = self._tracks[uav_id]
@@ -586,7 +607,7 @@ class MissionLog:
             return
         self._rec.send_columns(
             path,
-            indexes=[rr.TimeColumn(TIMELINE, duration=t)],
+            indexes=[_time_column(t)],
             columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=float)),
         )
 

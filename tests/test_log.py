@@ -17,6 +17,7 @@ from companion.log import (
     merge_recordings,
     recording_entities,
     recording_rows,
+    rerun_cli,
     uav_path,
     verify_recording,
 )
@@ -200,3 +201,46 @@ def test_a_part_cut_short_by_sigkill_still_merges_into_a_verified_file(tmp_path:
     out = merge_recordings([part, _write(tmp_path / "uav1.rrd", "uav1")], tmp_path / "m.rrd")
     verify_recording(out)
     assert recording_rows(out)[RID][uav_path("uav9", "pose")] > 0
+
+
+def _timeline_types(text: str, timeline: str) -> set[str]:
+    """Arrow types of a timeline's column in every table of ``rerun rrd print -vv``."""
+    types, names = set(), None
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip("│ ").split("┆")]
+        if timeline in cells:
+            names = cells
+        elif names is not None and cells and cells[0].startswith("type:"):
+            types.add(cells[names.index(timeline)].removeprefix("type:").strip())
+            names = None
+    return types
+
+
+def test_unix_mission_times_log_as_timestamps_and_merge_with_other_parts(tmp_path: Path) -> None:
+    t0 = 1_767_225_600.0  # the bundled SITL's epoch: 2026-01-01
+    parts = []
+    for uav in ("uav1", "uav2"):
+        path = tmp_path / f"{uav}.rrd"
+        with MissionLog(path, recording_id=RID, process_name=uav, batch_size=7) as log:
+            log.event(t0, "start")
+            for i in range(20):
+                log.pose(uav, t0 + 0.5 * i, 10.0 * i, 0.0, 0.0)
+                log.scalars(uav, t0 + 0.5 * i, tracking_error_m=1.0)
+            log.event(float("nan"), "unknown time")
+        parts.append(path)
+    small = tmp_path / "boot.rrd"
+    with MissionLog(small, recording_id="boot", process_name="uav9") as log:
+        log.pose("uav9", 12.5, 0.0, 0.0, 0.0)
+    boot = subprocess.run(
+        [rerun_cli(), "rrd", "print", "-vv", str(small)], capture_output=True, text=True, check=True
+    ).stdout
+    assert _timeline_types(boot, "sim_time") == {"Duration(ns)"}
+    out = merge_recordings(parts, tmp_path / "m.rrd")
+    verify_recording(out)
+    text = subprocess.run(
+        [rerun_cli(), "rrd", "print", "-vv", str(out)], capture_output=True, text=True, check=True
+    ).stdout
+    assert _timeline_types(text, "sim_time") == {"Timestamp(ns)"}
+    rows = recording_rows(out)[RID]
+    assert rows["/plots/tracking_error_m/uav2"] == 20
+    assert rows["/events/uav1"] == 2
