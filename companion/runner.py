@@ -604,11 +604,15 @@ def _start_flies(
 def _log_outcome(world: MissionLog, report: Mapping[str, Any], state: _RunState) -> None:
     """The runner's notes, each team's arrival spread and the report, into the recording."""
     for note in state.events:
-        world.event(note["t_s"] or 0.0, str(note["text"]))
+        # unknown time (before any status): NaN, so 0.0 never mixes a duration into a
+        # timeline of Unix timestamps (see companion.log)
+        t = note["t_s"]
+        world.event(float("nan") if t is None else t, str(note["text"]))
     for tid, t in report["targets"].items():
         if t["spread_s"] is not None and t["arrivals_s"]:
             world.scalars(tid, max(t["arrivals_s"].values()), arrival_spread_s=t["spread_s"])
-    world.report(report_markdown(report), state.sim_time_s or 0.0)
+    t_end = state.sim_time_s
+    world.report(report_markdown(report), float("nan") if t_end is None else t_end)
 
 
 def _finish(
