@@ -21,13 +21,14 @@ sorts vehicles and targets by id so every vehicle computes the same G*.
 
 Exact search
 ------------
-Branch and bound over vehicles, two passes:
+Depth-first branch and bound, one pass that collects every leaf within ``tol`` of the best
+(so the visiting order does not matter for which G* is returned):
 
-1. Find ``V_max``: depth first, most constrained vehicle first, children in decreasing order of
-   their bound; a child is pruned when its (safe, slightly inflated) upper bound cannot exceed
-   the incumbent.
-2. Find G*: depth first in the canonical order (vehicle index, target index ascending); a
-   child is pruned when its bound is below ``V_max - tol``; the first leaf reaching it is G*.
+* the next vehicle to branch on is the one with the fewest options still able to reach the
+  goal (fail first), children in decreasing order of their bound;
+* a child is pruned when its (safe, slightly inflated) upper bound is below the goal
+  ``max(aspiration, best - tol)``; the aspiration starts just below the root bound and is
+  lowered geometrically until some leaf reaches it.
 
 The bound of a partial assignment (teams with counts ``c_j`` so far, ``r`` vehicles left,
 ``a_j`` of them having target ``j`` in their set) relaxes "each vehicle picks from its own set"
@@ -36,13 +37,16 @@ so for a given number ``k`` of new teams the best product is obtained greedily f
 marginal gains ``log U(m+1) - log U(m)`` (resource allocation with concave separable utility),
 with the ``k`` largest caps and ``k`` largest weights among untouched targets; the bound is the
 max over ``k``, plus ``eps * min(current min margin, min over remaining vehicles of their best
-margin)``. The bound is exact at a leaf, so the search is exact.
+margin)``. With ``eps > 0`` the options whose margin cannot reach the goal even with that V'
+bound are dropped and the bound recomputed (margin filtering). The bound is exact at a leaf, so
+the search is exact; it is still exponential in the worst case (see the benchmark).
 """
 
 from __future__ import annotations
 
 __all__ = ["AssignmentResult", "DEFAULT_EPSILON", "TIE_RTOL", "solve_assignment"]
 
+import bisect
 import itertools
 import math
 from array import array
@@ -175,7 +179,7 @@ def _enumerate(
 
 
 class _BranchAndBound:
-    """State of the two-pass branch and bound (see the module docstring)."""
+    """Depth-first branch and bound with dynamic vehicle order (see the module docstring)."""
 
     def __init__(self, sat: Satisficing, weights: tuple[float, ...], epsilon: float) -> None:
         self.sets = sat.sets
@@ -191,12 +195,14 @@ class _BranchAndBound:
         self.nodes = 0
         self.assigned: list[int | None] = [None] * m
         self.active = [i for i, s in enumerate(self.sets) if s]
+        self.best_margin = [max((self.margin[i][t] for t in s), default=-math.inf)
+                            for i, s in enumerate(self.sets)]
 
     # -- public -------------------------------------------------------------------------
     def solve(self) -> tuple[tuple[int | None, ...], float, int]:
         if not self.active:
             return tuple(self.assigned), 0.0, 0
-        self._prepare(sorted(self.active, key=lambda i: (len(self.sets[i]), i)))
+        self._prepare()
         v_max = self._maximum()
         threshold = v_max - _tolerance(v_max)
         ties = [(a, v) for v, a in self.near if v >= threshold]
@@ -204,18 +210,13 @@ class _BranchAndBound:
         return best[0], best[1], self.nodes
 
     # -- set-up -------------------------------------------------------------------------
-    def _prepare(self, order: list[int]) -> None:
-        self.order = order
+    def _prepare(self) -> None:
+        self.remaining = list(self.active)
         self.counts = [0] * self.n_targets
         self.avail = [0] * self.n_targets
-        for i in order:
+        for i in self.remaining:
             for t in self.sets[i]:
                 self.avail[t] += 1
-        best_margin = [max(self.margin[i][t] for t in self.sets[i]) for i in order]
-        suffix = [math.inf] * (len(order) + 1)
-        for k in range(len(order) - 1, -1, -1):
-            suffix[k] = min(best_margin[k], suffix[k + 1])
-        self.suffix_margin = suffix
         self.assigned = [None] * len(self.assigned)
 
     # -- the search ---------------------------------------------------------------------
@@ -226,96 +227,113 @@ class _BranchAndBound:
         ``goal = max(aspiration, best - tol(best))``: no leaf within ``tol`` of the maximum is
         ever pruned, so every candidate for G* is collected, whatever the visiting order. The
         aspiration starts just below the root's bound; if no leaf reaches it, the gap to the
-        root bound quadruples and the search repeats (iterated aspiration windows).
+        root bound quadruples and the search repeats (iterated aspiration windows). The next
+        vehicle to branch on is the one with the fewest options still able to reach the goal
+        (fail first), ties to the lower index.
         """
         self.goal = -math.inf
-        root = self._bound(len(self.order), math.inf, 0)
+        root, _ = self._bound(math.inf)
         gap = self.epsilon / 8.0 if self.epsilon > 0.0 else 1e-3
         guess = root - gap
         while True:
             self.aspiration = guess if guess > 0.0 else -math.inf
             self.best, self.goal = -math.inf, self.aspiration
             self.near: list[tuple[float, tuple[int | None, ...]]] = []
-            self._dfs(0, math.inf)
+            self._dfs(math.inf, -math.inf)
             if self.near:
                 return self.best
             gap *= 4.0
             guess = root - gap
 
-    def _dfs(self, depth: int, dmin: float) -> None:
-        self._leave_pool(depth, -1)
-        for ub, t, child_dmin in self._children(depth, dmin):
+    def _dfs(self, dmin: float, theta: float) -> None:
+        v = self._pick_vehicle(theta)
+        self.remaining.remove(v)
+        for t in self.sets[v]:
+            self.avail[t] -= 1
+        for ub, t, child_dmin, child_theta in self._children(v, dmin, theta):
             if ub < self.goal:
                 break  # children come best bound first
-            self._descend(depth, t)
-            if depth + 1 == len(self.order):
+            self.counts[t] += 1
+            self.assigned[v] = t
+            if not self.remaining:
                 self.near.append((ub, tuple(self.assigned)))  # ub is the exact value here
                 if ub > self.best:
                     self.best = ub
                     self.goal = max(self.aspiration, ub - _tolerance(ub))
             else:
-                self._dfs(depth + 1, child_dmin)
-            self._ascend(depth, t)
-        self._leave_pool(depth, +1)
+                self._dfs(child_dmin, child_theta)
+            self.counts[t] -= 1
+            self.assigned[v] = None
+        for t in self.sets[v]:
+            self.avail[t] += 1
+        bisect.insort(self.remaining, v)
+
+    def _pick_vehicle(self, theta: float) -> int:
+        best_v, best_key = -1, (math.inf, math.inf)
+        for v in self.remaining:
+            row = self.margin[v]
+            key = (sum(1 for t in self.sets[v] if row[t] >= theta), len(self.sets[v]))
+            if key < best_key:
+                best_v, best_key = v, key
+        return best_v
 
     # -- helpers -----------------------------------------------------------------------
-    def _leave_pool(self, depth: int, sign: int) -> None:
-        """Take the vehicle at ``depth`` out of (sign -1) or back into (+1) the availability."""
-        for t in self.sets[self.order[depth]]:
-            self.avail[t] += sign
+    def _children(
+        self, v: int, dmin_now: float, theta: float
+    ) -> list[tuple[float, int, float, float]]:
+        """(bound or exact leaf value, target, new min margin, margin cut), best bound first.
 
-    def _descend(self, depth: int, t: int) -> None:
-        self.counts[t] += 1
-        self.assigned[self.order[depth]] = t
-
-    def _ascend(self, depth: int, t: int) -> None:
-        self.counts[t] -= 1
-        self.assigned[self.order[depth]] = None
-
-    def _children(self, depth: int, dmin_now: float) -> list[tuple[float, int, float]]:
-        """(safe bound or exact leaf value, target, new min margin), best bound first."""
-        v = self.order[depth]
-        options = self.sets[v]
-        leaf = depth + 1 == len(self.order)
+        Options whose margin is below the node's cut ``theta`` cannot reach the goal and are
+        not evaluated.
+        """
+        leaf = not self.remaining
+        row = self.margin[v]
         out = []
-        for t in options:
-            dmin = min(dmin_now, self.margin[v][t])
+        for t in self.sets[v]:
+            d = row[t]
+            if d < theta:
+                continue
+            dmin = d if d < dmin_now else dmin_now
             self.counts[t] += 1
             self.nodes += 1
             if leaf:
                 self.assigned[v] = t
-                value = assignment_value(
-                    self.assigned, self.margin, self.weights, self.epsilon, self.utilities
-                )
+                value = assignment_value(self.assigned, self.margin, self.weights,
+                                         self.epsilon, self.utilities)
                 self.assigned[v] = None
+                cut = theta
             else:
-                value = self._bound(len(self.order) - depth - 1, dmin, depth + 1)
+                value, cut = self._bound(dmin)
             self.counts[t] -= 1
-            out.append((value, t, dmin))
+            out.append((value, t, dmin, cut))
         out.sort(key=lambda c: (-c[0], c[1]))
         return out
 
-    def _bound(self, remaining: int, dmin: float, next_depth: int) -> float:
-        """Upper bound on V over the completions that could reach ``self.goal``.
+    def _bound(self, dmin: float) -> tuple[float, float]:
+        """Upper bound on V over the completions that could reach ``self.goal``, and the cut.
 
         First the profile bound on V' with the caps of all remaining options; then, if
         ``eps > 0``, options whose margin is too small to reach the goal even with that V'
         are dropped (a completion using one has ``V < goal``), the caps are recounted and the
-        profile bound is taken again. Returns ``-inf`` when no completion can reach the goal.
+        profile bound is taken again. Returns ``(-inf, .)`` when no completion can reach the
+        goal, and the margin cut ``theta`` below which options are useless in this subtree.
         """
+        remaining = len(self.remaining)
         vp = self._vprime_bound(self.avail, remaining)
         if vp == -math.inf:
-            return -math.inf
+            return -math.inf, math.inf
         eps = self.epsilon
         if eps == 0.0 or self.goal == -math.inf:
-            return vp + eps * min(dmin, self.suffix_margin[next_depth])
+            margin_bound = min([dmin] + [self.best_margin[v] for v in self.remaining])
+            return vp + eps * margin_bound, -math.inf
+        theta = -math.inf
         for _ in range(2):
             theta = (self.goal - vp) / eps - _THETA_SLACK
             if dmin < theta:
-                return -math.inf
+                return -math.inf, math.inf
             avail = [0] * self.n_targets
             margin_bound = dmin
-            for v in self.order[next_depth:]:
+            for v in self.remaining:
                 row = self.margin[v]
                 best_d = -math.inf
                 for t in self.sets[v]:
@@ -325,16 +343,16 @@ class _BranchAndBound:
                         if d > best_d:
                             best_d = d
                 if best_d == -math.inf:
-                    return -math.inf
+                    return -math.inf, math.inf
                 if best_d < margin_bound:
                     margin_bound = best_d
             new_vp = self._vprime_bound(avail, remaining)
             if new_vp == -math.inf:
-                return -math.inf
+                return -math.inf, math.inf
             if new_vp >= vp:
                 break
             vp = new_vp
-        return vp + eps * margin_bound
+        return vp + eps * margin_bound, theta
 
     def _vprime_bound(self, avail: list[int], remaining: int) -> float:
         """Safe upper bound on V' = W * prod U(m) given the caps ``counts + avail``."""
