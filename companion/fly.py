@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.agent import Agent, AgentConfig, SoloChannel
-from companion.link import Link, LinkConfig, load_signing_key
+from companion.link import GuidanceConfig, Link, LinkConfig, load_signing_key
 from companion.link.telemetry import Geodetic
 from companion.mission import Mission, MissionError, load_mission
 
@@ -117,8 +117,11 @@ def run(args: argparse.Namespace) -> int:
         signing_key=key,
         config=LinkConfig(
             rate_hz=mission.link.setpoint_rate_hz,
-            # the stall watchdog counts mission seconds: keep it >= 0.5 s of host time
-            stall_timeout_s=max(1.0, 0.5 * (args.speedup or 1.0)),
+            guidance=GuidanceConfig(
+                speed_min_mps=uav.speed_min_mps,
+                speed_max_mps=uav.speed_max_mps,
+                turn_rate_max_rad_s=uav.turn_rate_max_rad_s,
+            ),
         ),
     )
     channel = SoloChannel(uav.id) if args.solo else open_team_channel(args, mission, uav.id)
