@@ -19,7 +19,7 @@ from companion.assign.satisficing import (
 )
 from companion.assign.search import (
     DEFAULT_EPSILON,
-    TIE_RTOL,
+    VALUE_QUANTUM,
     AssignmentResult,
     solve_assignment,
 )
@@ -33,7 +33,7 @@ from companion.assign.value import (
 __all__ = [
     "DEFAULT_EPSILON",
     "DEFAULT_SELECTIVITY",
-    "TIE_RTOL",
+    "VALUE_QUANTUM",
     "AssignmentResult",
     "Satisficing",
     "assignment_value",

@@ -11,13 +11,13 @@ the same answer:
 
 Which assignment is G* (deterministic, machine independent)
 -----------------------------------------------------------
-Let ``V_max`` be the largest value over ``prod_i S_Vi`` and ``tol = 1e-9 * max(1, |V_max|)``.
-G* is the lexicographically smallest target-index tuple (vehicle 0 most significant, targets
-compared by index) among the assignments with ``V(G) >= V_max - tol``. The tolerance makes
-mathematically equal values that round differently (e.g. equal priority sums in another order)
-count as ties, so the lowest vehicle index, then the lowest target index, decides. Vehicles with
-an empty ``S_Vi`` (no reachable target) are ``None`` and take no part in the value. The caller
-sorts vehicles and targets by id so every vehicle computes the same G*.
+Values are compared by their tie class ``q(V) = floor(V / VALUE_QUANTUM)`` (1e-9): exact
+integers, so the order is total and the same on every machine, and values that differ only by
+rounding (e.g. equal priority sums added in another order) are ties. G* has the largest class;
+among those, the lexicographically smallest target-index tuple (vehicle 0 most significant,
+targets compared by index). Vehicles with an empty ``S_Vi`` (no reachable target) are ``None``
+and take no part in the value. The caller sorts vehicles and targets by id so every vehicle
+computes the same G*. Both methods implement exactly this order.
 
 Exact search
 ------------
@@ -44,7 +44,7 @@ the search is exact; it is still exponential in the worst case (see the benchmar
 
 from __future__ import annotations
 
-__all__ = ["AssignmentResult", "DEFAULT_EPSILON", "TIE_RTOL", "solve_assignment"]
+__all__ = ["AssignmentResult", "DEFAULT_EPSILON", "VALUE_QUANTUM", "solve_assignment"]
 
 import bisect
 import itertools
@@ -60,8 +60,8 @@ from companion.assign.satisficing import Satisficing
 from companion.assign.value import assignment_value, priority_weights, team_utility
 
 DEFAULT_EPSILON = 0.01
-TIE_RTOL = 1e-9
-_BOUND_RTOL = 1e-10  # inflation of the bound against rounding (exp of a sum vs a product)
+VALUE_QUANTUM = 1e-9
+_BOUND_RTOL = 1e-12  # inflation of the bound against rounding (exp of a sum vs a product)
 _THETA_SLACK = 1e-9  # margins this close to the cut are kept (rounding of the division)
 
 
@@ -148,8 +148,9 @@ def solve_assignment(
     )
 
 
-def _tolerance(v_max: float) -> float:
-    return TIE_RTOL * max(1.0, abs(v_max))
+def _quantum(value: float) -> int:
+    """The tie class of a value: ``floor(V / VALUE_QUANTUM)`` (monotone, exact integers)."""
+    return math.floor(value / VALUE_QUANTUM)
 
 
 def _utilities(m: int) -> list[float]:
@@ -168,10 +169,9 @@ def _enumerate(
         for i, t in zip(active, combo, strict=True):
             full[i] = t
         values.append(assignment_value(full, margin, weights, epsilon, utilities))
-    v_max = max(values)
-    threshold = v_max - _tolerance(v_max)
+    q_max = _quantum(max(values))
     for idx, combo in enumerate(itertools.product(*(sat.sets[i] for i in active))):
-        if values[idx] >= threshold:
+        if _quantum(values[idx]) == q_max:
             for i, t in zip(active, combo, strict=True):
                 full[i] = t
             return tuple(full), values[idx], len(values)
@@ -203,11 +203,9 @@ class _BranchAndBound:
         if not self.active:
             return tuple(self.assigned), 0.0, 0
         self._prepare()
-        v_max = self._maximum()
-        threshold = v_max - _tolerance(v_max)
-        ties = [(a, v) for v, a in self.near if v >= threshold]
-        best = min(ties, key=lambda av: [av[0][i] for i in self.active])
-        return best[0], best[1], self.nodes
+        self._maximum()
+        assert self.incumbent is not None
+        return self.incumbent, self.best, self.nodes
 
     # -- set-up -------------------------------------------------------------------------
     def _prepare(self) -> None:
@@ -220,16 +218,16 @@ class _BranchAndBound:
         self.assigned = [None] * len(self.assigned)
 
     # -- the search ---------------------------------------------------------------------
-    def _maximum(self) -> float:
-        """V_max, collecting in ``self.near`` every leaf within the tie tolerance of it.
+    def _maximum(self) -> None:
+        """G* into ``self.incumbent`` (its value ``self.best``).
 
-        Depth first, children best bound first, a subtree pruned when its bound is below
-        ``goal = max(aspiration, best - tol(best))``: no leaf within ``tol`` of the maximum is
-        ever pruned, so every candidate for G* is collected, whatever the visiting order. The
-        aspiration starts just below the root's bound; if no leaf reaches it, the gap to the
-        root bound quadruples and the search repeats (iterated aspiration windows). The next
-        vehicle to branch on is the one with the fewest options still able to reach the goal
-        (fail first), ties to the lower index.
+        Depth first, children best bound first. A child is pruned when its (safe) bound is
+        below the aspiration, or lies in a lower tie class than the incumbent, or in the same
+        class while every completion of it is lexicographically greater than the incumbent.
+        The aspiration starts just below the root's bound; if no leaf reaches it, the gap to
+        the root bound quadruples and the search repeats (iterated aspiration windows). The
+        next vehicle to branch on is the one with the fewest options still able to reach the
+        goal (fail first), ties to the lower index.
         """
         self.goal = -math.inf
         root, _ = self._bound(math.inf)
@@ -238,10 +236,11 @@ class _BranchAndBound:
         while True:
             self.aspiration = guess if guess > 0.0 else -math.inf
             self.best, self.goal = -math.inf, self.aspiration
-            self.near: list[tuple[float, tuple[int | None, ...]]] = []
+            self.q_best = -1 << 62
+            self.incumbent: tuple[int | None, ...] | None = None
             self._dfs(math.inf, -math.inf)
-            if self.near:
-                return self.best
+            if self.incumbent is not None:
+                return
             gap *= 4.0
             guess = root - gap
 
@@ -253,20 +252,39 @@ class _BranchAndBound:
         for ub, t, child_dmin, child_theta in self._children(v, dmin, theta):
             if ub < self.goal:
                 break  # children come best bound first
+            q = _quantum(ub)
+            if q < self.q_best:
+                break
             self.counts[t] += 1
             self.assigned[v] = t
-            if not self.remaining:
-                self.near.append((ub, tuple(self.assigned)))  # ub is the exact value here
-                if ub > self.best:
-                    self.best = ub
-                    self.goal = max(self.aspiration, ub - _tolerance(ub))
-            else:
-                self._dfs(child_dmin, child_theta)
+            sign = -1 if q > self.q_best else self._lex_sign()
+            if sign < 0 or (sign == 0 and self.remaining):
+                if not self.remaining:  # ub is the exact value at a leaf
+                    self.incumbent, self.best, self.q_best = tuple(self.assigned), ub, q
+                    self.goal = max(self.aspiration, q * VALUE_QUANTUM - 1e-3 * VALUE_QUANTUM)
+                else:
+                    self._dfs(child_dmin, child_theta)
             self.counts[t] -= 1
             self.assigned[v] = None
         for t in self.sets[v]:
             self.avail[t] += 1
         bisect.insort(self.remaining, v)
+
+    def _lex_sign(self) -> int:
+        """-1 / +1 if every completion of the current partial assignment is lexicographically
+        smaller / greater than the incumbent, 0 if undecided (or equal)."""
+        inc = self.incumbent
+        if inc is None:
+            return -1
+        for i in self.active:
+            a = self.assigned[i]
+            if a is None:
+                return 0
+            c = inc[i]
+            assert c is not None
+            if a != c:
+                return -1 if a < c else 1
+        return 0
 
     def _pick_vehicle(self, theta: float) -> int:
         best_v, best_key = -1, (math.inf, math.inf)
@@ -398,4 +416,4 @@ class _BranchAndBound:
                 best = value
         if best == -math.inf:
             return -math.inf
-        return best * (1.0 + _BOUND_RTOL) + 1e-12
+        return best * (1.0 + _BOUND_RTOL) + 1e-13
