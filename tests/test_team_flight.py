@@ -118,6 +118,7 @@ def test_a_lost_vehicle_is_planned_without(tmp_path: Path) -> None:
         while time.monotonic() < deadline and not (status.exists() and json.loads(status.read_text()).get("epoch", 0) >= 1):
             time.sleep(0.2)
         procs[4].send_signal(signal.SIGKILL)  # uav5 dies without a word
+        procs[4].wait(timeout=10)
         codes = _wait_all(procs[:4], timeout_s=240)
         for f in logs:
             f.close()
