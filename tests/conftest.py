@@ -101,39 +101,43 @@ def companion(*args: str, timeout: float = 300.0, **kw: Any) -> subprocess.Compl
     )
 
 
-def free_tcp_ports(n: int) -> list[int]:
-    """``n`` distinct free TCP ports on 127.0.0.1 (bound and released together)."""
-    import socket
-
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
-
-
 def fly_team_commands(
     mission_path: Path, sitl: Any, out: Path, *, speedup: float, extra: tuple[str, ...] = ()
 ) -> list[list[str]]:
     """One ``companion fly`` command per vehicle: full Zenoh mesh on loopback, free ports."""
     mission = load_mission(mission_path)
-    ports = free_tcp_ports(len(mission.uavs))
+    from companion.comms.local import free_ports
+
+    ports = free_ports(len(mission.uavs))
     cmds = []
     for i, u in enumerate(mission.uavs):
         connect = [
-            a for j, p in enumerate(ports) if j != i for a in ("--zenoh-connect", f"tcp/127.0.0.1:{p}")
+            a
+            for j, p in enumerate(ports)
+            if j != i
+            for a in ("--zenoh-connect", f"tcp/127.0.0.1:{p}")
         ]
         cmds.append(
             [
-                sys.executable, "-m", "companion.cli", "--log-level", "INFO", "fly",
-                str(mission_path), "--uav", u.id, "--mavlink", sitl.endpoints[i].udp_url,
-                "--speedup", str(speedup), "--out", str(out),
-                "--zenoh-listen", f"tcp/127.0.0.1:{ports[i]}", *connect, *extra,
+                sys.executable,
+                "-m",
+                "companion.cli",
+                "--log-level",
+                "INFO",
+                "fly",
+                str(mission_path),
+                "--uav",
+                u.id,
+                "--mavlink",
+                sitl.endpoints[i].udp_url,
+                "--speedup",
+                str(speedup),
+                "--out",
+                str(out),
+                "--zenoh-listen",
+                f"tcp/127.0.0.1:{ports[i]}",
+                *connect,
+                *extra,
             ]
         )
     return cmds

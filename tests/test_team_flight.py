@@ -10,9 +10,10 @@ import json
 import signal
 import subprocess
 import time
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from companion.mission import load_mission
@@ -35,27 +36,50 @@ def _wait_all(procs: list[subprocess.Popen], timeout_s: float) -> list[int]:
     return codes
 
 
+@contextmanager
+def _team(cmds: list[list[str]], out: Path) -> Iterator[list[subprocess.Popen]]:
+    """Start every command, its output to ``out/fly<i>.log``; kill leftovers on the way out."""
+    with ExitStack() as stack:
+        logs = [stack.enter_context(open(out / f"fly{i}.log", "w")) for i in range(len(cmds))]
+        procs = [
+            subprocess.Popen(c, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT)
+            for c, f in zip(cmds, logs, strict=True)
+        ]
+        try:
+            yield procs
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+                p.wait(timeout=10)
+
+
 def _reports(out: Path) -> dict[str, dict]:
-    return {p.stem: json.loads(p.read_text()) for p in (out / "vehicles").glob("*.json") if not p.name.endswith(".status.json")}
+    return {
+        p.stem: json.loads(p.read_text())
+        for p in (out / "vehicles").glob("*.json")
+        if not p.name.endswith(".status.json")
+    }
 
 
 @pytest.fixture(scope="module")
-def case_study_flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, dict], list[int]]:
+def case_study_flight(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[Path, dict[str, dict], list[int]]:
     out = tmp_path_factory.mktemp("team")
     mission = MISSIONS / "case_study.toml"
     with sitl_for_mission(mission, speedup=SPEEDUP) as sitl:
         cmds = fly_team_commands(mission, sitl, out, speedup=SPEEDUP)
-        logs = [open(out / f"fly{i}.log", "w") for i in range(len(cmds))]
-        procs = [subprocess.Popen(c, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT) for c, f in zip(cmds, logs)]
-        codes = _wait_all(procs, timeout_s=240)
-        for f in logs:
-            f.close()
+        with _team(cmds, out) as procs:
+            codes = _wait_all(procs, timeout_s=240)
     return out, _reports(out), codes
 
 
 def test_every_vehicle_completes_the_case_study(case_study_flight) -> None:
     out, reports, codes = case_study_flight
-    assert codes == [0] * 5, [(out / f"fly{i}.log").read_text()[-2000:] for i, c in enumerate(codes) if c]
+    assert codes == [0] * 5, [
+        (out / f"fly{i}.log").read_text()[-2000:] for i, c in enumerate(codes) if c
+    ]
     m = load_mission(MISSIONS / "case_study.toml")
     for r in reports.values():
         assert r["status"] == "complete"
@@ -68,19 +92,29 @@ def test_all_vehicles_agree_on_every_epoch(case_study_flight) -> None:
     for r in reports.values():
         for e in r["epoch_log"]:
             if e["agreed"]:
-                by_epoch.setdefault(e["epoch"], set()).add(json.dumps(e["assignment"], sort_keys=True))
+                by_epoch.setdefault(e["epoch"], set()).add(
+                    json.dumps(e["assignment"], sort_keys=True)
+                )
     assert by_epoch and all(len(v) == 1 for v in by_epoch.values()), by_epoch
 
 
-def test_first_epoch_equals_companion_plan_from_the_same_states(case_study_flight, tmp_path: Path) -> None:
+def test_first_epoch_equals_companion_plan_from_the_same_states(
+    case_study_flight, tmp_path: Path
+) -> None:
     _, reports, _ = case_study_flight
     first = {u: r["epoch_log"][0] for u, r in reports.items()}
     t_props = {t for e in first.values() for t in e["tables_t_propose_s"].values()}
     assert len(t_props) == 1, "members proposed different epoch starts"
     starts = {u: e["start"] for u, e in first.items()}
     (tmp_path / "starts.json").write_text(json.dumps(starts))
-    proc = companion("plan", str(MISSIONS / "case_study.toml"), "--starts", str(tmp_path / "starts.json"),
-                     "--json", str(tmp_path / "plan.json"))
+    proc = companion(
+        "plan",
+        str(MISSIONS / "case_study.toml"),
+        "--starts",
+        str(tmp_path / "starts.json"),
+        "--json",
+        str(tmp_path / "plan.json"),
+    )
     assert proc.returncode == 0, proc.stderr
     plan = json.loads((tmp_path / "plan.json").read_text())
     assert plan["assignment"] == first["uav1"]["assignment"]
@@ -111,17 +145,15 @@ def test_a_lost_vehicle_is_planned_without(tmp_path: Path) -> None:
     mission = MISSIONS / "case_study.toml"
     with sitl_for_mission(mission, speedup=SPEEDUP) as sitl:
         cmds = fly_team_commands(mission, sitl, tmp_path, speedup=SPEEDUP)
-        logs = [open(tmp_path / f"fly{i}.log", "w") for i in range(len(cmds))]
-        procs = [subprocess.Popen(c, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT) for c, f in zip(cmds, logs)]
-        status = tmp_path / "vehicles" / "uav1.status.json"
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not (status.exists() and json.loads(status.read_text()).get("epoch", 0) >= 1):
-            time.sleep(0.2)
-        procs[4].send_signal(signal.SIGKILL)  # uav5 dies without a word
-        procs[4].wait(timeout=10)
-        codes = _wait_all(procs[:4], timeout_s=240)
-        for f in logs:
-            f.close()
+        with _team(cmds, tmp_path) as procs:
+            status = tmp_path / "vehicles" / "uav1.status.json"
+            deadline = time.monotonic() + 60  # until the team is negotiating its first plan
+            while time.monotonic() < deadline and not (
+                status.exists() and json.loads(status.read_text()).get("epoch", 0) >= 1
+            ):
+                time.sleep(0.2)
+            procs[4].send_signal(signal.SIGKILL)  # uav5 dies without a word
+            codes = _wait_all(procs[:4], timeout_s=240)
     assert codes == [0] * 4
     reports = _reports(tmp_path)
     r1 = reports["uav1"]
