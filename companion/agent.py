@@ -589,6 +589,9 @@ class Agent:
     def _threats_m(self) -> np.ndarray:
         return np.array([p for p, _ in self.threats.values()], dtype=float).reshape(-1, 2)
 
+    def _lethal_m(self) -> np.ndarray:
+        return np.array([r for _, r in self.threats.values()], dtype=float)
+
     def _synchronise(self, now: float) -> float:
         """An empty epoch whose only outcome is a start time every member knows exactly.
 
@@ -636,7 +639,14 @@ class Agent:
         graph = threat_graph(m, threats)
         targets = [t.id for t in m.targets if t.id not in self.visited]
         start = self._start_at(t_prop)
-        cands = {} if committed else vehicle_candidates(graph, m, start, targets, uav_id=self.me)
+        lethal = self._lethal_m()
+        cands = (
+            {}
+            if committed
+            else vehicle_candidates(
+                graph, m, start, targets, uav_id=self.me, lethal_radius_m=lethal
+            )
+        )
         ml, mt = cost_row(cands, targets) if cands else (np.zeros(0), np.zeros(0))
         table = CostTable(
             uav=self.me,
@@ -661,7 +671,9 @@ class Agent:
                 return None
             start_e = self._start_at(_epoch_start(tables))
             k_max = max(m.planner.k, m.intercept.k_max)
-            wide = vehicle_candidates(graph, m, start_e, [mine], k=k_max, uav_id=self.me)[mine]
+            wide = vehicle_candidates(
+                graph, m, start_e, [mine], k=k_max, uav_id=self.me, lethal_radius_m=lethal
+            )[mine]
             if not wide:  # the agreed start moved too close to the target: abstain
                 return None
             bc = flyable_candidates(

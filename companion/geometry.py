@@ -23,6 +23,7 @@ __all__ = [
     "geodetic_to_enu",
     "heading_rad_to_compass_deg",
     "point_polyline_distance",
+    "polyline_clearance",
     "polyline_length",
     "truncate_at_circle",
     "wrap_pi",
@@ -112,6 +113,23 @@ def point_polyline_distance(point_m: np.ndarray, waypoints_m: np.ndarray) -> flo
     s = np.clip(np.einsum("ij,ij->i", p - a, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
     closest = a + s[:, None] * d
     return float(np.hypot(*(closest - p).T).min())
+
+
+def polyline_clearance(waypoints_m: np.ndarray, points_m: np.ndarray) -> np.ndarray:
+    """Distance (m) from each of ``P`` points to a polyline: ``(P,)``, vectorised.
+
+    ``waypoints_m`` is ``(n, 2)``; ``points_m`` is ``(P, 2)`` (``(0, 2)`` gives ``(0,)``).
+    """
+    pts = np.asarray(waypoints_m, dtype=float).reshape(-1, 2)
+    q = np.asarray(points_m, dtype=float).reshape(-1, 2)
+    if len(pts) == 1:
+        return np.hypot(*(q - pts[0]).T)
+    a, d = pts[:-1], np.diff(pts, axis=0)  # (S, 2)
+    dd = np.einsum("ij,ij->i", d, d)
+    rel = q[:, None, :] - a[None, :, :]  # (P, S, 2)
+    s = np.clip(np.einsum("psk,sk->ps", rel, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
+    gap = rel - s[..., None] * d[None, :, :]
+    return np.sqrt(np.einsum("psk,psk->ps", gap, gap).min(axis=1))
 
 
 def enu_to_geodetic(

@@ -104,6 +104,7 @@ class Planner(_Strict):
     k: Annotated[int, msgspec.Meta(ge=1, le=1000)] = 10
     kappa: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.25
     alpha: Annotated[float, msgspec.Meta(gt=0.0, le=1e30)] = 6.25e14
+    lethal_margin_m: NonNegative = 300.0
 
 
 class Assignment(_Strict):
@@ -200,6 +201,10 @@ class Mission(_Strict):
             if u.id == uav_id:
                 return u.sysid if u.sysid is not None else i + 1
         raise KeyError(uav_id)
+
+    def lethal_radii_m(self) -> np.ndarray:
+        """Known threats' lethal radii, aligned with :meth:`threats_m`."""
+        return np.array([t.lethal_radius_m for t in self.threats], dtype=float)
 
     def threat_ids(self) -> list[str]:
         return [t.id or f"threat{i}" for i, t in enumerate(self.threats)]
@@ -318,7 +323,7 @@ def _check_semantics(m: Mission, source: str) -> None:
             fail(
                 f"uav[{i}].speed_min_mps",
                 u.speed_min_mps,
-                f"must be < speed_max_mps ({u.speed_max_mps}): TOT coordination needs a speed range",
+                f"must be < speed_max_mps ({u.speed_max_mps}): TOT coordination needs a range",
             )
         if not r.contains(u.start_m):
             fail(f"uav[{i}].start_m", u.start_m, "vehicle starts outside mission.region_m")

@@ -33,7 +33,7 @@ from companion.assign import (
     satisficing,
     solve_assignment,
 )
-from companion.geometry import compass_deg_to_heading_rad, truncate_at_circle
+from companion.geometry import compass_deg_to_heading_rad, polyline_clearance, truncate_at_circle
 from companion.intercept import CoordinationFunction, NoCommonTOT, TeamTOT, plan_team
 from companion.mission import Mission, Target, Uav
 from companion.planner import (
@@ -81,6 +81,7 @@ class EpochInput:
     threats_m: np.ndarray
     starts: Mapping[str, VehicleStart]
     target_ids: tuple[str, ...]
+    lethal_radius_m: np.ndarray | None = None  # one per threat: hard keep-out of the paths
     t0_s: float = 0.0
 
 
@@ -155,6 +156,7 @@ def vehicle_candidates(
     k: int | None = None,
     *,
     uav_id: str | None = None,
+    lethal_radius_m: np.ndarray | None = None,
 ) -> dict[str, list[CandidatePath]]:
     """k-best paths from one vehicle to every listed target, best first.
 
@@ -162,6 +164,10 @@ def vehicle_candidates(
     vehicle's turn diameters gets no candidates (it is unreachable this epoch): the initial
     turn of a trajectory from there would cut into the radar circle long before TOT (and from
     inside the circle there is no boundary left to arrive on).
+
+    With ``lethal_radius_m`` (one per threat of the graph), paths that come closer to a threat
+    than its lethal radius plus ``planner.lethal_margin_m`` are dropped (the threat cost of
+    eq. (1) only discourages them); the search goes on to the next paths, up to ``k`` kept.
     """
     k = mission.planner.k if k is None else k
     start_m = np.asarray(start.position_m, dtype=float)
@@ -169,14 +175,25 @@ def vehicle_candidates(
     if uav_id is not None:
         u = mission.uav(uav_id)
         clearance = 4.0 * u.speed_max_mps / _tg_turn_rate_rad_s(mission, u)
+    keep_out = None
+    if lethal_radius_m is not None and len(lethal_radius_m):
+        keep_out = np.asarray(lethal_radius_m, dtype=float) + mission.planner.lethal_margin_m
     out: dict[str, list[CandidatePath]] = {}
     for tid in target_ids:
         t = _target(mission, tid)
         goal = np.asarray(t.position_m, dtype=float)
         if float(np.hypot(*(goal - start_m))) <= t.radar_radius_m + clearance:
             out[tid] = []
-        else:
+        elif keep_out is None:
             out[tid] = k_best_paths(graph, start_m, goal, k)
+        else:
+            paths = k_best_paths(graph, start_m, goal, k + max(5, k // 2))
+            safe = [
+                p
+                for p in paths
+                if np.all(polyline_clearance(p.waypoints_m, graph.threats_m) > keep_out)
+            ]
+            out[tid] = safe[:k]
     return out
 
 
@@ -352,11 +369,15 @@ def plan_epoch(epoch: EpochInput) -> MissionPlan:
     graph = threat_graph(mission, epoch.threats_m)
     timings["graph_s"] = time.perf_counter() - t
     uav_ids = [u.id for u in mission.uavs if u.id in epoch.starts]
+    lethal = epoch.lethal_radius_m
     targets = list(epoch.target_ids)
 
     t = time.perf_counter()
     candidates = {
-        u: vehicle_candidates(graph, mission, epoch.starts[u], targets, uav_id=u) for u in uav_ids
+        u: vehicle_candidates(
+            graph, mission, epoch.starts[u], targets, uav_id=u, lethal_radius_m=lethal
+        )
+        for u in uav_ids
     }
     timings["k_best_s"] = time.perf_counter() - t
 
@@ -380,9 +401,9 @@ def plan_epoch(epoch: EpochInput) -> MissionPlan:
         if not members:
             continue
         for u in members:
-            wide = vehicle_candidates(graph, mission, epoch.starts[u], [tid], k=k_max, uav_id=u)[
-                tid
-            ]
+            wide = vehicle_candidates(
+                graph, mission, epoch.starts[u], [tid], k=k_max, uav_id=u, lethal_radius_m=lethal
+            )[tid]
             bc = boundary_candidates(mission, tid, wide, epoch.threats_m)
             boundary[u] = flyable_candidates(mission, u, epoch.starts[u], bc, mission.planner.k)
         limits = {u: member_limits(mission, u, epoch.starts[u], epoch.threats_m) for u in members}

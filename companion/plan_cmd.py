@@ -71,7 +71,13 @@ def run(args: argparse.Namespace) -> int:
     starts = initial_starts(mission) if args.starts is None else load_starts(args.starts, mission)
     t = time.perf_counter()
     plan = plan_epoch(
-        EpochInput(mission, mission.threats_m(), starts, tuple(t.id for t in mission.targets))
+        EpochInput(
+            mission,
+            mission.threats_m(),
+            starts,
+            tuple(t.id for t in mission.targets),
+            lethal_radius_m=mission.lethal_radii_m(),
+        )
     )
     elapsed = time.perf_counter() - t
     doc = plan_to_json(mission, plan, elapsed_s=elapsed, samples_dt_s=args.samples)
