@@ -326,7 +326,7 @@ class Autopilot:
         self.sp_stream = _SetpointStream()
         self.target = _Target()
         self.failsafe = False
-        self._outbox: list[bytes] = []
+        self._outbox: list[Any] = []  # message objects, packed in send order
         self.frame = LocalFrame(options.home_lat_deg, options.home_lon_deg, options.home_alt_m)
         self.streams: dict[int, _Stream] = self._default_streams()
         self._next_due_t_s = 0.0
@@ -423,7 +423,7 @@ class Autopilot:
 
     # ------------------------------------------------------------------ outbox
     def _send(self, msg: Any) -> None:
-        self._outbox.append(msg.pack(self.mav))
+        self._outbox.append(msg)
 
     def statustext(self, severity: int, text: str) -> None:
         """Queue a STATUSTEXT (truncated to the 50-byte field)."""
@@ -431,8 +431,11 @@ class Autopilot:
 
     def take_outbox(self) -> list[bytes]:
         """Packed messages queued by handlers and the physics step, oldest first."""
+        # Packed here, in send order, so sequence numbers and signing timestamps increase in
+        # the order the packets leave (an ACK queued before a reply must not carry a later
+        # timestamp, or a signed receiver refuses the reply as a replay).
         out, self._outbox = self._outbox, []
-        return out
+        return [m.pack(self.mav) for m in out]
 
     # ------------------------------------------------------------------ modes
     def set_mode(self, custom_mode: int, t_s: float) -> int:
@@ -600,7 +603,7 @@ class Autopilot:
             self.counters.commands_refused += 1
         ack = self.mav.command_ack_encode(
             command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
-        ).pack(self.mav)
+        )
         self._outbox.insert(len(self._outbox) if at is None else at, ack)
 
     def _on_command_long(self, msg: Any, t_s: float) -> None:
