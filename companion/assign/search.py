@@ -51,18 +51,24 @@ import itertools
 import math
 from array import array
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from companion.assign.satisficing import Satisficing
-from companion.assign.value import assignment_value, priority_weights, team_utility
+from companion.assign.value import _v_prime, assignment_value, priority_weights, team_utility
 
 DEFAULT_EPSILON = 0.01
 VALUE_QUANTUM = 1e-9
 _BOUND_RTOL = 1e-12  # inflation of the bound against rounding (exp of a sum vs a product)
 _THETA_SLACK = 1e-9  # margins this close to the cut are kept (rounding of the division)
+_TIE_RTOL = 4e-12  # a V' search ignores subtrees that cannot beat its best by more than this
+
+
+def _upper(vprime: float) -> float:
+    """Above every V' that a search returning ``vprime`` can have missed (ties pruned)."""
+    return vprime * (1.0 + _TIE_RTOL) + 4e-13
 
 
 @dataclass(frozen=True)
@@ -135,7 +141,7 @@ def solve_assignment(
     if method == "enumerate":
         assignment, value, nodes = _enumerate(sat, weights, epsilon)
     elif method == "search":
-        assignment, value, nodes = _BranchAndBound(sat, weights, epsilon).solve()
+        assignment, value, nodes = _Decomposed(sat, weights, epsilon).solve()
     else:
         raise ValueError(f"unknown method {method!r}")
     return AssignmentResult(
@@ -178,207 +184,247 @@ def _enumerate(
     raise AssertionError("unreachable: the maximum is in the list")
 
 
-class _BranchAndBound:
-    """Depth-first branch and bound with dynamic vehicle order (see the module docstring)."""
+class _Decomposed:
+    """The exact search of the module docstring: V' searches per margin cut, then lex order."""
 
     def __init__(self, sat: Satisficing, weights: tuple[float, ...], epsilon: float) -> None:
-        self.sets = sat.sets
         self.n_targets = sat.n_targets
         self.margin = sat.margin.tolist()
         self.weights = weights
         self.epsilon = epsilon
+        self.active = [i for i, s in enumerate(sat.sets) if s]
+        self.sets = [sat.sets[i] for i in self.active]
         m = sat.n_vehicles
+        self.n_vehicles = m
         self.utilities = _utilities(m)
         self.log_u = [-math.inf] + [math.log(u) for u in self.utilities[1:]]
         # gain[m] = log U(m+1) - log U(m), decreasing in m (log-sigmoid is concave)
         self.gain = [0.0] + [self.log_u[k + 1] - self.log_u[k] for k in range(1, m)] + [0.0]
+        self.rows = [self.margin[i] for i in self.active]
         self.nodes = 0
-        self.assigned: list[int | None] = [None] * m
-        self.active = [i for i, s in enumerate(self.sets) if s]
-        self.best_margin = [max((self.margin[i][t] for t in s), default=-math.inf)
-                            for i, s in enumerate(self.sets)]
 
     # -- public -------------------------------------------------------------------------
     def solve(self) -> tuple[tuple[int | None, ...], float, int]:
         if not self.active:
-            return tuple(self.assigned), 0.0, 0
-        self._prepare()
-        self._maximum()
-        assert self.incumbent is not None
-        return self.incumbent, self.best, self.nodes
-
-    # -- set-up -------------------------------------------------------------------------
-    def _prepare(self) -> None:
-        self.remaining = list(self.active)
-        self.counts = [0] * self.n_targets
-        self.avail = [0] * self.n_targets
-        for i in self.remaining:
-            for t in self.sets[i]:
-                self.avail[t] += 1
-        self.assigned = [None] * len(self.assigned)
-
-    # -- the search ---------------------------------------------------------------------
-    def _maximum(self) -> None:
-        """G* into ``self.incumbent`` (its value ``self.best``).
-
-        Depth first, children best bound first. A child is pruned when its (safe) bound is
-        below the aspiration, or lies in a lower tie class than the incumbent, or in the same
-        class while every completion of it is lexicographically greater than the incumbent.
-        The aspiration starts just below the root's bound; if no leaf reaches it, the gap to
-        the root bound quadruples and the search repeats (iterated aspiration windows). The
-        next vehicle to branch on is the one with the fewest options still able to reach the
-        goal (fail first), ties to the lower index.
-        """
-        self.goal = -math.inf
-        root, _ = self._bound(math.inf)
-        gap = self.epsilon / 8.0 if self.epsilon > 0.0 else 1e-3
-        guess = root - gap
-        while True:
-            self.aspiration = guess if guess > 0.0 else -math.inf
-            self.best, self.goal = -math.inf, self.aspiration
-            self.q_best = -1 << 62
-            self.incumbent: tuple[int | None, ...] | None = None
-            self._dfs(math.inf, -math.inf)
-            if self.incumbent is not None:
-                return
-            gap *= 4.0
-            guess = root - gap
-
-    def _dfs(self, dmin: float, theta: float) -> None:
-        v = self._pick_vehicle(theta)
-        self.remaining.remove(v)
-        for t in self.sets[v]:
-            self.avail[t] -= 1
-        for ub, t, child_dmin, child_theta in self._children(v, dmin, theta):
-            if ub < self.goal:
-                break  # children come best bound first
-            q = _quantum(ub)
-            if q < self.q_best:
-                break
-            self.counts[t] += 1
-            self.assigned[v] = t
-            sign = -1 if q > self.q_best else self._lex_sign()
-            if sign < 0 or (sign == 0 and self.remaining):
-                if not self.remaining:  # ub is the exact value at a leaf
-                    self.incumbent, self.best, self.q_best = tuple(self.assigned), ub, q
-                    self.goal = max(self.aspiration, q * VALUE_QUANTUM - 1e-3 * VALUE_QUANTUM)
-                else:
-                    self._dfs(child_dmin, child_theta)
-            self.counts[t] -= 1
-            self.assigned[v] = None
-        for t in self.sets[v]:
-            self.avail[t] += 1
-        bisect.insort(self.remaining, v)
-
-    def _lex_sign(self) -> int:
-        """-1 / +1 if every completion of the current partial assignment is lexicographically
-        smaller / greater than the incumbent, 0 if undecided (or equal)."""
-        inc = self.incumbent
-        if inc is None:
-            return -1
-        for i in self.active:
-            a = self.assigned[i]
-            if a is None:
-                return 0
-            c = inc[i]
-            assert c is not None
-            if a != c:
-                return -1 if a < c else 1
-        return 0
-
-    def _pick_vehicle(self, theta: float) -> int:
-        best_v, best_key = -1, (math.inf, math.inf)
-        for v in self.remaining:
-            row = self.margin[v]
-            key = (sum(1 for t in self.sets[v] if row[t] >= theta), len(self.sets[v]))
-            if key < best_key:
-                best_v, best_key = v, key
-        return best_v
-
-    # -- helpers -----------------------------------------------------------------------
-    def _children(
-        self, v: int, dmin_now: float, theta: float
-    ) -> list[tuple[float, int, float, float]]:
-        """(bound or exact leaf value, target, new min margin, margin cut), best bound first.
-
-        Options whose margin is below the node's cut ``theta`` cannot reach the goal and are
-        not evaluated.
-        """
-        leaf = not self.remaining
-        row = self.margin[v]
-        out = []
-        for t in self.sets[v]:
-            d = row[t]
-            if d < theta:
-                continue
-            dmin = d if d < dmin_now else dmin_now
-            self.counts[t] += 1
-            self.nodes += 1
-            if leaf:
-                self.assigned[v] = t
-                value = assignment_value(self.assigned, self.margin, self.weights,
-                                         self.epsilon, self.utilities)
-                self.assigned[v] = None
-                cut = theta
-            else:
-                value, cut = self._bound(dmin)
-            self.counts[t] -= 1
-            out.append((value, t, dmin, cut))
-        out.sort(key=lambda c: (-c[0], c[1]))
-        return out
-
-    def _bound(self, dmin: float) -> tuple[float, float]:
-        """Upper bound on V over the completions that could reach ``self.goal``, and the cut.
-
-        First the profile bound on V' with the caps of all remaining options; then, if
-        ``eps > 0``, options whose margin is too small to reach the goal even with that V'
-        are dropped (a completion using one has ``V < goal``), the caps are recounted and the
-        profile bound is taken again. Returns ``(-inf, .)`` when no completion can reach the
-        goal, and the margin cut ``theta`` below which options are useless in this subtree.
-        """
-        remaining = len(self.remaining)
-        vp = self._vprime_bound(self.avail, remaining)
-        if vp == -math.inf:
-            return -math.inf, math.inf
+            return (None,) * self.n_vehicles, 0.0, 0
+        segments, b_lo = self._segments()
         eps = self.epsilon
-        if eps == 0.0 or self.goal == -math.inf:
-            margin_bound = min([dmin] + [self.best_margin[v] for v in self.remaining])
-            return vp + eps * margin_bound, -math.inf
-        theta = -math.inf
-        for _ in range(2):
-            theta = (self.goal - vp) / eps - _THETA_SLACK
-            if dmin < theta:
-                return -math.inf, math.inf
-            avail = [0] * self.n_targets
-            margin_bound = dmin
-            for v in self.remaining:
-                row = self.margin[v]
-                best_d = -math.inf
-                for t in self.sets[v]:
-                    d = row[t]
-                    if d >= theta:
-                        avail[t] += 1
-                        if d > best_d:
-                            best_d = d
-                if best_d == -math.inf:
-                    return -math.inf, math.inf
-                if best_d < margin_bound:
-                    margin_bound = best_d
-            new_vp = self._vprime_bound(avail, remaining)
-            if new_vp == -math.inf:
-                return -math.inf, math.inf
-            if new_vp >= vp:
-                break
-            vp = new_vp
-        return vp + eps * margin_bound, theta
+        b_hi = max(vp + (eps * hi if eps > 0.0 else 0.0) for vp, _, hi in segments)
+        for q in range(_quantum(b_hi), _quantum(b_lo) - 1, -1):
+            found = self._top_class(segments, q)
+            if found is not None:
+                full = self._full(found)
+                return full, self._value(full), self.nodes
+        raise AssertionError("unreachable: a witness reaches the class of b_lo")
 
-    def _vprime_bound(self, avail: list[int], remaining: int) -> float:
-        """Safe upper bound on V' = W * prod U(m) given the caps ``counts + avail``."""
+    def _top_class(self, segments: list[tuple[float, float, float]], q: int
+                   ) -> tuple[int, ...] | None:
+        """Lexicographically first assignment in class ``>= q`` (None if there is none)."""
+        eps = self.epsilon
+        goal = q * VALUE_QUANTUM - 1e-3 * VALUE_QUANTUM
+        found: tuple[int, ...] | None = None
+        for vp_up, theta_lo, theta_hi in segments:
+            top = eps * theta_hi if eps > 0.0 else 0.0
+            if vp_up + top < goal:
+                continue
+            cut = theta_lo
+            if eps > 0.0:
+                cut = max(cut, (goal - vp_up) / eps - _THETA_SLACK)
+            got = self._lex(self._options(cut), goal - top, goal, q)
+            if got is not None and (found is None or got < found):
+                found = got
+        return found
+
+    def _full(self, assignment: list[int] | tuple[int, ...]) -> tuple[int | None, ...]:
+        full: list[int | None] = [None] * self.n_vehicles
+        for i, t in zip(self.active, assignment, strict=True):
+            full[i] = t
+        return tuple(full)
+
+    def _value(self, full: tuple[int | None, ...] | list[int | None]) -> float:
+        return assignment_value(full, self.margin, self.weights, self.epsilon, self.utilities)
+
+    # -- stage 1: F(theta) and max V --------------------------------------------------------
+    def _segments(self) -> tuple[list[tuple[float, float, float]], float]:
+        """The steps of ``F(theta)`` that can hold the maximum, and a lower bound on max V.
+
+        Returns ``[(F_up, theta_lo, theta_hi), ...]`` (``F(theta) <= F_up`` for the cuts
+        ``theta`` in ``[theta_lo, theta_hi]``; cuts above the last step cannot reach the
+        class of the lower bound) and the largest canonical V among the witnesses found.
+        """
+        vp, witness = self._max_vprime(self._options(-math.inf), -math.inf)
+        assert witness is not None
+        eps = self.epsilon
+        if eps == 0.0:
+            return [(_upper(vp), -math.inf, math.inf)], self._value(self._full(witness))
+        thetas = sorted({row[t] for row, s in zip(self.rows, self.sets, strict=True) for t in s})
+        cap = min(max(row[t] for t in s) for row, s in zip(self.rows, self.sets, strict=True))
+        top = bisect.bisect_right(thetas, cap) - 1  # no assignment has a larger min margin
+        segments: list[tuple[float, float, float]] = []
+        start = 0
+        b_lo = -math.inf
+        while True:
+            lo = thetas.index(self._dmin(witness))
+            hi = top
+            while lo < hi:  # largest cut index at which V' >= vp is still reachable
+                mid = (lo + hi + 1) // 2
+                got = self._exists(self._options(thetas[mid]), vp)
+                if got is None:
+                    hi = mid - 1
+                else:
+                    witness = got
+                    lo = thetas.index(self._dmin(got))
+            segments.append((_upper(vp), thetas[start], thetas[lo]))
+            b_lo = max(b_lo, self._value(self._full(witness)))
+            start = lo + 1
+            if start > top:
+                break
+            floor = _quantum(b_lo) * VALUE_QUANTUM - 1e-3 * VALUE_QUANTUM - eps * thetas[top]
+            vp, found = self._max_vprime(self._options(thetas[start]), floor)
+            if found is None:
+                break
+            witness = found
+        return segments, b_lo
+
+    def _options(self, theta: float) -> list[tuple[int, ...]]:
+        return [tuple(t for t in s if row[t] >= theta)
+                for row, s in zip(self.rows, self.sets, strict=True)]
+
+    def _dmin(self, assignment: list[int]) -> float:
+        return min(row[t] for row, t in zip(self.rows, assignment, strict=True))
+
+    # -- V' searches -----------------------------------------------------------------------
+    def _max_vprime(self, opts: list[tuple[int, ...]], floor: float
+                    ) -> tuple[float, list[int] | None]:
+        """Max canonical V' over ``prod opts`` if it is ``>= floor`` (else ``(-inf, None)``)."""
+        return self._vprime_dfs(opts, floor, first=False)
+
+    def _exists(self, opts: list[tuple[int, ...]], floor: float) -> list[int] | None:
+        """Some assignment of ``prod opts`` with canonical ``V' >= floor``, or None."""
+        return self._vprime_dfs(opts, floor, first=True)[1]
+
+    def _vprime_dfs(self, opts: list[tuple[int, ...]], floor: float, *, first: bool
+                    ) -> tuple[float, list[int] | None]:
+        k_all = len(opts)
+        if any(not o for o in opts):
+            return -math.inf, None
+        counts = [0] * self.n_targets
+        avail = [0] * self.n_targets
+        for o in opts:
+            for t in o:
+                avail[t] += 1
+        remaining = sorted(range(k_all), key=lambda k: (len(opts[k]), k))
+        assigned = [-1] * k_all
+        best: list[Any] = [-math.inf, None]
+        self.nodes += 1
+        if self._vprime_bound(counts, avail, k_all) < floor:
+            return -math.inf, None
+
+        def dfs(depth: int) -> bool:
+            """True when the search is over (``first`` and a leaf found)."""
+            k = remaining[depth]
+            for t in opts[k]:
+                avail[t] -= 1
+            leaf = depth == k_all - 1
+            children = []
+            for t in opts[k]:
+                counts[t] += 1
+                self.nodes += 1
+                if leaf:
+                    value = _v_prime({j: c for j, c in enumerate(counts) if c},
+                                     self.weights, self.utilities)
+                else:
+                    value = self._vprime_bound(counts, avail, k_all - depth - 1)
+                counts[t] -= 1
+                children.append((value, t))
+            children.sort(key=lambda c: (-c[0], c[1]))
+            done = False
+            for value, t in children:
+                if value < floor or (best[1] is not None and value <= _upper(best[0])):
+                    break
+                counts[t] += 1
+                assigned[k] = t
+                if leaf:
+                    best[0], best[1] = value, list(assigned)
+                    done = first
+                else:
+                    done = dfs(depth + 1)
+                counts[t] -= 1
+                assigned[k] = -1
+                if done:
+                    break
+            for t in opts[k]:
+                avail[t] += 1
+            return done
+
+        dfs(0)
+        return best[0], best[1]
+
+    # -- stage 2: the lexicographically smallest assignment of the top class ---------------
+    def _lex(self, opts: list[tuple[int, ...]], vp_floor: float, goal: float, q_star: int
+             ) -> tuple[int, ...] | None:
+        """First assignment of ``prod opts`` in lexicographic order whose V is in class
+        ``q_star`` (or above); subtrees whose V' bound is below ``vp_floor`` or whose V bound
+        is below ``goal`` are skipped."""
+        k_all = len(opts)
+        if any(not o for o in opts):
+            return None
+        eps = self.epsilon
+        counts = [0] * self.n_targets
+        avail = [0] * self.n_targets
+        for o in opts:
+            for t in o:
+                avail[t] += 1
+        best_after = [math.inf] * (k_all + 1)
+        for k in range(k_all - 1, -1, -1):
+            row = self.rows[k]
+            best_after[k] = min(best_after[k + 1], max(row[t] for t in opts[k]))
+        assigned = [-1] * k_all
+        full: list[int | None] = [None] * self.n_vehicles
+
+        def dfs(k: int, dmin: float) -> tuple[int, ...] | None:
+            row = self.rows[k]
+            for t in opts[k]:
+                avail[t] -= 1
+            leaf = k == k_all - 1
+            out = None
+            for t in opts[k]:
+                d = min(dmin, row[t])
+                counts[t] += 1
+                assigned[k] = t
+                self.nodes += 1
+                if leaf:
+                    for i, a in zip(self.active, assigned, strict=True):
+                        full[i] = a
+                    value = assignment_value(full, self.margin, self.weights, eps,
+                                             self.utilities)
+                    if _quantum(value) >= q_star:
+                        out = tuple(assigned)
+                else:
+                    vp = self._vprime_bound(counts, avail, k_all - k - 1)
+                    if vp >= vp_floor and vp + eps * min(d, best_after[k + 1]) >= goal:
+                        out = dfs(k + 1, d)
+                counts[t] -= 1
+                assigned[k] = -1
+                if out is not None:
+                    break
+            for t in opts[k]:
+                avail[t] += 1
+            return out
+
+        return dfs(0, math.inf)
+
+    # -- the bound -------------------------------------------------------------------------
+    def _vprime_bound(self, counts: list[int], avail: list[int], remaining: int) -> float:
+        """Safe upper bound on V' = W * prod U(m) with the caps ``counts + avail``.
+
+        ``remaining`` vehicles are still to place; target ``j`` can end with at most
+        ``counts[j] + avail[j]`` vehicles.
+        """
         log_u, gain, weights = self.log_u, self.gain, self.weights
-        counts = self.counts
         base = 0.0
         w_c = 0.0
-        mult = [0] * (len(self.assigned) + 1)
+        mult = [0] * (self.n_vehicles + 1)
         new_caps: list[int] = []
         new_w: list[float] = []
         for j in range(self.n_targets):
@@ -392,6 +438,9 @@ class _BranchAndBound:
             elif a:
                 new_caps.append(a)
                 new_w.append(weights[j])
+        if remaining == 0:
+            return _v_prime({j: c for j, c in enumerate(counts) if c},
+                            weights, self.utilities) if w_c else -math.inf
         new_caps.sort(reverse=True)
         new_w.sort(reverse=True)
         best = -math.inf
