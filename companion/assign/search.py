@@ -230,7 +230,7 @@ class _Decomposed:
             cut = theta_lo
             if eps > 0.0:
                 cut = max(cut, (goal - vp_up) / eps - _THETA_SLACK)
-            got = self._lex(self._options(cut), goal - top, goal, q)
+            got = self._lex_first(self._options(cut), goal - top, goal, q)
             if got is not None and (found is None or got < found):
                 found = got
         return found
@@ -316,6 +316,7 @@ class _Decomposed:
         remaining = sorted(range(k_all), key=lambda k: (len(opts[k]), k))
         assigned = [-1] * k_all
         best: list[Any] = [-math.inf, None]
+        refuted: set[tuple[int, ...]] = set()  # counts after a fully searched subtree
         self.nodes += 1
         if self._vprime_bound(counts, avail, k_all) < floor:
             return -math.inf, None
@@ -329,19 +330,23 @@ class _Decomposed:
             children = []
             for t in opts[k]:
                 counts[t] += 1
-                self.nodes += 1
-                if leaf:
-                    value = _v_prime({j: c for j, c in enumerate(counts) if c},
-                                     self.weights, self.utilities)
-                else:
-                    value = self._vprime_bound(counts, avail, k_all - depth - 1)
+                key = None if leaf else (depth, *counts)
+                if key is None or key not in refuted:
+                    self.nodes += 1
+                    if leaf:
+                        value = _v_prime({j: c for j, c in enumerate(counts) if c},
+                                         self.weights, self.utilities)
+                    else:
+                        value = self._vprime_bound(counts, avail, k_all - depth - 1)
+                    children.append((value, t, key))
                 counts[t] -= 1
-                children.append((value, t))
             children.sort(key=lambda c: (-c[0], c[1]))
             done = False
-            for value, t in children:
+            for value, t, key in children:
                 if value < floor or (best[1] is not None and value <= _upper(best[0])):
                     break
+                if key is not None and key in refuted:
+                    continue  # reached through a sibling searched meanwhile
                 counts[t] += 1
                 assigned[k] = t
                 if leaf:
@@ -349,6 +354,7 @@ class _Decomposed:
                     done = first
                 else:
                     done = dfs(depth + 1)
+                    refuted.add(key)  # type: ignore[arg-type]
                 counts[t] -= 1
                 assigned[k] = -1
                 if done:
@@ -361,6 +367,32 @@ class _Decomposed:
         return best[0], best[1]
 
     # -- stage 2: the lexicographically smallest assignment of the top class ---------------
+    def _lex_first(self, opts: list[tuple[int, ...]], vp_floor: float, goal: float, q: int
+                   ) -> tuple[int, ...] | None:
+        """:meth:`_lex` through V' existence checks, vehicle by vehicle.
+
+        The check "some completion of this prefix has ``V' >= vp_floor``" is necessary for
+        class ``q``; the first vehicle's smallest target that passes it is fixed, then the
+        next vehicle's (a witness's own target needs no check). If the assignment so built is
+        not in class ``q`` (the check was not sufficient), the exact :meth:`_lex` decides.
+        """
+        witness = self._exists(opts, vp_floor)
+        if witness is None:
+            return None
+        fixed = list(opts)
+        for k in range(len(fixed)):
+            for t in fixed[k]:
+                if t >= witness[k]:
+                    break
+                got = self._exists(fixed[:k] + [(t,)] + fixed[k + 1:], vp_floor)
+                if got is not None:
+                    witness = got
+                    break
+            fixed[k] = (witness[k],)
+        if _quantum(self._value(self._full(witness))) >= q:
+            return tuple(witness)
+        return self._lex(opts, vp_floor, goal, q)
+
     def _lex(self, opts: list[tuple[int, ...]], vp_floor: float, goal: float, q_star: int
              ) -> tuple[int, ...] | None:
         """First assignment of ``prod opts`` in lexicographic order whose V is in class
