@@ -184,6 +184,10 @@ def _enumerate(
     raise AssertionError("unreachable: the maximum is in the list")
 
 
+Segment = tuple[float, float, float, list[int], float]
+"""``(F_up, theta_lo, theta_hi, witness, witness V')``: a step of ``F`` (see `_segments`)."""
+
+
 class _Decomposed:
     """The exact search of the module docstring: V' searches per margin cut, then lex order."""
 
@@ -209,7 +213,7 @@ class _Decomposed:
             return (None,) * self.n_vehicles, 0.0, 0
         segments, b_lo = self._segments()
         eps = self.epsilon
-        b_hi = max(vp + (eps * hi if eps > 0.0 else 0.0) for vp, _, hi in segments)
+        b_hi = max(seg[0] + (eps * seg[2] if eps > 0.0 else 0.0) for seg in segments)
         for q in range(_quantum(b_hi), _quantum(b_lo) - 1, -1):
             found = self._top_class(segments, q)
             if found is not None:
@@ -217,20 +221,21 @@ class _Decomposed:
                 return full, self._value(full), self.nodes
         raise AssertionError("unreachable: a witness reaches the class of b_lo")
 
-    def _top_class(self, segments: list[tuple[float, float, float]], q: int
-                   ) -> tuple[int, ...] | None:
+    def _top_class(self, segments: list[Segment], q: int) -> tuple[int, ...] | None:
         """Lexicographically first assignment in class ``>= q`` (None if there is none)."""
         eps = self.epsilon
         goal = q * VALUE_QUANTUM - 1e-3 * VALUE_QUANTUM
         found: tuple[int, ...] | None = None
-        for vp_up, theta_lo, theta_hi in segments:
+        for vp_up, theta_lo, theta_hi, witness, vp_w in segments:
             top = eps * theta_hi if eps > 0.0 else 0.0
             if vp_up + top < goal:
                 continue
             cut = theta_lo
             if eps > 0.0:
                 cut = max(cut, (goal - vp_up) / eps - _THETA_SLACK)
-            got = self._lex_first(self._options(cut), goal - top, goal, q)
+            vp_floor = goal - top
+            start = witness if vp_w >= vp_floor else None
+            got = self._lex_first(self._options(cut), vp_floor, goal, q, start)
             if got is not None and (found is None or got < found):
                 found = got
         return found
@@ -244,37 +249,48 @@ class _Decomposed:
     def _value(self, full: tuple[int | None, ...] | list[int | None]) -> float:
         return assignment_value(full, self.margin, self.weights, self.epsilon, self.utilities)
 
+    def _vprime_of(self, assignment: list[int]) -> float:
+        counts: dict[int, int] = {}
+        for t in assignment:
+            counts[t] = counts.get(t, 0) + 1
+        return _v_prime(counts, self.weights, self.utilities)
+
     # -- stage 1: F(theta) and max V --------------------------------------------------------
-    def _segments(self) -> tuple[list[tuple[float, float, float]], float]:
+    def _segments(self) -> tuple[list[Segment], float]:
         """The steps of ``F(theta)`` that can hold the maximum, and a lower bound on max V.
 
-        Returns ``[(F_up, theta_lo, theta_hi), ...]`` (``F(theta) <= F_up`` for the cuts
-        ``theta`` in ``[theta_lo, theta_hi]``; cuts above the last step cannot reach the
-        class of the lower bound) and the largest canonical V among the witnesses found.
+        Returns the steps ``(F_up, theta_lo, theta_hi, witness, witness V')`` (``F(theta) <=
+        F_up`` for the cuts ``theta`` in ``[theta_lo, theta_hi]``; the witness has min margin
+        ``theta_hi``; cuts above the last step cannot reach the class of the lower bound)
+        and the largest canonical V among the witnesses.
         """
         vp, witness = self._max_vprime(self._options(-math.inf), -math.inf)
         assert witness is not None
         eps = self.epsilon
         if eps == 0.0:
-            return [(_upper(vp), -math.inf, math.inf)], self._value(self._full(witness))
+            return ([(_upper(vp), -math.inf, math.inf, witness, self._vprime_of(witness))],
+                    self._value(self._full(witness)))
         thetas = sorted({row[t] for row, s in zip(self.rows, self.sets, strict=True) for t in s})
         cap = min(max(row[t] for t in s) for row, s in zip(self.rows, self.sets, strict=True))
         top = bisect.bisect_right(thetas, cap) - 1  # no assignment has a larger min margin
-        segments: list[tuple[float, float, float]] = []
+        segments: list[Segment] = []
         start = 0
         b_lo = -math.inf
         while True:
             lo = thetas.index(self._dmin(witness))
             hi = top
+            probe_next = True  # the witness is often the step's top: check just above it first
             while lo < hi:  # largest cut index at which V' >= vp is still reachable
-                mid = (lo + hi + 1) // 2
+                mid = lo + 1 if probe_next else (lo + hi + 1) // 2
+                probe_next = False
                 got = self._exists(self._options(thetas[mid]), vp)
                 if got is None:
                     hi = mid - 1
                 else:
                     witness = got
                     lo = thetas.index(self._dmin(got))
-            segments.append((_upper(vp), thetas[start], thetas[lo]))
+            segments.append((_upper(vp), thetas[start], thetas[lo], witness,
+                             self._vprime_of(witness)))
             b_lo = max(b_lo, self._value(self._full(witness)))
             start = lo + 1
             if start > top:
@@ -296,18 +312,59 @@ class _Decomposed:
     # -- V' searches -----------------------------------------------------------------------
     def _max_vprime(self, opts: list[tuple[int, ...]], floor: float
                     ) -> tuple[float, list[int] | None]:
-        """Max canonical V' over ``prod opts`` if it is ``>= floor`` (else ``(-inf, None)``)."""
-        return self._vprime_dfs(opts, floor, first=False)
+        """Max canonical V' over ``prod opts`` if it is ``>= floor`` (else ``(-inf, None)``),
+        up to ties: no assignment has a V' above ``_upper`` of the value returned.
+
+        First a quick dive for an assignment that reaches the root bound (often tight);
+        otherwise best-bound-first branch and bound.
+        """
+        root = self._root_bound(opts)
+        if root < floor:
+            return -math.inf, None
+        witness = self._vprime_dfs(opts, max(floor, root * (1.0 - 3e-12) - 3e-13), first=True)
+        if witness is not None:
+            value = self._vprime_of(witness)
+            if _upper(value) >= root:
+                return value, witness
+        return self._vprime_max(opts, floor, witness)
 
     def _exists(self, opts: list[tuple[int, ...]], floor: float) -> list[int] | None:
         """Some assignment of ``prod opts`` with canonical ``V' >= floor``, or None."""
-        return self._vprime_dfs(opts, floor, first=True)[1]
+        if self._root_bound(opts) < floor:
+            return None
+        return self._vprime_dfs(opts, floor, first=True)
 
-    def _vprime_dfs(self, opts: list[tuple[int, ...]], floor: float, *, first: bool
-                    ) -> tuple[float, list[int] | None]:
-        k_all = len(opts)
+    def _root_bound(self, opts: list[tuple[int, ...]]) -> float:
         if any(not o for o in opts):
-            return -math.inf, None
+            return -math.inf
+        avail = [0] * self.n_targets
+        for o in opts:
+            for t in o:
+                avail[t] += 1
+        self.nodes += 1
+        return self._vprime_bound([0] * self.n_targets, avail, len(opts))
+
+    def _vprime_max(self, opts: list[tuple[int, ...]], floor: float,
+                    start: list[int] | None) -> tuple[float, list[int] | None]:
+        """Best-bound-first branch and bound for the largest V' (ties pruned)."""
+        best: list[Any] = [-math.inf, None]
+        if start is not None:
+            best[0], best[1] = self._vprime_of(start), start
+        self._vprime_dfs(opts, floor, first=False, best=best)
+        return best[0], best[1]
+
+    def _vprime_dfs(self, opts: list[tuple[int, ...]], floor: float, *, first: bool,
+                    best: list[Any] | None = None) -> list[int] | None:
+        """Depth-first V' search over ``prod opts`` (vehicles with fewest options first).
+
+        ``first``: return the first assignment with ``V' >= floor``, trying each vehicle's
+        targets in the order of their caps (``counts + avail``, then margin) and computing a
+        child's bound only when it is tried. Otherwise keep in ``best`` the largest V' found
+        (children best bound first; subtrees that cannot beat ``_upper(best)`` are pruned).
+        A team-count state (depth, counts) whose subtree was searched in full is not
+        searched again (its completions are the same).
+        """
+        k_all = len(opts)
         counts = [0] * self.n_targets
         avail = [0] * self.n_targets
         for o in opts:
@@ -315,46 +372,61 @@ class _Decomposed:
                 avail[t] += 1
         remaining = sorted(range(k_all), key=lambda k: (len(opts[k]), k))
         assigned = [-1] * k_all
-        best: list[Any] = [-math.inf, None]
-        refuted: set[tuple[int, ...]] = set()  # counts after a fully searched subtree
-        self.nodes += 1
-        if self._vprime_bound(counts, avail, k_all) < floor:
-            return -math.inf, None
+        if best is None:
+            best = [-math.inf, None]
+        refuted: set[tuple[int, ...]] = set()
+        rows = self.rows
+
+        def evaluate(depth: int) -> float:
+            self.nodes += 1
+            if depth == k_all - 1:
+                return _v_prime({j: c for j, c in enumerate(counts) if c},
+                                self.weights, self.utilities)
+            return self._vprime_bound(counts, avail, k_all - depth - 1)
 
         def dfs(depth: int) -> bool:
             """True when the search is over (``first`` and a leaf found)."""
             k = remaining[depth]
+            row = rows[k]
             for t in opts[k]:
                 avail[t] -= 1
             leaf = depth == k_all - 1
-            children = []
-            for t in opts[k]:
-                counts[t] += 1
-                key = None if leaf else (depth, *counts)
-                if key is None or key not in refuted:
-                    self.nodes += 1
-                    if leaf:
-                        value = _v_prime({j: c for j, c in enumerate(counts) if c},
-                                         self.weights, self.utilities)
-                    else:
-                        value = self._vprime_bound(counts, avail, k_all - depth - 1)
-                    children.append((value, t, key))
-                counts[t] -= 1
-            children.sort(key=lambda c: (-c[0], c[1]))
+            children: list[tuple[float, int, tuple[int, ...] | None]] = []
+            if first:
+                order = sorted(opts[k], key=lambda t: (-counts[t] - avail[t], -row[t], t))
+                children = [(math.nan, t, None) for t in order]
+            else:
+                for t in opts[k]:
+                    counts[t] += 1
+                    key = None if leaf else (depth, *counts)
+                    if key is None or key not in refuted:
+                        children.append((evaluate(depth), t, key))
+                    counts[t] -= 1
+                children.sort(key=lambda c: (-c[0], c[1]))
             done = False
             for value, t, key in children:
-                if value < floor or (best[1] is not None and value <= _upper(best[0])):
+                if not first and (value < floor
+                                  or (best[1] is not None and value <= _upper(best[0]))):
                     break
-                if key is not None and key in refuted:
-                    continue  # reached through a sibling searched meanwhile
                 counts[t] += 1
                 assigned[k] = t
-                if leaf:
-                    best[0], best[1] = value, list(assigned)
-                    done = first
-                else:
-                    done = dfs(depth + 1)
-                    refuted.add(key)  # type: ignore[arg-type]
+                if first:
+                    key = None if leaf else (depth, *counts)
+                    if key is None or key not in refuted:
+                        value = evaluate(depth)
+                        if value < floor:
+                            key = None
+                    else:
+                        value = -math.inf
+                        key = None
+                if value >= floor:
+                    if leaf:
+                        if first or best[1] is None or value > _upper(best[0]):
+                            best[0], best[1] = value, list(assigned)
+                        done = first
+                    elif key is not None and key not in refuted:
+                        done = dfs(depth + 1)
+                        refuted.add(key)
                 counts[t] -= 1
                 assigned[k] = -1
                 if done:
@@ -364,11 +436,11 @@ class _Decomposed:
             return done
 
         dfs(0)
-        return best[0], best[1]
+        return best[1] if first else None
 
     # -- stage 2: the lexicographically smallest assignment of the top class ---------------
-    def _lex_first(self, opts: list[tuple[int, ...]], vp_floor: float, goal: float, q: int
-                   ) -> tuple[int, ...] | None:
+    def _lex_first(self, opts: list[tuple[int, ...]], vp_floor: float, goal: float, q: int,
+                   witness: list[int] | None) -> tuple[int, ...] | None:
         """:meth:`_lex` through V' existence checks, vehicle by vehicle.
 
         The check "some completion of this prefix has ``V' >= vp_floor``" is necessary for
@@ -376,7 +448,8 @@ class _Decomposed:
         next vehicle's (a witness's own target needs no check). If the assignment so built is
         not in class ``q`` (the check was not sufficient), the exact :meth:`_lex` decides.
         """
-        witness = self._exists(opts, vp_floor)
+        if witness is None or any(t not in o for t, o in zip(witness, opts, strict=True)):
+            witness = self._exists(opts, vp_floor)
         if witness is None:
             return None
         fixed = list(opts)
