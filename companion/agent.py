@@ -469,6 +469,8 @@ class Agent:
             self._event(f"link_{kind}", detail=str(ev.detail), t_s=ev.t_s)
             if kind == "control_lost" and not self._done:
                 self._complete(f"autopilot took control back: {ev.detail}", ok=False)
+            elif kind == "link_restored":  # the plan's timing was lost with the link: replan
+                self.pending.append(TeamEvent("retry", -math.inf, self.me))
 
     def _record(self, state: Any) -> None:
         self._pose = {
@@ -581,6 +583,23 @@ class Agent:
             and t_e < tot < t_e + self.cfg.commit_s
         )
 
+    def _rejoin_reference_if_lost(self) -> None:
+        """Plan from the vehicle, not from a reference it no longer follows.
+
+        Epochs plan from where the reference will be, which is where the vehicle is while it
+        tracks it. After a link outage (the autopilot loitered on its own) or a long take-off
+        it may be kilometres away: the reference then restarts from the vehicle's state.
+        """
+        state = self.link.state
+        if state is None or self.reference is None:
+            return
+        ref = self.reference.at(state.t_s)
+        gap = math.hypot(ref.east_m - state.east_m, ref.north_m - state.north_m)
+        radius = self.uav.speed_max_mps / self.uav.turn_rate_max_rad_s
+        if gap > max(2.0 * radius, 500.0):
+            self._event("reference_reset", gap_m=gap, t_s=state.t_s)
+            self._reset_reference(state)
+
     def _start_at(self, t_s: float) -> VehicleStart:
         assert self.reference is not None
         sp = self.reference.at(t_s)
@@ -631,6 +650,7 @@ class Agent:
         t_wall = time.perf_counter()
         m = self.mission
         now = self.link.clock.now()
+        self._rejoin_reference_if_lost()
         q = self.cfg.lead_s
         base = t_event if math.isfinite(t_event) and t_event > now - q else now
         t_prop = t_start if t_start is not None else math.ceil((base + q) / q) * q

@@ -141,3 +141,48 @@ def fly_team_commands(
             ]
         )
     return cmds
+
+
+class UdpRelay:
+    """A UDP relay between a MAVLink client and a server port that a test can cut.
+
+    The client talks to ``relay.port``; datagrams go to ``server_port`` and replies back to
+    the client. While ``cut`` is set every datagram is dropped (a radio link gone quiet).
+    """
+
+    def __init__(self, server_port: int) -> None:
+        import socket
+        import threading
+
+        self.server = ("127.0.0.1", server_port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.port = self.sock.getsockname()[1]
+        self.cut = threading.Event()
+        self._stop = threading.Event()
+        self._client: tuple[str, int] | None = None
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            if self.cut.is_set():
+                continue
+            if addr == self.server:
+                if self._client is not None:
+                    self.sock.sendto(data, self._client)
+            else:
+                self._client = addr
+                self.sock.sendto(data, self.server)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.sock.close()

@@ -4,13 +4,24 @@ from __future__ import annotations
 
 import json
 import math
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from companion.mission import load_mission
-from tests.conftest import MISSIONS, companion, sitl_for_mission, write_mission_variant
+from tests.conftest import (
+    MISSIONS,
+    ROOT,
+    UdpRelay,
+    companion,
+    sitl_for_mission,
+    write_mission_variant,
+)
 
 pytestmark = pytest.mark.slow
 
@@ -71,3 +82,96 @@ def test_solo_flight_replans_around_both_popups(tmp_path: Path) -> None:
     for p in m.popup_threats:
         assert np.min(np.hypot(e - p.position_m[0], n - p.position_m[1])) > p.lethal_radius_m
     assert math.isfinite(report["arrivals_s"]["T2"])
+
+
+def _popen_fly(mission: Path, out: Path, url: str) -> subprocess.Popen:
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "fly.log", "w") as log:  # the child keeps its own copy of the descriptor
+        return subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "companion.cli",
+                "--log-level",
+                "INFO",
+                "fly",
+                str(mission),
+                "--uav",
+                "uav1",
+                "--mavlink",
+                url,
+                "--solo",
+                "--speedup",
+                "20",
+                "--out",
+                str(out),
+            ],
+            cwd=ROOT,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+
+
+def _wait_for(predicate, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_killing_the_companion_mid_flight_leaves_the_sitl_loitering(tmp_path: Path) -> None:
+    mission = write_mission_variant(
+        MISSIONS / "popup.toml", tmp_path / "m.toml", drop=("popup_threat",)
+    )
+    with sitl_for_mission(mission, speedup=20.0) as sitl:
+        ap = sitl.autopilots[0]
+        proc = _popen_fly(mission, tmp_path / "out", sitl.endpoints[0].udp_url)
+        try:
+            assert _wait_for(lambda: ap.mode_name() == "OFFBOARD", 60), ap.mode_name()
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(timeout=10)
+            assert _wait_for(lambda: ap.mode_name() == "AUTO.LOITER", 10), ap.mode_name()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+
+
+def test_a_5_s_link_outage_is_reported_and_the_flight_resumes(tmp_path: Path) -> None:
+    mission = write_mission_variant(
+        MISSIONS / "popup.toml", tmp_path / "m.toml", drop=("popup_threat",)
+    )
+    out = tmp_path / "out"
+    with sitl_for_mission(mission, speedup=20.0) as sitl:
+        relay = UdpRelay(sitl.endpoints[0].udp_port)
+        ap = sitl.autopilots[0]
+        proc = _popen_fly(mission, out, f"udpout:127.0.0.1:{relay.port}")
+        status = out / "vehicles" / "uav1.status.json"
+        try:
+            # cut once the plan is flown (an outage during the start sequence fails the start)
+            assert _wait_for(
+                lambda: status.exists() and json.loads(status.read_text())["phase"] == "flying",
+                60,
+            )
+            assert ap.mode_name() == "OFFBOARD"
+            relay.cut.set()
+            time.sleep(5.0)  # the outage itself is what is under test
+            relay.cut.clear()
+            assert proc.wait(timeout=240) == 0
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            relay.close()
+    report = json.loads((out / "vehicles" / "uav1.json").read_text())
+    kinds = [e["kind"] for e in report["events"]]
+    assert "link_link_lost" in kinds and "link_link_restored" in kinds
+    assert kinds.index("link_link_lost") < kinds.index("link_link_restored")
+    assert report["status"] == "complete" and len(report["arrivals_s"]) == 2
+    # after the outage the vehicle was replanned, and the new plan was flown on time
+    t_restored = next(e["t_s"] for e in report["events"] if e["kind"] == "link_link_restored")
+    last = report["teams"][-1]
+    assert last["t_start_s"] > t_restored
+    assert abs(report["arrivals_s"][last["target"]] - last["tot_s"]) < 1.0
