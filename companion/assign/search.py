@@ -50,6 +50,7 @@ import bisect
 import itertools
 import math
 from array import array
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -57,12 +58,19 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from companion.assign.satisficing import Satisficing
-from companion.assign.value import _v_prime, assignment_value, priority_weights, team_utility
+from companion.assign.value import (
+    _v_prime,
+    assignment_value,
+    integer_partitions,
+    priority_weights,
+    team_utility,
+)
 
 DEFAULT_EPSILON = 0.01
 VALUE_QUANTUM = 1e-9
 _BOUND_RTOL = 1e-12  # inflation of the bound against rounding (exp of a sum vs a product)
 _THETA_SLACK = 1e-9  # margins this close to the cut are kept (rounding of the division)
+_MAX_LEVEL_VEHICLES = 40  # partitions of more vehicles are too many to list
 _TIE_RTOL = 4e-12  # a V' search ignores subtrees that cannot beat its best by more than this
 
 
@@ -205,7 +213,64 @@ class _Decomposed:
         # gain[m] = log U(m+1) - log U(m), decreasing in m (log-sigmoid is concave)
         self.gain = [0.0] + [self.log_u[k + 1] - self.log_u[k] for k in range(1, m)] + [0.0]
         self.rows = [self.margin[i] for i in self.active]
+        self.levels = self._levels()
         self.nodes = 0
+
+    def _levels(self) -> list[tuple[float, list[tuple[int, ...]]]] | None:
+        """Every value V' can take, descending, with its team sizes; None unless all
+        weights are 1.
+
+        V' then depends only on the team sizes, an integer partition of the active vehicles
+        into at most N teams, and :func:`_v_prime` gives the same float for every assignment
+        with the same sizes.
+        """
+        n_active = len(self.active)
+        if any(w != 1.0 for w in self.weights) or n_active > _MAX_LEVEL_VEHICLES:
+            return None
+        values: dict[float, list[tuple[int, ...]]] = {}
+        for part in integer_partitions(n_active):
+            if len(part) <= self.n_targets:
+                v = _v_prime(dict(enumerate(part)), self.weights, self.utilities)
+                values.setdefault(v, []).append(part)
+        return sorted(values.items(), reverse=True)
+
+    def _possible_levels(self, opts: list[tuple[int, ...]], floor: float, ceiling: float
+                         ) -> Iterator[float]:
+        """The V' levels in ``[floor, ceiling]`` (descending) whose team sizes pass Hall-type
+        counts on ``opts``; each team-size profile examined counts as a node.
+
+        With ``cap_t`` the vehicles that have target ``t`` and ``u_i`` the largest cap among
+        vehicle ``i``'s targets, teams of sizes ``s_1 >= s_2 >= ...`` need, for every ``s``,
+        at most ``#{t : cap_t >= s}`` teams of size ``>= s`` (distinct targets) and at most
+        ``#{i : u_i >= s}`` vehicles in them (a vehicle's team is no larger than its target's
+        cap). Levels failing this for every profile cannot be reached.
+        """
+        assert self.levels is not None
+        cap = [0] * self.n_targets
+        for o in opts:
+            for t in o:
+                cap[t] += 1
+        m = len(opts)
+        targets_ge = [0] * (m + 2)
+        vehicles_ge = [0] * (m + 2)
+        for c in cap:
+            targets_ge[min(c, m)] += 1
+        for o in opts:
+            vehicles_ge[min(max(cap[t] for t in o), m)] += 1
+        for s in range(m, 0, -1):
+            targets_ge[s] += targets_ge[s + 1]
+            vehicles_ge[s] += vehicles_ge[s + 1]
+        for level, parts in self.levels:
+            if level < floor:
+                return
+            if level > ceiling:
+                continue
+            for part in parts:
+                self.nodes += 1
+                if all(i + 1 <= targets_ge[s] and sum(part[: i + 1]) <= vehicles_ge[s]
+                       for i, s in enumerate(part)):
+                    yield level
+                    break
 
     # -- public -------------------------------------------------------------------------
     def solve(self) -> tuple[tuple[int | None, ...], float, int]:
@@ -296,7 +361,7 @@ class _Decomposed:
             if start > top:
                 break
             floor = _quantum(b_lo) * VALUE_QUANTUM - 1e-3 * VALUE_QUANTUM - eps * thetas[top]
-            vp, found = self._max_vprime(self._options(thetas[start]), floor)
+            vp, found = self._max_vprime(self._options(thetas[start]), floor, below=vp)
             if found is None:
                 break
             witness = found
@@ -310,16 +375,25 @@ class _Decomposed:
         return min(row[t] for row, t in zip(self.rows, assignment, strict=True))
 
     # -- V' searches -----------------------------------------------------------------------
-    def _max_vprime(self, opts: list[tuple[int, ...]], floor: float
-                    ) -> tuple[float, list[int] | None]:
+    def _max_vprime(self, opts: list[tuple[int, ...]], floor: float,
+                    below: float = math.inf) -> tuple[float, list[int] | None]:
         """Max canonical V' over ``prod opts`` if it is ``>= floor`` (else ``(-inf, None)``),
-        up to ties: no assignment has a V' above ``_upper`` of the value returned.
+        up to ties: no assignment has a V' above ``_upper`` of the value returned. ``below``:
+        ``V' < below`` is known for every assignment of ``prod opts``.
 
-        First a quick dive for an assignment that reaches the root bound (often tight);
-        otherwise best-bound-first branch and bound.
+        With equal weights, the values V' can take are tried in turn from the root bound
+        down (existence checks; the value returned is then exact). Otherwise a quick dive for
+        an assignment that reaches the root bound (often tight), then best-bound-first branch
+        and bound.
         """
         root = self._root_bound(opts)
         if root < floor:
+            return -math.inf, None
+        if self.levels is not None:
+            for level in self._possible_levels(opts, floor, min(root, below)):
+                found = self._vprime_dfs(opts, level, first=True)
+                if found is not None:
+                    return level, found
             return -math.inf, None
         witness = self._vprime_dfs(opts, max(floor, root * (1.0 - 3e-12) - 3e-13), first=True)
         if witness is not None:
@@ -330,8 +404,14 @@ class _Decomposed:
 
     def _exists(self, opts: list[tuple[int, ...]], floor: float) -> list[int] | None:
         """Some assignment of ``prod opts`` with canonical ``V' >= floor``, or None."""
-        if self._root_bound(opts) < floor:
+        root = self._root_bound(opts)
+        if root < floor:
             return None
+        if self.levels is not None:
+            possible = list(self._possible_levels(opts, floor, root))
+            if not possible:
+                return None
+            floor = possible[-1]  # every V' >= floor is one of these levels
         return self._vprime_dfs(opts, floor, first=True)
 
     def _root_bound(self, opts: list[tuple[int, ...]]) -> float:
