@@ -390,7 +390,8 @@ class _Decomposed:
         if root < floor:
             return -math.inf, None
         if self.levels is not None:
-            for level in self._possible_levels(opts, floor, min(root, below)):
+            for level in self._possible_levels(opts, floor,
+                                               min(root, math.nextafter(below, -math.inf))):
                 found = self._vprime_dfs(opts, level, first=True)
                 if found is not None:
                     return level, found
@@ -415,14 +416,21 @@ class _Decomposed:
         return self._vprime_dfs(opts, floor, first=True)
 
     def _root_bound(self, opts: list[tuple[int, ...]]) -> float:
+        """Bound of ``prod opts`` with its forced moves (one-target vehicles) made."""
         if any(not o for o in opts):
             return -math.inf
+        counts = [0] * self.n_targets
         avail = [0] * self.n_targets
+        free = 0
         for o in opts:
-            for t in o:
-                avail[t] += 1
+            if len(o) == 1:
+                counts[o[0]] += 1
+            else:
+                free += 1
+                for t in o:
+                    avail[t] += 1
         self.nodes += 1
-        return self._vprime_bound([0] * self.n_targets, avail, len(opts))
+        return self._vprime_bound(counts, avail, free)
 
     def _vprime_max(self, opts: list[tuple[int, ...]], floor: float,
                     start: list[int] | None) -> tuple[float, list[int] | None]:
@@ -442,18 +450,30 @@ class _Decomposed:
         child's bound only when it is tried. Otherwise keep in ``best`` the largest V' found
         (children best bound first; subtrees that cannot beat ``_upper(best)`` are pruned).
         A team-count state (depth, counts) whose subtree was searched in full is not
-        searched again (its completions are the same).
+        searched again (its completions are the same). Forced moves (one-target vehicles)
+        are made first, without a bound of their own (the caller's root bound includes them).
         """
-        k_all = len(opts)
         counts = [0] * self.n_targets
         avail = [0] * self.n_targets
-        for o in opts:
-            for t in o:
-                avail[t] += 1
-        remaining = sorted(range(k_all), key=lambda k: (len(opts[k]), k))
-        assigned = [-1] * k_all
+        assigned = [-1] * len(opts)
+        for k, o in enumerate(opts):
+            if len(o) == 1:
+                counts[o[0]] += 1
+                assigned[k] = o[0]
+            else:
+                for t in o:
+                    avail[t] += 1
+        remaining = sorted((k for k, o in enumerate(opts) if len(o) > 1),
+                           key=lambda k: (len(opts[k]), k))
+        k_all = len(remaining)
         if best is None:
             best = [-math.inf, None]
+        if k_all == 0:  # the root bound was this exact value
+            value = _v_prime({j: c for j, c in enumerate(counts) if c}, self.weights,
+                             self.utilities)
+            if value >= floor and (best[1] is None or value > _upper(best[0])):
+                best[0], best[1] = value, list(assigned)
+            return best[1] if first else None
         refuted: set[tuple[int, ...]] = set()
         rows = self.rows
 
