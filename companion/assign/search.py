@@ -493,7 +493,7 @@ class _Decomposed:
             leaf = depth == k_all - 1
             children: list[tuple[float, int, tuple[int, ...] | None]] = []
             if first:
-                order = sorted(opts[k], key=lambda t: (-counts[t] - avail[t], -row[t], t))
+                order = sorted(opts[k], key=lambda t: (-counts[t], -avail[t], -row[t], t))
                 children = [(math.nan, t, None) for t in order]
             else:
                 for t in opts[k]:
