@@ -45,8 +45,8 @@ Mission report (:func:`build_report`)
 {UAV: t - tot}, "missing": [members without an arrival], "visited", "visited_s", "epoch"}},
 "vehicles": {UAV: {"status", "reason", "distance_m", "flight_time_s",
 "max_turn_rate_deg_s", "turn_rate_limit_deg_s", "max_commanded_turn_rate_deg_s",
-"closest_threat_m", "closest_threat_id", "lethal_margin_m", "lethal_margin_threat_id",
-"inside_lethal", "cross_track_max_m", "cross_track_rms_m", "replans", "epochs",
+"closest_threat_m", "closest_threat_id", "closest_threat_t_s", "lethal_margin_m",
+"lethal_margin_threat_id", "lethal_margin_t_s", "inside_lethal", "cross_track_max_m", "cross_track_rms_m", "replans", "epochs",
 "targets_visited", "popups_detected", "samples"}},
 "events": [... every vehicle's events and the runner's, sorted by t_s (unknown last)],
 "planned": {"epoch", "assignment": {UAV: T | null}, "teams": {T: {"members", "tot_s",
@@ -83,6 +83,7 @@ from companion.mission import Mission
 __all__ = [
     "build_report",
     "closest_approach",
+    "closest_approach_where",
     "json_safe",
     "print_tables",
     "report_markdown",
@@ -121,12 +122,24 @@ def closest_approach(east_m: np.ndarray, north_m: np.ndarray, threats_m: np.ndar
     Exact point-to-segment distances over every segment of the track (one sample: the
     point), vectorised over segments x threats. ``inf`` for an empty track.
     """
+    return closest_approach_where(east_m, north_m, threats_m)[0]
+
+
+def closest_approach_where(
+    east_m: np.ndarray, north_m: np.ndarray, threats_m: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`closest_approach` and where along the track it happens.
+
+    Returns ``(distance_m (P,), where (P,))`` with ``where`` the fractional sample index of
+    the closest point (``i + u`` on the segment from sample ``i`` to ``i + 1``), so its time
+    is ``numpy.interp(where, arange(n), t_s)``. ``where`` is NaN for an empty track.
+    """
     pts = np.column_stack([np.asarray(east_m, float), np.asarray(north_m, float)])
     c = np.asarray(threats_m, dtype=float).reshape(-1, 2)
     if len(pts) == 0:
-        return np.full(len(c), np.inf)
+        return np.full(len(c), np.inf), np.full(len(c), np.nan)
     if len(pts) == 1:
-        return np.hypot(*(c - pts[0]).T)
+        return np.hypot(*(c - pts[0]).T), np.zeros(len(c))
     a, b = pts[:-1, None, :], pts[1:, None, :]
     ab = b - a
     den = np.einsum("sij,sij->si", ab, ab)
@@ -134,7 +147,9 @@ def closest_approach(east_m: np.ndarray, north_m: np.ndarray, threats_m: np.ndar
     u = np.clip(np.divide(num, den, out=np.zeros_like(num), where=den > 0), 0.0, 1.0)
     closest = a + u[..., None] * ab
     d = np.hypot(closest[..., 0] - c[None, :, 0], closest[..., 1] - c[None, :, 1])
-    return d.min(axis=0)
+    seg = np.argmin(d, axis=0)
+    cols = np.arange(len(c))
+    return d[seg, cols], seg + u[seg, cols]
 
 
 def _f(x: Any) -> float | None:
@@ -188,7 +203,8 @@ def _vehicle(mission: Mission, uav_id: str, doc: Mapping[str, Any] | None) -> di
     t, e, n = t[keep], e[keep], n[keep]
     psi = psi[keep] if len(psi) == len(keep) else np.zeros(0)
     ids, threats, radii = _all_threats(mission)
-    d = closest_approach(e, n, threats)
+    d, where = closest_approach_where(e, n, threats)
+    t_at = np.interp(where, np.arange(len(t)), t) if len(t) else np.full(len(where), np.nan)
     out: dict[str, Any] = {
         "status": doc.get("status"),
         "reason": doc.get("reason"),
@@ -201,8 +217,10 @@ def _vehicle(mission: Mission, uav_id: str, doc: Mapping[str, Any] | None) -> di
         "max_commanded_turn_rate_deg_s": _f(doc.get("commanded_turn_rate_max_deg_s")),
         "closest_threat_m": None,
         "closest_threat_id": None,
+        "closest_threat_t_s": None,
         "lethal_margin_m": None,
         "lethal_margin_threat_id": None,
+        "lethal_margin_t_s": None,
         "inside_lethal": False,
         "cross_track_max_m": _f((doc.get("tracking") or {}).get("cross_track_max_m")),
         "cross_track_rms_m": _f((doc.get("tracking") or {}).get("cross_track_rms_m")),
@@ -225,8 +243,10 @@ def _vehicle(mission: Mission, uav_id: str, doc: Mapping[str, Any] | None) -> di
         out.update(
             closest_threat_m=float(d[i]),
             closest_threat_id=ids[i],
+            closest_threat_t_s=float(t_at[i]),
             lethal_margin_m=float(margin[k]),
             lethal_margin_threat_id=ids[k],
+            lethal_margin_t_s=float(t_at[k]),
             inside_lethal=bool(margin[k] < 0.0),
         )
     return out

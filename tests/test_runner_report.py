@@ -171,6 +171,7 @@ def test_closest_approach_and_lethal_margin_against_a_direct_computation(vehicle
     assert a["closest_threat_id"] == "R1"
     assert a["closest_threat_m"] == pytest.approx(300.0)
     assert a["lethal_margin_m"] == pytest.approx(100.0)
+    assert a["lethal_margin_t_s"] == pytest.approx(50.0)  # x = 0 at t = 50 s
     assert a["inside_lethal"] is False
     # b flies y = 1 km: 150 m from the pop-up P1 (lethal 500 m by default) -> inside
     assert b["closest_threat_id"] == "P1"

@@ -333,7 +333,8 @@ class _Decomposed:
         assert witness is not None
         eps = self.epsilon
         if eps == 0.0:
-            return ([(_upper(vp), -math.inf, math.inf, witness, self._vprime_of(witness))],
+            vp_up = vp if self.levels is not None else _upper(vp)
+            return ([(vp_up, -math.inf, math.inf, witness, self._vprime_of(witness))],
                     self._value(self._full(witness)))
         thetas = sorted({row[t] for row, s in zip(self.rows, self.sets, strict=True) for t in s})
         cap = min(max(row[t] for t in s) for row, s in zip(self.rows, self.sets, strict=True))
@@ -354,7 +355,8 @@ class _Decomposed:
                 else:
                     witness = got
                     lo = thetas.index(self._dmin(got))
-            segments.append((_upper(vp), thetas[start], thetas[lo], witness,
+            vp_up = vp if self.levels is not None else _upper(vp)  # levels are exact
+            segments.append((vp_up, thetas[start], thetas[lo], witness,
                              self._vprime_of(witness)))
             b_lo = max(b_lo, self._value(self._full(witness)))
             start = lo + 1
@@ -545,8 +547,10 @@ class _Decomposed:
 
         The check "some completion of this prefix has ``V' >= vp_floor``" is necessary for
         class ``q``; the first vehicle's smallest target that passes it is fixed, then the
-        next vehicle's (a witness's own target needs no check). If the assignment so built is
-        not in class ``q`` (the check was not sufficient), the exact :meth:`_lex` decides.
+        next vehicle's. A witness's own target needs no check, and all targets below it are
+        checked at once (on success the new witness's target is the next upper limit). If
+        the assignment so built is not in class ``q`` (the check was not sufficient), the
+        exact :meth:`_lex` decides.
         """
         if witness is None or any(t not in o for t, o in zip(witness, opts, strict=True)):
             witness = self._exists(opts, vp_floor)
@@ -554,13 +558,13 @@ class _Decomposed:
             return None
         fixed = list(opts)
         for k in range(len(fixed)):
-            for t in fixed[k]:
-                if t >= witness[k]:
+            smaller = tuple(t for t in fixed[k] if t < witness[k])
+            while smaller:  # one check for all smaller targets; narrow down on success
+                got = self._exists(fixed[:k] + [smaller] + fixed[k + 1:], vp_floor)
+                if got is None:
                     break
-                got = self._exists(fixed[:k] + [(t,)] + fixed[k + 1:], vp_floor)
-                if got is not None:
-                    witness = got
-                    break
+                witness = got
+                smaller = tuple(t for t in smaller if t < got[k])
             fixed[k] = (witness[k],)
         if _quantum(self._value(self._full(witness))) >= q:
             return tuple(witness)
