@@ -46,8 +46,8 @@ Mission report (:func:`build_report`)
 "vehicles": {UAV: {"status", "reason", "distance_m", "flight_time_s",
 "max_turn_rate_deg_s", "turn_rate_limit_deg_s", "max_commanded_turn_rate_deg_s",
 "closest_threat_m", "closest_threat_id", "closest_threat_t_s", "lethal_margin_m",
-"lethal_margin_threat_id", "lethal_margin_t_s", "inside_lethal", "cross_track_max_m", "cross_track_rms_m", "replans", "epochs",
-"targets_visited", "popups_detected", "samples"}},
+"lethal_margin_threat_id", "lethal_margin_t_s", "inside_lethal", "cross_track_max_m",
+"cross_track_rms_m", "replans", "epochs", "targets_visited", "popups_detected", "samples"}},
 "events": [... every vehicle's events and the runner's, sorted by t_s (unknown last)],
 "planned": {"epoch", "assignment": {UAV: T | null}, "teams": {T: {"members", "tot_s",
 "t_start_s", "tot_from_start_s"}}}, "time_origin_s"}``.
