@@ -345,10 +345,8 @@ class _Decomposed:
         while True:
             lo = thetas.index(self._dmin(witness))
             hi = top
-            probe_next = True  # the witness is often the step's top: check just above it first
             while lo < hi:  # largest cut index at which V' >= vp is still reachable
-                mid = lo + 1 if probe_next else (lo + hi + 1) // 2
-                probe_next = False
+                mid = (lo + hi + 1) // 2
                 got = self._exists(self._options(thetas[mid]), vp)
                 if got is None:
                     hi = mid - 1
