@@ -339,3 +339,43 @@ def test_search_matches_enumeration_on_continuous_costs(seed: int, m: int, n: in
     fast = solve_assignment(sat, priority=prio, epsilon=0.01)
     ref = solve_assignment(sat, priority=prio, epsilon=0.01, method="enumerate")
     assert (fast.assignment, fast.value) == (ref.assignment, ref.value)
+
+
+@st.composite
+def tied_teams(draw: st.DrawFn) -> tuple[Satisficing, float, list[float] | None]:
+    """Up to 7 vehicles with few distinct margins: many equal V' and equal min margins."""
+    m = draw(st.integers(3, 7))
+    n = draw(st.integers(2, 6))
+    level = st.sampled_from([0.0, 0.25, 0.5, 1.0])
+    mu_a = np.array(draw(st.lists(st.lists(level, min_size=n, max_size=n), min_size=m,
+                                  max_size=m)))
+    sets = tuple(tuple(sorted(draw(st.sets(st.integers(0, n - 1), min_size=1, max_size=3))))
+                 for _ in range(m))
+    eps = draw(st.sampled_from([0.0, 0.01, 0.3, 1.0]))
+    prio = draw(st.one_of(st.none(), st.lists(st.sampled_from([1.0, 2.0]), min_size=n,
+                                              max_size=n)))
+    return _sat(mu_a.tolist(), np.zeros((m, n)).tolist(), list(sets)), eps, prio
+
+
+@settings(max_examples=200, deadline=None)
+@given(tied_teams())
+def test_search_matches_enumeration_on_larger_teams_with_tied_margins(
+    inst: tuple[Satisficing, float, list[float] | None],
+) -> None:
+    sat, eps, prio = inst
+    fast = solve_assignment(sat, priority=prio, epsilon=eps)
+    ref = solve_assignment(sat, priority=prio, epsilon=eps, method="enumerate")
+    assert (fast.assignment, fast.value) == (ref.assignment, ref.value)
+
+
+def test_search_at_20_by_30_beats_every_sampled_assignment() -> None:
+    rng = np.random.default_rng(5)
+    sat = satisficing(rng.uniform(10, 100, (20, 30)), rng.uniform(0, 50, (20, 30)),
+                      selectivity=0.6)
+    res = solve_assignment(sat, epsilon=0.01)
+    weights = priority_weights(np.ones(30), 30)
+    utilities = [0.0] + [team_utility(k) for k in range(1, 21)]
+    sampled = [assignment_value([int(rng.choice(s)) for s in sat.sets], sat.margin, weights,
+                                0.01, utilities) for _ in range(2000)]
+    assert res.value >= max(sampled)
+    assert res.value == assignment_value(res.assignment, sat.margin, weights, 0.01, utilities)

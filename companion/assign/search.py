@@ -7,7 +7,7 @@ targets' priorities and ``epsilon`` and returns an :class:`AssignmentResult`. Tw
 the same answer:
 
 * ``"enumerate"`` -- the paper's method: every assignment of ``prod_i |S_Vi|`` is evaluated.
-* ``"search"`` -- exact branch and bound (below); visits far fewer nodes.
+* ``"search"`` -- an exact decomposed search (below); visits far fewer nodes.
 
 Which assignment is G* (deterministic, machine independent)
 -----------------------------------------------------------
@@ -19,16 +19,42 @@ targets compared by index). Vehicles with an empty ``S_Vi`` (no reachable target
 and take no part in the value. The caller sorts vehicles and targets by id so every vehicle
 computes the same G*. Both methods implement exactly this order.
 
-Exact search
-------------
-Depth-first branch and bound, one pass that collects every leaf within ``tol`` of the best
-(so the visiting order does not matter for which G* is returned):
+Exact search (decomposed)
+-------------------------
+Write ``V(G) = V'(G) + eps * d(G)`` with ``d(G)`` the min margin and, for a cut ``theta``,
+``F(theta) = max V'`` over the assignments that use only options with margin ``>= theta``.
+``F`` is a non-increasing step function of the cut and ``max V = max_theta F(theta) + eps
+theta`` over the distinct margins (exact in floating point too: both operations are
+monotone), attained at the top of a step. So:
 
-* the next vehicle to branch on is the one with the fewest options still able to reach the
-  goal (fail first), children in decreasing order of their bound;
-* a child is pruned when its (safe, slightly inflated) upper bound is below the goal
-  ``max(aspiration, best - tol)``; the aspiration starts just below the root bound and is
-  lowered geometrically until some leaf reaches it.
+1. *Steps of F.* ``F(-inf)`` by a V' search; the top of its step by bisection over the sorted
+   distinct margins with V' existence checks (a witness's own min margin moves the lower end
+   up); then the next step starts one margin higher with its own V' maximum, and so on until
+   a step cannot reach the class of the best witness even with the largest possible margin.
+   Each step keeps a witness (an assignment on its top) and an upper bound on ``F`` there.
+2. *Top class.* ``q*`` is the class of the best witness, unless the steps' upper bounds
+   leave room for the class above (ties of the V' search, below), which is then tried first.
+3. *Lexicographic order.* Per step that can reach ``q*``: the options are cut at the margin
+   the step needs, and vehicles are fixed in index order to the smallest target for which a
+   completion with the needed V' still exists (one check covers all targets below the
+   current witness's; the witness's own target needs none). The result is verified in class;
+   if it is not (the check is necessary, not sufficient, when a step spans several margins)
+   an exact lexicographic depth-first search with V' and margin pruning decides. The
+   smallest over the steps is G*.
+
+V' searches are depth first over the vehicles (fewest options first; one-target vehicles are
+placed up front without a bound of their own). An existence check tries a vehicle's targets
+lazily (teams already started, then by cap, then by margin) and computes a child's bound only
+when it is tried; a maximum is best-bound first. A team-count state (depth, counts) whose
+subtree has been searched in full is not searched again: its completions are the same.
+With equal weights (the paper's V), V' depends only on the team sizes, so its possible
+values are the integer partitions of the active vehicles: a maximum steps through them from
+the root bound down, each screened by Hall-type counts (for every ``s``: teams of size
+``>= s`` need as many distinct targets that ``>= s`` vehicles can reach, and their vehicles
+must each have such a target) before an existence check; values are then exact. With
+priorities, V' maxima are found by branch and bound and are exact up to ties: subtrees that
+cannot beat the best by more than ``_TIE_RTOL`` are pruned (symmetric optima would otherwise
+be enumerated), which stage 2 accounts for by the steps' upper bounds.
 
 The bound of a partial assignment (teams with counts ``c_j`` so far, ``r`` vehicles left,
 ``a_j`` of them having target ``j`` in their set) relaxes "each vehicle picks from its own set"
@@ -36,10 +62,13 @@ to "target ``j`` ends with at most ``c_j + a_j`` vehicles". ``log U`` is concave
 so for a given number ``k`` of new teams the best product is obtained greedily from the largest
 marginal gains ``log U(m+1) - log U(m)`` (resource allocation with concave separable utility),
 with the ``k`` largest caps and ``k`` largest weights among untouched targets; the bound is the
-max over ``k``, plus ``eps * min(current min margin, min over remaining vehicles of their best
-margin)``. With ``eps > 0`` the options whose margin cannot reach the goal even with that V'
-bound are dropped and the bound recomputed (margin filtering). The bound is exact at a leaf, so
-the search is exact; it is still exponential in the worst case (see the benchmark).
+max over ``k`` (inflated against rounding). It is exact at a leaf, so every stage is exact;
+the search is still exponential in the worst case (see the benchmark).
+
+Nodes (``nodes_visited``) count every evaluation, over all stages: each partial or complete
+assignment whose V' bound or value is computed (a search's root included), and each
+team-size profile screened. Revisited refuted states and forced moves are not evaluated and
+not counted.
 """
 
 from __future__ import annotations
@@ -90,8 +119,9 @@ class AssignmentResult:
     value : float
         ``V(G*)``.
     nodes_visited : int
-        Assignments evaluated: complete ones for ``"enumerate"``; partial and complete ones
-        whose bound or value was computed, both passes, for ``"search"``.
+        Assignments evaluated: complete ones for ``"enumerate"``; for ``"search"``, partial
+        and complete ones whose bound or value was computed plus team-size profiles
+        screened, all stages (see the module docstring).
     satisficing_space : int
         ``prod |S_Vi|`` over the vehicles with a non-empty set.
     exhaustive_space : int
