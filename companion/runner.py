@@ -3,13 +3,17 @@
 ::
 
     companion run MISSION [--speedup S] [--flavor ardupilot|px4] [--out DIR] [--serve-web]
-                          [--connect UAV=URL ...] [--timeout-s T]
+                          [--connect UAV=URL ...] [--timeout-s T] [--takeoff]
 
 What it does, in order:
 
 1. starts the bundled SITL (``companion sitl --mission MISSION --vehicles N --speedup S
-   --flavor F --base-port P --no-tcp``) unless every vehicle is given by ``--connect``, and
-   waits for its ready output (one ``vehicle i: sysid s  udp:HOST:PORT`` line per vehicle).
+   --flavor F --base-port P --no-tcp --airborne``) unless every vehicle is given by
+   ``--connect``, and waits for its ready output (one ``vehicle i: sysid s  udp:HOST:PORT``
+   line per vehicle). Its vehicles start airborne at their mission start (position, heading,
+   altitude), as the paper's scenarios begin; ``--takeoff`` starts them on the ground instead
+   (arm and take off first: a 1500 m climb then takes minutes and tens of km, so the first
+   plan no longer starts at the mission's start positions).
    The SITL simulates every vehicle of the mission (vehicle i = the i-th ``[[uav]]``); those
    given by ``--connect UAV=URL`` fly against ``URL`` instead (another SITL such as
    ArduPlane's or PX4's, or a real autopilot) and their SITL twin stays idle on the ground;
@@ -100,6 +104,7 @@ class RunConfig:
     connect: Mapping[str, str] = field(default_factory=dict)
     timeout_s: float | None = None
     serve_web: bool = False
+    airborne: bool = True
     log_level: str = "INFO"
     fly_cmd: tuple[str, ...] | None = None
     sitl_cmd: tuple[str, ...] | None = None
@@ -129,6 +134,12 @@ def register(sub: Any) -> None:
         help="fly UAV against an autopilot already running at URL (repeatable)",
     )
     p.add_argument("--timeout-s", type=float, default=None, help="stop after T wall seconds")
+    p.add_argument(
+        "--takeoff",
+        action="store_true",
+        help="start the bundled SITL's vehicles on the ground (arm, take off) instead of "
+        "airborne at their mission start",
+    )
     p.add_argument("--fly-cmd", default=None, help=argparse.SUPPRESS)
     p.add_argument("--sitl-cmd", default=None, help=argparse.SUPPRESS)
     p.add_argument("--grace-s", type=float, default=8.0, help=argparse.SUPPRESS)
@@ -172,6 +183,7 @@ def run(args: argparse.Namespace) -> int:
         connect=connect,
         timeout_s=args.timeout_s,
         serve_web=bool(args.serve_web),
+        airborne=not args.takeoff,
         # children log to files: INFO there is cheap and what a post-mortem needs
         log_level="DEBUG" if str(getattr(args, "log_level", "")).upper() == "DEBUG" else "INFO",
         fly_cmd=tuple(shlex.split(args.fly_cmd)) if args.fly_cmd else None,
@@ -424,6 +436,7 @@ def _sitl_argv(config: RunConfig, mission: Mission, base_port: int) -> list[str]
         "--base-port",
         str(base_port),
         "--no-tcp",
+        *(["--airborne"] if config.airborne else []),
     ]
 
 

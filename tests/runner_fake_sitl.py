@@ -4,7 +4,7 @@ It accepts the SITL's command line, prints the ready lines the runner waits for
 (``vehicle i: sysid s  udp:127.0.0.1:PORT``), then behaves as ``FAKE_SITL_MODE`` says:
 ``serve`` (wait until SIGTERM, print the stop line, exit 0), ``die-early`` (exit 5 before it
 is ready), ``die-later`` (exit 6 once every fake fly has written its record in
-``FAKE_FLY_DIR``).
+``FAKE_FLY_DIR``). With ``FAKE_SITL_ARGV`` set, it writes its arguments to that file.
 """
 
 from __future__ import annotations
@@ -27,7 +27,10 @@ def main() -> int:
     p.add_argument("--flavor")
     p.add_argument("--base-port", type=int, required=True)
     p.add_argument("--no-tcp", action="store_true")
+    p.add_argument("--airborne", action="store_true")
     args = p.parse_args()
+    if "FAKE_SITL_ARGV" in os.environ:
+        Path(os.environ["FAKE_SITL_ARGV"]).write_text(" ".join(sys.argv[1:]))
     mode = os.environ.get("FAKE_SITL_MODE", "serve")
     if mode == "die-early":
         return 5

@@ -361,3 +361,33 @@ def test_a_sitl_crash_mid_flight_stops_every_fly(
     assert not any(_alive(r["pid"]) or _alive(r["grandchild"]) for r in records.values())
     report = json.loads((config.out_dir / "report.json").read_text())
     assert report["reason"].startswith("the SITL exited with code 6")
+
+
+@pytest.mark.parametrize(("extra", "airborne"), [((), True), (("--takeoff",), False)])
+def test_the_bundled_sitl_starts_airborne_unless_takeoff_is_asked(
+    tmp_path: Path,
+    fake: Callable,
+    monkeypatch: pytest.MonkeyPatch,
+    extra: tuple[str, ...],
+    airborne: bool,
+) -> None:
+    fake({"*": "complete"})
+    argv_file = tmp_path / "sitl.argv"
+    monkeypatch.setenv("FAKE_SITL_ARGV", str(argv_file))
+    rc = cli_main(
+        [
+            "run",
+            str(CASE),
+            "--out",
+            str(tmp_path / "out"),
+            "--fly-cmd",
+            " ".join(FAKE),
+            "--sitl-cmd",
+            " ".join(FAKE_SITL),
+            *extra,
+        ]
+    )
+    assert rc == 0
+    args = argv_file.read_text().split()
+    assert ("--airborne" in args) is airborne
+    assert args[args.index("--vehicles") + 1] == str(len(UAVS))
