@@ -67,7 +67,7 @@ from companion.plan import (
     vehicle_candidates,
     vehicle_trajectory,
 )
-from companion.reference import Orbit, Reference, Straight
+from companion.reference import Orbit, Reference
 from companion.trajectory import Setpoint
 from sim.threat_sensor import Detection, PopupSensor
 
@@ -410,9 +410,12 @@ class Agent:
         self._stop_reason = reason
 
     def _reset_reference(self, state: Any) -> None:
+        """Hold where the vehicle is (an orbit from its state) until a plan says otherwise:
+        waiting for the team must not carry it away from where it will be planned from."""
+        c = self.mission.trajectory.turn_rate_margin * self.uav.turn_rate_max_rad_s
         self.reference = Reference(
             state.t_s,
-            Straight(state.east_m, state.north_m, state.heading_rad, self._cruise_speed(state)),
+            Orbit(state.east_m, state.north_m, state.heading_rad, self._cruise_speed(state), c),
         )
 
     # -- the loop -------------------------------------------------------------------------
