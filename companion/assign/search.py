@@ -222,6 +222,41 @@ def _enumerate(
     raise AssertionError("unreachable: the maximum is in the list")
 
 
+def _size_limits(parts: list[tuple[int, ...]]) -> tuple[int, int, int]:
+    """``(smallest team, largest team, most teams)`` over team-size profiles."""
+    return (min(p[-1] for p in parts), max(p[0] for p in parts), max(len(p) for p in parts))
+
+
+def _teams_completable(counts: list[int], sizes: tuple[int, int, int],
+                       left: list[tuple[int, ...]]) -> bool:
+    """Can the vehicles ``left`` (their targets) bring every started team to ``s_min``,
+    with no team above ``s_max`` and at most ``k_max`` teams? (Necessary for a solution.)"""
+    s_min, s_max, k_max = sizes
+    started = [(j, c) for j, c in enumerate(counts) if c]
+    if len(started) > k_max or any(c > s_max for _, c in started):
+        return False
+    need = [(j, s_min - c) for j, c in started if c < s_min]
+    if sum(d for _, d in need) > len(left):
+        return False
+    owners: dict[int, list[int]] = {j: [] for j, _ in need}
+    for v, o in enumerate(left):
+        for t in o:
+            if t in owners:
+                owners[t].append(v)
+    match: dict[int, int] = {}  # vehicle -> target whose missing place it fills
+
+    def augment(j: int, seen: set[int]) -> bool:
+        for v in owners[j]:
+            if v not in seen:
+                seen.add(v)
+                if v not in match or augment(match[v], seen):
+                    match[v] = j
+                    return True
+        return False
+
+    return all(augment(j, set()) for j, d in need for _ in range(d))
+
+
 Segment = tuple[float, float, float, list[int], float]
 """``(F_up, theta_lo, theta_hi, witness, witness V')``: a step of ``F`` (see `_segments`)."""
 
@@ -264,10 +299,11 @@ class _Decomposed:
                 values.setdefault(v, []).append(part)
         return sorted(values.items(), reverse=True)
 
-    def _possible_levels(self, opts: list[tuple[int, ...]], floor: float, ceiling: float
-                         ) -> Iterator[float]:
-        """The V' levels in ``[floor, ceiling]`` (descending) whose team sizes pass Hall-type
-        counts on ``opts``; each team-size profile examined counts as a node.
+    def _passing_parts(self, opts: list[tuple[int, ...]], floor: float, ceiling: float,
+                       *, first_only: bool = False) -> Iterator[tuple[float, tuple[int, ...]]]:
+        """The ``(level, team sizes)`` with level in ``[floor, ceiling]`` (descending) that
+        pass Hall-type counts on ``opts`` (with ``first_only``, one per level); each team-size
+        profile examined counts as a node.
 
         With ``cap_t`` the vehicles that have target ``t`` and ``u_i`` the largest cap among
         vehicle ``i``'s targets, teams of sizes ``s_1 >= s_2 >= ...`` need, for every ``s``,
@@ -299,8 +335,9 @@ class _Decomposed:
                 self.nodes += 1
                 if all(i + 1 <= targets_ge[s] and sum(part[: i + 1]) <= vehicles_ge[s]
                        for i, s in enumerate(part)):
-                    yield level
-                    break
+                    yield level, part
+                    if first_only:
+                        break
 
     # -- public -------------------------------------------------------------------------
     def solve(self) -> tuple[tuple[int | None, ...], float, int]:
@@ -420,9 +457,10 @@ class _Decomposed:
         if root < floor:
             return -math.inf, None
         if self.levels is not None:
-            for level in self._possible_levels(opts, floor,
-                                               min(root, math.nextafter(below, -math.inf))):
-                found = self._vprime_dfs(opts, level, first=True)
+            ceiling = min(root, math.nextafter(below, -math.inf))
+            for level, _ in self._passing_parts(opts, floor, ceiling, first_only=True):
+                parts = [p for lv, ps in self.levels if lv == level for p in ps]
+                found = self._vprime_dfs(opts, level, first=True, sizes=_size_limits(parts))
                 if found is not None:
                     return level, found
             return -math.inf, None
@@ -438,12 +476,15 @@ class _Decomposed:
         root = self._root_bound(opts)
         if root < floor:
             return None
-        if self.levels is not None:
-            possible = list(self._possible_levels(opts, floor, root))
-            if not possible:
-                return None
-            floor = possible[-1]  # every V' >= floor is one of these levels
-        return self._vprime_dfs(opts, floor, first=True)
+        if self.levels is None:
+            return self._vprime_dfs(opts, floor, first=True)
+        parts = []
+        for _level, part in self._passing_parts(opts, floor, root):
+            floor = _level  # every V' >= floor is one of these levels: the last is the floor
+            parts.append(part)
+        if not parts:
+            return None
+        return self._vprime_dfs(opts, floor, first=True, sizes=_size_limits(parts))
 
     def _root_bound(self, opts: list[tuple[int, ...]]) -> float:
         """Bound of ``prod opts`` with its forced moves (one-target vehicles) made."""
@@ -472,7 +513,8 @@ class _Decomposed:
         return best[0], best[1]
 
     def _vprime_dfs(self, opts: list[tuple[int, ...]], floor: float, *, first: bool,
-                    best: list[Any] | None = None) -> list[int] | None:
+                    best: list[Any] | None = None, sizes: tuple[int, int, int] | None = None
+                    ) -> list[int] | None:
         """Depth-first V' search over ``prod opts`` (vehicles with fewest options first).
 
         ``first``: return the first assignment with ``V' >= floor``, trying each vehicle's
@@ -482,6 +524,11 @@ class _Decomposed:
         A team-count state (depth, counts) whose subtree was searched in full is not
         searched again (its completions are the same). Forced moves (one-target vehicles)
         are made first, without a bound of their own (the caller's root bound includes them).
+        ``sizes = (s_min, s_max, k_max)``: every team of a solution has ``s_min..s_max``
+        vehicles and there are at most ``k_max`` teams (the profiles that can reach
+        ``floor``); a child is then also cut when a team is too large, there are too many
+        teams, or the vehicles left cannot bring every started team to ``s_min`` (a
+        bipartite matching of the missing places to distinct vehicles).
         """
         counts = [0] * self.n_targets
         avail = [0] * self.n_targets
@@ -512,7 +559,11 @@ class _Decomposed:
             if depth == k_all - 1:
                 return _v_prime({j: c for j, c in enumerate(counts) if c},
                                 self.weights, self.utilities)
-            return self._vprime_bound(counts, avail, k_all - depth - 1)
+            bound = self._vprime_bound(counts, avail, k_all - depth - 1)
+            if sizes is not None and bound >= floor and not _teams_completable(
+                    counts, sizes, [opts[v] for v in remaining[depth + 1:]]):
+                return -math.inf
+            return bound
 
         def dfs(depth: int) -> bool:
             """True when the search is over (``first`` and a leaf found)."""
