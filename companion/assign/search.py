@@ -230,11 +230,17 @@ def _size_limits(parts: list[tuple[int, ...]]) -> tuple[int, int, int]:
 def _teams_completable(counts: list[int], sizes: tuple[int, int, int],
                        left: list[tuple[int, ...]]) -> bool:
     """Can the vehicles ``left`` (their targets) bring every started team to ``s_min``,
-    with no team above ``s_max`` and at most ``k_max`` teams? (Necessary for a solution.)"""
+    with no team above ``s_max``, at most ``k_max`` teams, and a place for each of them?
+    (Necessary for a solution.)"""
     s_min, s_max, k_max = sizes
     started = [(j, c) for j, c in enumerate(counts) if c]
     if len(started) > k_max or any(c > s_max for _, c in started):
         return False
+    may_start = len(started) < k_max
+    if sum(s_max - c for _, c in started) + (k_max - len(started)) * s_max < len(left):
+        return False  # not enough places
+    if any(not any(counts[t] < s_max and (counts[t] or may_start) for t in o) for o in left):
+        return False  # a vehicle with every target closed
     need = [(j, s_min - c) for j, c in started if c < s_min]
     if sum(d for _, d in need) > len(left):
         return False
@@ -521,7 +527,7 @@ class _Decomposed:
         targets in the order of their caps (``counts + avail``, then margin) and computing a
         child's bound only when it is tried. Otherwise keep in ``best`` the largest V' found
         (children best bound first; subtrees that cannot beat ``_upper(best)`` are pruned).
-        A team-count state (depth, counts) whose subtree was searched in full is not
+        A state (vehicles placed, team counts) whose subtree was searched in full is not
         searched again (its completions are the same). Forced moves (one-target vehicles)
         are made first, without a bound of their own (the caller's root bound includes them).
         ``sizes = (s_min, s_max, k_max)``: every team of a solution has ``s_min..s_max``
@@ -553,6 +559,7 @@ class _Decomposed:
             return best[1] if first else None
         refuted: set[tuple[int, ...]] = set()
         rows = self.rows
+        used = [False] * len(opts)
 
         def evaluate(depth: int) -> float:
             self.nodes += 1
@@ -561,13 +568,26 @@ class _Decomposed:
                                 self.weights, self.utilities)
             bound = self._vprime_bound(counts, avail, k_all - depth - 1)
             if sizes is not None and bound >= floor and not _teams_completable(
-                    counts, sizes, [opts[v] for v in remaining[depth + 1:]]):
+                    counts, sizes, [opts[v] for v in remaining if not used[v]]):
                 return -math.inf
             return bound
 
-        def dfs(depth: int) -> bool:
+        def pick() -> int:
+            """Fewest options first; with team sizes known, fewest still open (a target is
+            closed when its team is full, or new while no team may be started)."""
+            free = [v for v in remaining if not used[v]]
+            if sizes is None:
+                return free[0]
+            s_max, k_max = sizes[1], sizes[2]
+            may_start = sum(1 for c in counts if c) < k_max
+            return min(free, key=lambda v: (sum(1 for t in opts[v] if counts[t] < s_max and (
+                counts[t] or may_start)), len(opts[v]), v))
+
+        def dfs(depth: int, mask: int) -> bool:
             """True when the search is over (``first`` and a leaf found)."""
-            k = remaining[depth]
+            k = pick()
+            used[k] = True
+            mask |= 1 << k
             row = rows[k]
             for t in opts[k]:
                 avail[t] -= 1
@@ -579,7 +599,7 @@ class _Decomposed:
             else:
                 for t in opts[k]:
                     counts[t] += 1
-                    key = None if leaf else (depth, *counts)
+                    key = None if leaf else (mask, *counts)
                     if key is None or key not in refuted:
                         children.append((evaluate(depth), t, key))
                     counts[t] -= 1
@@ -592,7 +612,7 @@ class _Decomposed:
                 counts[t] += 1
                 assigned[k] = t
                 if first:
-                    key = None if leaf else (depth, *counts)
+                    key = None if leaf else (mask, *counts)
                     if key is None or key not in refuted:
                         value = evaluate(depth)
                         if value < floor:
@@ -606,7 +626,7 @@ class _Decomposed:
                             best[0], best[1] = value, list(assigned)
                         done = first
                     elif key is not None and key not in refuted:
-                        done = dfs(depth + 1)
+                        done = dfs(depth + 1, mask)
                         refuted.add(key)
                 counts[t] -= 1
                 assigned[k] = -1
@@ -614,9 +634,10 @@ class _Decomposed:
                     break
             for t in opts[k]:
                 avail[t] += 1
+            used[k] = False
             return done
 
-        dfs(0)
+        dfs(0, 0)
         return best[1] if first else None
 
     # -- stage 2: the lexicographically smallest assignment of the top class ---------------
