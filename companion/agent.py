@@ -158,8 +158,8 @@ def compute_assignment(
                     mt[i, j] = tables[u].median_threat[col[t]]
         _, result = assign_targets(mission, open_targets, ml, mt)
         value = float(result.value)
-        for u, j in zip(bidders, result.assignment, strict=True):
-            assigned[u] = open_targets[j] if j is not None else None
+        for u, choice in zip(bidders, result.assignment, strict=True):
+            assigned[u] = open_targets[choice] if choice is not None else None
     else:
         assigned.update(dict.fromkeys(bidders))
     return {u: assigned[u] for u in order}, value, open_targets
@@ -703,11 +703,16 @@ class Agent:
                 m, self.me, start_e, boundary_candidates(m, mine, wide, threats), m.planner.k
             )
             ctx.update(boundary=bc, start=start_e, wide=wide)
+            lim = member_limits(m, self.me, start_e, threats)
             cf = coordination_function(
                 bc.lengths_m[: m.planner.k],
                 bc.threat_costs[: m.planner.k],
                 kappa=m.planner.kappa,
-                **member_limits(m, self.me, start_e, threats),
+                speed_min_mps=lim["speed_min_mps"],
+                speed_max_mps=lim["speed_max_mps"],
+                speed_nom_mps=lim["speed_nom_mps"],
+                orbit_time_s=lim["orbit_time_s"],
+                orbit_threat_per_m=lim["orbit_threat_per_m"],
             )
             return TeamMessage(
                 uav=self.me,

@@ -71,7 +71,7 @@ class _Strict(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=T
     pass
 
 
-class Home(_Strict):
+class Home(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
     lat_deg: Annotated[float, msgspec.Meta(ge=-90.0, le=90.0)]
     lon_deg: Annotated[float, msgspec.Meta(ge=-180.0, le=180.0)]
     alt_m: Annotated[float, msgspec.Meta(ge=-500.0, le=10000.0)] = 0.0
@@ -80,7 +80,7 @@ class Home(_Strict):
         return (self.lat_deg, self.lon_deg, self.alt_m)
 
 
-class Region(_Strict):
+class Region(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
     east_min: Finite
     east_max: Finite
     north_min: Finite
@@ -94,39 +94,39 @@ class Region(_Strict):
         return self.east_min <= e <= self.east_max and self.north_min <= n <= self.north_max
 
 
-class MissionInfo(_Strict):
+class MissionInfo(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
     name: Ident
     home: Home
     region_m: Region
 
 
-class Planner(_Strict):
+class Planner(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
     k: Annotated[int, msgspec.Meta(ge=1, le=1000)] = 10
     kappa: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.25
     alpha: Annotated[float, msgspec.Meta(gt=0.0, le=1e30)] = 6.25e14
     lethal_margin_m: NonNegative = 300.0
 
 
-class Assignment(_Strict):
+class Assignment(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
     epsilon: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.01
     selectivity: Annotated[float, msgspec.Meta(gt=0.0, le=100.0)] = 1.0
 
 
-class Intercept(_Strict):
+class Intercept(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
     k_max: Annotated[int, msgspec.Meta(ge=1, le=1000)] = 80
     max_orbits: Annotated[int, msgspec.Meta(ge=0, le=100)] = 4
     speed_margin: Annotated[float, msgspec.Meta(ge=0.0, le=0.2)] = 0.02
 
 
-class TrajectoryConfig(_Strict):
+class TrajectoryConfig(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
     turn_rate_margin: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.9
 
 
-class Link(_Strict):
+class Link(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
     setpoint_rate_hz: Annotated[float, msgspec.Meta(ge=1.0, le=200.0)] = 20.0
 
 
-class Uav(_Strict):
+class Uav(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
     id: Ident
     start_m: Point
     heading_deg: Annotated[float, msgspec.Meta(ge=0.0, lt=360.0)]
@@ -147,27 +147,27 @@ class Uav(_Strict):
         return math.radians(self.turn_rate_max_deg_s)
 
 
-class Target(_Strict):
+class Target(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
     id: Ident
     position_m: Point
     radar_radius_m: NonNegative
     priority: Annotated[float, msgspec.Meta(gt=0.0, le=1e6)] = 1.0
 
 
-class Threat(_Strict):
+class Threat(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
     position_m: Point
     lethal_radius_m: NonNegative = 500.0
     id: Ident | None = None
 
 
-class PopupThreat(_Strict):
+class PopupThreat(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
     position_m: Point
     detect_radius_m: Positive
     lethal_radius_m: NonNegative = 500.0
     id: Ident | None = None
 
 
-class Mission(_Strict):
+class Mission(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
     """A validated mission. Lists keep file order; ids are unique."""
 
     mission: MissionInfo

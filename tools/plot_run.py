@@ -50,13 +50,19 @@ def plot_run(run_dir: Path, mission_path: Path, out: Path) -> None:
     for p in mission.popup_threats:
         e, n = p.position_m
         ax.plot(e / 1e3, n / 1e3, "rx", ms=8, mew=2)
-        ax.add_patch(plt.Circle((e / 1e3, n / 1e3), p.detect_radius_m / 1e3, fill=False,
-                                ls=":", color="r", lw=0.8))
+        ax.add_patch(
+            plt.Circle(
+                (e / 1e3, n / 1e3), p.detect_radius_m / 1e3, fill=False, ls=":", color="r", lw=0.8
+            )
+        )
     for t in mission.targets:
         e, n = t.position_m
         ax.plot(e / 1e3, n / 1e3, "s", color="tab:green", ms=8)
-        ax.add_patch(plt.Circle((e / 1e3, n / 1e3), t.radar_radius_m / 1e3, fill=False,
-                                color="tab:green", lw=1.0))
+        ax.add_patch(
+            plt.Circle(
+                (e / 1e3, n / 1e3), t.radar_radius_m / 1e3, fill=False, color="tab:green", lw=1.0
+            )
+        )
         ax.annotate(t.id, (e / 1e3, n / 1e3), xytext=(6, 6), textcoords="offset points")
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, rep in enumerate(reports):
@@ -83,7 +89,9 @@ def plot_run(run_dir: Path, mission_path: Path, out: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--mission", type=Path, default=None)
     ap.add_argument("--out", type=Path, required=True)
