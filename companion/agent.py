@@ -700,8 +700,16 @@ class Agent:
             if not wide:  # the agreed start moved too close to the target: abstain
                 return None
             bc = flyable_candidates(
-                m, self.me, start_e, boundary_candidates(m, mine, wide, threats), m.planner.k
+                m,
+                self.me,
+                start_e,
+                boundary_candidates(m, mine, wide, threats),
+                m.planner.k,
+                threats_m=threats,
+                lethal_radius_m=lethal,
             )
+            if len(bc.lengths_m) == 0:  # no candidate flies clear of every lethal radius
+                return None
             ctx.update(boundary=bc, start=start_e, wide=wide)
             lim = member_limits(m, self.me, start_e, threats)
             cf = coordination_function(

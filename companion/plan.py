@@ -238,7 +238,14 @@ def boundary_candidates(
 
 
 def flyable_candidates(
-    mission: Mission, uav_id: str, start: VehicleStart, bc: BoundaryCandidates, n: int
+    mission: Mission,
+    uav_id: str,
+    start: VehicleStart,
+    bc: BoundaryCandidates,
+    n: int,
+    *,
+    threats_m: np.ndarray | None = None,
+    lethal_radius_m: np.ndarray | None = None,
 ) -> BoundaryCandidates:
     """The first ``n`` candidates' lengths replaced by their TG trajectories' lengths.
 
@@ -249,10 +256,17 @@ def flyable_candidates(
     are built at the top planning speed (``member_limits``), where the turn radius and so the
     excess are largest: at any slower agreed speed the trajectory is at most as long, and
     :func:`vehicle_trajectory`'s speed re-solve slows down to match it.
+
+    With ``threats_m`` and ``lethal_radius_m``, a candidate among the first ``n`` whose
+    trajectory (not just its waypoint path: corners and turns deviate from it) enters a
+    threat's lethal radius is dropped.
     """
     u = mission.uav(uav_id)
     v_top = u.speed_max_mps - mission.intercept.speed_margin * (u.speed_max_mps - u.speed_min_mps)
     lengths = bc.lengths_m.copy()
+    keep = np.ones(len(lengths), dtype=bool)
+    threats = np.zeros((0, 2)) if threats_m is None else np.asarray(threats_m, dtype=float)
+    check = lethal_radius_m is not None and len(lethal_radius_m) == len(threats) > 0
     for j in range(min(n, len(lengths))):
         traj = build_trajectory(
             bc.waypoints[j],
@@ -261,7 +275,15 @@ def flyable_candidates(
             initial_heading_rad=start.heading_rad,
         )
         lengths[j] = traj.length_m
-    return BoundaryCandidates(bc.waypoints, lengths, bc.threat_costs)
+        if check:
+            s = traj.sample_array(25.0 / v_top)  # a sample every 25 m
+            track = np.column_stack([s["east_m"], s["north_m"]])
+            keep[j] = bool(np.all(polyline_clearance(track, threats) > lethal_radius_m))
+    return BoundaryCandidates(
+        tuple(w for w, k in zip(bc.waypoints, keep, strict=True) if k),
+        lengths[keep],
+        bc.threat_costs[keep],
+    )
 
 
 def _tg_turn_rate_rad_s(mission: Mission, uav: Uav) -> float:
@@ -302,6 +324,10 @@ def team_plan(
     this on the same data and get the same answer.
     """
     members = tuple(sorted(limits))
+    empty = [m for m in members if len(boundary_k_max[m].lengths_m) == 0]
+    if empty:
+        why = f"no candidate of {empty} flies clear of every lethal radius"
+        return TeamResult(target_id, members, None, 0, {}, why)
 
     def candidates(member: str, k: int) -> tuple[np.ndarray, np.ndarray]:
         bc = boundary_k_max[member]
@@ -405,7 +431,15 @@ def plan_epoch(epoch: EpochInput) -> MissionPlan:
                 graph, mission, epoch.starts[u], [tid], k=k_max, uav_id=u, lethal_radius_m=lethal
             )[tid]
             bc = boundary_candidates(mission, tid, wide, epoch.threats_m)
-            boundary[u] = flyable_candidates(mission, u, epoch.starts[u], bc, mission.planner.k)
+            boundary[u] = flyable_candidates(
+                mission,
+                u,
+                epoch.starts[u],
+                bc,
+                mission.planner.k,
+                threats_m=epoch.threats_m,
+                lethal_radius_m=lethal,
+            )
         limits = {u: member_limits(mission, u, epoch.starts[u], epoch.threats_m) for u in members}
         teams[tid] = team_plan(mission, tid, limits, boundary)
     timings["intercept_s"] = time.perf_counter() - t
