@@ -14,8 +14,9 @@ Tables (defaults in brackets)::
                 threat costs as much as one metre of length ((5 km)^4 = 6.25e14 m^4)
     [assignment] epsilon [0.01] tie-break weight of V(G); selectivity [1.0] the b_i of eq. (6)
     [intercept] k_max [80] adaptive-k limit; max_orbits [4] loiter orbits a member may add;
-                speed_margin [0.02] share of the speed range kept in reserve at each end
-                when TOT* is chosen (it absorbs what the TG cannot length-match)
+                speed_margin [0.05] share of the speed range kept in reserve at each end
+                when TOT* is chosen (it absorbs what the TG cannot length-match and
+                leaves the autopilot speed to catch up with the reference)
     [trajectory] turn_rate_margin [0.9] TG turn rate c as a share of the vehicle's limit
     [link]      setpoint_rate_hz [20]
     [[uav]]     id, start_m, heading_deg, altitude_m, speed_min_mps, speed_max_mps,
@@ -115,7 +116,7 @@ class Assignment(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True)
 class Intercept(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
     k_max: Annotated[int, msgspec.Meta(ge=1, le=1000)] = 80
     max_orbits: Annotated[int, msgspec.Meta(ge=0, le=100)] = 4
-    speed_margin: Annotated[float, msgspec.Meta(ge=0.0, le=0.2)] = 0.02
+    speed_margin: Annotated[float, msgspec.Meta(ge=0.0, le=0.2)] = 0.05
 
 
 class TrajectoryConfig(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):

@@ -50,7 +50,8 @@ Mission report (:func:`build_report`)
 "cross_track_rms_m", "replans", "epochs", "targets_visited", "popups_detected", "samples"}},
 "events": [... every vehicle's events and the runner's, sorted by t_s (unknown last)],
 "planned": {"epoch", "assignment": {UAV: T | null}, "teams": {T: {"members", "tot_s",
-"t_start_s", "tot_from_start_s"}}}, "time_origin_s"}``.
+"t_start_s", "tot_from_start_s"}}, "starts": {UAV: {"position_m", "heading_deg"}}},
+"time_origin_s"}``.
 
 Times in the report are the per-vehicle reports' mission times (the autopilots' clock: Unix
 seconds with the bundled SITL); the tables print them relative to ``time_origin_s`` (T0: the
@@ -59,7 +60,9 @@ first plan's start, else the first telemetry sample).
 - A team (per target) is the plan with the highest epoch that any vehicle flew to it; its
   spread is max - min of its members' radar-boundary crossings.
 - ``planned`` is the first epoch's plan; ``tot_from_start_s`` (TOT* minus the epoch start) is
-  what ``companion plan`` reports as a team's ``tot_s``.
+  what ``companion plan`` reports as a team's ``tot_s``, and ``starts`` (each vehicle's state at
+  that epoch's start, ``{UAV: {"position_m", "heading_deg"}}``) is the ``--starts`` file that
+  makes ``companion plan`` plan from the same states.
 - Closest approach is measured from the flown track (segments between samples, exact
   point-segment distance, vectorised) to every threat of the mission: the known ones and all
   pop-ups (the SITL world's truth, detected or not). ``lethal_margin_m`` is the smallest
@@ -315,7 +318,12 @@ def _planned(vehicles: Mapping[str, Mapping[str, Any] | None]) -> dict[str, Any]
                 "tot_from_start_s": tot - start if tot is not None and start is not None else None,
             },
         )
-    return {"epoch": first, "assignment": assignment, "teams": teams}
+    starts = {}
+    for u, doc in vehicles.items():
+        for e in (doc or {}).get("epoch_log", []):
+            if int(e.get("epoch", -1)) == first and e.get("start"):
+                starts[u] = e["start"]
+    return {"epoch": first, "assignment": assignment, "teams": teams, "starts": starts}
 
 
 def _time_origin(

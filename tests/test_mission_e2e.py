@@ -65,11 +65,22 @@ def popup_run(tmp_path_factory: pytest.TempPathFactory) -> Any:
     return rc, report, text, out
 
 
-@pytest.fixture(scope="module")
-def plan_json(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    out = tmp_path_factory.mktemp("plan") / "plan.json"
+def _plan_from(starts: dict[str, Any], tmp: Path) -> dict[str, Any]:
+    """``companion plan`` on the case study from the given vehicle states."""
+    (tmp / "starts.json").write_text(json.dumps(starts))
+    out = tmp / "plan.json"
     subprocess.run(
-        [sys.executable, "-m", "companion.cli", "plan", str(CASE), "--json", str(out)],
+        [
+            sys.executable,
+            "-m",
+            "companion.cli",
+            "plan",
+            str(CASE),
+            "--json",
+            str(out),
+            "--starts",
+            str(tmp / "starts.json"),
+        ],
         cwd=ROOT,
         check=True,
         capture_output=True,
@@ -105,18 +116,20 @@ def test_case_study_no_vehicle_inside_a_lethal_radius(case_run: Any) -> None:
         assert v["inside_lethal"] is False, (flavor, uav, v["lethal_margin_threat_id"])
 
 
-def test_case_study_planned_values_equal_companion_plan(
-    case_run: Any, plan_json: dict[str, Any]
-) -> None:
+def test_case_study_planned_values_equal_companion_plan(case_run: Any, tmp_path: Path) -> None:
+    # the first plan starts where the vehicles are at its start (they held an orbit while the
+    # team gathered): companion plan from those same states must give the same plan
     flavor, _rc, report, _text, _out = case_run
     planned = report["planned"]
+    assert set(planned["starts"]) == set(report["vehicles"]), flavor
+    plan_json = _plan_from(planned["starts"], tmp_path)
     assert planned["assignment"] == plan_json["assignment"], flavor
     for tid, team in plan_json["teams"].items():
         if team["tot_s"] is None:
             continue
         mine = planned["teams"][tid]
         assert mine["members"] == sorted(team["members"]), (flavor, tid)
-        assert mine["tot_from_start_s"] == pytest.approx(team["tot_s"], rel=1e-6), (flavor, tid)
+        assert mine["tot_from_start_s"] == pytest.approx(team["tot_s"], abs=1e-6), (flavor, tid)
 
 
 def test_case_study_recording_has_every_vehicle(case_run: Any) -> None:
