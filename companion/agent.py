@@ -450,8 +450,10 @@ class Agent:
         events = self.channel.poll_events() + self.pending
         self.pending = []
         triggers = [e for e in events if self._apply_event(e)]
-        if self._all_visited():
-            self._complete("every target visited")
+        if self._all_visited():  # nothing left to plan; finish the own crossing, if due
+            if not self._crossing_due(now):
+                self._complete("every target visited")
+            self._write_status(now)
             return
         if triggers:
             t_event = max(e.t_s for e in triggers)
@@ -569,6 +571,17 @@ class Agent:
             event = TeamEvent("visited", t_arr, target)
             self.channel.publish_event(event)
             self.pending.append(event)
+
+    def _crossing_due(self, now: float) -> bool:
+        """This vehicle's own crossing of its target's boundary is still to come (a team mate
+        got there a fraction of a second earlier): wait for it, up to 30 s past TOT."""
+        target, tot = self._leg_at(now)
+        return (
+            target is not None
+            and target not in self.arrivals
+            and tot is not None
+            and (now < tot + 30.0)
+        )
 
     def _all_visited(self) -> bool:
         return all(t.id in self.visited for t in self.mission.targets)
