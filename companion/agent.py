@@ -412,11 +412,33 @@ class Agent:
     def _reset_reference(self, state: Any) -> None:
         """Hold where the vehicle is (an orbit from its state) until a plan says otherwise:
         waiting for the team must not carry it away from where it will be planned from."""
-        c = self.mission.trajectory.turn_rate_margin * self.uav.turn_rate_max_rad_s
         self.reference = Reference(
             state.t_s,
-            Orbit(state.east_m, state.north_m, state.heading_rad, self._cruise_speed(state), c),
+            self._hold_orbit(
+                state.east_m, state.north_m, state.heading_rad, self._cruise_speed(state)
+            ),
         )
+
+    def _hold_orbit(self, east_m: float, north_m: float, heading_rad: float, v: float) -> Orbit:
+        """A hold circle entered from this state, turning to the side that keeps it farther
+        from the known threats (the one with the larger lethal margin)."""
+        c = self.mission.trajectory.turn_rate_margin * self.uav.turn_rate_max_rad_s
+        r = v / c
+        best, best_margin = c, -math.inf
+        for w in (c, -c):
+            side = 1.0 if w > 0 else -1.0  # centre to the left for a left (CCW) turn
+            ce = east_m - side * r * math.sin(heading_rad)
+            cn = north_m + side * r * math.cos(heading_rad)
+            margin = min(
+                (
+                    math.hypot(ce - p[0], cn - p[1]) - r - lethal
+                    for p, lethal in self.threats.values()
+                ),
+                default=math.inf,
+            )
+            if margin > best_margin:
+                best, best_margin = w, margin
+        return Orbit(east_m, north_m, heading_rad, v, best)
 
     # -- the loop -------------------------------------------------------------------------
     def _wait_state(self) -> Any:
@@ -857,9 +879,9 @@ class Agent:
         """Orbit where the reference will be at ``t_start`` (no target for now)."""
         assert self.reference is not None
         sp = self.reference.at(t_start)
-        c = self.mission.trajectory.turn_rate_margin * self.uav.turn_rate_max_rad_s
         self.reference.switch(
-            t_start, Orbit(sp.east_m, sp.north_m, sp.heading_rad, self.uav.speed_min_mps, c)
+            t_start,
+            self._hold_orbit(sp.east_m, sp.north_m, sp.heading_rad, self.uav.speed_min_mps),
         )
         self._set_leg(t_start, None, None)
         self.team_members = ()
