@@ -838,6 +838,13 @@ class Agent:
         bc = ctx["boundary"]
         traj = vehicle_trajectory(m, self.me, ctx["start"], bc, team)
         self.reference.switch(t_start, traj)
+        # past the boundary, hold (turning away from threats) until the next plan, rather than
+        # flying on straight into the defended area around the target
+        end = traj.sample(traj.duration_s)
+        self.reference.switch(
+            t_start + traj.duration_s,
+            self._hold_orbit(end.east_m, end.north_m, end.heading_rad, end.speed_mps),
+        )
         tot_abs = t_start + team.tot.tot_s
         self._set_leg(t_start, target, tot_abs)
         self.team_members = team.members
