@@ -585,6 +585,9 @@ class Agent:
         s = 1.0 if d0 <= r else _crossing_fraction(prev[1:], (state.east_m, state.north_m), c, r)
         t_arr = prev[0] + s * (state.t_s - prev[0])
         self.arrivals[target] = t_arr
+        if not self.track.t_s or self.track.t_s[-1] < state.t_s:
+            self._last_track_t = -math.inf  # keep this sample, inside the circle, in the track
+            self._record(state)
         err = t_arr - tot if tot is not None else math.nan
         self._event("arrival", target=target, t_s=t_arr, tot_s=tot, error_s=err)
         if self.rr is not None:

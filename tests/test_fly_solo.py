@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.geometry import point_polyline_distance
 from companion.mission import load_mission
 from tests.conftest import (
     MISSIONS,
@@ -60,12 +61,11 @@ def test_solo_flight_arrives_on_the_radar_boundary_at_the_planned_tot(tmp_path: 
         assert abs(t_arr - planned[target]) < 1.0, (target, t_arr - planned[target])
     assert report["commanded_turn_rate_max_deg_s"] <= m.uavs[0].turn_rate_max_deg_s + 1e-9
     assert report["tracking"]["cross_track_max_m"] >= 0.0
-    # the flown track really ends each leg on the target's radar boundary
+    # the flown track really reaches each target's radar boundary (segments between samples)
     track = report["track"]
-    e, n = np.asarray(track["east_m"]), np.asarray(track["north_m"])
+    flown = np.column_stack([track["east_m"], track["north_m"]])
     for t in m.targets:
-        closest = np.min(np.hypot(e - t.position_m[0], n - t.position_m[1]))
-        assert closest <= t.radar_radius_m + 50.0
+        assert point_polyline_distance(np.asarray(t.position_m), flown) <= t.radar_radius_m
 
 
 def test_solo_flight_replans_around_both_popups(tmp_path: Path) -> None:
