@@ -27,22 +27,14 @@ from tests.conftest import (
 pytestmark = pytest.mark.slow
 
 
+def _solo_args(mission: Path, out: Path, url: str) -> list[str]:
+    """``companion fly`` arguments of the solo vehicle of these tests."""
+    return ["fly", str(mission), "--uav", "uav1", "--mavlink", url, "--solo",
+            "--speedup", "20", "--out", str(out)]  # fmt: skip
+
+
 def _fly(mission: Path, out: Path, url: str, *extra: str) -> dict:
-    proc = companion(
-        "fly",
-        str(mission),
-        "--uav",
-        "uav1",
-        "--mavlink",
-        url,
-        "--solo",
-        "--speedup",
-        "20",
-        "--out",
-        str(out),
-        *extra,
-        timeout=240,
-    )
+    proc = companion(*_solo_args(mission, out, url), *extra, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads((out / "vehicles" / "uav1.json").read_text())
 
@@ -94,18 +86,8 @@ def _popen_fly(mission: Path, out: Path, url: str) -> subprocess.Popen:
                 "companion.cli",
                 "--log-level",
                 "INFO",
-                "fly",
-                str(mission),
-                "--uav",
-                "uav1",
-                "--mavlink",
-                url,
-                "--solo",
-                "--speedup",
-                "20",
-                "--out",
-                str(out),
-            ],
+                *_solo_args(mission, out, url),
+            ],  # fmt: skip
             cwd=ROOT,
             stdout=log,
             stderr=subprocess.STDOUT,
