@@ -253,16 +253,17 @@ def flyable_candidates(
     corners), but not always: an initial turn from the vehicle's heading onto the first leg
     (a replan can start with a U-turn) or legs too short for their corners leave an excess.
     Planning TOT on the flyable length keeps arrival simultaneous there too. The trajectories
-    are built at the top planning speed (``member_limits``), where the turn radius and so the
-    excess are largest: at any slower agreed speed the trajectory is at most as long, and
-    :func:`vehicle_trajectory`'s speed re-solve slows down to match it.
+    are built with the turn radius of the top planning speed (``member_limits``), the one
+    :func:`vehicle_trajectory` flies at every agreed speed, so the length planned on is the
+    length flown (with ``R = V / c`` it is not: what the TG can compensate changes with R,
+    and a slower speed may need a longer trajectory).
 
     With ``threats_m`` and ``lethal_radius_m``, a candidate among the first ``n`` whose
     trajectory (not just its waypoint path: corners and turns deviate from it) enters a
     threat's lethal radius is dropped.
     """
     u = mission.uav(uav_id)
-    v_top = u.speed_max_mps - mission.intercept.speed_margin * (u.speed_max_mps - u.speed_min_mps)
+    v_top = _top_planning_speed_mps(mission, u)
     lengths = bc.lengths_m.copy()
     keep = np.ones(len(lengths), dtype=bool)
     threats = np.zeros((0, 2)) if threats_m is None else np.asarray(threats_m, dtype=float)
@@ -288,6 +289,19 @@ def flyable_candidates(
 
 def _tg_turn_rate_rad_s(mission: Mission, uav: Uav) -> float:
     return mission.trajectory.turn_rate_margin * uav.turn_rate_max_rad_s
+
+
+def _top_planning_speed_mps(mission: Mission, uav: Uav) -> float:
+    """The fastest speed a coordination function may give (``member_limits``)."""
+    return uav.speed_max_mps - mission.intercept.speed_margin * (
+        uav.speed_max_mps - uav.speed_min_mps
+    )
+
+
+def tg_turn_radius_m(mission: Mission, uav: Uav) -> float:
+    """The turn radius of every planned trajectory of ``uav``: that of its top planning speed
+    at the TG's turn rate. Slower speeds fly the same geometry below the turn-rate bound."""
+    return _top_planning_speed_mps(mission, uav) / _tg_turn_rate_rad_s(mission, uav)
 
 
 def member_limits(
@@ -358,33 +372,34 @@ def vehicle_trajectory(
 ) -> Trajectory:
     """The TG trajectory of one member, timed to arrive on the boundary at TOT*.
 
-    The speed is re-solved so that the *trajectory's* length (not the waypoint path's) is
-    flown in exactly TOT*: the TG matches lengths within 0.1 % where geometry allows, and this
-    absorbs what is left, so arrival stays simultaneous even where matching is impossible.
+    The geometry has the turn radius :func:`tg_turn_radius_m` whatever the speed, so its path
+    part is exactly the flyable length the team planned on (:func:`flyable_candidates`), and
+    the speed that flies it, after ``n`` loiter orbits of ``2 pi / c`` s each, in TOT* is
+    ``L / (TOT* - n 2 pi / c)``: the coordination function's speed, recomputed from the
+    trajectory itself so that no rounding of the negotiated numbers moves the arrival.
     """
     assert team.tot is not None
     choice = team.tot.choices[uav_id]
     uav = mission.uav(uav_id)
     waypoints = boundary.waypoints[choice.candidate]
     c = _tg_turn_rate_rad_s(mission, uav)
-    speed = choice.speed_mps
-    traj = None
-    for _ in range(4):
-        traj = build_trajectory(
+    radius = tg_turn_radius_m(mission, uav)
+
+    def build(speed: float) -> Trajectory:
+        return build_trajectory(
             waypoints,
             speed_mps=speed,
             turn_rate_rad_s=c,
             initial_heading_rad=start.heading_rad,
             loiter_turns=choice.orbits,
+            turn_radius_m=radius,
         )
-        new_speed = float(
-            np.clip(traj.length_m / team.tot.tot_s, uav.speed_min_mps, uav.speed_max_mps)
-        )
-        if abs(new_speed - speed) <= 1e-9 * speed:
-            break
-        speed = new_speed
-    assert traj is not None
-    return traj
+
+    traj = build(min(choice.speed_mps, radius * c))
+    path_m = traj.length_m - traj.loiter_length_m
+    flying_s = team.tot.tot_s - choice.orbits * 2.0 * math.pi / c
+    speed = float(np.clip(path_m / flying_s, uav.speed_min_mps, radius * c))
+    return traj if abs(speed - traj.speed_mps) <= 1e-12 * speed else build(speed)
 
 
 def plan_epoch(epoch: EpochInput) -> MissionPlan:

@@ -257,6 +257,29 @@ def test_loiter_turns_add_two_pi_over_c_seconds_each(turns, direction):
     assert (sp.east_m, sp.north_m, sp.heading_rad) == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
 
 
+@PROPS
+@given(paths(min_leg_r=0.2, max_leg_r=12.0), st.floats(-math.pi, math.pi), st.floats(0.3, 1.0),
+       st.integers(0, 2))
+def test_a_fixed_turn_radius_gives_every_speed_the_same_geometry_below_the_rate_bound(
+        w, h0, slow, turns):
+    """What the intercept manager relies on: with the top speed's radius, a slower agreed speed
+    flies exactly the length planned at the top speed (its orbits still take 2 pi / c each)."""
+    top = build_trajectory(w, speed_mps=SPEED, turn_rate_rad_s=RATE, initial_heading_rad=h0)
+    tr = build_trajectory(w, speed_mps=slow * SPEED, turn_rate_rad_s=RATE, initial_heading_rad=h0,
+                          turn_radius_m=R, loiter_turns=turns)
+    assert tr.length_m - tr.loiter_length_m == pytest.approx(top.length_m, rel=1e-12, abs=1e-6)
+    orbits_s = turns * 2 * math.pi / RATE
+    assert tr.duration_s == pytest.approx(top.length_m / (slow * SPEED) + orbits_s)
+    path = [p for p in tr.primitives if p.source != "loiter"]
+    assert max(abs(p.turn_rate_rad_s) for p in path) <= slow * RATE * (1 + 1e-12)
+    assert all(abs(p.turn_rate_rad_s) == RATE for p in tr.primitives if p.source == "loiter")
+    if turns == 0:  # the same points at the same arc lengths
+        s_top, s = top.sample_array(1.0), tr.sample_array(1.0 / slow)
+        n = min(len(s_top["t_s"]), len(s["t_s"]))
+        assert np.allclose(s["east_m"][:n], s_top["east_m"][:n], atol=1e-6)
+        assert np.allclose(s["north_m"][:n], s_top["north_m"][:n], atol=1e-6)
+
+
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
@@ -267,6 +290,8 @@ def test_loiter_turns_add_two_pi_over_c_seconds_each(turns, direction):
         ({"mode": "fast"}, "mode"),
         ({"kappa": 1.5}, "kappa"),
         ({"kappa": 0.5, "mode": "through"}, "not both"),
+        ({"turn_radius_m": 0.5 * R}, "turn_radius_m"),
+        ({"turn_radius_m": math.nan}, "turn_radius_m"),
     ],
 )
 def test_out_of_range_parameters_raise_value_error(kwargs, match):

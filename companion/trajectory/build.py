@@ -39,6 +39,9 @@ Algorithm
 5. ``loiter_turns`` full orbits of radius R in ``loiter_direction`` are flown first, from the
    first waypoint at the start heading (each exactly ``2 pi R`` long, ``2 pi / c`` seconds).
 
+R is ``V / c`` unless ``turn_radius_m`` gives a larger one for the path's manoeuvres (the
+paper's R, but fixed across speeds: see :func:`build_trajectory`).
+
 Modes: ``"matched"`` (default), ``"min_time"`` (kappa = 1 everywhere), ``"through"``
 (kappa = 0), or a fixed ``kappa`` in [0, 1] for every corner; in the last three no length is
 compensated (their errors are the point of the comparison of Fig. 12).
@@ -461,11 +464,12 @@ class _Builder:
         self.speed_mps = speed_mps
         self.rate = rate
 
-    def add(self, turn_sign: int, length_m: float, source: str) -> None:
+    def add(self, turn_sign: int, length_m: float, source: str, rate: float | None = None
+            ) -> None:
         if length_m <= 1e-12:
             return
         p = make_primitive(
-            self.state, self.s_m, length_m, turn_sign, self.speed_mps, self.rate, source
+            self.state, self.s_m, length_m, turn_sign, self.speed_mps, rate or self.rate, source
         )
         self.prims.append(p)
         self.state = end_state(p)
@@ -521,6 +525,7 @@ def build_trajectory(
     loiter_direction: int = +1,
     mode: str = "matched",
     kappa: float | None = None,
+    turn_radius_m: float | None = None,
 ) -> Trajectory:
     """Turn a waypoint path into a flyable trajectory (paper Sec. III-D, Algorithms 1 and 2).
 
@@ -542,6 +547,12 @@ def build_trajectory(
         Length-matched kappa per corner, Algorithm 1 everywhere, or Algorithm 2 everywhere.
     kappa : float, optional
         One kappa in [0, 1] for every corner (only with ``mode="matched"``, which it replaces).
+    turn_radius_m : float, optional
+        Radius of the path's manoeuvres, at least ``V / c`` (the default). A larger one flies
+        them below the turn-rate bound (``|u1| = V / turn_radius_m``); with the radius of the
+        fastest speed the vehicle may be given, the geometry and so the length no longer
+        depend on ``V``: any speed then flies the length its TOT was planned on. Loiter orbits
+        keep ``V / c`` (each stays ``2 pi / c`` s).
 
     Returns
     -------
@@ -562,12 +573,17 @@ def build_trajectory(
     mode_used = _validate(speed_mps, turn_rate_rad_s, loiter_turns, loiter_direction, mode, kappa)
     w, index = _clean(waypoints_m)
     legs = _legs(w, index)
-    radius_m = speed_mps / turn_rate_rad_s
+    min_radius_m = speed_mps / turn_rate_rad_s
+    radius_m = min_radius_m if turn_radius_m is None else float(turn_radius_m)
+    if not (math.isfinite(radius_m) and radius_m >= min_radius_m * (1.0 - 1e-12)):
+        raise ValueError(f"turn_radius_m must be at least V / c = {min_radius_m:.6g} m, "
+                         f"got {turn_radius_m!r}")
     mans = _plan_best(legs, radius_m, mode_used, kappa, initial_heading_rad)
     h_start = float(legs.heading_rad[0]) if initial_heading_rad is None else initial_heading_rad
-    b = _Builder((float(w[0][0]), float(w[0][1]), h_start), speed_mps, turn_rate_rad_s)
+    rate = min(turn_rate_rad_s, speed_mps / radius_m)  # |u1| of the path's arcs
+    b = _Builder((float(w[0][0]), float(w[0][1]), h_start), speed_mps, rate)
     for _ in range(int(loiter_turns)):
-        b.add(loiter_direction, 2.0 * math.pi * radius_m, "loiter")
+        b.add(loiter_direction, 2.0 * math.pi * min_radius_m, "loiter", turn_rate_rad_s)
     loiter_m = b.s_m
     reports: dict[int, CornerReport] = {}
     for mv in mans:

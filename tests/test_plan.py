@@ -1,0 +1,99 @@
+"""The epoch pipeline (``companion.plan``): what it promises every member's trajectory."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.geometry import compass_deg_to_heading_rad, polyline_clearance
+from companion.mission import Mission, load_mission
+from companion.plan import EpochInput, MissionPlan, VehicleStart, plan_epoch, tg_turn_radius_m
+
+MISSIONS = Path(__file__).resolve().parents[1] / "missions"
+
+
+@pytest.fixture(scope="module")
+def case() -> Mission:
+    return load_mission(MISSIONS / "case_study.toml")
+
+
+def _plan(
+    mission: Mission, starts: dict[str, VehicleStart], open_targets: list[str]
+) -> MissionPlan:
+    threats = np.array([t.position_m for t in mission.threats], dtype=float)
+    lethal = np.array([t.lethal_radius_m for t in mission.threats], dtype=float)
+    return plan_epoch(EpochInput(mission, threats, starts, tuple(open_targets), lethal))
+
+
+def _assert_trajectories_keep_the_plan(mission: Mission, plan: MissionPlan) -> int:
+    """Every member arrives on its target's boundary at TOT*, not before, within its turn-rate
+    bound and clear of every lethal radius. Returns the number of trajectories checked."""
+    threats = np.array([t.position_m for t in mission.threats], dtype=float)
+    lethal = np.array([t.lethal_radius_m for t in mission.threats], dtype=float)
+    checked = 0
+    for tid, team in plan.teams.items():
+        if team.tot is None:
+            continue
+        target = next(t for t in mission.targets if t.id == tid)
+        for u in team.members:
+            traj = plan.trajectories[u]
+            uav = mission.uav(u)
+            c = mission.trajectory.turn_rate_margin * uav.turn_rate_max_rad_s
+            assert traj.duration_s == pytest.approx(team.tot.tot_s, abs=1e-6), (tid, u)
+            assert traj.max_turn_rate_rad_s <= c * (1 + 1e-12), (tid, u)
+            s = traj.sample_array(0.25)
+            xy = np.column_stack([s["east_m"], s["north_m"]])
+            d = np.hypot(*(xy - np.asarray(target.position_m)).T)
+            inside = np.nonzero(d < target.radar_radius_m - 1.0)[0]
+            first_in = s["t_s"][inside[0]] if len(inside) else math.inf
+            assert first_in >= traj.duration_s - 0.5, (tid, u, traj.duration_s - first_in)
+            assert np.all(polyline_clearance(xy, threats) > lethal), (tid, u)
+            checked += 1
+    return checked
+
+
+def test_a_reassigned_team_after_a_strike_flies_exactly_its_tot(case):
+    """Recorded from a flight: five vehicles leaving T6's boundary for T4, four of them
+    starting with a U-turn. With the turn radius set by the agreed speed, the TG could match
+    the length at the top speed but not at the agreed 120 m/s (its initial turn could not be
+    compensated at the smaller radius): four members reached T4's boundary 10 s early."""
+    recorded = {
+        "uav1": ((19771.180211577688, -1871.6129636551386), 289.7598584356899),
+        "uav2": ((19771.207943804242, -1871.6171216512594), 289.7598584356899),
+        "uav3": ((19701.60590846925, -1930.5651283091802), 292.1204988409751),
+        "uav4": ((17325.381130256217, -3586.7998420530785), 47.323955122230124),
+        "uav5": ((19791.089918329406, -1874.4690547640575), 289.82982675462904),
+    }
+    starts = {u: VehicleStart(p, compass_deg_to_heading_rad(h)) for u, (p, h) in recorded.items()}
+    plan = _plan(case, starts, ["T1", "T2", "T4"])
+    team = plan.teams["T4"]
+    assert team.members == ("uav1", "uav2", "uav3", "uav4", "uav5")
+    assert _assert_trajectories_keep_the_plan(case, plan) == 5
+    slow = [u for u in team.members if team.tot.choices[u].speed_mps < 125.0]
+    assert slow, "the case needs members slower than the top speed"
+    for u in slow:  # flown below the rate bound, on the top speed's radius
+        traj = plan.trajectories[u]
+        radius = tg_turn_radius_m(case, case.uav(u))
+        turning = [p for p in traj.primitives if p.turn_rate_rad_s]
+        assert all(p.speed_mps / abs(p.turn_rate_rad_s) == pytest.approx(radius) for p in turning)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_starts_give_trajectories_that_keep_the_plan(case, seed):
+    """Vehicles anywhere in the region with any heading, any subset of targets open."""
+    rng = np.random.default_rng(seed)
+    reg = case.mission.region_m
+    starts = {
+        u.id: VehicleStart(
+            (rng.uniform(reg.east_min, reg.east_max), rng.uniform(reg.north_min, reg.north_max)),
+            rng.uniform(-math.pi, math.pi),
+        )
+        for u in case.uavs
+    }
+    ids = [t.id for t in case.targets]
+    open_targets = sorted(rng.choice(ids, size=rng.integers(1, len(ids) + 1), replace=False))
+    plan = _plan(case, starts, list(open_targets))
+    _assert_trajectories_keep_the_plan(case, plan)
