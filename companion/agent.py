@@ -682,10 +682,11 @@ class Agent:
     def _replan(self, t_event: float, why: str, t_start: float | None = None) -> None:
         """Run one epoch: plan, agree, and switch the reference at the agreed start.
 
-        The start proposed is ``t_start`` when given, else the first point of a ``lead_s``
-        grid at least ``lead_s`` after the event: members reacting to one event (its time
-        travels with it) propose the same start, so their tables and coordination functions
-        are planned from the same instant.
+        The start proposed is ``t_start`` when given, else the first point of a grid of
+        ``lead_s / 4`` at least ``lead_s`` after the event: members reacting to one event (its
+        time travels with it) propose the same start, so their tables and coordination
+        functions are planned from the same instant; members reacting to a stale event (or a
+        retry) from their own clocks mostly land on the same grid point too.
         """
         self.epoch = self.channel.next_epoch(self.epoch + 1)
         t_wall = time.perf_counter()
@@ -694,7 +695,8 @@ class Agent:
         self._rejoin_reference_if_lost()
         q = self.cfg.lead_s
         base = t_event if math.isfinite(t_event) and t_event > now - q else now
-        t_prop = t_start if t_start is not None else math.ceil((base + q) / q) * q
+        grid = q / 4.0
+        t_prop = t_start if t_start is not None else math.ceil((base + q) / grid) * grid
         committed = self._committed(t_prop)
         threats = self._threats_m()
         graph = threat_graph(m, threats)

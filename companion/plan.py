@@ -253,33 +253,37 @@ def flyable_candidates(
     corners), but not always: an initial turn from the vehicle's heading onto the first leg
     (a replan can start with a U-turn) or legs too short for their corners leave an excess.
     Planning TOT on the flyable length keeps arrival simultaneous there too. The trajectories
-    are built with the turn radius of the top planning speed (``member_limits``), the one
+    are built with the turn radius :func:`tg_turn_radius_m`, the one
     :func:`vehicle_trajectory` flies at every agreed speed, so the length planned on is the
     length flown (with ``R = V / c`` it is not: what the TG can compensate changes with R,
-    and a slower speed may need a longer trajectory).
+    and a slower speed may need a longer trajectory). Candidates beyond the first ``n`` keep
+    their path lengths; should TOT* pick one whose trajectory is longer or shorter, the speed
+    reserve of ``member_limits`` absorbs it.
 
     With ``threats_m`` and ``lethal_radius_m``, a candidate among the first ``n`` whose
-    trajectory (not just its waypoint path: corners and turns deviate from it) enters a
-    threat's lethal radius is dropped.
+    trajectory (not just its waypoint path: corners and turns deviate from it) comes closer to
+    a threat than its lethal radius plus ``planner.lethal_margin_m`` (the paths' keep-out,
+    which also leaves room for tracking errors) is dropped.
     """
     u = mission.uav(uav_id)
-    v_top = _top_planning_speed_mps(mission, u)
+    v_max = u.speed_max_mps  # the geometry of tg_turn_radius_m
     lengths = bc.lengths_m.copy()
     keep = np.ones(len(lengths), dtype=bool)
     threats = np.zeros((0, 2)) if threats_m is None else np.asarray(threats_m, dtype=float)
     check = lethal_radius_m is not None and len(lethal_radius_m) == len(threats) > 0
+    keep_out = None if not check else np.asarray(lethal_radius_m) + mission.planner.lethal_margin_m
     for j in range(min(n, len(lengths))):
         traj = build_trajectory(
             bc.waypoints[j],
-            speed_mps=v_top,
+            speed_mps=v_max,
             turn_rate_rad_s=_tg_turn_rate_rad_s(mission, u),
             initial_heading_rad=start.heading_rad,
         )
         lengths[j] = traj.length_m
         if check:
-            s = traj.sample_array(25.0 / v_top)  # a sample every 25 m
+            s = traj.sample_array(25.0 / v_max)  # a sample every 25 m
             track = np.column_stack([s["east_m"], s["north_m"]])
-            keep[j] = bool(np.all(polyline_clearance(track, threats) > lethal_radius_m))
+            keep[j] = bool(np.all(polyline_clearance(track, threats) > keep_out))
     return BoundaryCandidates(
         tuple(w for w, k in zip(bc.waypoints, keep, strict=True) if k),
         lengths[keep],
@@ -291,17 +295,10 @@ def _tg_turn_rate_rad_s(mission: Mission, uav: Uav) -> float:
     return mission.trajectory.turn_rate_margin * uav.turn_rate_max_rad_s
 
 
-def _top_planning_speed_mps(mission: Mission, uav: Uav) -> float:
-    """The fastest speed a coordination function may give (``member_limits``)."""
-    return uav.speed_max_mps - mission.intercept.speed_margin * (
-        uav.speed_max_mps - uav.speed_min_mps
-    )
-
-
 def tg_turn_radius_m(mission: Mission, uav: Uav) -> float:
-    """The turn radius of every planned trajectory of ``uav``: that of its top planning speed
-    at the TG's turn rate. Slower speeds fly the same geometry below the turn-rate bound."""
-    return _top_planning_speed_mps(mission, uav) / _tg_turn_rate_rad_s(mission, uav)
+    """The turn radius of every planned trajectory of ``uav``: that of its top speed at the
+    TG's turn rate. Slower speeds fly the same geometry below the turn-rate bound."""
+    return uav.speed_max_mps / _tg_turn_rate_rad_s(mission, uav)
 
 
 def member_limits(
@@ -376,7 +373,9 @@ def vehicle_trajectory(
     part is exactly the flyable length the team planned on (:func:`flyable_candidates`), and
     the speed that flies it, after ``n`` loiter orbits of ``2 pi / c`` s each, in TOT* is
     ``L / (TOT* - n 2 pi / c)``: the coordination function's speed, recomputed from the
-    trajectory itself so that no rounding of the negotiated numbers moves the arrival.
+    trajectory itself so that no rounding of the negotiated numbers moves the arrival. A
+    candidate planned on its path length (beyond the first ``planner.k``) is re-timed the same
+    way, within the whole speed range (the coordination functions kept a reserve at each end).
     """
     assert team.tot is not None
     choice = team.tot.choices[uav_id]
@@ -395,10 +394,10 @@ def vehicle_trajectory(
             turn_radius_m=radius,
         )
 
-    traj = build(min(choice.speed_mps, radius * c))
+    traj = build(min(choice.speed_mps, uav.speed_max_mps))
     path_m = traj.length_m - traj.loiter_length_m
     flying_s = team.tot.tot_s - choice.orbits * 2.0 * math.pi / c
-    speed = float(np.clip(path_m / flying_s, uav.speed_min_mps, radius * c))
+    speed = float(np.clip(path_m / flying_s, uav.speed_min_mps, uav.speed_max_mps))
     return traj if abs(speed - traj.speed_mps) <= 1e-12 * speed else build(speed)
 
 

@@ -30,7 +30,8 @@ def _plan(
 
 def _assert_trajectories_keep_the_plan(mission: Mission, plan: MissionPlan) -> int:
     """Every member arrives on its target's boundary at TOT*, not before, within its turn-rate
-    bound and clear of every lethal radius. Returns the number of trajectories checked."""
+    bound and clear of every lethal radius (and of the keep-out margin around it, for the
+    candidates whose trajectories were checked). Returns the number of trajectories checked."""
     threats = np.array([t.position_m for t in mission.threats], dtype=float)
     lethal = np.array([t.lethal_radius_m for t in mission.threats], dtype=float)
     checked = 0
@@ -50,7 +51,10 @@ def _assert_trajectories_keep_the_plan(mission: Mission, plan: MissionPlan) -> i
             inside = np.nonzero(d < target.radar_radius_m - 1.0)[0]
             first_in = s["t_s"][inside[0]] if len(inside) else math.inf
             assert first_in >= traj.duration_s - 0.5, (tid, u, traj.duration_s - first_in)
-            assert np.all(polyline_clearance(xy, threats) > lethal), (tid, u)
+            clearance = polyline_clearance(xy, threats)
+            assert np.all(clearance > lethal), (tid, u)
+            if team.tot.choices[u].candidate < mission.planner.k:  # checked as flown
+                assert np.all(clearance > lethal + mission.planner.lethal_margin_m), (tid, u)
             checked += 1
     return checked
 
