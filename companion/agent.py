@@ -452,6 +452,20 @@ class Agent:
             time.sleep(self.cfg.poll_s)
         raise TimeoutError(f"no telemetry from the autopilot for {self.cfg.telemetry_timeout_s} s")
 
+    def _wait_states(self) -> list[Any]:
+        """Every telemetry state newer than the last one seen, oldest first (at least one).
+
+        An epoch's planning blocks the loop for a while (a second of wall time is 20 s of
+        flight at speed-up 20): the states received meanwhile are replayed from the link's
+        history, so a boundary crossed (and left again in a hold orbit) or a pop-up passed
+        within its detection radius during that time is still seen, at its own time.
+        """
+        since = self._last_state_t
+        latest = self._wait_state()
+        replay = getattr(self.link, "states_since", None)
+        states = [s for s in replay(since) if s.t_s <= latest.t_s] if replay else []
+        return states if states and states[-1].t_s == latest.t_s else [*states, latest]
+
     def _cruise_speed(self, state: Any) -> float:
         v = float(getattr(state, "ground_speed_mps", 0.0) or 0.0)
         return float(np.clip(v, self.uav.speed_min_mps, self.uav.speed_max_mps))
@@ -463,12 +477,12 @@ class Agent:
         self._drain_link_events()
         if self._done:
             return
-        state = self._wait_state()
+        for state in self._wait_states():  # every state since the last look, planning or not
+            self._record(state)
+            for det in self.sensor.update(state.t_s, state.east_m, state.north_m):
+                self._on_detection(det)
+            self._check_arrival(state)
         now = state.t_s
-        self._record(state)
-        for det in self.sensor.update(now, state.east_m, state.north_m):
-            self._on_detection(det)
-        self._check_arrival(state)
         events = self.channel.poll_events() + self.pending
         self.pending = []
         triggers = [e for e in events if self._apply_event(e)]

@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -236,3 +237,23 @@ def test_a_signed_sitl_refuses_an_unsigned_setpoint() -> None:
         sock.close()
         srv.stop()
         thread.join(timeout=5.0)
+
+
+def test_states_missed_while_busy_are_replayed_in_order() -> None:
+    """A consumer that looked away (the agent planning an epoch) gets every state it missed,
+    oldest first, and they join up: consecutive states are one telemetry period apart."""
+    with sitl("px4") as (_srv, link):
+        link.wait_ready(10.0)
+        assert wait(lambda: link.state is not None, 10.0)
+        first = link.state
+        assert first is not None
+        time.sleep(1.0)  # busy: at speed-up SPEEDUP, SPEEDUP seconds of flight
+        missed = link.states_since(first.t_s)
+        latest = link.state
+        assert latest is not None and missed and missed[-1].t_s <= latest.t_s
+        t = np.array([s.t_s for s in missed])
+        assert t[0] > first.t_s and np.all(np.diff(t) > 0.0)
+        assert t[-1] - first.t_s > 0.5 * SPEEDUP  # the whole second, not just the latest
+        gaps = np.diff(np.concatenate([[first.t_s], t]))
+        assert gaps.max() < 5.0 * np.median(gaps), gaps.max()
+        assert link.states_since(latest.t_s + 1e-9) == []

@@ -96,36 +96,15 @@ def test_case_study_visits_every_target_and_exits_0(case_run: Any) -> None:
     assert all(t["visited"] for t in report["targets"].values())
 
 
-# Known limitation, reported rather than hidden: with ArduPlane's GUIDED course + speed
-# commands (the autopilot's course lag, seconds), a member occasionally cuts into a radar or
-# lethal circle early after a replan next to it. PX4 (position setpoints) holds these proofs
-# strictly; on ArduPilot a miss is an expected failure (xfail) with its figures in the report.
-_ARDUPILOT_LIMIT = "ArduPlane GUIDED course/speed tracking lag (see the comment above)"
-
-
-def _check(flavor: str, ok: bool, detail: Any) -> None:
-    if not ok and flavor == "ardupilot":
-        pytest.xfail(f"{_ARDUPILOT_LIMIT}: {detail}")
-    assert ok, detail
-
-
 def test_case_study_every_team_arrives_within_one_second(case_run: Any) -> None:
-    # Strict for the teams of the first plan (the paper's Figs. 17-18). Teams formed by later
-    # reassignments start next to targets just struck, and a member whose first turn cuts into
-    # its radar circle arrives early: such a miss is reported as an expected failure (known
-    # limitation, in the closing note) instead of hidden.
+    # Every team, the first plan's (the paper's Figs. 17-18) and those of the reassignments
+    # after each strike, whose members start next to the target just struck, often with a
+    # U-turn: each member's trajectory keeps the length its TOT was planned on at any speed.
     flavor, _rc, report, _text, _out = case_run
-    first = report["planned"]["epoch"]
-    late_misses = []
     for tid, t in report["targets"].items():
-        ok = t["missing"] == [] and t["spread_s"] is not None and t["spread_s"] < 1.0
-        if t.get("epoch") == first:
-            assert t["missing"] == [], f"{flavor} {tid}: members without an arrival"
-            _check(flavor, ok, (flavor, tid, t))
-        elif not ok:
-            late_misses.append((tid, t["spread_s"], t["missing"]))
-    if late_misses:
-        pytest.xfail(f"{flavor}: reassigned teams missed 1 s: {late_misses}")
+        assert t["missing"] == [], f"{flavor} {tid}: members without an arrival"
+        ok = t["spread_s"] is not None and t["spread_s"] < 1.0
+        assert ok, (flavor, tid, t)
 
 
 def test_case_study_no_commanded_turn_rate_above_the_limit(case_run: Any) -> None:
@@ -138,7 +117,7 @@ def test_case_study_no_commanded_turn_rate_above_the_limit(case_run: Any) -> Non
 def test_case_study_no_vehicle_inside_a_lethal_radius(case_run: Any) -> None:
     flavor, _rc, report, _text, _out = case_run
     for uav, v in report["vehicles"].items():
-        _check(flavor, v["inside_lethal"] is False, (flavor, uav, v["lethal_margin_threat_id"]))
+        assert v["inside_lethal"] is False, (flavor, uav, v["lethal_margin_threat_id"])
 
 
 def test_case_study_planned_values_equal_companion_plan(case_run: Any, tmp_path: Path) -> None:

@@ -125,24 +125,22 @@ def test_first_epoch_equals_companion_plan_from_the_same_states(
 
 
 def test_every_team_arrives_together_on_the_radar_boundary(case_study_flight) -> None:
-    # strict for the first plan's teams; a reassigned team's miss is an expected failure
-    # (see test_mission_e2e for why), reported with its figures
+    # every team: the first plan's and each reassignment's after a strike; and every member
+    # of the team that flew a target (its latest epoch) crossed that target's boundary
     _, reports, _ = case_study_flight
-    arrivals: dict[str, list[float]] = {}
-    epoch_of: dict[str, int] = {}
-    for r in reports.values():
+    arrivals: dict[str, dict[str, float]] = {}
+    last_team: dict[str, tuple[int, list[str]]] = {}
+    for u, r in reports.items():
         for target, t in r["arrivals_s"].items():
-            arrivals.setdefault(target, []).append(t)
+            arrivals.setdefault(target, {})[u] = t
         for team in r["teams"]:
-            epoch_of[team["target"]] = max(epoch_of.get(team["target"], 0), team["epoch"])
-    first = min(e["epoch"] for r in reports.values() for e in r["epoch_log"])
+            if team["epoch"] >= last_team.get(team["target"], (-1, []))[0]:
+                last_team[team["target"]] = (team["epoch"], team["members"])
     assert len(arrivals) == 6
-    spreads = {t: max(v) - min(v) for t, v in arrivals.items()}
-    strict = {t: s for t, s in spreads.items() if epoch_of.get(t) == first}
-    assert max(strict.values(), default=0.0) < 1.0, spreads
-    later = {t: s for t, s in spreads.items() if t not in strict and s >= 1.0}
-    if later:
-        pytest.xfail(f"reassigned teams missed 1 s: {later}")
+    for target, (_epoch, members) in last_team.items():
+        assert set(members) <= set(arrivals.get(target, {})), (target, members, arrivals)
+    spreads = {t: max(v.values()) - min(v.values()) for t, v in arrivals.items()}
+    assert max(spreads.values()) < 1.0, spreads
 
 
 def test_no_commanded_turn_rate_above_the_vehicles_limit(case_study_flight) -> None:

@@ -54,6 +54,7 @@ import queue
 import select
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -101,6 +102,7 @@ _NOT_AUTOPILOTS = {
 }
 _ACK_OK = {mavlink2.MAV_RESULT_ACCEPTED, mavlink2.MAV_RESULT_IN_PROGRESS}
 _MODE_RETRY_S = 1.0
+_RECENT_STATES = 2048  # states kept for states_since (minutes of telemetry at 10 Hz)
 _MODE_GIVE_UP_S = 15.0
 
 
@@ -153,6 +155,7 @@ class Link:
             self._setup_signing(signing_key, wall_clock())
         self._status: AutopilotStatus | None = None
         self._state: VehicleState | None = None
+        self._recent: deque[VehicleState] = deque(maxlen=_RECENT_STATES)
         self._airspeed_mps = math.nan
         self._turn_rate_rad_s = math.nan
         self._heading_att_rad: float | None = None
@@ -260,6 +263,19 @@ class Link:
     def state(self) -> VehicleState | None:
         """Latest vehicle state (ENU from the mission home), or None before the first one."""
         return self._state
+
+    def states_since(self, t_s: float) -> list[VehicleState]:
+        """The states newer than mission time ``t_s``, oldest first, of the last
+        ``_RECENT_STATES`` received: a consumer that was busy (planning an epoch) replays what
+        it missed, so nothing it watches for (a boundary crossed and left) falls between
+        two looks."""
+        with self._lock:
+            out = []
+            for state in reversed(self._recent):
+                if state.t_s <= t_s:
+                    break
+                out.append(state)
+        return out[::-1]
 
     @property
     def home(self) -> Geodetic | None:
@@ -761,6 +777,7 @@ class Link:
                                         turn_rate_rad_s=self._turn_rate_rad_s)
         with self._lock:
             self._state = state
+            self._recent.append(state)
             self._ack_cond.notify_all()
 
     def _on_local_position(self, msg: Any, host_s: float) -> None:
