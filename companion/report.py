@@ -57,8 +57,10 @@ Times in the report are the per-vehicle reports' mission times (the autopilots' 
 seconds with the bundled SITL); the tables print them relative to ``time_origin_s`` (T0: the
 first plan's start, else the first telemetry sample).
 
-- A team (per target) is the plan with the highest epoch that any vehicle flew to it; its
-  spread is max - min of its members' radar-boundary crossings.
+- A team (per target) is the plan with the highest epoch that any vehicle flew to it and that
+  started before the target was visited (a plan made by a member that had not yet heard of the
+  visit is superseded before it is flown); its spread is max - min of its members'
+  radar-boundary crossings.
 - ``planned`` is the first epoch's plan; ``tot_from_start_s`` (TOT* minus the epoch start) is
   what ``companion plan`` reports as a team's ``tot_s``, and ``starts`` (each vehicle's state at
   that epoch's start, ``{UAV: {"position_m", "heading_deg"}}``) is the ``--starts`` file that
@@ -271,14 +273,17 @@ def _targets(
     out: dict[str, dict[str, Any]] = {}
     for target in mission.targets:
         tid = target.id
+        got = _finite({u: arrivals[u][tid] for u in sorted(arrivals) if tid in arrivals[u]})
+        told = {u: ((doc or {}).get("visited_s") or {}).get(tid) for u, doc in vehicles.items()}
+        visited_at = list(_finite(told).values()) + list(got.values())
         mine = [x for x in entries if x.get("target") == tid]
+        if visited_at:
+            flown = [x for x in mine if (_f(x.get("t_start_s")) or -math.inf) <= min(visited_at)]
+            mine = flown or mine
         last = max(mine, key=lambda x: (int(x.get("epoch", 0)), x["_uav"]), default=None)
         members = sorted(last.get("members", [])) if last else []
         tot = _f(last.get("tot_s")) if last else None
-        got = _finite({u: arrivals[u][tid] for u in sorted(arrivals) if tid in arrivals[u]})
         team_arr = [got[u] for u in members if u in got]
-        told = {u: ((doc or {}).get("visited_s") or {}).get(tid) for u, doc in vehicles.items()}
-        visited_at = list(_finite(told).values()) + list(got.values())
         out[tid] = {
             "members": members,
             "tot_s": tot,

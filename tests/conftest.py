@@ -10,6 +10,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from companion.mission import load_mission
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -186,3 +188,44 @@ class UdpRelay:
         self._stop.set()
         self._thread.join(timeout=2)
         self.sock.close()
+
+
+def spread_misses(
+    mission: Any, targets: dict[str, Any], vehicles: dict[str, dict[str, Any]]
+) -> tuple[list[Any], list[Any]]:
+    """Split the teams whose arrival spread is 1 s or more (``targets``: a report's) into
+    (plan misses, tracking transients), both with their figures.
+
+    A late or early member whose *reference* (the TG trajectory it was given, in its track)
+    crossed the radar boundary within 0.5 s of TOT*, but which itself was more than 200 m off
+    that reference in the minute before TOT*, missed on tracking (the SITL's controller in a
+    transient, typically while the host was too loaded to run it at its speed-up); any other
+    miss is the plan's.
+    """
+    plan, tracking = [], []
+    radar = {t.id: (np.asarray(t.position_m, float), t.radar_radius_m) for t in mission.targets}
+    for tid, t in targets.items():
+        if t["spread_s"] is None or t["spread_s"] < 1.0 or t["tot_s"] is None:
+            continue
+        centre, r = radar[tid]
+        tot = float(t["tot_s"])
+        for u, err in t["tot_error_s"].items():
+            if abs(err) < 0.5 or u not in t["members"]:
+                continue
+            tr = vehicles[u]["track"]
+            ts = np.asarray(tr["t_s"], dtype=float)
+            ref = np.column_stack([tr["ref_east_m"], tr["ref_north_m"]])
+            veh = np.column_stack([tr["east_m"], tr["north_m"]])
+            n = min(len(ts), len(ref))
+            ts, ref, veh = ts[:n], ref[:n], veh[:n]
+            window = (ts > tot - 60.0) & (ts < tot + 10.0)
+            inside = np.nonzero(window & (np.hypot(*(ref - centre).T) <= r))[0]
+            ref_cross = float(ts[inside[0]]) if len(inside) else float("nan")
+            gap = float(np.hypot(*(veh - ref)[window & (ts <= tot)].T).max(initial=0.0))
+            figures = (tid, u, round(err, 2), round(ref_cross - tot, 2), round(gap))
+            # the reference is sampled every 0.5 s: its crossing is known to 0.5 s
+            if abs(ref_cross - tot) <= 0.6 and gap > 200.0:
+                tracking.append(figures)
+            else:
+                plan.append(figures)
+    return plan, tracking

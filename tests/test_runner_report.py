@@ -129,6 +129,16 @@ def test_a_targets_team_is_its_latest_epochs_plan(vehicles: dict) -> None:
     assert t2["spread_s"] == 0.0
 
 
+def test_a_plan_made_after_the_target_was_visited_is_not_its_team(vehicles: dict) -> None:
+    # a and b crossed T1 at 91.8 / 92.3; c, not yet told, planned T1 in an epoch starting at
+    # 95 (then heard of the visit and replanned): a and b are T1's team, not c
+    late = {"epoch": 2, "target": "T1", "members": ["c"], "t_start_s": 95.0, "tot_s": 140.0}
+    vehicles["c"]["teams"] = [*vehicles["c"]["teams"], late]
+    t1 = build_report(_mission(), vehicles)["targets"]["T1"]
+    assert t1["members"] == ["a", "b"] and t1["epoch"] == 1
+    assert t1["missing"] == [] and t1["spread_s"] == pytest.approx(0.5)
+
+
 def test_planned_is_the_first_epoch_with_tot_from_its_start(vehicles: dict) -> None:
     planned = build_report(_mission(), vehicles)["planned"]
     assert planned["epoch"] == 1
