@@ -58,7 +58,7 @@ import selectors
 import socket
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -326,6 +326,17 @@ class SitlServer:
     def stop(self) -> None:
         """Ask :meth:`run` to return (thread-safe)."""
         self._stop.set()
+
+    @contextlib.contextmanager
+    def running(self, join_timeout_s: float = 5.0) -> Iterator[SitlServer]:
+        """Run in a daemon thread for the ``with`` block; then stop, join and close."""
+        thread = self.start()
+        try:
+            yield self
+        finally:
+            self.stop()
+            thread.join(timeout=join_timeout_s)
+            self.close()
 
     def close(self) -> None:
         """Close every socket."""

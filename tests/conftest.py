@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import importlib.util
+import random
+import socket
 import subprocess
 import sys
 import tomllib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -16,6 +20,39 @@ from companion.mission import load_mission
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def load_tool(relpath: str) -> ModuleType:
+    """Import a script under ``tools/`` (not a package) as a module named after its file;
+    registered in ``sys.modules``, where dataclasses and pickling look their module up."""
+    path = ROOT / relpath
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[path.stem] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def free_port_block(n: int) -> int:
+    """A base port whose ``base + 10 i`` (i < n) are all free UDP ports on 127.0.0.1 now
+    (the SITL's port layout)."""
+    for _ in range(50):
+        base = random.randint(20000, 60000 - 10 * n)
+        socks = []
+        try:
+            for i in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + 10 * i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port block")
 
 
 @contextmanager
@@ -39,14 +76,8 @@ def sitl_for_mission(mission_path: Path, **overrides: Any) -> Iterator[Any]:
         airborne=True,
     )
     config.update(overrides)
-    server = SitlServer(SitlConfig(**config))
-    thread = server.start()
-    try:
+    with SitlServer(SitlConfig(**config)).running() as server:
         yield server
-    finally:
-        server.stop()
-        thread.join(timeout=5)
-        server.close()
 
 
 def write_mission_variant(src: Path, dst: Path, drop: tuple[str, ...] = (), **tables: Any) -> Path:

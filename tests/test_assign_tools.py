@@ -2,29 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
-from types import ModuleType
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _load(relpath: str) -> ModuleType:
-    path = ROOT / relpath
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[path.stem] = module
-    spec.loader.exec_module(module)
-    return module
+from tests.conftest import load_tool
 
 
 def test_complexity_study_writes_statistics_for_every_setting(tmp_path: Path) -> None:
-    study = _load("tools/experiments/assign_complexity.py")
+    study = load_tool("tools/experiments/assign_complexity.py")
     assert study.main(["--trials", "2", "--threats", "10", "--selectivity", "1", "2.5",
                        "--jobs", "1", "--out", str(tmp_path)]) == 0
     doc = json.loads((tmp_path / "assign_complexity.json").read_text())
@@ -35,7 +22,7 @@ def test_complexity_study_writes_statistics_for_every_setting(tmp_path: Path) ->
 
 
 def test_complexity_study_reruns_from_saved_medians(tmp_path: Path) -> None:
-    study = _load("tools/experiments/assign_complexity.py")
+    study = load_tool("tools/experiments/assign_complexity.py")
     study.main(["--trials", "2", "--threats", "10", "--selectivity", "1", "--jobs", "1",
                 "--out", str(tmp_path)])
     first = json.loads((tmp_path / "assign_complexity.json").read_text())
@@ -47,7 +34,7 @@ def test_complexity_study_reruns_from_saved_medians(tmp_path: Path) -> None:
 
 
 def test_team_size_study_counts_every_vehicle_once(tmp_path: Path) -> None:
-    study = _load("tools/experiments/assign_team_sizes.py")
+    study = load_tool("tools/experiments/assign_team_sizes.py")
     assert study.main(["--trials", "3", "--threats", "10", "--jobs", "1",
                        "--out", str(tmp_path)]) == 0
     doc = json.loads((tmp_path / "assign_team_sizes.json").read_text())
@@ -57,7 +44,7 @@ def test_team_size_study_counts_every_vehicle_once(tmp_path: Path) -> None:
 
 
 def test_fig4_table_lists_the_papers_configurations_first(tmp_path: Path) -> None:
-    fig = _load("tools/experiments/assign_fig4.py")
+    fig = load_tool("tools/experiments/assign_fig4.py")
     assert fig.main(["--out", str(tmp_path)]) == 0
     doc = json.loads((tmp_path / "assign_fig4.json").read_text())
     shown = [tuple(c["teams"]) for c in doc["configurations"] if c["shown_in_fig4"]]
@@ -66,7 +53,7 @@ def test_fig4_table_lists_the_papers_configurations_first(tmp_path: Path) -> Non
 
 @pytest.mark.slow
 def test_bench_quick_run_agrees_with_enumeration(tmp_path: Path) -> None:
-    bench = _load("tools/bench_assign.py")
+    bench = load_tool("tools/bench_assign.py")
     out = tmp_path / "bench.json"
     assert bench.main(["--quick", "--json", str(out)]) == 0
     rows = json.loads(out.read_text())

@@ -14,6 +14,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from typing import Any
 
 import numpy as np
 import pytest
@@ -80,20 +81,15 @@ class LegTurnLeg:
 def sitl(flavor: str, **overrides: float) -> Iterator[tuple[object, Link]]:
     cfg = server.SitlConfig(vehicles=1, flavor=flavor, base_port=0, tcp_base_port=0,
                             speedup=SPEEDUP, **overrides)
-    srv = server.SitlServer(cfg)
-    thread = srv.start()
-    ep = srv.endpoints[0]
     p = server.default_specs(1)[0].params
     guidance = GuidanceConfig(speed_min_mps=p.speed_min_mps, speed_max_mps=p.speed_max_mps,
                               turn_rate_max_rad_s=p.turn_rate_max_rad_s)
     home = Geodetic(cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m)
-    link = Link.open(ep.udp_url, ep.sysid, home=home, config=LinkConfig(guidance=guidance))
-    try:
-        yield srv, link
-    finally:
-        link.close()
-        srv.stop()
-        thread.join(timeout=5.0)
+    with server.SitlServer(cfg).running() as srv:
+        ep = srv.endpoints[0]
+        with Link.open(ep.udp_url, ep.sysid, home=home,
+                       config=LinkConfig(guidance=guidance)) as link:
+            yield srv, link
 
 
 def wait(predicate: Callable[[], bool], timeout_s: float) -> bool:
@@ -172,22 +168,17 @@ def test_watchdog_puts_the_sitl_in_loiter_when_the_planner_stalls(flavor: str,
 
 def test_link_over_tcp_detects_the_sitl_flavour() -> None:
     cfg = server.SitlConfig(vehicles=1, flavor="ardupilot", base_port=0, tcp_base_port=0)
-    srv = server.SitlServer(cfg)
-    thread = srv.start()
-    try:
+    with server.SitlServer(cfg).running() as srv:
         ep = srv.endpoints[0]
         with Link.open(f"tcp:127.0.0.1:{ep.tcp_port}", ep.sysid) as link:
             assert link.wait_ready(10.0) is Flavour.ARDUPILOT
             assert link.home is not None  # from the SITL's HOME_POSITION
-    finally:
-        srv.stop()
-        thread.join(timeout=5.0)
 
 
 KEY = bytes(range(7, 39))
 
 
-def _signing_sitl(flavor: str = "px4") -> object:
+def _signing_sitl(flavor: str = "px4") -> Any:
     if "signing_key" not in server.SitlConfig.__dataclass_fields__:
         pytest.skip("the bundled SITL has no MAVLink 2 signing yet (SitlConfig.signing_key)")
     cfg = server.SitlConfig(vehicles=1, flavor=flavor, base_port=0, tcp_base_port=None,
@@ -205,25 +196,17 @@ def _hold(link: Link) -> Callable[[float], Setpoint | None]:
 
 
 def test_signed_link_flies_a_signed_sitl() -> None:
-    srv = _signing_sitl()
-    thread = srv.start()
-    try:
+    with _signing_sitl().running() as srv:
         ep = srv.endpoints[0]
         with Link.open(ep.udp_url, ep.sysid, signing_key=KEY) as link:
             assert link.wait_ready(10.0) is Flavour.PX4
             link.stream(_hold(link), altitude_m=100.0, time_origin_s=link.clock.now())
             assert wait(lambda: len(srv.setpoint_arrivals_wall_s(0)) > 10, 5.0)
             assert srv.stats.signature_refused == 0
-    finally:
-        srv.stop()
-        thread.join(timeout=5.0)
 
 
 def test_a_signed_sitl_refuses_an_unsigned_setpoint() -> None:
-    srv = _signing_sitl()
-    thread = srv.start()
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
+    with _signing_sitl().running() as srv, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         ep = srv.endpoints[0]
         unsigned = mavlink2.MAVLink(None, srcSystem=ep.sysid, srcComponent=191)
         setpoint = unsigned.set_position_target_local_ned_encode(
@@ -233,10 +216,6 @@ def test_a_signed_sitl_refuses_an_unsigned_setpoint() -> None:
             sock.sendto(bytes(setpoint.pack(unsigned)), (ep.host, ep.udp_port))
         assert wait(lambda: srv.stats.signature_refused >= 20, 5.0)
         assert srv.setpoint_arrivals_wall_s(0) == []
-    finally:
-        sock.close()
-        srv.stop()
-        thread.join(timeout=5.0)
 
 
 def test_states_missed_while_busy_are_replayed_in_order() -> None:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -17,25 +16,9 @@ import pytest
 
 from companion.mission import load_mission
 from sim.client import MavClient
+from tests.conftest import free_port_block
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _free_base_port(n: int) -> int:
-    for base in range(31000, 60000, 97):
-        socks = []
-        try:
-            for i in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + 10 * i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port block")
 
 
 def _start(args: list[str]) -> tuple[subprocess.Popen[str], queue.Queue[str]]:
@@ -88,7 +71,7 @@ def _stop(proc: subprocess.Popen[str], lines: queue.Queue[str]) -> str:
 
 
 def test_sitl_command_prints_endpoints_and_stops_cleanly_on_sigterm():
-    base = _free_base_port(2)
+    base = free_port_block(2)
     proc, lines = _start(
         ["--vehicles", "2", "--base-port", str(base), "--no-tcp", "--speedup", "5"]
     )
@@ -110,7 +93,7 @@ def test_sitl_command_starts_vehicles_where_the_mission_puts_them():
     if not path.exists():
         pytest.skip("missions/small_plane.toml not there yet")
     mission = load_mission(path)
-    base = _free_base_port(len(mission.uavs))
+    base = free_port_block(len(mission.uavs))
     proc, lines = _start(["--mission", str(path), "--base-port", str(base), "--no-tcp"])
     try:
         _lines_until(lines, lambda s: sum("sysid" in x for x in s) == len(mission.uavs))

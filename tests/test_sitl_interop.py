@@ -23,14 +23,8 @@ pytestmark = pytest.mark.slow  # third-party clients: a few seconds each
 
 @contextmanager
 def sitl(**kw) -> Iterator[SitlServer]:
-    server = SitlServer(SitlConfig(base_port=0, tcp_base_port=0, speedup=5.0, **kw))
-    thread = server.start()
-    try:
-        yield server
-    finally:
-        server.stop()
-        thread.join(timeout=5)
-        server.close()
+    with SitlServer(SitlConfig(base_port=0, tcp_base_port=0, speedup=5.0, **kw)).running() as s:
+        yield s
 
 
 def _until(cond: Callable[[], bool], timeout_s: float) -> bool:

@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega
 from sim.autopilot import ARDUPLANE_MODES, PX4_MODES, px4_custom_mode
 from sim.client import MavClient
 from sim.server import SitlConfig, SitlServer
+from tests.conftest import free_port_block
 
 M = ardupilotmega
 HOME = (-35.363261, 149.165230, 584.0)
@@ -26,14 +27,8 @@ def sitl(**kw) -> Iterator[SitlServer]:
     kw.setdefault("base_port", 0)
     kw.setdefault("tcp_base_port", None)
     kw.setdefault("speedup", 10.0)
-    server = SitlServer(SitlConfig(**kw))
-    thread = server.start()
-    try:
+    with SitlServer(SitlConfig(**kw)).running() as server:
         yield server
-    finally:
-        server.stop()
-        thread.join(timeout=5)
-        server.close()
 
 
 @contextmanager
@@ -76,7 +71,7 @@ def test_px4_custom_mode_encoding_puts_main_and_sub_mode_in_the_high_bytes():
 
 
 def test_vehicles_have_their_own_sysid_and_port_spaced_by_ten():
-    with sitl(vehicles=3, base_port=_free_port_block(3), base_sysid=7) as server:
+    with sitl(vehicles=3, base_port=free_port_block(3), base_sysid=7) as server:
         eps = server.endpoints
         assert [e.sysid for e in eps] == [7, 8, 9]
         assert [e.udp_port - eps[0].udp_port for e in eps] == [0, 10, 20]
@@ -367,27 +362,6 @@ def test_ardupilot_guidance_stream_timeout_loiters_with_statustext():
         hb = _mode(c, ARDUPLANE_MODES["LOITER"])
         assert hb.system_status == M.MAV_STATE_CRITICAL
         assert server.sim_time_s - t_last >= 2.0
-
-
-def _free_port_block(n: int) -> int:
-    """A base port whose base + 10*i (i < n) are all free right now."""
-    import socket
-
-    for _ in range(50):
-        base = random.randint(20000, 60000 - 10 * n)
-        socks = []
-        try:
-            for i in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + 10 * i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port block")
 
 
 def test_set_mode_message_is_acknowledged_with_its_message_id():

@@ -61,27 +61,24 @@ def bench_jitter(seconds: float) -> dict[str, tuple[float, float, float, float]]
     """Arrival jitter of the link's stream and of the naive loop (see :func:`_jitter_ms`)."""
     cfg = SitlConfig(vehicles=2, flavor="px4", base_port=0, tcp_base_port=None, speedup=1.0,
                      airborne=True)
-    srv = SitlServer(cfg)
-    thread = srv.start()
     stop = threading.Event()
-    try:
-        ep, ep_naive = srv.endpoints
-        naive = threading.Thread(target=_naive_sender,
-                                 args=(ep_naive.host, ep_naive.udp_port, ep_naive.sysid, stop))
-        with Link.open(ep.udp_url, ep.sysid) as link:
-            link.wait_ready(10.0)
-            origin = link.clock.now()
-            link.stream(lambda t: _Hold(t), altitude_m=100.0, time_origin_s=origin)
-            naive.start()
-            time.sleep(seconds)  # the measurement window itself, not a synchronisation
+    with SitlServer(cfg).running() as srv:
+        try:
+            ep, ep_naive = srv.endpoints
+            naive = threading.Thread(target=_naive_sender,
+                                     args=(ep_naive.host, ep_naive.udp_port, ep_naive.sysid, stop))
+            with Link.open(ep.udp_url, ep.sysid) as link:
+                link.wait_ready(10.0)
+                origin = link.clock.now()
+                link.stream(lambda t: _Hold(t), altitude_m=100.0, time_origin_s=origin)
+                naive.start()
+                time.sleep(seconds)  # the measurement window itself, not a synchronisation
+                stop.set()
+                naive.join()
+            return {"link (20 Hz)": _jitter_ms(srv.setpoint_arrivals_wall_s(0)),
+                    "naive sleep loop": _jitter_ms(srv.setpoint_arrivals_wall_s(1))}
+        finally:
             stop.set()
-            naive.join()
-        return {"link (20 Hz)": _jitter_ms(srv.setpoint_arrivals_wall_s(0)),
-                "naive sleep loop": _jitter_ms(srv.setpoint_arrivals_wall_s(1))}
-    finally:
-        stop.set()
-        srv.stop()
-        thread.join(timeout=5.0)
 
 
 class _Hold:
@@ -97,9 +94,7 @@ def bench_tracking(flavor: str, speedup: float, settle_s: float) -> dict[str, fl
     params = default_specs(1)[0].params
     cfg = SitlConfig(vehicles=1, flavor=flavor, base_port=0, tcp_base_port=None,
                      speedup=speedup, airborne=True)
-    srv = SitlServer(cfg)
-    thread = srv.start()
-    try:
+    with SitlServer(cfg).running() as srv:
         ep = srv.endpoints[0]
         guidance = GuidanceConfig(speed_min_mps=params.speed_min_mps,
                                   speed_max_mps=params.speed_max_mps,
@@ -120,9 +115,6 @@ def bench_tracking(flavor: str, speedup: float, settle_s: float) -> dict[str, fl
             link.arm_and_start(traj.sample, altitude_m=100.0, time_origin_s=origin)
             cross, along = _measure(link, traj, origin, settle_s)
             lag = link.course_lag_s
-    finally:
-        srv.stop()
-        thread.join(timeout=5.0)
     return {"max_cross_m": max(map(abs, cross)), "rms_cross_m": _rms(cross),
             "max_along_m": max(map(abs, along)), "rms_along_m": _rms(along),
             "duration_s": traj.duration_s, "course_lag_s": lag if flavor == "ardupilot"
