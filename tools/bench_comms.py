@@ -201,7 +201,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--segments", type=int, default=10)
     ap.add_argument("--skip-membership", action="store_true",
                     help="skip the lost-vehicle timings (close / kill / freeze a peer)")
+    ap.add_argument("--quick", action="store_true", help="smoke run: 3 vehicles, 3 epochs")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.vehicles, args.epochs, args.skip_membership = [3], 3, True
     console = Console(width=140)
     out = Table(title="negotiation epoch over Zenoh on loopback (one process, full mesh)")
     for col in ("vehicles", "targets", "median ms", "p90 ms", "max ms", "x baseline",

@@ -116,5 +116,8 @@ if __name__ == "__main__":
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--grid-s", type=float, default=0.01)
     p.add_argument("--orbits", type=int, default=0)
+    p.add_argument("--quick", action="store_true", help="smoke run: k = 10, 5 repeats")
     a = p.parse_args()
+    if a.quick:
+        a.k, a.reps = 10, 5
     main(a.members, a.k, a.reps, a.seed, a.grid_s, a.orbits)

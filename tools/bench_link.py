@@ -151,7 +151,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=10.0, help="jitter window (s)")
     parser.add_argument("--speedup", type=float, default=10.0, help="SITL speed-up (tracking)")
     parser.add_argument("--settle", type=float, default=20.0, help="s before errors count")
+    parser.add_argument("--quick", action="store_true", help="smoke run: 2 s window, 20x")
     args = parser.parse_args(argv)
+    if args.quick:
+        args.seconds, args.speedup = 2.0, 20.0
     console = Console()
 
     with console.status("stream jitter at real time..."):

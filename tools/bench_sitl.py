@@ -178,7 +178,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sweep", default="40,60", help="more vehicle counts, run at 10x")
     ap.add_argument("--seconds", type=float, default=6.0, help="wall seconds per SITL run")
     ap.add_argument("--physics-steps", type=int, default=2000, help="steps per physics timing")
+    ap.add_argument("--quick", action="store_true", help="smoke run: 5 vehicles at 10x, 2 s")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.vehicles, args.speedups, args.sweep = 5, "10", ""
+        args.seconds, args.physics_steps = 2.0, 200
     speedups = [float(s) for s in args.speedups.split(",")]
     cases = [(args.vehicles, s) for s in speedups]
     cases += [(int(n), 10.0) for n in args.sweep.split(",") if n]

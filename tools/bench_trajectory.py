@@ -141,7 +141,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds at 50 Hz")
     ap.add_argument("--mission", type=Path, default=Path("missions/case_study.toml"))
     ap.add_argument("--build-reps", type=int, default=20, help="builds of the 50-corner path")
+    ap.add_argument("--quick", action="store_true", help="smoke run: 20 vehicles, 2 s, 3 builds")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.vehicles, args.seconds, args.build_reps = 20, 2.0, 3
     console = Console()
     rt = bench_realtime(args.vehicles, args.seconds)
     table = Table(title="TG real-time interface (one core)")
