@@ -462,9 +462,9 @@ class Agent:
         """
         since = self._last_state_t
         latest = self._wait_state()
-        replay = getattr(self.link, "states_since", None)
+        replay = getattr(self.link, "states_since", None)  # links without a history: latest
         states = [s for s in replay(since) if s.t_s <= latest.t_s] if replay else []
-        return states if states and states[-1].t_s == latest.t_s else [*states, latest]
+        return states or [latest]
 
     def _cruise_speed(self, state: Any) -> float:
         v = float(getattr(state, "ground_speed_mps", 0.0) or 0.0)
@@ -477,12 +477,13 @@ class Agent:
         self._drain_link_events()
         if self._done:
             return
-        for state in self._wait_states():  # every state since the last look, planning or not
+        states = self._wait_states()  # every state since the last look, planning or not
+        for state in states:
             self._record(state)
             for det in self.sensor.update(state.t_s, state.east_m, state.north_m):
                 self._on_detection(det)
             self._check_arrival(state)
-        now = state.t_s
+        now = states[-1].t_s
         events = self.channel.poll_events() + self.pending
         self.pending = []
         triggers = [e for e in events if self._apply_event(e)]

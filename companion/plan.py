@@ -171,13 +171,8 @@ def vehicle_candidates(
     """
     k = mission.planner.k if k is None else k
     start_m = np.asarray(start.position_m, dtype=float)
-    clearance = 0.0
-    if uav_id is not None:
-        u = mission.uav(uav_id)
-        clearance = 4.0 * u.speed_max_mps / _tg_turn_rate_rad_s(mission, u)
-    keep_out = None
-    if lethal_radius_m is not None and len(lethal_radius_m):
-        keep_out = np.asarray(lethal_radius_m, dtype=float) + mission.planner.lethal_margin_m
+    clearance = 0.0 if uav_id is None else 4.0 * tg_turn_radius_m(mission, mission.uav(uav_id))
+    keep_out = _keep_out_m(mission, lethal_radius_m)
     out: dict[str, list[CandidatePath]] = {}
     for tid in target_ids:
         t = _target(mission, tid)
@@ -266,18 +261,19 @@ def flyable_candidates(
     which also leaves room for tracking errors) is dropped.
     """
     u = mission.uav(uav_id)
-    v_max = u.speed_max_mps  # the geometry of tg_turn_radius_m
+    v_max = u.speed_max_mps
     lengths = bc.lengths_m.copy()
     keep = np.ones(len(lengths), dtype=bool)
     threats = np.zeros((0, 2)) if threats_m is None else np.asarray(threats_m, dtype=float)
-    check = lethal_radius_m is not None and len(lethal_radius_m) == len(threats) > 0
-    keep_out = None if not check else np.asarray(lethal_radius_m) + mission.planner.lethal_margin_m
+    keep_out = _keep_out_m(mission, lethal_radius_m)
+    check = keep_out is not None and len(keep_out) == len(threats)
     for j in range(min(n, len(lengths))):
         traj = build_trajectory(
             bc.waypoints[j],
             speed_mps=v_max,
             turn_rate_rad_s=_tg_turn_rate_rad_s(mission, u),
             initial_heading_rad=start.heading_rad,
+            turn_radius_m=tg_turn_radius_m(mission, u),
         )
         lengths[j] = traj.length_m
         if check:
@@ -293,6 +289,14 @@ def flyable_candidates(
 
 def _tg_turn_rate_rad_s(mission: Mission, uav: Uav) -> float:
     return mission.trajectory.turn_rate_margin * uav.turn_rate_max_rad_s
+
+
+def _keep_out_m(mission: Mission, lethal_radius_m: np.ndarray | None) -> np.ndarray | None:
+    """Each threat's hard keep-out for paths and trajectories: its lethal radius plus
+    ``planner.lethal_margin_m`` (None without lethal radii)."""
+    if lethal_radius_m is None or not len(lethal_radius_m):
+        return None
+    return np.asarray(lethal_radius_m, dtype=float) + mission.planner.lethal_margin_m
 
 
 def tg_turn_radius_m(mission: Mission, uav: Uav) -> float:
