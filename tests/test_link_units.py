@@ -167,6 +167,20 @@ def test_clock_estimates_the_sitl_speedup() -> None:
     assert clock.rate_known
 
 
+def test_clock_fits_the_rate_of_a_fast_sitl_sending_thousands_of_messages_a_second() -> None:
+    # speed-up 30, every telemetry stream stamped: 2000 messages per host second would fill
+    # the sample buffer in 0.05 s, shorter than the fit needs
+    host = FakeHost()
+    clock = MissionClock(host)
+    boot0, start = 5.0, host.t
+    while host.t - start < 0.5:
+        clock.observe_boot(int((boot0 + (host.t - start) * 30.0) * 1000), host.t)
+        host.t += 0.0005
+    assert clock.rate_known
+    assert clock.rate == pytest.approx(30.0, rel=1e-2)
+    assert clock.boot_s() == pytest.approx(boot0 + 0.5 * 30.0, abs=0.05)
+
+
 def test_clock_extrapolates_between_messages_at_the_estimated_rate() -> None:
     host = FakeHost()
     clock = MissionClock(host)

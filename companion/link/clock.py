@@ -161,7 +161,16 @@ class MissionClock:
         if self._samples and boot_s < self._samples[-1][1] - _REBOOT_JUMP_S:
             self._samples.clear()  # autopilot rebooted: its boot clock restarted
             self._last_out_boot_s = float("-inf")
-        self._samples.append((host_s, boot_s))
+        spacing = 0.5 * self._window_s / (self._samples.maxlen or 1)
+        if len(self._samples) >= 2 and host_s - self._samples[-2][0] < spacing:
+            # more messages than the samples can hold over the window (a fast SITL, many
+            # streams): the newest slot keeps its least delayed sample, so the kept samples
+            # always span the window and the rate can be fitted at any message rate
+            h, b = self._samples[-1]
+            if boot_s - self._rate * host_s >= b - self._rate * h:
+                self._samples[-1] = (host_s, boot_s)
+        else:
+            self._samples.append((host_s, boot_s))
         while self._samples and host_s - self._samples[0][0] > self._window_s:
             self._samples.popleft()
         self._rate = self._fit_rate()
