@@ -228,7 +228,7 @@ def spread_misses(
     (plan misses, tracking transients), both with their figures.
 
     A late or early member whose *reference* (the TG trajectory it was given, in its track)
-    crossed the radar boundary within 0.5 s of TOT*, but which itself was more than 200 m off
+    crossed the radar boundary within 0.6 s of TOT*, but which itself was more than 200 m off
     that reference in the minute before TOT*, missed on tracking (the SITL's controller in a
     transient, typically while the host was too loaded to run it at its speed-up); any other
     miss is the plan's.
