@@ -181,6 +181,31 @@ def test_clock_fits_the_rate_of_a_fast_sitl_sending_thousands_of_messages_a_seco
     assert clock.boot_s() == pytest.approx(boot0 + 0.5 * 30.0, abs=0.05)
 
 
+def test_clock_follows_a_sitl_that_dropped_a_backlog_without_running_back() -> None:
+    # speed-up 20; the host stalls the SITL for 0.5 s, of which it catches up only 0.2 s
+    # (4 sim s) and drops the rest: its time is then 6 s behind the extrapolation
+    host = FakeHost()
+    clock = MissionClock(host)
+    boot = 5.0
+    for _ in range(200):  # 2 host s of telemetry every 10 ms
+        clock.observe_boot(int(boot * 1000), host.t)
+        host.t += 0.01
+        boot += 0.2
+    assert clock.rate == pytest.approx(20.0, rel=1e-3)
+    before = clock.boot_s()
+    host.t += 0.5
+    boot += 4.0
+    readings = []
+    for _ in range(50):  # 0.5 host s after the stall
+        clock.observe_boot(int(boot * 1000), host.t)
+        readings.append(clock.boot_s())
+        host.t += 0.01
+        boot += 0.2
+    assert all(b >= a for a, b in zip([before, *readings], readings, strict=False))
+    assert clock.boot_s() == pytest.approx(boot, abs=0.5)  # was 6 s ahead for a window
+    assert clock.rate == pytest.approx(20.0, rel=1e-2)
+
+
 def test_clock_extrapolates_between_messages_at_the_estimated_rate() -> None:
     host = FakeHost()
     clock = MissionClock(host)

@@ -14,9 +14,16 @@ arrival. Outputs:
 
 Between messages the clock extrapolates ``boot_i + rate * (host - host_i)`` from the sample
 with the least transport delay in the window (the maximum of those extrapolations), and it
-never runs backwards. Before any SYSTEM_TIME with a non-zero Unix time arrived, :meth:`now`
-returns boot time (``has_unix`` is False). So a companion paces itself on the autopilot's
-time and a SITL's speed-up is handled without sleeps.
+never runs backwards. A sample further behind that extrapolation than any transport delay
+explains (``_STALL_HOST_S`` of host time at the fitted rate, at least ``_STALL_MIN_S``) means
+the autopilot's time fell behind: a sped-up SITL that dropped a backlog after a host stall.
+The older samples are then forgotten, so the clock holds still until the autopilot's time
+catches up with it and then follows it again (it would otherwise run seconds ahead for a
+whole window, and setpoints would be stamped seconds into the autopilot's future).
+
+Before any SYSTEM_TIME with a non-zero Unix time arrived, :meth:`now` returns boot time
+(``has_unix`` is False). So a companion paces itself on the autopilot's time and a SITL's
+speed-up is handled without sleeps.
 
 The host clock is passed in (``monotonic``), so tests drive the clock exactly.
 """
@@ -32,6 +39,8 @@ __all__ = ["MissionClock"]
 
 _MIN_FIT_SPAN_S = 0.2  # host seconds of samples needed before the slope is trusted
 _REBOOT_JUMP_S = 1.0  # boot time going backwards by more than this = autopilot reboot
+_STALL_HOST_S = 0.15  # a sample this far behind the extrapolation (host s at the rate) ...
+_STALL_MIN_S = 1.0  # ... and at least this far (autopilot s): the autopilot's time fell behind
 
 
 class MissionClock:
@@ -161,6 +170,10 @@ class MissionClock:
         if self._samples and boot_s < self._samples[-1][1] - _REBOOT_JUMP_S:
             self._samples.clear()  # autopilot rebooted: its boot clock restarted
             self._last_out_boot_s = float("-inf")
+        elif self._rate_fitted and self._samples:
+            ahead = max(b + self._rate * (host_s - h) for h, b in self._samples) - boot_s
+            if ahead > max(_STALL_HOST_S * self._rate, _STALL_MIN_S):
+                self._samples.clear()  # keeps _last_out_boot_s: never back, holds until caught up
         spacing = 0.5 * self._window_s / (self._samples.maxlen or 1)
         if len(self._samples) >= 2 and host_s - self._samples[-2][0] < spacing:
             # more messages than the samples can hold over the window (a fast SITL, many
