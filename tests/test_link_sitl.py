@@ -20,7 +20,15 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from companion.link import EventKind, Flavour, Geodetic, GuidanceConfig, Link, LinkConfig
+from companion.link import (
+    EventKind,
+    Flavour,
+    Geodetic,
+    GuidanceConfig,
+    Link,
+    LinkConfig,
+    LinkError,
+)
 from companion.trajectory import Setpoint
 
 server = pytest.importorskip("sim.server")
@@ -236,3 +244,19 @@ def test_states_missed_while_busy_are_replayed_in_order() -> None:
         gaps = np.diff(np.concatenate([[first.t_s], t]))
         assert gaps.max() < 5.0 * np.median(gaps), gaps.max()
         assert link.states_since(latest.t_s + 1e-9) == []
+
+
+def test_offboard_refused_without_a_stream_is_retried_at_a_paced_rate() -> None:
+    """PX4 answers TEMPORARILY_REJECTED to OFFBOARD until it sees setpoints; set_mode keeps
+    asking until its deadline, but a few times a second, never in a tight loop."""
+    with sitl("px4", airborne=True) as (srv, link):
+        assert link.wait_ready(10.0) is Flavour.PX4
+        autopilot = srv.autopilots[0]
+        before = autopilot.counters.commands_refused
+        t0 = time.monotonic()
+        with pytest.raises(LinkError, match="not reached"):
+            link.set_mode("control", timeout_s=1.5)
+        elapsed = time.monotonic() - t0
+        refused = autopilot.counters.commands_refused - before
+        assert 1.4 < elapsed < 3.0
+        assert 3 <= refused <= 1 + 1.5 / 0.2, refused  # kept asking, at most every 0.2 s

@@ -104,6 +104,8 @@ _ACK_OK = {mavlink2.MAV_RESULT_ACCEPTED, mavlink2.MAV_RESULT_IN_PROGRESS}
 _MODE_RETRY_S = 1.0
 _RECENT_STATES = 2048  # states kept for states_since (minutes of telemetry at 10 Hz)
 _MODE_GIVE_UP_S = 15.0
+#: Host seconds between two set_mode attempts the autopilot answered TEMPORARILY_REJECTED.
+_MODE_REJECTED_RETRY_S = 0.2
 
 
 @dataclass
@@ -374,12 +376,17 @@ class Link:
         """Put the autopilot in a mode: a role (control, loiter, takeoff, rtl) or a name.
 
         Waits for the HEARTBEAT to show it. Raises :class:`LinkError` otherwise.
+
+        A MAV_RESULT_TEMPORARILY_REJECTED (PX4 refusing OFFBOARD while it does not yet see the
+        setpoint stream) is retried every ``_MODE_REJECTED_RETRY_S`` host seconds, not at once: an
+        autopilot is never flooded with mode commands.
         """
         spec = self._mode_spec(role_or_name)
         flavour = self._flavour_or_generic()
         want = heartbeat_custom_mode(flavour, spec)
         deadline = self._monotonic() + timeout_s
         while self._monotonic() < deadline:
+            sent_at = self._monotonic()
             result = self.command_long(mavlink2.MAV_CMD_DO_SET_MODE, spec.base_mode,
                                        spec.custom_mode, spec.custom_sub_mode,
                                        timeout_s=min(1.0, timeout_s))
@@ -387,6 +394,10 @@ class Link:
                 return
             if result not in _ACK_OK and result != mavlink2.MAV_RESULT_TEMPORARILY_REJECTED:
                 raise LinkError(f"mode {spec.name} refused (MAV_RESULT {result})")
+            pause = min(_MODE_REJECTED_RETRY_S - (self._monotonic() - sent_at),
+                        deadline - self._monotonic())
+            if pause > 0.0:
+                self.wait_for(lambda: self._closing.is_set(), pause)
         raise LinkError(f"mode {spec.name} not reached within {timeout_s} s")
 
     def arm(self, *, timeout_s: float = 5.0) -> None:
