@@ -659,7 +659,7 @@ class Agent:
     def _start_at(self, t_s: float) -> VehicleStart:
         assert self.reference is not None
         sp = self.reference.at(t_s)
-        return VehicleStart((sp.east_m, sp.north_m), sp.heading_rad)
+        return VehicleStart((sp.east_m, sp.north_m), sp.heading_rad, sp.speed_mps)
 
     def _threats_m(self) -> np.ndarray:
         return np.array([p for p, _ in self.threats.values()], dtype=float).reshape(-1, 2)
@@ -766,7 +766,7 @@ class Agent:
             if len(bc.lengths_m) == 0:  # no candidate flies clear of every lethal radius
                 return None
             ctx.update(boundary=bc, start=start_e, wide=wide)
-            lim = member_limits(m, self.me, start_e, threats)
+            lim = member_limits(m, self.me, start_e, threats, bc.lengths_m[: m.planner.k])
             cf = coordination_function(
                 bc.lengths_m[: m.planner.k],
                 bc.threat_costs[: m.planner.k],
@@ -813,6 +813,7 @@ class Agent:
                 else {
                     "position_m": [sp.east_m, sp.north_m],
                     "heading_deg": heading_rad_to_compass_deg(sp.heading_rad),
+                    "speed_mps": sp.speed_mps,
                 },
                 "visited": sorted(self.visited),
                 "threats": sorted(self.threats),

@@ -18,6 +18,7 @@ Tables (defaults in brackets)::
                 when TOT* is chosen (it absorbs what the TG cannot length-match and
                 leaves the autopilot speed to catch up with the reference)
     [trajectory] turn_rate_margin [0.9] TG turn rate c as a share of the vehicle's limit
+                 accel_margin [0.8] TG speed-ramp acceleration as a share of accel_max_mps2
     [link]      setpoint_rate_hz [20]
     [[uav]]     id, start_m, heading_deg, altitude_m, speed_min_mps, speed_max_mps,
                 turn_rate_max_deg_s, accel_max_mps2 [2.0], sysid [index + 1]
@@ -121,6 +122,7 @@ class Intercept(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
 
 class TrajectoryConfig(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
     turn_rate_margin: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.9
+    accel_margin: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.8
 
 
 class Link(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):

@@ -43,7 +43,7 @@ from companion.planner import (
     k_best_paths,
     polyline_threat_cost,
 )
-from companion.trajectory import Trajectory, build_trajectory
+from companion.trajectory import SpeedRamp, Trajectory, build_trajectory
 
 __all__ = [
     "BoundaryCandidates",
@@ -52,6 +52,8 @@ __all__ = [
     "TeamResult",
     "member_limits",
     "VehicleStart",
+    "tg_accel_mps2",
+    "tg_turn_radius_m",
     "assign_targets",
     "boundary_candidates",
     "flyable_candidates",
@@ -67,10 +69,13 @@ __all__ = [
 
 @dataclass(frozen=True)
 class VehicleStart:
-    """Where a vehicle plans from: ENU position (m) and ENU heading (rad)."""
+    """Where a vehicle plans from: ENU position (m), ENU heading (rad) and, when known, the
+    speed it flies there (m/s; its trajectory then starts at that speed and ramps to the
+    agreed one at the acceleration of :func:`tg_accel_mps2`)."""
 
     position_m: tuple[float, float]
     heading_rad: float
+    speed_mps: float | None = None
 
 
 @dataclass(frozen=True)
@@ -242,7 +247,7 @@ def flyable_candidates(
     threats_m: np.ndarray | None = None,
     lethal_radius_m: np.ndarray | None = None,
 ) -> BoundaryCandidates:
-    """The first ``n`` candidates' lengths replaced by their TG trajectories' lengths.
+    """The first ``n`` flyable candidates, their lengths replaced by their TG trajectories'.
 
     The TG keeps a path's length wherever geometry allows (Anderson & Beard's length-matched
     corners), but not always: an initial turn from the vehicle's heading onto the first leg
@@ -255,10 +260,11 @@ def flyable_candidates(
     their path lengths; should TOT* pick one whose trajectory is longer or shorter, the speed
     reserve of ``member_limits`` absorbs it.
 
-    With ``threats_m`` and ``lethal_radius_m``, a candidate among the first ``n`` whose
-    trajectory (not just its waypoint path: corners and turns deviate from it) comes closer to
-    a threat than its lethal radius plus ``planner.lethal_margin_m`` (the paths' keep-out,
-    which also leaves room for tracking errors) is dropped.
+    With ``threats_m`` and ``lethal_radius_m``, a candidate whose trajectory (not just its
+    waypoint path: corners and turns deviate from it) comes closer to a threat than its lethal
+    radius plus ``planner.lethal_margin_m`` (the paths' keep-out, which also leaves room for
+    tracking errors) is dropped, and the next one is built in its place: the first ``n`` of the
+    result (what the coordination functions are built on) are all checked as flown.
     """
     u = mission.uav(uav_id)
     v_max = u.speed_max_mps
@@ -267,7 +273,10 @@ def flyable_candidates(
     threats = np.zeros((0, 2)) if threats_m is None else np.asarray(threats_m, dtype=float)
     keep_out = _keep_out_m(mission, lethal_radius_m)
     check = keep_out is not None and len(keep_out) == len(threats)
-    for j in range(min(n, len(lengths))):
+    kept = 0
+    for j in range(len(lengths)):
+        if kept == n:
+            break
         traj = build_trajectory(
             bc.waypoints[j],
             speed_mps=v_max,
@@ -280,6 +289,7 @@ def flyable_candidates(
             s = traj.sample_array(25.0 / v_max)  # a sample every 25 m
             track = np.column_stack([s["east_m"], s["north_m"]])
             keep[j] = bool(np.all(polyline_clearance(track, threats) > keep_out))
+        kept += int(keep[j])
     return BoundaryCandidates(
         tuple(w for w, k in zip(bc.waypoints, keep, strict=True) if k),
         lengths[keep],
@@ -299,6 +309,17 @@ def _keep_out_m(mission: Mission, lethal_radius_m: np.ndarray | None) -> np.ndar
     return np.asarray(lethal_radius_m, dtype=float) + mission.planner.lethal_margin_m
 
 
+def tg_accel_mps2(mission: Mission, uav: Uav) -> float:
+    """The acceleration of the TG's speed ramps: ``trajectory.accel_margin`` of the vehicle's
+    limit (the autopilot's speed loop needs room to follow)."""
+    return mission.trajectory.accel_margin * uav.accel_max_mps2
+
+
+def _ramped_tot_s(length_m: np.ndarray, v: float, v0: float, a: float) -> np.ndarray:
+    """Time to fly ``length_m`` at cruise ``v`` after a ramp from ``v0`` at ``a``."""
+    return (np.asarray(length_m, dtype=float) + (v - v0) * abs(v - v0) / (2.0 * a)) / v
+
+
 def tg_turn_radius_m(mission: Mission, uav: Uav) -> float:
     """The turn radius of every planned trajectory of ``uav``: that of its top speed at the
     TG's turn rate. Slower speeds fly the same geometry below the turn-rate bound."""
@@ -306,19 +327,38 @@ def tg_turn_radius_m(mission: Mission, uav: Uav) -> float:
 
 
 def member_limits(
-    mission: Mission, uav_id: str, start: VehicleStart, threats_m: np.ndarray
+    mission: Mission,
+    uav_id: str,
+    start: VehicleStart,
+    threats_m: np.ndarray,
+    lengths_m: np.ndarray | None = None,
 ) -> dict[str, float]:
     """A member's envelope for its coordination function: its speed range less the reserve
     ``intercept.speed_margin`` at each end (kept for :func:`vehicle_trajectory`'s speed
     re-solve), the orbit time ``2 pi / c`` of the TG's turn rate, and the threat cost per metre
-    of a loiter orbit at its start."""
+    of a loiter orbit at its start.
+
+    With the start's speed known and the candidates' ``lengths_m``, the speed range is the one
+    the constant-speed model of the coordination functions (``TOT = L / V``) can promise: a
+    trajectory that first ramps from the start speed to ``V`` arrives later (or earlier) than
+    ``L / V``, so each end is replaced by the effective speed ``L / TOT(V)`` of the candidate
+    it restricts most. Every TOT the functions then offer is flown exactly, by a cruise speed
+    within the range (:func:`vehicle_trajectory`)."""
     u = mission.uav(uav_id)
     p = np.asarray(start.position_m, dtype=float)
     probe = np.array([[0.0, 0.0], [1.0, 0.0]]) + p  # 1 m: threat cost per metre there
     reserve = mission.intercept.speed_margin * (u.speed_max_mps - u.speed_min_mps)
+    lo, hi = u.speed_min_mps + reserve, u.speed_max_mps - reserve
+    if start.speed_mps is not None and lengths_m is not None and len(lengths_m):
+        a, v0 = tg_accel_mps2(mission, u), float(start.speed_mps)
+        lengths = np.asarray(lengths_m, dtype=float)
+        hi_eff = float(np.min(lengths / _ramped_tot_s(lengths, hi, v0, a)))
+        lo_eff = float(np.max(lengths / _ramped_tot_s(lengths, lo, v0, a)))
+        if 0.0 < lo_eff < hi_eff:
+            lo, hi = lo_eff, hi_eff
     return {
-        "speed_min_mps": u.speed_min_mps + reserve,
-        "speed_max_mps": u.speed_max_mps - reserve,
+        "speed_min_mps": lo,
+        "speed_max_mps": hi,
         "speed_nom_mps": u.speed_nom_mps,
         "orbit_time_s": 2.0 * math.pi / _tg_turn_rate_rad_s(mission, u),
         "orbit_threat_per_m": polyline_threat_cost(probe, threats_m, mission.planner.alpha),
@@ -380,6 +420,12 @@ def vehicle_trajectory(
     trajectory itself so that no rounding of the negotiated numbers moves the arrival. A
     candidate planned on its path length (beyond the first ``planner.k``) is re-timed the same
     way, within the whole speed range (the coordination functions kept a reserve at each end).
+
+    With the start's speed known, the trajectory starts at it and ramps to the cruise speed
+    (``trajectory.SpeedRamp``): the cruise speed is the one whose ramp plus cruise lasts exactly
+    TOT* (``SpeedRamp.cruise_speed``), so the reference never asks for a speed step and still
+    arrives on time. (A loiter that would have to start by slowing down keeps the step: its
+    radius ``V / c`` is too tight for the faster start speed.)
     """
     assert team.tot is not None
     choice = team.tot.choices[uav_id]
@@ -388,7 +434,7 @@ def vehicle_trajectory(
     c = _tg_turn_rate_rad_s(mission, uav)
     radius = tg_turn_radius_m(mission, uav)
 
-    def build(speed: float) -> Trajectory:
+    def build(speed: float, v0: float | None) -> Trajectory:
         return build_trajectory(
             waypoints,
             speed_mps=speed,
@@ -396,13 +442,21 @@ def vehicle_trajectory(
             initial_heading_rad=start.heading_rad,
             loiter_turns=choice.orbits,
             turn_radius_m=radius,
+            initial_speed_mps=v0,
+            accel_mps2=tg_accel_mps2(mission, uav),
         )
 
-    traj = build(min(choice.speed_mps, uav.speed_max_mps))
+    traj = build(min(choice.speed_mps, uav.speed_max_mps), None)
     path_m = traj.length_m - traj.loiter_length_m
     flying_s = team.tot.tot_s - choice.orbits * 2.0 * math.pi / c
-    speed = float(np.clip(path_m / flying_s, uav.speed_min_mps, uav.speed_max_mps))
-    return traj if abs(speed - traj.speed_mps) <= 1e-12 * speed else build(speed)
+    speed = path_m / flying_s
+    v0 = start.speed_mps
+    if v0 is not None:
+        ramped = SpeedRamp.cruise_speed(path_m, flying_s, v0, tg_accel_mps2(mission, uav))
+        if math.isfinite(ramped) and not (choice.orbits and v0 > ramped):
+            return build(float(np.clip(ramped, uav.speed_min_mps, uav.speed_max_mps)), v0)
+    speed = float(np.clip(speed, uav.speed_min_mps, uav.speed_max_mps))
+    return traj if abs(speed - traj.speed_mps) <= 1e-12 * speed else build(speed, None)
 
 
 def plan_epoch(epoch: EpochInput) -> MissionPlan:
@@ -458,7 +512,13 @@ def plan_epoch(epoch: EpochInput) -> MissionPlan:
                 threats_m=epoch.threats_m,
                 lethal_radius_m=lethal,
             )
-        limits = {u: member_limits(mission, u, epoch.starts[u], epoch.threats_m) for u in members}
+        k_first = mission.planner.k
+        limits = {
+            u: member_limits(
+                mission, u, epoch.starts[u], epoch.threats_m, boundary[u].lengths_m[:k_first]
+            )
+            for u in members
+        }
         teams[tid] = team_plan(mission, tid, limits, boundary)
     timings["intercept_s"] = time.perf_counter() - t
 

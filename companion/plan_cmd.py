@@ -59,7 +59,8 @@ def register(sub: Any) -> None:
         default=None,
         metavar="FILE",
         help='plan from these states instead of the mission\'s: JSON {UAV: {"position_m": '
-        '[e, n], "heading_deg": compass}}; vehicles not listed are left out',
+        '[e, n], "heading_deg": compass, "speed_mps": optional}}; vehicles not listed are '
+        "left out; with a speed, the trajectory ramps from it to the agreed one",
     )
     p.set_defaults(func=run)
 
@@ -104,13 +105,16 @@ def load_starts(path: Path, mission: Mission) -> dict[str, VehicleStart]:
         try:
             e, n = (float(x) for x in st["position_m"])
             hdg = float(st["heading_deg"])
-        except (KeyError, TypeError, ValueError) as exc:
+            speed = None if st.get("speed_mps") is None else float(st["speed_mps"])
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise MissionError(
                 source, uav, st, f"needs position_m [e, n] and heading_deg ({exc})"
             ) from None
-        if not (math.isfinite(e) and math.isfinite(n) and math.isfinite(hdg)):
+        if not all(math.isfinite(x) for x in (e, n, hdg, 1.0 if speed is None else speed)):
             raise MissionError(source, uav, st, "values must be finite")
-        starts[uav] = VehicleStart((e, n), compass_deg_to_heading_rad(hdg))
+        if speed is not None and speed <= 0.0:
+            raise MissionError(source, f"{uav}.speed_mps", speed, "must be > 0")
+        starts[uav] = VehicleStart((e, n), compass_deg_to_heading_rad(hdg), speed)
     return starts
 
 

@@ -40,7 +40,8 @@ about once a second, read by the runner's progress display)::
 
 Mission report (:func:`build_report`)
 -------------------------------------
-``{"mission", "status": "complete" | "incomplete", "reason",
+``{"mission", "mission_file" (the TOML flown, absolute; null if not given), "status":
+"complete" | "incomplete", "reason",
 "targets": {T: {"members", "tot_s", "arrivals_s": {UAV: t}, "spread_s", "tot_error_s":
 {UAV: t - tot}, "missing": [members without an arrival], "visited", "visited_s", "epoch"}},
 "vehicles": {UAV: {"status", "reason", "distance_m", "flight_time_s",
@@ -50,7 +51,7 @@ Mission report (:func:`build_report`)
 "cross_track_rms_m", "replans", "epochs", "targets_visited", "popups_detected", "samples"}},
 "events": [... every vehicle's events and the runner's, sorted by t_s (unknown last)],
 "planned": {"epoch", "assignment": {UAV: T | null}, "teams": {T: {"members", "tot_s",
-"t_start_s", "tot_from_start_s"}}, "starts": {UAV: {"position_m", "heading_deg"}}},
+"t_start_s", "tot_from_start_s"}}, "starts": {UAV: {"position_m", "heading_deg", "speed_mps"}}},
 "time_origin_s"}``.
 
 Times in the report are the per-vehicle reports' mission times (the autopilots' clock: Unix
@@ -63,8 +64,8 @@ first plan's start, else the first telemetry sample).
   radar-boundary crossings.
 - ``planned`` is the first epoch's plan; ``tot_from_start_s`` (TOT* minus the epoch start) is
   what ``companion plan`` reports as a team's ``tot_s``, and ``starts`` (each vehicle's state at
-  that epoch's start, ``{UAV: {"position_m", "heading_deg"}}``) is the ``--starts`` file that
-  makes ``companion plan`` plan from the same states.
+  that epoch's start, ``{UAV: {"position_m", "heading_deg", "speed_mps"}}``) is the
+  ``--starts`` file that makes ``companion plan`` plan from the same states.
 - Closest approach is measured from the flown track (segments between samples, exact
   point-segment distance, vectorised) to every threat of the mission: the known ones and all
   pop-ups (the SITL world's truth, detected or not). ``lethal_margin_m`` is the smallest
@@ -77,6 +78,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -368,6 +370,7 @@ def build_report(
     *,
     reason: str | None = None,
     extra_events: Sequence[Mapping[str, Any]] = (),
+    mission_file: Path | None = None,
 ) -> dict[str, Any]:
     """The mission report (schema in the module docstring), JSON-safe.
 
@@ -382,6 +385,8 @@ def build_report(
         ``"complete"`` only without a reason and with every target visited.
     extra_events
         The runner's own events (``{"t_s", "kind", ...}``), merged into ``events``.
+    mission_file
+        The mission's TOML file (tools such as ``tools/plot_run.py`` read it back).
     """
     vehicles = {u.id: vehicles.get(u.id) for u in mission.uavs}
     targets = _targets(mission, vehicles)
@@ -392,6 +397,7 @@ def build_report(
     return json_safe(
         {
             "mission": mission.name,
+            "mission_file": None if mission_file is None else str(Path(mission_file).resolve()),
             "status": "complete" if reason is None else "incomplete",
             "reason": reason,
             "targets": targets,

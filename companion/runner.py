@@ -638,7 +638,8 @@ def _finish(
     """Build the report, close the recording, merge and verify it, write and print."""
     out = config.out_dir
     vehicles = {u.id: _read_json(out / "vehicles" / f"{u.id}.json") for u in mission.uavs}
-    report = build_report(mission, vehicles, reason=state.reason, extra_events=state.events)
+    report = build_report(mission, vehicles, reason=state.reason, extra_events=state.events,
+                          mission_file=config.mission_path)
     if world is not None:
         _log_outcome(world, report, state)
         world.close()
@@ -648,7 +649,11 @@ def _finish(
     except RecordingError as exc:
         state.note("recording_failed", f"recording: {exc}")
         report = build_report(
-            mission, vehicles, reason=state.reason or f"recording: {exc}", extra_events=state.events
+            mission,
+            vehicles,
+            reason=state.reason or f"recording: {exc}",
+            extra_events=state.events,
+            mission_file=config.mission_path,
         )
     write_json_atomic(out / "report.json", report)
     os.chmod(out / "report.json", 0o644)  # a report to share (mkstemp makes it 0600)

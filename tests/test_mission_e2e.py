@@ -17,7 +17,7 @@ import pytest
 
 from companion.log import recording_entities, uav_path, verify_recording
 from companion.mission import load_mission
-from tests.conftest import spread_misses
+from tests.conftest import PNG_MAGIC, spread_misses
 
 # one xdist worker runs every flight of this module: each module fixture flies once
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("mission_e2e")]
@@ -156,6 +156,21 @@ def test_case_study_recording_has_every_vehicle(case_run: Any) -> None:
     for u in load_mission(CASE).uavs:
         for leaf in ("pose", "track", "path", "trajectory"):
             assert uav_path(u.id, leaf) in entities, (u.id, leaf)
+
+
+def test_plot_run_draws_the_run_from_its_report_alone(case_run: Any, tmp_path: Path) -> None:
+    # the README's figure command: the report names the mission file it flew
+    flavor, _rc, report, _text, out = case_run
+    assert report["mission_file"] == str(CASE.resolve()), flavor
+    png = tmp_path / "run.png"
+    subprocess.run(
+        [sys.executable, "tools/plot_run.py", str(out), "--out", str(png)],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+        timeout=120,
+    )
+    assert png.read_bytes().startswith(PNG_MAGIC)
 
 
 def test_popup_both_threats_detected_replanned_and_second_target_reached(popup_run: Any) -> None:

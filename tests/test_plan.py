@@ -5,12 +5,20 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
 from companion.geometry import compass_deg_to_heading_rad, polyline_clearance
 from companion.mission import Mission, load_mission
-from companion.plan import EpochInput, MissionPlan, VehicleStart, plan_epoch, tg_turn_radius_m
+from companion.plan import (
+    EpochInput,
+    MissionPlan,
+    VehicleStart,
+    plan_epoch,
+    tg_accel_mps2,
+    tg_turn_radius_m,
+)
 
 MISSIONS = Path(__file__).resolve().parents[1] / "missions"
 
@@ -28,7 +36,9 @@ def _plan(
     return plan_epoch(EpochInput(mission, threats, starts, tuple(open_targets), lethal))
 
 
-def _assert_trajectories_keep_the_plan(mission: Mission, plan: MissionPlan) -> int:
+def _assert_trajectories_keep_the_plan(
+    mission: Mission, plan: MissionPlan, plan_starts: dict[str, VehicleStart] | None = None
+) -> int:
     """Every member arrives on its target's boundary at TOT*, not before, within its turn-rate
     bound and clear of every lethal radius (and of the keep-out margin around it, for the
     candidates whose trajectories were checked). Returns the number of trajectories checked."""
@@ -51,6 +61,12 @@ def _assert_trajectories_keep_the_plan(mission: Mission, plan: MissionPlan) -> i
             inside = np.nonzero(d < target.radar_radius_m - 1.0)[0]
             first_in = s["t_s"][inside[0]] if len(inside) else math.inf
             assert first_in >= traj.duration_s - 0.5, (tid, u, traj.duration_s - first_in)
+            v0 = plan_starts[u].speed_mps if plan_starts else None
+            slowing_loiter = team.tot.choices[u].orbits and v0 is not None and v0 > traj.speed_mps
+            if v0 is not None and not slowing_loiter:  # (a loiter slowing down keeps a step)
+                assert s["speed_mps"][0] == pytest.approx(v0), (tid, u)
+                dv = np.abs(np.diff(s["speed_mps"])) / np.maximum(np.diff(s["t_s"]), 1e-9)
+                assert np.all(dv <= tg_accel_mps2(mission, uav) * (1 + 1e-9)), (tid, u)
             clearance = polyline_clearance(xy, threats)
             assert np.all(clearance > lethal), (tid, u)
             if team.tot.choices[u].candidate < mission.planner.k:  # checked as flown
@@ -59,11 +75,26 @@ def _assert_trajectories_keep_the_plan(mission: Mission, plan: MissionPlan) -> i
     return checked
 
 
+#: The case study's first target layout, on which the epoch below was recorded.
+FIRST_LAYOUT_M = {
+    "T1": (-6000.0, 22000.0),
+    "T2": (12000.0, 21000.0),
+    "T3": (22000.0, 8000.0),
+    "T4": (22000.0, -10000.0),
+    "T5": (10000.0, -21000.0),
+    "T6": (18000.0, -2000.0),
+}
+
+
 def test_a_reassigned_team_after_a_strike_flies_exactly_its_tot(case):
     """Recorded from a flight: five vehicles leaving T6's boundary for T4, four of them
     starting with a U-turn. With the turn radius set by the agreed speed, the TG could match
     the length at the top speed but not at the agreed 120 m/s (its initial turn could not be
     compensated at the smaller radius): four members reached T4's boundary 10 s early."""
+    case = msgspec.structs.replace(
+        case,
+        targets=[msgspec.structs.replace(t, position_m=FIRST_LAYOUT_M[t.id]) for t in case.targets],
+    )
     recorded = {
         "uav1": ((19771.180211577688, -1871.6129636551386), 289.7598584356899),
         "uav2": ((19771.207943804242, -1871.6171216512594), 289.7598584356899),
@@ -85,19 +116,23 @@ def test_a_reassigned_team_after_a_strike_flies_exactly_its_tot(case):
         assert all(p.speed_mps / abs(p.turn_rate_rad_s) == pytest.approx(radius) for p in turning)
 
 
+@pytest.mark.parametrize("with_speed", [False, True], ids=["speed-unknown", "speed-known"])
 @pytest.mark.parametrize("seed", range(6))
-def test_random_starts_give_trajectories_that_keep_the_plan(case, seed):
-    """Vehicles anywhere in the region with any heading, any subset of targets open."""
+def test_random_starts_give_trajectories_that_keep_the_plan(case, seed, with_speed):
+    """Vehicles anywhere in the region with any heading (and any speed), any subset of targets
+    open. With the speed known, every trajectory also starts at it and changes speed no
+    faster than the TG's acceleration."""
     rng = np.random.default_rng(seed)
     reg = case.mission.region_m
     starts = {
         u.id: VehicleStart(
             (rng.uniform(reg.east_min, reg.east_max), rng.uniform(reg.north_min, reg.north_max)),
             rng.uniform(-math.pi, math.pi),
+            rng.uniform(u.speed_min_mps, u.speed_max_mps) if with_speed else None,
         )
         for u in case.uavs
     }
     ids = [t.id for t in case.targets]
     open_targets = sorted(rng.choice(ids, size=rng.integers(1, len(ids) + 1), replace=False))
     plan = _plan(case, starts, list(open_targets))
-    _assert_trajectories_keep_the_plan(case, plan)
+    _assert_trajectories_keep_the_plan(case, plan, starts)

@@ -331,3 +331,67 @@ def test_dubins_bridge_reaches_the_end_pose_no_shorter_than_the_chord(a, b):
     assert math.remainder(state[2] - b[2], 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
     assert s0 >= math.hypot(b[0] - a[0], b[1] - a[1]) - 1e-9
     assert s0 <= math.hypot(b[0] - a[0], b[1] - a[1]) + 4 * math.pi * R  # never a wasted loop
+
+
+# -- speed ramps: a trajectory that starts at the speed the vehicle has ----------------------
+
+ACCEL = 2.0  # m/s^2
+
+
+@PROPS
+@given(
+    paths(min_leg_r=2.0, max_leg_r=12.0),
+    st.floats(0.5 * SPEED, 1.5 * SPEED),
+    st.floats(0.6, 1.0),
+    st.one_of(st.none(), st.floats(-math.pi, math.pi)),
+)
+def test_a_ramp_starts_at_the_vehicle_speed_and_flies_the_same_geometry(w, v0, share, h0):
+    radius = 1.5 * SPEED / RATE  # the geometry of the fastest speed: slower ones stay in bounds
+    plain = build_trajectory(w, speed_mps=SPEED, turn_rate_rad_s=RATE, turn_radius_m=radius,
+                             initial_heading_rad=h0)
+    v = share * 1.5 * SPEED
+    tr = build_trajectory(w, speed_mps=v, turn_rate_rad_s=RATE, turn_radius_m=radius,
+                          initial_heading_rad=h0, initial_speed_mps=v0, accel_mps2=ACCEL)
+    assert tr.length_m == pytest.approx(plain.length_m, rel=1e-12)  # same primitives
+    s = tr.sample_array(0.05)
+    assert s["speed_mps"][0] == pytest.approx(v0)
+    dv = np.abs(np.diff(s["speed_mps"])) / np.maximum(np.diff(s["t_s"]), 1e-12)
+    assert np.all(dv <= ACCEL * (1 + 1e-9))
+    assert np.all(np.abs(s["turn_rate_rad_s"]) <= RATE * (1 + 1e-12))
+    assert tr.max_turn_rate_rad_s <= RATE * (1 + 1e-12)
+    ramp_s = abs(v - v0) / ACCEL
+    ramp_m = 0.5 * (v + v0) * ramp_s
+    assume(ramp_m < tr.length_m)
+    assert tr.duration_s == pytest.approx(ramp_s + (tr.length_m - ramp_m) / v, rel=1e-12)
+    end = tr.sample(tr.duration_s)
+    assert (end.east_m, end.north_m) == pytest.approx(tuple(w[-1]), abs=1e-6)
+    # the follower steps through the same reference
+    from companion.trajectory import TrajectoryFollower
+
+    f = TrajectoryFollower(tr)
+    for t in s["t_s"][1:40]:
+        sp = f.at(float(t))
+        ref = tr.sample(float(t))
+        assert (sp.east_m, sp.north_m, sp.speed_mps) == pytest.approx(
+            (ref.east_m, ref.north_m, ref.speed_mps), abs=1e-9
+        )
+
+
+@PROPS
+@given(st.floats(3000.0, 30000.0), st.floats(60.0, 160.0), st.floats(0.6, 1.4), st.floats(0.5, 4.0))
+def test_cruise_speed_flies_the_path_in_exactly_the_time_given(path_m, v0, ratio, accel):
+    from companion.trajectory import SpeedRamp
+
+    flying_s = path_m / (ratio * v0)
+    v = SpeedRamp.cruise_speed(path_m, flying_s, v0, accel)
+    assume(math.isfinite(v))
+    ramp = SpeedRamp(v0, v, accel)
+    assume(ramp.length_m <= path_m)
+    assert ramp.t_at(path_m) == pytest.approx(flying_s, rel=1e-9)
+    assert ramp.s_at(flying_s) == pytest.approx(path_m, rel=1e-9)
+
+
+def test_a_loiter_cannot_start_by_slowing_down():
+    with pytest.raises(ValueError, match="loiter"):
+        build_trajectory([[0, 0], [5000, 0]], speed_mps=SPEED, turn_rate_rad_s=RATE,
+                         loiter_turns=1, initial_speed_mps=1.2 * SPEED, accel_mps2=ACCEL)

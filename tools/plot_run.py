@@ -99,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
     mission = args.mission
     if mission is None:
         report = json.loads((args.run_dir / "report.json").read_text())
+        if not report.get("mission_file"):
+            ap.error(f"{args.run_dir / 'report.json'}: no mission_file; pass --mission")
         mission = Path(report["mission_file"])
     plot_run(args.run_dir, mission, args.out)
     print(f"wrote {args.out}")

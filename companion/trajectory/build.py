@@ -65,7 +65,7 @@ from companion.trajectory.dubins import (
     pieces_length_m,
 )
 from companion.trajectory.primitives import Primitive, end_state, evaluate, make_primitive
-from companion.trajectory.trajectory import CornerReport, Trajectory
+from companion.trajectory.trajectory import CornerReport, SpeedRamp, Trajectory
 
 __all__ = ["build_trajectory"]
 
@@ -526,6 +526,8 @@ def build_trajectory(
     mode: str = "matched",
     kappa: float | None = None,
     turn_radius_m: float | None = None,
+    initial_speed_mps: float | None = None,
+    accel_mps2: float | None = None,
 ) -> Trajectory:
     """Turn a waypoint path into a flyable trajectory (paper Sec. III-D, Algorithms 1 and 2).
 
@@ -553,6 +555,12 @@ def build_trajectory(
         fastest speed the vehicle may be given, the geometry and so the length no longer
         depend on ``V``: any speed then flies the length its TOT was planned on. Loiter orbits
         keep ``V / c`` (each stays ``2 pi / c`` s).
+    initial_speed_mps, accel_mps2 : float, optional
+        The speed the vehicle flies at the start and the acceleration it may use: the
+        trajectory then starts at that speed and changes to ``V`` at that constant rate
+        (:class:`~companion.trajectory.trajectory.SpeedRamp`), a reference the airframe can
+        fly. The path's arcs stay within the turn-rate bound for any speed up to
+        ``turn_radius_m * c``; a loiter (radius ``V / c``) must not start faster than ``V``.
 
     Returns
     -------
@@ -598,6 +606,11 @@ def build_trajectory(
         reports.update(_reports(mv, b.prims[first:], legs, w, index, radius_m))
     b.straight_to((float(w[-1][0]), float(w[-1][1])), "leg")
     corners = tuple(reports.get(i, _straight_report(i, legs, index)) for i in range(1, len(w) - 1))
+    ramp = None
+    if initial_speed_mps is not None and accel_mps2 is not None and initial_speed_mps != speed_mps:
+        if loiter_turns and initial_speed_mps > speed_mps:
+            raise ValueError("a loiter cannot start faster than V: its radius is V / c")
+        ramp = SpeedRamp(float(initial_speed_mps), float(speed_mps), float(accel_mps2))
     return Trajectory(
         np.asarray(waypoints_m, dtype=float),
         speed_mps,
@@ -608,6 +621,7 @@ def build_trajectory(
         float(np.sum(legs.length_m)),
         loiter_m,
         mode_used,
+        ramp,
     )
 
 

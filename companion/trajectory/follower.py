@@ -87,21 +87,22 @@ class TrajectoryFollower:
     def at(self, t_s: float) -> Setpoint:
         """Setpoint at time ``t_s`` (s from the trajectory's start); sets the clock there."""
         t0 = self._tab.t0
-        t = t_s if t_s > 0.0 else 0.0
+        t = self._traj.table_time(t_s) if t_s > 0.0 else 0.0
         i = self._i
         if not (t0[i] <= t and (i == self._last or t < t0[i + 1])):
             i = max(0, bisect.bisect_right(t0, t) - 1)
             self._i = i
         self._t = t_s
-        sp = sample_table(self._tab, i, t)
+        sp = self._traj.at_speed(sample_table(self._tab, i, t), t_s)
         self._sp = sp if t_s >= 0.0 else sp._replace(t_s=t_s)
         return self._sp
 
     def step(self, dt_s: float) -> Setpoint:
         """Advance the clock by ``dt_s`` seconds and return the setpoint there."""
-        t = self._t + dt_s
-        if t < 0.0:
-            return self.at(t)
+        t_s = self._t + dt_s
+        if t_s < 0.0:
+            return self.at(t_s)
+        t = t_s if self._traj.ramp is None else self._traj.table_time(t_s)
         t0 = self._tab.t0
         i = self._i
         last = self._last
@@ -110,8 +111,9 @@ class TrajectoryFollower:
         if t < t0[i]:
             i = max(0, bisect.bisect_right(t0, t) - 1)
         self._i = i
-        self._t = t
-        self._sp = sample_table(self._tab, i, t)
+        self._t = t_s
+        sp = sample_table(self._tab, i, t)
+        self._sp = sp if self._traj.ramp is None else self._traj.at_speed(sp, t_s)
         return self._sp
 
     def restart(

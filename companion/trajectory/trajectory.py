@@ -13,6 +13,12 @@ start times + the closed form of the primitive (no integration, no accumulated e
 - :meth:`Trajectory.sample_array` arrays at a fixed ``dt_s`` (numpy), the last sample exactly
   at ``duration_s``.
 
+With a :class:`SpeedRamp` (``ramp``) the trajectory starts at the speed ``v0`` the vehicle
+has (the previous reference's) and changes to ``speed_mps`` at a constant acceleration, so its
+reference never asks for a speed step the airframe cannot fly. The geometry is the same; only
+the time law changes: ``s(t) = v0 t + a t^2 / 2`` until the ramp ends, ``speed_mps`` after,
+and the turn rate of an arc is ``v(t) / R`` (below the bound while accelerating).
+
 Outside ``[0, duration_s]`` a trajectory holds its start state (t < 0) or flies on straight
 at its final heading (t > duration): a fixed-wing vehicle cannot stop.
 Headings in setpoints and arrays are wrapped to [-pi, pi] (ENU math convention).
@@ -30,7 +36,7 @@ from numpy.typing import NDArray
 
 from companion.trajectory.primitives import Primitive, end_state, evaluate
 
-__all__ = ["CornerReport", "Setpoint", "Trajectory"]
+__all__ = ["CornerReport", "Setpoint", "SpeedRamp", "Trajectory"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -102,6 +108,91 @@ class _Table(NamedTuple):
     w: list[float]
     r: list[float]
     v: float
+
+
+@dataclass(frozen=True, slots=True)
+class SpeedRamp:
+    """Constant-acceleration change from ``v0_mps`` to ``v_mps`` at ``accel_mps2`` (> 0), then
+    constant ``v_mps``: the time law ``s(t)`` of a trajectory that starts at another speed."""
+
+    v0_mps: float
+    v_mps: float
+    accel_mps2: float
+
+    def __post_init__(self) -> None:
+        if not (self.v0_mps > 0.0 and self.v_mps > 0.0 and self.accel_mps2 > 0.0):
+            raise ValueError(f"SpeedRamp needs positive speeds and acceleration, got {self!r}")
+
+    @property
+    def duration_s(self) -> float:
+        """Time the speed change takes, s."""
+        return abs(self.v_mps - self.v0_mps) / self.accel_mps2
+
+    @property
+    def length_m(self) -> float:
+        """Distance flown during the speed change, m."""
+        return 0.5 * (self.v0_mps + self.v_mps) * self.duration_s
+
+    @property
+    def _signed_accel(self) -> float:
+        return math.copysign(self.accel_mps2, self.v_mps - self.v0_mps)
+
+    def s_at(self, t_s: float) -> float:
+        """Distance flown after ``t_s`` >= 0 seconds, m."""
+        tr = self.duration_s
+        if t_s <= tr:
+            return self.v0_mps * t_s + 0.5 * self._signed_accel * t_s * t_s
+        return self.length_m + self.v_mps * (t_s - tr)
+
+    def s_array(self, t_s: NDArray[np.float64]) -> NDArray[np.float64]:
+        """:meth:`s_at` on an array of times >= 0."""
+        tr = self.duration_s
+        tc = np.minimum(t_s, tr)
+        ramp = self.v0_mps * tc + 0.5 * self._signed_accel * tc * tc
+        return np.asarray(ramp + self.v_mps * np.maximum(t_s - tr, 0.0), dtype=float)
+
+    def speed_at(self, t_s: float) -> float:
+        """Speed at ``t_s`` >= 0, m/s."""
+        if t_s >= self.duration_s:
+            return self.v_mps
+        return self.v0_mps + self._signed_accel * t_s
+
+    def speed_array(self, t_s: NDArray[np.float64]) -> NDArray[np.float64]:
+        """:meth:`speed_at` on an array of times >= 0."""
+        tc = np.minimum(t_s, self.duration_s)
+        return np.asarray(self.v0_mps + self._signed_accel * tc, dtype=float)
+
+    def t_at(self, s_m: float) -> float:
+        """Time at which ``s_m`` >= 0 metres have been flown, s."""
+        if s_m >= self.length_m:
+            return self.duration_s + (s_m - self.length_m) / self.v_mps
+        a = self._signed_accel  # v0 t + a t^2 / 2 = s, the root reached first
+        disc = max(self.v0_mps * self.v0_mps + 2.0 * a * s_m, 0.0)
+        return 2.0 * s_m / (self.v0_mps + math.sqrt(disc))
+
+    @staticmethod
+    def cruise_speed(path_m: float, flying_s: float, v0_mps: float, accel_mps2: float) -> float:
+        """The cruise speed ``v`` whose ramp from ``v0_mps`` flies ``path_m`` in ``flying_s``.
+
+        ``path_m + (v - v0) |v - v0| / (2 a) = v * flying_s`` (the ramp's deficit or surplus
+        of distance against flying at ``v`` throughout), solved in closed form. Returns nan
+        when no such speed exists (the path is too short for the ramp at any speed).
+        """
+        a, v0, f, p = accel_mps2, v0_mps, flying_s, path_m
+        if not (f > 0.0 and p > 0.0):
+            return math.nan
+        if abs(p / f - v0) <= 1e-12 * v0:
+            return v0
+        if p / f > v0:  # accelerate: v^2 - 2 (v0 + a f) v + v0^2 + 2 a p = 0, smaller root
+            b = v0 + a * f
+            disc = b * b - v0 * v0 - 2.0 * a * p
+            return b - math.sqrt(disc) if disc >= 0.0 else math.nan
+        b = v0 - a * f  # decelerate: v^2 - 2 (v0 - a f) v + v0^2 - 2 a p = 0, larger root
+        disc = b * b - v0 * v0 + 2.0 * a * p
+        if disc < 0.0:
+            return math.nan
+        v = b + math.sqrt(disc)
+        return v if 0.0 < v <= v0 else math.nan
 
 
 def make_table(prims: tuple[Primitive, ...], speed_mps: float) -> _Table:
@@ -177,6 +268,9 @@ class Trajectory:
         Length of the loiter orbits flown at the start (``turns * 2 pi R``).
     mode : str
         ``"matched"``, ``"min_time"``, ``"through"`` or ``"kappa"`` (one kappa for all corners).
+    ramp : SpeedRamp or None
+        The speed change at the start (from the speed the vehicle has); None: ``speed_mps``
+        from the start.
     """
 
     waypoints_m: NDArray[np.float64]
@@ -188,6 +282,7 @@ class Trajectory:
     path_length_m: float
     loiter_length_m: float
     mode: str
+    ramp: SpeedRamp | None = None
     _table: _Table = field(init=False, repr=False)
     _starts_m: NDArray[np.float64] = field(init=False, repr=False)
 
@@ -217,13 +312,38 @@ class Trajectory:
 
     @property
     def duration_s(self) -> float:
-        """Time to fly the trajectory at ``speed_mps``, s."""
-        return self.length_m / self.speed_mps
+        """Time to fly the trajectory (at ``speed_mps``, after the ramp if any), s."""
+        if self.ramp is None:
+            return self.length_m / self.speed_mps
+        return self.ramp.t_at(self.length_m)
 
     @property
     def max_turn_rate_rad_s(self) -> float:
-        """Largest |u1| over the primitives, rad/s."""
-        return max(abs(p.turn_rate_rad_s) for p in self.primitives)
+        """Largest |u1| over the primitives (at the fastest speed flown on each), rad/s."""
+        ramp = self.ramp
+        if ramp is None or ramp.v0_mps <= self.speed_mps:
+            return max(abs(p.turn_rate_rad_s) for p in self.primitives)
+        return max(
+            abs(p.turn_rate_rad_s)
+            * (ramp.speed_at(ramp.t_at(p.s0_m)) if p.s0_m < ramp.length_m else self.speed_mps)
+            / self.speed_mps
+            for p in self.primitives
+        )
+
+    def table_time(self, t_s: float) -> float:
+        """The time of the constant-speed lookup table at which the vehicle is at ``t_s``
+        (``s(t) / speed_mps``; ``t_s`` itself without a ramp or before the start)."""
+        if self.ramp is None or t_s <= 0.0:
+            return t_s
+        return self.ramp.s_at(t_s) / self.speed_mps
+
+    def at_speed(self, sp: Setpoint, t_s: float) -> Setpoint:
+        """A table setpoint re-timed to ``t_s`` with the ramp's speed and turn rate there."""
+        if self.ramp is None:
+            return sp
+        v = self.ramp.speed_at(max(t_s, 0.0))
+        rate = sp.turn_rate_rad_s * v / self.speed_mps
+        return sp._replace(t_s=t_s, speed_mps=v, turn_rate_rad_s=rate)
 
     @property
     def max_deviation_m(self) -> float:
@@ -242,9 +362,9 @@ class Trajectory:
 
     def sample(self, t_s: float) -> Setpoint:
         """The setpoint at ``t_s`` seconds from the start (cheap, ``math`` only)."""
-        t = t_s if t_s > 0.0 else 0.0
-        sp = sample_table(self._table, self.index_at(t), t)
-        return sp if t_s > 0.0 else sp._replace(t_s=t_s)
+        t = self.table_time(t_s) if t_s > 0.0 else 0.0
+        sp = self.at_speed(sample_table(self._table, self.index_at(t), t), t_s)
+        return sp if t_s > 0.0 and self.ramp is None else sp._replace(t_s=t_s)
 
     def sample_array(self, dt_s: float) -> dict[str, NDArray[np.float64]]:
         """The trajectory sampled every ``dt_s`` seconds, plus exactly at ``duration_s``.
@@ -263,6 +383,11 @@ class Trajectory:
             t = np.append(t, dur)
         else:
             t[-1] = dur
-        out = evaluate(self.primitives, self._starts_m, t * self.speed_mps)
+        if self.ramp is None:
+            s_m, speed = t * self.speed_mps, np.full_like(t, self.speed_mps)
+        else:
+            s_m, speed = self.ramp.s_array(t), self.ramp.speed_array(t)
+        out = evaluate(self.primitives, self._starts_m, s_m)
         out["heading_rad"] = np.remainder(out["heading_rad"] + math.pi, _TWO_PI) - math.pi
-        return {"t_s": t, **out, "speed_mps": np.full_like(t, self.speed_mps)}
+        out["turn_rate_rad_s"] = out["turn_rate_rad_s"] * speed / self.speed_mps
+        return {"t_s": t, **out, "speed_mps": speed}
