@@ -61,6 +61,7 @@ from companion.plan import (
     boundary_candidates,
     cost_row,
     flyable_candidates,
+    flyable_count,
     member_limits,
     team_plan,
     threat_graph,
@@ -759,7 +760,7 @@ class Agent:
                 self.me,
                 start_e,
                 boundary_candidates(m, mine, wide, threats),
-                m.planner.k,
+                flyable_count(m),
                 threats_m=threats,
                 lethal_radius_m=lethal,
             )

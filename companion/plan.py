@@ -57,6 +57,7 @@ __all__ = [
     "assign_targets",
     "boundary_candidates",
     "flyable_candidates",
+    "flyable_count",
     "cost_row",
     "initial_starts",
     "plan_epoch",
@@ -256,15 +257,18 @@ def flyable_candidates(
     are built with the turn radius :func:`tg_turn_radius_m`, the one
     :func:`vehicle_trajectory` flies at every agreed speed, so the length planned on is the
     length flown (with ``R = V / c`` it is not: what the TG can compensate changes with R,
-    and a slower speed may need a longer trajectory). Candidates beyond the first ``n`` keep
-    their path lengths; should TOT* pick one whose trajectory is longer or shorter, the speed
-    reserve of ``member_limits`` absorbs it.
+    and a slower speed may need a longer trajectory). Without threats, candidates beyond the
+    first ``n`` keep their path lengths (the speed reserve of ``member_limits`` absorbs small
+    differences).
 
     With ``threats_m`` and ``lethal_radius_m``, a candidate whose trajectory (not just its
     waypoint path: corners and turns deviate from it) comes closer to a threat than its lethal
     radius plus ``planner.lethal_margin_m`` (the paths' keep-out, which also leaves room for
-    tracking errors) is dropped, and the next one is built in its place: the first ``n`` of the
-    result (what the coordination functions are built on) are all checked as flown.
+    tracking errors) is dropped, and the next one is built in its place; candidates beyond the
+    ``n`` kept are dropped too, so every candidate offered (to the coordination functions and
+    to the adaptive k of :func:`team_plan`) was checked as flown and is planned on its flown
+    length. (An unchecked one, planned on its path length, was once chosen whose initial
+    U-turn made it 1.9 km longer: 8.5 s late.)
     """
     u = mission.uav(uav_id)
     v_max = u.speed_max_mps
@@ -273,10 +277,11 @@ def flyable_candidates(
     threats = np.zeros((0, 2)) if threats_m is None else np.asarray(threats_m, dtype=float)
     keep_out = _keep_out_m(mission, lethal_radius_m)
     check = keep_out is not None and len(keep_out) == len(threats)
-    kept = 0
+    kept = built = 0
     for j in range(len(lengths)):
         if kept == n:
             break
+        built = j + 1
         traj = build_trajectory(
             bc.waypoints[j],
             speed_mps=v_max,
@@ -290,11 +295,20 @@ def flyable_candidates(
             track = np.column_stack([s["east_m"], s["north_m"]])
             keep[j] = bool(np.all(polyline_clearance(track, threats) > keep_out))
         kept += int(keep[j])
+    if check:  # candidates beyond those built are not known to fly clear: never offered
+        keep[built:] = False
     return BoundaryCandidates(
         tuple(w for w, k in zip(bc.waypoints, keep, strict=True) if k),
         lengths[keep],
         bc.threat_costs[keep],
     )
+
+
+def flyable_count(mission: Mission) -> int:
+    """How many candidates :func:`flyable_candidates` builds and checks per member: twice
+    ``planner.k`` (one doubling of the paper's adaptive k; loiter orbits go on from there),
+    at most ``intercept.k_max``."""
+    return max(mission.planner.k, min(2 * mission.planner.k, mission.intercept.k_max))
 
 
 def _tg_turn_rate_rad_s(mission: Mission, uav: Uav) -> float:
@@ -508,7 +522,7 @@ def plan_epoch(epoch: EpochInput) -> MissionPlan:
                 u,
                 epoch.starts[u],
                 bc,
-                mission.planner.k,
+                flyable_count(mission),
                 threats_m=epoch.threats_m,
                 lethal_radius_m=lethal,
             )

@@ -40,8 +40,8 @@ def _assert_trajectories_keep_the_plan(
     mission: Mission, plan: MissionPlan, plan_starts: dict[str, VehicleStart] | None = None
 ) -> int:
     """Every member arrives on its target's boundary at TOT*, not before, within its turn-rate
-    bound and clear of every lethal radius (and of the keep-out margin around it, for the
-    candidates whose trajectories were checked). Returns the number of trajectories checked."""
+    bound and clear of every lethal radius and of the keep-out margin around it. Returns the
+    number of trajectories checked."""
     threats = np.array([t.position_m for t in mission.threats], dtype=float)
     lethal = np.array([t.lethal_radius_m for t in mission.threats], dtype=float)
     checked = 0
@@ -68,9 +68,8 @@ def _assert_trajectories_keep_the_plan(
                 dv = np.abs(np.diff(s["speed_mps"])) / np.maximum(np.diff(s["t_s"]), 1e-9)
                 assert np.all(dv <= tg_accel_mps2(mission, uav) * (1 + 1e-9)), (tid, u)
             clearance = polyline_clearance(xy, threats)
-            assert np.all(clearance > lethal), (tid, u)
-            if team.tot.choices[u].candidate < mission.planner.k:  # checked as flown
-                assert np.all(clearance > lethal + mission.planner.lethal_margin_m), (tid, u)
+            # every candidate offered was checked as flown (flyable_candidates)
+            assert np.all(clearance > lethal + mission.planner.lethal_margin_m), (tid, u)
             checked += 1
     return checked
 
@@ -136,3 +135,40 @@ def test_random_starts_give_trajectories_that_keep_the_plan(case, seed, with_spe
     open_targets = sorted(rng.choice(ids, size=rng.integers(1, len(ids) + 1), replace=False))
     plan = _plan(case, starts, list(open_targets))
     _assert_trajectories_keep_the_plan(case, plan, starts)
+
+
+def test_flyable_candidates_offers_only_candidates_checked_as_flown(case):
+    """Every candidate offered to the team (the adaptive k included) has its TG trajectory's
+    length and was checked clear of the keep-out: none is planned on a bare path length."""
+    from companion.plan import (
+        boundary_candidates,
+        flyable_candidates,
+        flyable_count,
+        threat_graph,
+        vehicle_candidates,
+    )
+    from companion.trajectory import build_trajectory
+
+    threats = np.array([t.position_m for t in case.threats], dtype=float)
+    lethal = np.array([t.lethal_radius_m for t in case.threats], dtype=float)
+    start = VehicleStart((-23000.0, -15000.0), math.radians(200.0))  # a U-turn onto the paths
+    wide = vehicle_candidates(
+        threat_graph(case, threats), case, start, ["T5"], k=case.intercept.k_max,
+        uav_id="uav3", lethal_radius_m=lethal,
+    )["T5"]
+    bc = boundary_candidates(case, "T5", wide, threats)
+    n = flyable_count(case)
+    fly = flyable_candidates(
+        case, "uav3", start, bc, n, threats_m=threats, lethal_radius_m=lethal
+    )
+    assert len(bc.lengths_m) > n >= len(fly.lengths_m) > 0
+    uav = case.uav("uav3")
+    for w, length in zip(fly.waypoints, fly.lengths_m, strict=True):
+        traj = build_trajectory(
+            w, speed_mps=uav.speed_max_mps, turn_rate_rad_s=0.9 * uav.turn_rate_max_rad_s,
+            initial_heading_rad=start.heading_rad, turn_radius_m=tg_turn_radius_m(case, uav),
+        )
+        assert traj.length_m == pytest.approx(length, rel=1e-12)
+        s = traj.sample_array(0.25)
+        xy = np.column_stack([s["east_m"], s["north_m"]])
+        assert np.all(polyline_clearance(xy, threats) > lethal + case.planner.lethal_margin_m)
