@@ -329,11 +329,6 @@ def tg_accel_mps2(mission: Mission, uav: Uav) -> float:
     return mission.trajectory.accel_margin * uav.accel_max_mps2
 
 
-def _ramped_tot_s(length_m: np.ndarray, v: float, v0: float, a: float) -> np.ndarray:
-    """Time to fly ``length_m`` at cruise ``v`` after a ramp from ``v0`` at ``a``."""
-    return (np.asarray(length_m, dtype=float) + (v - v0) * abs(v - v0) / (2.0 * a)) / v
-
-
 def tg_turn_radius_m(mission: Mission, uav: Uav) -> float:
     """The turn radius of every planned trajectory of ``uav``: that of its top speed at the
     TG's turn rate. Slower speeds fly the same geometry below the turn-rate bound."""
@@ -365,9 +360,12 @@ def member_limits(
     lo, hi = u.speed_min_mps + reserve, u.speed_max_mps - reserve
     if start.speed_mps is not None and lengths_m is not None and len(lengths_m):
         a, v0 = tg_accel_mps2(mission, u), float(start.speed_mps)
-        lengths = np.asarray(lengths_m, dtype=float)
-        hi_eff = float(np.min(lengths / _ramped_tot_s(lengths, hi, v0, a)))
-        lo_eff = float(np.max(lengths / _ramped_tot_s(lengths, lo, v0, a)))
+
+        def effective(v: float) -> list[float]:  # L / (time to fly L ramping to cruise v)
+            ramp = SpeedRamp(v0, v, a)
+            return [float(length) / ramp.t_at(float(length)) for length in lengths_m]
+
+        hi_eff, lo_eff = min(effective(hi)), max(effective(lo))
         if 0.0 < lo_eff < hi_eff:
             lo, hi = lo_eff, hi_eff
     return {
@@ -463,13 +461,12 @@ def vehicle_trajectory(
     traj = build(min(choice.speed_mps, uav.speed_max_mps), None)
     path_m = traj.length_m - traj.loiter_length_m
     flying_s = team.tot.tot_s - choice.orbits * 2.0 * math.pi / c
-    speed = path_m / flying_s
     v0 = start.speed_mps
     if v0 is not None:
         ramped = SpeedRamp.cruise_speed(path_m, flying_s, v0, tg_accel_mps2(mission, uav))
         if math.isfinite(ramped) and not (choice.orbits and v0 > ramped):
             return build(float(np.clip(ramped, uav.speed_min_mps, uav.speed_max_mps)), v0)
-    speed = float(np.clip(speed, uav.speed_min_mps, uav.speed_max_mps))
+    speed = float(np.clip(path_m / flying_s, uav.speed_min_mps, uav.speed_max_mps))
     return traj if abs(speed - traj.speed_mps) <= 1e-12 * speed else build(speed, None)
 
 

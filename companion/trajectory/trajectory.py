@@ -363,8 +363,10 @@ class Trajectory:
     def sample(self, t_s: float) -> Setpoint:
         """The setpoint at ``t_s`` seconds from the start (cheap, ``math`` only)."""
         t = self.table_time(t_s) if t_s > 0.0 else 0.0
-        sp = self.at_speed(sample_table(self._table, self.index_at(t), t), t_s)
-        return sp if t_s > 0.0 and self.ramp is None else sp._replace(t_s=t_s)
+        sp = sample_table(self._table, self.index_at(t), t)
+        if self.ramp is not None:
+            return self.at_speed(sp, t_s)
+        return sp if t_s > 0.0 else sp._replace(t_s=t_s)
 
     def sample_array(self, dt_s: float) -> dict[str, NDArray[np.float64]]:
         """The trajectory sampled every ``dt_s`` seconds, plus exactly at ``duration_s``.
