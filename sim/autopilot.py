@@ -74,7 +74,7 @@ __all__ = [
 ]
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -266,6 +266,9 @@ class Counters:
     setpoints: int = 0
     setpoints_ignored: int = 0
     setpoints_malformed: int = 0
+    setpoints_unstamped: int = 0  # time_boot_ms outside the window: taken as valid on arrival
+    setpoint_gap_max_s: float = 0.0  # longest sim time between two setpoints in OFFBOARD
+    setpoint_gaps: list[tuple[float, float]] = field(default_factory=list)  # (t, gap > 1 s)
     commands: int = 0
     commands_refused: int = 0
     failsafes: int = 0
@@ -934,6 +937,11 @@ class Autopilot:
         if bad or not (has_pos or has_vel):
             self.counters.setpoints_malformed += 1
             return
+        if self.sp_stream.last_t_s > -math.inf and self.behaviour == _OFFBOARD:
+            gap = t_s - self.sp_stream.last_t_s
+            self.counters.setpoint_gap_max_s = max(self.counters.setpoint_gap_max_s, gap)
+            if gap > 1.0:
+                self.counters.setpoint_gaps.append((round(t_s, 1), round(gap, 2)))
         self.sp_stream.note(t_s)
         if math.isfinite(up) and not mask & _M.POSITION_TARGET_TYPEMASK_Z_IGNORE:
             self.target_up_m = min(max(up, 5.0), 10000.0)
@@ -954,6 +962,8 @@ class Autopilot:
                 # The window is wide because a sped-up SITL that catches up a host stall jumps
                 # ahead of the companion's estimate of its clock by up to a few sim seconds.
                 ref_t = tb
+            else:
+                self.counters.setpoints_unstamped += 1
             v = speed if speed > 0.5 else self._cruise_speed()
             self.target = _Target("track", Reference(east, north, heading, v, turn), ref_t)
         elif has_pos:

@@ -210,6 +210,15 @@ def _run_from_args(args: argparse.Namespace) -> int:
         f"{st.bad_data} bad, {st.lag_events} lag events",
         flush=True,
     )
+    for i, ap in enumerate(server.autopilots):
+        c = ap.counters
+        print(
+            f"vehicle {i}: {c.setpoints} setpoints ({c.setpoints_unstamped} taken on "
+            f"arrival, {c.setpoints_malformed} malformed), longest gap "
+            f"{c.setpoint_gap_max_s:.2f} s, {c.failsafes} failsafes; gaps > 1 s: "
+            f"{c.setpoint_gaps[:20]}",
+            flush=True,
+        )
     return 0
 
 

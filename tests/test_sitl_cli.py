@@ -86,6 +86,8 @@ def test_sitl_command_prints_endpoints_and_stops_cleanly_on_sigterm():
         tail = _stop(proc, lines)
     assert proc.returncode == 0
     assert "SITL stopped" in tail
+    # per vehicle: what its setpoint stream looked like (none here)
+    assert "vehicle 1: 0 setpoints (0 taken on arrival, 0 malformed), longest gap 0.00 s" in tail
 
 
 def test_sitl_command_starts_vehicles_where_the_mission_puts_them():
