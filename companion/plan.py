@@ -227,15 +227,35 @@ def assign_targets(
 def boundary_candidates(
     mission: Mission, target_id: str, paths: Sequence[CandidatePath], threats_m: np.ndarray
 ) -> BoundaryCandidates:
-    """Cut each path where it enters the target's radar circle and re-cost the cut path."""
+    """Cut each path where it enters the target's radar circle and re-cost the cut path.
+
+    Paths that enter at a grazing angle (under 20 degrees to the circle) are dropped while a
+    steeper one remains."""
     target = _target(mission, target_id)
-    cut = tuple(
-        truncate_at_circle(p.waypoints_m, np.asarray(target.position_m), target.radar_radius_m)
-        for p in paths
-    )
+    centre = np.asarray(target.position_m, dtype=float)
+    cut = tuple(truncate_at_circle(p.waypoints_m, centre, target.radar_radius_m) for p in paths)
+    steep = [_entry_incidence(w, centre) >= _MIN_ENTRY_SIN for w in cut]
+    if any(steep):  # a grazing entry leaves no margin for tracking: the vehicle may miss it
+        cut = tuple(w for w, ok in zip(cut, steep, strict=True) if ok)
     lengths = np.array([float(np.hypot(*np.diff(w, axis=0).T).sum()) for w in cut])
     threat = np.array([polyline_threat_cost(w, threats_m, mission.planner.alpha) for w in cut])
     return BoundaryCandidates(cut, lengths.reshape(-1), threat.reshape(-1))
+
+
+#: Boundary candidates must enter the radar circle at least this steeply (sine of the angle
+#: between the last leg and the circle's tangent, 20 degrees): at a grazing entry the reference
+#: dips a few metres into the circle and a vehicle a few metres off it never crosses.
+_MIN_ENTRY_SIN = math.sin(math.radians(20.0))
+
+
+def _entry_incidence(cut_m: np.ndarray, centre_m: np.ndarray) -> float:
+    """Sine of the angle at which a cut path's last leg enters its circle (1: head on)."""
+    if len(cut_m) < 2:
+        return 1.0
+    leg = cut_m[-1] - cut_m[-2]
+    inward = centre_m - cut_m[-1]
+    norm = float(np.hypot(*leg) * np.hypot(*inward))
+    return float(np.dot(leg, inward) / norm) if norm > 0.0 else 1.0
 
 
 def flyable_candidates(
