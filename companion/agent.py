@@ -27,8 +27,12 @@ and flies the mission (the paper's Fig. 2 for one UAV):
 
 Rules
 -----
-- Epoch start: every table proposes ``t_e = t_event + lead_s``; the epoch starts at the largest
+- Epoch start: every table proposes ``t_e = t_event + lead``; the epoch starts at the largest
   proposal among the tables used, so all members agree on it (TOTs are then absolute times).
+  ``lead`` is ``lead_s``, longer when recent epochs took longer to agree (``_planning_s``).
+- Never a switch in the past: a plan agreed after its start is flown from where the
+  reference is when it arrives, on the same path, to the same TOT* (``late_trajectory``);
+  when that cannot make TOT*, the vehicle holds and the team plans again.
 - Commitment: a vehicle whose team's TOT is less than ``commit_s`` after the new epoch's start
   keeps its target, path and TOT (its table says so, and its target leaves the auction).
 - A target is visited when the first member of its team crosses the radar boundary.
@@ -36,6 +40,7 @@ Rules
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import math
@@ -62,6 +67,7 @@ from companion.plan import (
     cost_row,
     flyable_candidates,
     flyable_count,
+    late_trajectory,
     member_limits,
     team_plan,
     threat_graph,
@@ -353,6 +359,8 @@ class Agent:
         self._pose: dict[str, float] = {}
         self._xte: list[float] = []  # |cross-track error| samples (m), from the link
         self.replans = 0
+        # planning-to-agreement times of the last epochs (mission s): see _planning_s
+        self._plan_costs_s: collections.deque[float] = collections.deque(maxlen=3)
         self.status = "starting"
         self.reason = ""
         self._last_status_wall = 0.0
@@ -695,6 +703,15 @@ class Agent:
         self._event("synchronised", epoch=self.epoch, members=sorted(out.tables), t_first_s=t_sync)
         return t_sync
 
+    def _planning_s(self) -> float:
+        """Mission time to allow for planning an epoch: 1.5 times the longest of the last
+        three epochs' (from the start of planning to the agreement; 0 before the first), at
+        most three ``lead_s``. On a loaded or slow computer this exceeds ``lead_s``, and an
+        epoch must not start before its plan can be agreed."""
+        if not self._plan_costs_s:
+            return 0.0
+        return min(1.5 * max(self._plan_costs_s), 3.0 * self.cfg.lead_s)
+
     def _replan(self, t_event: float, why: str, t_start: float | None = None) -> None:
         """Run one epoch: plan, agree, and switch the reference at the agreed start.
 
@@ -702,7 +719,8 @@ class Agent:
         ``lead_s / 4`` at least ``lead_s`` after the event: members reacting to one event (its
         time travels with it) propose the same start, so their tables and coordination
         functions are planned from the same instant; members reacting to a stale event (or a
-        retry) from their own clocks mostly land on the same grid point too.
+        retry) from their own clocks mostly land on the same grid point too. Never earlier
+        than the time planning has recently taken from now (:meth:`_planning_s`).
         """
         self.epoch = self.channel.next_epoch(self.epoch + 1)
         t_wall = time.perf_counter()
@@ -712,7 +730,8 @@ class Agent:
         q = self.cfg.lead_s
         base = t_event if math.isfinite(t_event) and t_event > now - q else now
         grid = q / 4.0
-        t_prop = t_start if t_start is not None else math.ceil((base + q) / grid) * grid
+        earliest = max(base + q, now + self._planning_s())
+        t_prop = t_start if t_start is not None else math.ceil(earliest / grid) * grid
         committed = self._committed(t_prop)
         threats = self._threats_m()
         graph = threat_graph(m, threats)
@@ -794,6 +813,7 @@ class Agent:
             return team.tot
 
         out = self.channel.run_epoch(self.epoch, table, assignment_fn, make_team_message, tot_fn)
+        self._plan_costs_s.append(self.link.clock.now() - now)
         t_start = _epoch_start(out.tables) if out.tables else t_prop
         assignment = out.assignment
         mine = assignment.get(self.me)
@@ -858,17 +878,38 @@ class Agent:
         assert team.tot is not None and self.reference is not None
         m = self.mission
         bc = ctx["boundary"]
-        traj = vehicle_trajectory(m, self.me, ctx["start"], bc, team)
-        self.reference.switch(t_start, traj)
+        tot_abs = t_start + team.tot.tot_s
+        t_switch = self._switch_time(t_start)
+        if t_switch == t_start:
+            traj = vehicle_trajectory(m, self.me, ctx["start"], bc, team)
+        else:  # agreed too late to start at the epoch's start: start now, arrive at TOT*
+            late = late_trajectory(
+                m,
+                self.me,
+                self._start_at(t_switch),
+                bc,
+                team,
+                t_switch - t_start,
+                threats_m=self._threats_m(),
+                lethal_radius_m=self._lethal_m(),
+            )
+            self._event(
+                "late_start", epoch=self.epoch, delay_s=t_switch - t_start, flown=late is not None
+            )
+            if late is None:  # the team's TOT* is out of reach from here: hold, plan again
+                self._hold(t_switch, f"epoch {self.epoch} agreed too late to make TOT*")
+                self.pending.append(TeamEvent("retry", self.link.clock.now(), self.me))
+                return
+            traj = late
+        self.reference.switch(t_switch, traj)
         # past the boundary, hold (turning away from threats) until the next plan, rather than
         # flying on straight into the defended area around the target
         end = traj.sample(traj.duration_s)
         self.reference.switch(
-            t_start + traj.duration_s,
+            t_switch + traj.duration_s,
             self._hold_orbit(end.east_m, end.north_m, end.heading_rad, end.speed_mps),
         )
-        tot_abs = t_start + team.tot.tot_s
-        self._set_leg(t_start, target, tot_abs)
+        self._set_leg(t_switch, target, tot_abs)
         self.team_members = team.members
         choice = team.tot.choices[self.me]
         self.teams_log.append(
@@ -877,6 +918,7 @@ class Agent:
                 "target": target,
                 "members": list(team.members),
                 "t_start_s": t_start,
+                "t_switch_s": t_switch,
                 "tot_s": tot_abs,
                 "planned_length_m": float(traj.length_m),
                 "path_length_m": float(traj.path_length_m),
@@ -890,7 +932,7 @@ class Agent:
             wide = ctx["wide"][: m.planner.k]
             self.rr.candidates(self.me, target, [p.waypoints_m for p in wide], t_start)
             self.rr.chosen_path(self.me, target, bc.waypoints[choice.candidate], t_start)
-            self.rr.trajectory(self.me, samples["east_m"], samples["north_m"], t_start)
+            self.rr.trajectory(self.me, samples["east_m"], samples["north_m"], t_switch)
             self.rr.team(
                 target,
                 list(team.members),
@@ -904,9 +946,18 @@ class Agent:
         self._legs = [leg for leg in self._legs if leg[0] < t_start]
         self._legs.append((t_start, target, tot_s))
 
+    def _switch_time(self, t_start: float) -> float:
+        """When the reference can switch to a plan for ``t_start``: at ``t_start`` itself, or,
+        when that is (nearly) past, a guard of a tenth of ``lead_s`` from now. A switch in
+        the past would move the reference back in time, away from the vehicle that flew on."""
+        guard = 0.1 * self.cfg.lead_s
+        return max(t_start, self.link.clock.now() + guard)
+
     def _hold(self, t_start: float, why: str) -> None:
-        """Orbit where the reference will be at ``t_start`` (no target for now)."""
+        """Orbit where the reference will be at ``t_start`` (no target for now; never in the
+        past: see :meth:`_switch_time`)."""
         assert self.reference is not None
+        t_start = self._switch_time(t_start)
         sp = self.reference.at(t_start)
         self.reference.switch(
             t_start,

@@ -22,8 +22,9 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
+import msgspec
 import numpy as np
 
 from companion.assign import (
@@ -311,9 +312,7 @@ def flyable_candidates(
         )
         lengths[j] = traj.length_m
         if check:
-            s = traj.sample_array(25.0 / v_max)  # a sample every 25 m
-            track = np.column_stack([s["east_m"], s["north_m"]])
-            keep[j] = bool(np.all(polyline_clearance(track, threats) > keep_out))
+            keep[j] = flies_clear(traj, threats, keep_out, v_max)
         kept += int(keep[j])
     if check:  # candidates beyond those built are not known to fly clear: never offered
         keep[built:] = False
@@ -322,6 +321,18 @@ def flyable_candidates(
         lengths[keep],
         bc.threat_costs[keep],
     )
+
+
+def flies_clear(
+    traj: Trajectory, threats_m: np.ndarray, keep_out_m: np.ndarray | None, speed_max_mps: float
+) -> bool:
+    """The trajectory as flown (a sample every 25 m or less: ``speed_max_mps`` bounds its
+    speed) stays outside every threat's keep-out."""
+    if keep_out_m is None or not len(keep_out_m):
+        return True
+    s = traj.sample_array(25.0 / speed_max_mps)
+    track = np.column_stack([s["east_m"], s["north_m"]])
+    return bool(np.all(polyline_clearance(track, threats_m) > keep_out_m))
 
 
 def flyable_count(mission: Mission) -> int:
@@ -488,6 +499,51 @@ def vehicle_trajectory(
             return build(float(np.clip(ramped, uav.speed_min_mps, uav.speed_max_mps)), v0)
     speed = float(np.clip(path_m / flying_s, uav.speed_min_mps, uav.speed_max_mps))
     return traj if abs(speed - traj.speed_mps) <= 1e-12 * speed else build(speed, None)
+
+
+def late_trajectory(
+    mission: Mission,
+    uav_id: str,
+    start: VehicleStart,
+    boundary: BoundaryCandidates,
+    team: TeamResult,
+    delay_s: float,
+    *,
+    threats_m: np.ndarray,
+    lethal_radius_m: np.ndarray | None,
+    tolerance_s: float = 0.05,
+) -> Trajectory | None:
+    """The member's part of the team's plan when it can start only ``delay_s`` after the
+    epoch's start (the agreement came late: switching to :func:`vehicle_trajectory` then would
+    move the reference back in time, kilometres away from the vehicle that flew on).
+
+    The same chosen path, its first waypoint moved to ``start`` (where the reference is at
+    the switch), timed to arrive on the boundary at the same TOT* (``delay_s`` less to fly).
+    None when that is not possible: the new first leg passes a threat's keep-out, or no speed
+    in the vehicle's range arrives within ``tolerance_s`` of TOT*.
+    """
+    assert team.tot is not None
+    choice = team.tot.choices[uav_id]
+    moved = np.array(boundary.waypoints[choice.candidate], dtype=float)
+    moved[0] = start.position_m
+    waypoints = list(boundary.waypoints)
+    waypoints[choice.candidate] = moved
+    left_s = team.tot.tot_s - delay_s
+    if left_s <= 0.0:
+        return None
+    shifted = replace(team, tot=msgspec.structs.replace(team.tot, tot_s=left_s))
+    traj = vehicle_trajectory(
+        mission, uav_id, start, replace(boundary, waypoints=tuple(waypoints)), shifted
+    )
+    uav = mission.uav(uav_id)
+    if abs(traj.duration_s - left_s) > tolerance_s:
+        return None
+    keep_out = _keep_out_m(mission, lethal_radius_m)
+    threats = np.asarray(threats_m, dtype=float).reshape(-1, 2)
+    checked = keep_out is not None and len(keep_out) == len(threats)
+    if checked and not flies_clear(traj, threats, keep_out, uav.speed_max_mps):
+        return None
+    return traj
 
 
 def plan_epoch(epoch: EpochInput) -> MissionPlan:

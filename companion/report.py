@@ -43,7 +43,8 @@ Mission report (:func:`build_report`)
 ``{"mission", "mission_file" (the TOML flown, absolute; null if not given), "status":
 "complete" | "incomplete", "reason",
 "targets": {T: {"members", "tot_s", "arrivals_s": {UAV: t}, "spread_s", "tot_error_s":
-{UAV: t - tot}, "missing": [members without an arrival], "visited", "visited_s", "epoch"}},
+{UAV: t - tot}, "missing": [members without an arrival], "dropped": [members that left the
+team before flying its plan], "visited", "visited_s", "epoch"}},
 "vehicles": {UAV: {"status", "reason", "distance_m", "flight_time_s",
 "max_turn_rate_deg_s", "turn_rate_limit_deg_s", "max_commanded_turn_rate_deg_s",
 "closest_threat_m", "closest_threat_id", "closest_threat_t_s", "lethal_margin_m",
@@ -61,7 +62,9 @@ first plan's start, else the first telemetry sample).
 - A team (per target) is the plan with the highest epoch that any vehicle flew to it and that
   started before the target was visited (a plan made by a member that had not yet heard of the
   visit is superseded before it is flown); its spread is max - min of its members'
-  radar-boundary crossings.
+  radar-boundary crossings. A member whose plan was agreed too late to make TOT* from where
+  it was (its ``late_start`` event with ``flown`` false: it held and the team planned again)
+  left the team before flying: it is listed under ``dropped``, not among the members.
 - ``planned`` is the first epoch's plan; ``tot_from_start_s`` (TOT* minus the epoch start) is
   what ``companion plan`` reports as a team's ``tot_s``, and ``starts`` (each vehicle's state at
   that epoch's start, ``{UAV: {"position_m", "heading_deg", "speed_mps"}}``) is the
@@ -267,6 +270,15 @@ def _team_entries(vehicles: Mapping[str, Mapping[str, Any] | None]) -> list[dict
     return out
 
 
+def _dropped(doc: Mapping[str, Any] | None, epoch: int) -> bool:
+    """The vehicle left this epoch's team before flying it: the plan was agreed too late for
+    it to make TOT* (its ``late_start`` event with ``flown`` false; it held and replanned)."""
+    return any(
+        e.get("kind") == "late_start" and e.get("epoch") == epoch and not e.get("flown", True)
+        for e in (doc or {}).get("events", []) or []
+    )
+
+
 def _targets(
     mission: Mission, vehicles: Mapping[str, Mapping[str, Any] | None]
 ) -> dict[str, dict[str, Any]]:
@@ -284,16 +296,20 @@ def _targets(
             mine = flown or mine
         last = max(mine, key=lambda x: (int(x.get("epoch", 0)), x["_uav"]), default=None)
         members = sorted(last.get("members", [])) if last else []
+        epoch = int(last.get("epoch", 0)) if last else None
+        dropped = [u for u in members if epoch is not None and _dropped(vehicles.get(u), epoch)]
+        members = [u for u in members if u not in dropped]
         tot = _f(last.get("tot_s")) if last else None
         team_arr = [got[u] for u in members if u in got]
         out[tid] = {
             "members": members,
             "tot_s": tot,
-            "epoch": int(last.get("epoch", 0)) if last else None,
+            "epoch": epoch,
             "arrivals_s": got,
             "spread_s": float(max(team_arr) - min(team_arr)) if team_arr else None,
             "tot_error_s": {u: t - tot for u, t in got.items() if tot is not None},
             "missing": [u for u in members if u not in got],
+            "dropped": dropped,
             "visited": bool(visited_at),
             "visited_s": min(visited_at) if visited_at else None,
         }
@@ -430,6 +446,8 @@ def print_tables(console: Console, report: Mapping[str, Any]) -> None:
         )
         if t["missing"]:
             arrivals += ("; " if arrivals else "") + "none: " + ", ".join(t["missing"])
+        if t.get("dropped"):
+            arrivals += ("; " if arrivals else "") + "left (late plan): " + ", ".join(t["dropped"])
         spread = t["spread_s"]
         style = "" if spread is None else ("green" if spread < 1.0 else "red")
         tt.add_row(

@@ -115,6 +115,21 @@ def test_a_reassigned_team_after_a_strike_flies_exactly_its_tot(case):
         assert all(p.speed_mps / abs(p.turn_rate_rad_s) == pytest.approx(radius) for p in turning)
 
 
+def _random_starts(
+    mission: Mission, rng: np.random.Generator, with_speed: bool
+) -> dict[str, VehicleStart]:
+    """Every vehicle anywhere in the region, any heading (and any speed of its range)."""
+    reg = mission.mission.region_m
+    return {
+        u.id: VehicleStart(
+            (rng.uniform(reg.east_min, reg.east_max), rng.uniform(reg.north_min, reg.north_max)),
+            rng.uniform(-math.pi, math.pi),
+            rng.uniform(u.speed_min_mps, u.speed_max_mps) if with_speed else None,
+        )
+        for u in mission.uavs
+    }
+
+
 @pytest.mark.parametrize("with_speed", [False, True], ids=["speed-unknown", "speed-known"])
 @pytest.mark.parametrize("seed", range(6))
 def test_random_starts_give_trajectories_that_keep_the_plan(case, seed, with_speed):
@@ -122,15 +137,7 @@ def test_random_starts_give_trajectories_that_keep_the_plan(case, seed, with_spe
     open. With the speed known, every trajectory also starts at it and changes speed no
     faster than the TG's acceleration."""
     rng = np.random.default_rng(seed)
-    reg = case.mission.region_m
-    starts = {
-        u.id: VehicleStart(
-            (rng.uniform(reg.east_min, reg.east_max), rng.uniform(reg.north_min, reg.north_max)),
-            rng.uniform(-math.pi, math.pi),
-            rng.uniform(u.speed_min_mps, u.speed_max_mps) if with_speed else None,
-        )
-        for u in case.uavs
-    }
+    starts = _random_starts(case, rng, with_speed)
     ids = [t.id for t in case.targets]
     open_targets = sorted(rng.choice(ids, size=rng.integers(1, len(ids) + 1), replace=False))
     plan = _plan(case, starts, list(open_targets))
@@ -153,22 +160,78 @@ def test_flyable_candidates_offers_only_candidates_checked_as_flown(case):
     lethal = np.array([t.lethal_radius_m for t in case.threats], dtype=float)
     start = VehicleStart((-23000.0, -15000.0), math.radians(200.0))  # a U-turn onto the paths
     wide = vehicle_candidates(
-        threat_graph(case, threats), case, start, ["T5"], k=case.intercept.k_max,
-        uav_id="uav3", lethal_radius_m=lethal,
+        threat_graph(case, threats),
+        case,
+        start,
+        ["T5"],
+        k=case.intercept.k_max,
+        uav_id="uav3",
+        lethal_radius_m=lethal,
     )["T5"]
     bc = boundary_candidates(case, "T5", wide, threats)
     n = flyable_count(case)
-    fly = flyable_candidates(
-        case, "uav3", start, bc, n, threats_m=threats, lethal_radius_m=lethal
-    )
+    fly = flyable_candidates(case, "uav3", start, bc, n, threats_m=threats, lethal_radius_m=lethal)
     assert len(bc.lengths_m) > n >= len(fly.lengths_m) > 0
     uav = case.uav("uav3")
     for w, length in zip(fly.waypoints, fly.lengths_m, strict=True):
         traj = build_trajectory(
-            w, speed_mps=uav.speed_max_mps, turn_rate_rad_s=0.9 * uav.turn_rate_max_rad_s,
-            initial_heading_rad=start.heading_rad, turn_radius_m=tg_turn_radius_m(case, uav),
+            w,
+            speed_mps=uav.speed_max_mps,
+            turn_rate_rad_s=0.9 * uav.turn_rate_max_rad_s,
+            initial_heading_rad=start.heading_rad,
+            turn_radius_m=tg_turn_radius_m(case, uav),
         )
         assert traj.length_m == pytest.approx(length, rel=1e-12)
         s = traj.sample_array(0.25)
         xy = np.column_stack([s["east_m"], s["north_m"]])
         assert np.all(polyline_clearance(xy, threats) > lethal + case.planner.lethal_margin_m)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_member_that_starts_late_still_arrives_at_tot_from_where_it_flew_on(case, seed):
+    """An epoch agreed after its start: the member flew on straight for ``delay`` seconds.
+    Its late trajectory starts there, at its speed, keeps the turn-rate bound and the
+    keep-out, and reaches the boundary at the same TOT* (``delay`` less to fly); a delay that
+    leaves no time to fly the path gets none (the agent then holds and plans again)."""
+    from companion.plan import late_trajectory
+
+    rng = np.random.default_rng(seed)
+    threats = np.array([t.position_m for t in case.threats], dtype=float)
+    lethal = np.array([t.lethal_radius_m for t in case.threats], dtype=float)
+    starts = _random_starts(case, rng, with_speed=True)
+    plan = _plan(case, starts, [t.id for t in case.targets])
+    flown = 0
+    for tid, team in plan.teams.items():
+        if team.tot is None:
+            continue
+        target = next(t for t in case.targets if t.id == tid)
+        for u in team.members:
+            s0 = starts[u]
+            delay = float(rng.uniform(1.0, 5.0))
+            p = np.asarray(s0.position_m) + s0.speed_mps * delay * np.array(
+                [math.cos(s0.heading_rad), math.sin(s0.heading_rad)]
+            )
+            late_start = VehicleStart((float(p[0]), float(p[1])), s0.heading_rad, s0.speed_mps)
+            args = (case, u, late_start, plan.boundary[u], team)
+            kw = {"threats_m": threats, "lethal_radius_m": lethal}
+            assert late_trajectory(*args, team.tot.tot_s - 0.5, **kw) is None
+            traj = late_trajectory(*args, delay, **kw)
+            if traj is None:  # out of reach from there (speed range or keep-out): checked
+                continue
+            flown += 1
+            uav = case.uav(u)
+            assert traj.duration_s == pytest.approx(team.tot.tot_s - delay, abs=0.05), (tid, u)
+            s = traj.sample_array(0.25)
+            assert (s["east_m"][0], s["north_m"][0]) == pytest.approx(tuple(p), abs=1e-6)
+            assert s["speed_mps"][0] == pytest.approx(s0.speed_mps) or team.tot.choices[u].orbits
+            c = case.trajectory.turn_rate_margin * uav.turn_rate_max_rad_s
+            assert traj.max_turn_rate_rad_s <= c * (1 + 1e-12)
+            xy = np.column_stack([s["east_m"], s["north_m"]])
+            d = np.hypot(*(xy - np.asarray(target.position_m)).T)
+            end = traj.sample(traj.duration_s)
+            r_end = math.dist((end.east_m, end.north_m), target.position_m)
+            assert r_end == pytest.approx(target.radar_radius_m, abs=1.0), (tid, u)
+            inside = np.nonzero(d < target.radar_radius_m - 1.0)[0]
+            assert not len(inside) or s["t_s"][inside[0]] >= traj.duration_s - 0.5, (tid, u)
+            assert np.all(polyline_clearance(xy, threats) > lethal + case.planner.lethal_margin_m)
+    assert flown >= 2

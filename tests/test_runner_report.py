@@ -139,6 +139,22 @@ def test_a_plan_made_after_the_target_was_visited_is_not_its_team(vehicles: dict
     assert t1["missing"] == [] and t1["spread_s"] == pytest.approx(0.5)
 
 
+def test_a_member_that_left_on_a_late_plan_is_dropped_not_missing(vehicles: dict) -> None:
+    # b's epoch-1 plan came too late to make TOT* from where it was: it held instead (its
+    # late_start event says so) and never crossed; a member without that evidence is missing
+    vehicles["b"]["arrivals_s"] = {}
+    missing = build_report(_mission(), vehicles)["targets"]["T1"]
+    assert missing["missing"] == ["b"] and missing["dropped"] == []
+    vehicles["b"]["events"] = [
+        {"t_s": 10.0, "kind": "late_start", "uav": "b", "epoch": 1, "delay_s": 2.0, "flown": False}
+    ]
+    t1 = build_report(_mission(), vehicles)["targets"]["T1"]
+    assert t1["members"] == ["a"] and t1["dropped"] == ["b"] and t1["missing"] == []
+    assert t1["spread_s"] == 0.0
+    vehicles["b"]["events"][0]["epoch"] = 2  # another epoch's late start: still missing here
+    assert build_report(_mission(), vehicles)["targets"]["T1"]["missing"] == ["b"]
+
+
 def test_planned_is_the_first_epoch_with_tot_from_its_start(vehicles: dict) -> None:
     planned = build_report(_mission(), vehicles)["planned"]
     assert planned["epoch"] == 1

@@ -141,7 +141,9 @@ def test_every_team_arrives_together_on_the_radar_boundary(case_study_flight) ->
     targets = build_report(mission, reports)["targets"]
     assert all(t["visited"] for t in targets.values()), targets
     for tid, t in targets.items():
-        assert t["missing"] == [], (tid, t)
+        # a member may leave a team whose plan came too late for it (it holds, the team
+        # replans: "dropped", with its late_start event); the rest still fly it together
+        assert t["members"] and t["missing"] == [], (tid, t)
     plan, tracking = spread_misses(mission, targets, reports)
     assert plan == [], (plan, targets)
     if tracking:
