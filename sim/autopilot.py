@@ -47,7 +47,7 @@ Flavours (``flavor``)
     position + velocity (+ yaw rate as feed-forward turn rate; yaw when the velocity is
     ~0) => a reference unicycle tracked with :func:`sim.control.tracking_control`,
     propagated at constant speed and turn rate from the setpoint's ``time_boot_ms`` (our
-    sim clock; used if within 1 s behind / 0.5 s ahead of it, else the arrival time)
+    sim clock; used if within ``stamp_window_s`` of it either way, else the arrival time)
     until the next one; position only
     => circle that point at ``NAV_LOITER_RAD``; velocity only => hold that course and
     speed.  MAV_CMD_DO_REPOSITION (LONG or INT) => AUTO.LOITER around the point.
@@ -203,6 +203,9 @@ class AutopilotOptions:
     prearm_delay_s: float = 2.0
     guided_timeout_s: float = 3.0
     offboard_loss_timeout_s: float = 1.0
+    # a setpoint's time_boot_ms within this many sim seconds of our clock (either way) is
+    # when its reference is valid; outside, the arrival time is
+    stamp_window_s: float = 5.0
     loiter_radius_m: float = 0.0  # 0 = 1.5 x the cruise turn radius
     epoch_unix_s: float = 1767225600.0  # 2026-01-01T00:00:00Z
     airborne: bool = False
@@ -956,11 +959,13 @@ class Autopilot:
         if has_pos and math.isfinite(heading):
             ref_t = t_s
             tb = msg.time_boot_ms * 1e-3
-            if tb > 0.0 and -2.0 < t_s - tb < 5.0:
+            if tb > 0.0 and abs(t_s - tb) < self.options.stamp_window_s:
                 # stamped with our clock (a companion whose clock comes from SYSTEM_TIME):
-                # the reference is valid at tb, so latency (or a small lead) is compensated.
-                # The window is wide because a sped-up SITL that catches up a host stall jumps
-                # ahead of the companion's estimate of its clock by up to a few sim seconds.
+                # the reference is valid at tb, so latency (or a lead) is compensated. The
+                # window is wide both ways because a sped-up SITL stalled by its host falls
+                # behind the companion's estimate of its clock by a few sim seconds, and
+                # jumps ahead of it when it catches up (a stamp 4 s ahead taken as valid on
+                # arrival pulls the vehicle 4 s ahead of its reference).
                 ref_t = tb
             else:
                 self.counters.setpoints_unstamped += 1

@@ -207,7 +207,8 @@ def _run_from_args(args: argparse.Namespace) -> int:
     st = server.stats
     print(
         f"SITL stopped at sim time {server.sim_time_s:.1f} s: {st.messages_in} messages in, "
-        f"{st.bad_data} bad, {st.lag_events} lag events",
+        f"{st.bad_data} bad, {st.lag_events} lag events, {len(st.backlogs)} backlogs over 1 s"
+        f" flown in a burst (longest {max((b for _, b in st.backlogs), default=0.0):.1f} s)",
         flush=True,
     )
     for i, ap in enumerate(server.autopilots):

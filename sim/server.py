@@ -179,6 +179,9 @@ class SitlStats:
     lag_events: int = 0
     signature_refused: int = 0
     wall_started_s: float = 0.0
+    # (sim time, sim seconds) of every backlog over 1 s computed in one burst after a host
+    # stall (the first 200): the vehicles fly it on their last setpoints
+    backlogs: list[tuple[float, float]] = field(default_factory=list)
 
 
 @dataclass
@@ -261,6 +264,8 @@ class SitlServer:
             offboard_loss_timeout_s=max(
                 c.offboard_loss_timeout_s, c.speedup * c.min_wall_timeout_s
             ),
+            # the backlog a stall leaves (caught up or not) grows with the speed-up
+            stamp_window_s=max(5.0, 0.3 * c.speedup),
             loiter_radius_m=c.loiter_radius_m,
             epoch_unix_s=c.epoch_unix_s,
             airborne=c.airborne,
@@ -382,6 +387,9 @@ class SitlServer:
                     # sim time lags the wall clock instead
                     wall0 = self._report_lag(now)
                     target_k = self._k + 1
+                backlog = (target_k - self._k) * dt
+                if backlog > 1.0 and len(self.stats.backlogs) < 200:
+                    self.stats.backlogs.append((round(self.sim_time_s, 1), round(backlog, 2)))
                 while self._k < target_k:
                     self._step()
                     self._poll(0.0)

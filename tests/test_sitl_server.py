@@ -221,19 +221,24 @@ def test_px4_takeoff_command_climbs_then_loiters():
 
 
 @pytest.mark.slow
-def test_px4_offboard_tracks_a_moving_circle_reference():
-    # reference: circle of radius 400 m about home at 23 m/s, counter-clockwise (ENU)
+@pytest.mark.parametrize("stamp_lead_s", [0.0, 4.0, -4.0], ids=["now", "ahead", "behind"])
+def test_px4_offboard_tracks_a_moving_circle_reference(stamp_lead_s):
+    # reference: circle of radius 400 m about home at 23 m/s, counter-clockwise (ENU); each
+    # setpoint is the reference at its stamp, which may be seconds ahead of the SITL's clock
+    # (a companion extrapolating through a stall of its host) or behind it (the SITL catching
+    # up): propagated to the SITL's time, the vehicle flies the circle either way (taken as
+    # valid on arrival, a stamp 4 s ahead pulled it 90 m ahead)
     radius, speed = 400.0, 23.0
     omega = speed / radius
     with sitl(flavor="px4", airborne=True, speedup=25.0) as server, client(server) as c:
 
         def send_ref():
             t = server.sim_time_s
-            th = omega * t
+            th = omega * (t + stamp_lead_s)
             e, n = radius * math.cos(th), radius * math.sin(th)
             ve, vn = -speed * math.sin(th), speed * math.cos(th)
             c.local_ned_setpoint(1, n, e, -100.0, vn, ve, -omega,
-                                 time_boot_ms=int(t * 1000))  # fmt: skip
+                                 time_boot_ms=max(0, int((t + stamp_lead_s) * 1000)))  # fmt: skip
             return t
 
         result = None
