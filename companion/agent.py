@@ -730,9 +730,15 @@ class Agent:
         q = self.cfg.lead_s
         base = t_event if math.isfinite(t_event) and t_event > now - q else now
         grid = q / 4.0
-        earliest = max(base + q, now + self._planning_s())
-        t_prop = t_start if t_start is not None else math.ceil(earliest / grid) * grid
-        committed = self._committed(t_prop)
+        if t_start is not None:
+            t_event_grid = t_prop = t_start
+        else:
+            t_event_grid = math.ceil((base + q) / grid) * grid
+            t_prop = max(t_event_grid, math.ceil((now + self._planning_s()) / grid) * grid)
+        # the commit rule on the event's grid point, which every member reacting to the event
+        # shares (their planning times, and so their proposals, may differ by a grid step: a
+        # team would split, some members committed and the others re-bidding)
+        committed = self._committed(t_event_grid)
         threats = self._threats_m()
         graph = threat_graph(m, threats)
         targets = [t.id for t in m.targets if t.id not in self.visited]
