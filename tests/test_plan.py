@@ -235,3 +235,33 @@ def test_a_member_that_starts_late_still_arrives_at_tot_from_where_it_flew_on(ca
             assert not len(inside) or s["t_s"][inside[0]] >= traj.duration_s - 0.5, (tid, u)
             assert np.all(polyline_clearance(xy, threats) > lethal + case.planner.lethal_margin_m)
     assert flown >= 2
+
+
+def test_boundary_candidates_drop_a_grazing_entry_while_a_steeper_one_exists(case):
+    """A path whose leg crosses the radar circle as a chord 0.98 R from the centre enters at
+    11.5 degrees: its reference dips metres into the circle and a vehicle a few metres off
+    never crosses. It is dropped when a steeper candidate exists, kept when it is the only
+    one (a grazing entry is better than no plan)."""
+    from companion.plan import boundary_candidates
+    from companion.planner.paths import CandidatePath
+
+    target = case.targets[0]
+    c = np.asarray(target.position_m, dtype=float)
+    r = target.radar_radius_m
+    threats = np.array([t.position_m for t in case.threats], dtype=float)
+
+    def path(*points: tuple[float, float]) -> CandidatePath:
+        w = c + np.array(points, dtype=float) * r
+        return CandidatePath(w, float(np.hypot(*np.diff(w, axis=0).T).sum()), 0.0, 0.0)
+
+    grazing = path((-6.0, 0.98), (6.0, 0.98), (0.0, 0.0))
+    steep = path((-6.0, 0.5), (0.0, 0.0))
+    both = boundary_candidates(case, target.id, [grazing, steep], threats)
+    assert len(both.waypoints) == 1
+    entry = both.waypoints[0][-1]
+    assert math.dist(entry, c) == pytest.approx(r)
+    ray = np.array([-6.0, 0.5]) / math.hypot(-6.0, 0.5)  # the steep path's radial last leg
+    assert entry == pytest.approx(c + r * ray)
+    alone = boundary_candidates(case, target.id, [grazing], threats)
+    assert len(alone.waypoints) == 1
+    assert alone.waypoints[0][-1][1] - c[1] == pytest.approx(0.98 * r)
