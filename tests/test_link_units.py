@@ -192,8 +192,11 @@ def test_clock_follows_a_sitl_that_dropped_a_backlog_without_running_back() -> N
         host.t += 0.01
         boot += 0.2
     assert clock.rate == pytest.approx(20.0, rel=1e-3)
-    before = clock.boot_s()
-    host.t += 0.5
+    readings = []
+    for _ in range(50):  # the stall: the companion's stream keeps reading the clock
+        host.t += 0.01
+        readings.append(clock.boot_s())
+    before = readings[-1]
     boot += 4.0
     readings = []
     for _ in range(50):  # 0.5 host s after the stall
@@ -201,8 +204,11 @@ def test_clock_follows_a_sitl_that_dropped_a_backlog_without_running_back() -> N
         readings.append(clock.boot_s())
         host.t += 0.01
         boot += 0.2
-    assert all(b >= a for a, b in zip([before, *readings], readings, strict=False))
-    assert clock.boot_s() == pytest.approx(boot, abs=0.5)  # was 6 s ahead for a window
+    # never back, never still (a clock held still gives a setpoint stream nothing fresh to
+    # send for seconds: PX4's offboard-loss failsafe), and caught up (was 6 s ahead)
+    assert before <= readings[0]
+    assert all(b > a for a, b in zip(readings, readings[1:], strict=False))
+    assert clock.boot_s() == pytest.approx(boot, abs=0.5)
     assert clock.rate == pytest.approx(20.0, rel=1e-2)
 
 

@@ -17,9 +17,12 @@ with the least transport delay in the window (the maximum of those extrapolation
 never runs backwards. A sample further behind that extrapolation than any transport delay
 explains (``_STALL_HOST_S`` of host time at the fitted rate, at least ``_STALL_MIN_S``) means
 the autopilot's time fell behind: a sped-up SITL that dropped a backlog after a host stall.
-The older samples are then forgotten, so the clock holds still until the autopilot's time
-catches up with it and then follows it again (it would otherwise run seconds ahead for a
-whole window, and setpoints would be stamped seconds into the autopilot's future).
+The older samples are then forgotten, so the clock slows to a quarter of the rate until the
+autopilot's time catches up with it, and then follows it again (it would otherwise run
+seconds ahead for a whole window, and setpoints would be stamped seconds into the
+autopilot's future). It slows rather than holds still: a clock held still for seconds of
+autopilot time gives the setpoint stream nothing fresh to send, and PX4's offboard-loss
+failsafe took a vehicle out of a case-study flight after a SITL stall.
 
 Before any SYSTEM_TIME with a non-zero Unix time arrived, :meth:`now` returns boot time
 (``has_unix`` is False). So a companion paces itself on the autopilot's time and a SITL's
@@ -41,6 +44,7 @@ _MIN_FIT_SPAN_S = 0.2  # host seconds of samples needed before the slope is trus
 _REBOOT_JUMP_S = 1.0  # boot time going backwards by more than this = autopilot reboot
 _STALL_HOST_S = 0.15  # a sample this far behind the extrapolation (host s at the rate) ...
 _STALL_MIN_S = 1.0  # ... and at least this far (autopilot s): the autopilot's time fell behind
+_SLEW = 0.25  # while the autopilot's time catches up with the clock, the clock runs this slow
 
 
 class MissionClock:
@@ -71,6 +75,7 @@ class MissionClock:
         self._rate = 1.0
         self._rate_fitted = False
         self._last_out_boot_s = float("-inf")
+        self._last_out_host_s = float("-inf")
         self._changed = threading.Condition(self._lock)
 
     # -- observations ------------------------------------------------------------------
@@ -206,6 +211,9 @@ class MissionClock:
         if not self._samples:
             return self._last_out_boot_s if self._last_out_boot_s > float("-inf") else float("nan")
         est = max(b + self._rate * (host_s - h) for h, b in self._samples)
-        est = max(est, self._last_out_boot_s)
+        if est < self._last_out_boot_s:  # the autopilot's time is behind what we said: slew
+            slew = _SLEW * self._rate * max(host_s - self._last_out_host_s, 0.0)
+            est = self._last_out_boot_s + slew
         self._last_out_boot_s = est
+        self._last_out_host_s = max(host_s, self._last_out_host_s)
         return est
