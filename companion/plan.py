@@ -296,8 +296,8 @@ def flyable_candidates(
     lengths = bc.lengths_m.copy()
     keep = np.ones(len(lengths), dtype=bool)
     threats = np.zeros((0, 2)) if threats_m is None else np.asarray(threats_m, dtype=float)
-    keep_out = _keep_out_m(mission, lethal_radius_m)
-    check = keep_out is not None and len(keep_out) == len(threats)
+    keep_out = _keep_out_of(mission, threats, lethal_radius_m)
+    check = keep_out is not None
     kept = built = 0
     for j in range(len(lengths)):
         if kept == n:
@@ -352,6 +352,15 @@ def _keep_out_m(mission: Mission, lethal_radius_m: np.ndarray | None) -> np.ndar
     if lethal_radius_m is None or not len(lethal_radius_m):
         return None
     return np.asarray(lethal_radius_m, dtype=float) + mission.planner.lethal_margin_m
+
+
+def _keep_out_of(
+    mission: Mission, threats_m: np.ndarray, lethal_radius_m: np.ndarray | None
+) -> np.ndarray | None:
+    """:func:`_keep_out_m` when there is one per threat of ``threats_m`` (else nothing to
+    check a trajectory against)."""
+    keep_out = _keep_out_m(mission, lethal_radius_m)
+    return keep_out if keep_out is not None and len(keep_out) == len(threats_m) else None
 
 
 def tg_accel_mps2(mission: Mission, uav: Uav) -> float:
@@ -535,13 +544,11 @@ def late_trajectory(
     traj = vehicle_trajectory(
         mission, uav_id, start, replace(boundary, waypoints=tuple(waypoints)), shifted
     )
-    uav = mission.uav(uav_id)
     if abs(traj.duration_s - left_s) > tolerance_s:
         return None
-    keep_out = _keep_out_m(mission, lethal_radius_m)
     threats = np.asarray(threats_m, dtype=float).reshape(-1, 2)
-    checked = keep_out is not None and len(keep_out) == len(threats)
-    if checked and not flies_clear(traj, threats, keep_out, uav.speed_max_mps):
+    keep_out = _keep_out_of(mission, threats, lethal_radius_m)
+    if not flies_clear(traj, threats, keep_out, mission.uav(uav_id).speed_max_mps):
         return None
     return traj
 

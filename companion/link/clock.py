@@ -178,7 +178,7 @@ class MissionClock:
         elif self._rate_fitted and self._samples:
             ahead = max(b + self._rate * (host_s - h) for h, b in self._samples) - boot_s
             if ahead > max(_STALL_HOST_S * self._rate, _STALL_MIN_S):
-                self._samples.clear()  # keeps _last_out_boot_s: never back, holds until caught up
+                self._samples.clear()  # keeps _last_out_boot_s: never back, slews until caught up
         spacing = 0.5 * self._window_s / (self._samples.maxlen or 1)
         if len(self._samples) >= 2 and host_s - self._samples[-2][0] < spacing:
             # more messages than the samples can hold over the window (a fast SITL, many
