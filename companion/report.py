@@ -344,8 +344,14 @@ def _planned(vehicles: Mapping[str, Mapping[str, Any] | None]) -> dict[str, Any]
     starts = {}
     for u, doc in vehicles.items():
         for e in (doc or {}).get("epoch_log", []):
-            if int(e.get("epoch", -1)) == first and e.get("start"):
+            if int(e.get("epoch", -1)) != first:
+                continue
+            if e.get("start"):
                 starts[u] = e["start"]
+            if e.get("agreed") and isinstance(e.get("assignment"), Mapping):
+                # G* as agreed, also for members whose team then found no common TOT (they
+                # held: no team entry) -- what companion plan reports as the assignment
+                assignment.update({v: e["assignment"].get(v) for v in assignment})
     return {"epoch": first, "assignment": assignment, "teams": teams, "starts": starts}
 
 

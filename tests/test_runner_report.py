@@ -163,6 +163,21 @@ def test_planned_is_the_first_epoch_with_tot_from_its_start(vehicles: dict) -> N
     assert planned["teams"]["T2"]["tot_s"] == 80.0
 
 
+def test_planned_assignment_is_the_agreed_one_also_for_a_team_without_a_common_tot(
+    vehicles: dict,
+) -> None:
+    # c was assigned T2 in epoch 1, but its team found no common TOT: it held (no team entry
+    # for epoch 1); the first plan's assignment is still G*, as companion plan reports it
+    vehicles["c"]["teams"] = vehicles["c"]["teams"][1:]
+    assert build_report(_mission(), vehicles)["planned"]["assignment"]["c"] is None
+    g = {"a": "T1", "b": "T1", "c": "T2"}
+    for u in vehicles:
+        vehicles[u]["epoch_log"] = [{"epoch": 1, "agreed": True, "assignment": g}]
+    planned = build_report(_mission(), vehicles)["planned"]
+    assert planned["assignment"] == g
+    assert set(planned["teams"]) == {"T1"}
+
+
 def test_every_target_visited_and_no_reason_is_complete(vehicles: dict) -> None:
     report = build_report(_mission(), vehicles)
     assert report["status"] == "complete"
