@@ -3,10 +3,10 @@
 Each subcommand lives beside the code it drives and exposes ``register(subparsers)``, which
 adds its parser and sets ``func`` (``args -> exit code``):
 
-- ``plan``  (companion/plan_cmd.py)   plan a mission offline, print a summary, write JSON
+- ``plan``  (companion/run/plan_cmd.py)   plan a mission offline, print a summary, write JSON
 - ``sitl``  (sim/cli.py)              run the bundled SITL autopilots
-- ``fly``   (companion/fly.py)        one vehicle's companion process against a MAVLink link
-- ``run``   (companion/runner.py)     the whole mission locally: SITL + one ``fly`` per vehicle
+- ``fly``   (companion/vehicle/fly.py)        one vehicle's companion process against a MAVLink link
+- ``run``   (companion/run/runner.py)     the whole mission locally: SITL + one ``fly`` per vehicle
 
 Exit codes: 0 success, 1 runtime failure, 2 bad input (mission file, arguments).
 """
@@ -25,10 +25,10 @@ __all__ = ["build_parser", "main"]
 
 # name -> (module whose register(subparsers) adds the parser, one-line help)
 _COMMANDS = {
-    "plan": ("companion.plan_cmd", "plan a mission offline and print / write the plan"),
+    "plan": ("companion.run.plan_cmd", "plan a mission offline and print / write the plan"),
     "sitl": ("sim.cli", "run the bundled SITL autopilots"),
-    "fly": ("companion.fly", "fly one vehicle: plan, agree with the team, stream setpoints"),
-    "run": ("companion.runner", "fly a whole mission locally: SITL + one companion per vehicle"),
+    "fly": ("companion.vehicle.fly", "fly one vehicle: plan, agree with the team, stream"),
+    "run": ("companion.run.runner", "fly a whole mission locally: SITL + a companion each"),
 }
 
 

@@ -11,12 +11,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from companion import agent
 from companion.comms import CoopBus, MonotonicClock, Negotiator
 from companion.comms.local import open_loopback_team
+from companion.epoch import pipeline
+from companion.epoch.pipeline import plan_epoch
+from companion.epoch.plan import EpochInput, cost_row, initial_starts, member_limits
 from companion.intercept import coordination_function
 from companion.mission import load_mission
-from companion.plan import EpochInput, cost_row, initial_starts, member_limits, plan_epoch
 
 MISSION_FILE = Path(__file__).resolve().parents[1] / "missions" / "case_study.toml"
 
@@ -34,9 +35,9 @@ class CaseStudy:
         self.uavs = [u.id for u in m.uavs]
         self.plan = plan_epoch(EpochInput(m, self.threats, self.starts, tuple(self.targets)))
 
-    def table(self, uav: str) -> agent.CostTable:
+    def table(self, uav: str) -> pipeline.CostTable:
         ml, mt = cost_row(self.plan.candidates[uav], self.targets)
-        return agent.CostTable(
+        return pipeline.CostTable(
             uav=uav, t_propose_s=0.0, targets=list(self.targets),
             median_length_m=[float(x) for x in ml], median_threat=[float(x) for x in mt],
             visited=[],
@@ -51,17 +52,17 @@ class CaseStudy:
             bc.lengths_m[: m.planner.k], bc.threat_costs[: m.planner.k], kappa=m.planner.kappa,
             **member_limits(m, uav, self.starts[uav], self.threats),
         )
-        return agent.TeamMessage(
+        return pipeline.TeamMessage(
             uav=uav, target=mine, cf=cf,
             boundary_lengths_m=[float(x) for x in bc.lengths_m],
             boundary_threats=[float(x) for x in bc.threat_costs],
         )
 
     def compute_assignment(self, tables: Any) -> dict[str, str | None]:
-        return agent.compute_assignment(self.mission, tables)[0]
+        return pipeline.compute_assignment(self.mission, tables).assigned
 
     def compute_tot(self, target: str, msgs: Any) -> Any:
-        team = agent.compute_team(self.mission, target, msgs)
+        team = pipeline.compute_team(self.mission, target, msgs)
         if team.tot is None:
             raise RuntimeError(team.failure or "no common TOT")
         return team.tot
@@ -86,7 +87,7 @@ def negotiate_all(case: CaseStudy, buses: list[CoopBus]) -> dict[str, Any]:
 
     def run(bus: CoopBus) -> None:
         try:
-            neg = Negotiator(bus, agent.CostTable, agent.TeamMessage)
+            neg = Negotiator(bus, pipeline.CostTable, pipeline.TeamMessage)
             out[bus.uav] = neg.run_epoch(
                 0, case.table(bus.uav), case.compute_assignment,
                 lambda a, tables, u=bus.uav: case.team_message(u, a), case.compute_tot, 5.0,

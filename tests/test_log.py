@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.epoch.plan import threat_graph
 from companion.log import (
     MissionLog,
     RecordingError,
@@ -22,7 +23,6 @@ from companion.log import (
     verify_recording,
 )
 from companion.mission import Mission, load_mission
-from companion.plan import threat_graph
 
 ROOT = Path(__file__).resolve().parents[1]
 RID = "test-recording-1"

@@ -190,7 +190,7 @@ def test_popup_new_path_avoids_the_popups(popup_run: Any) -> None:
     assert v["inside_lethal"] is False
     # closest approach to each pop-up, from the flown track, outside its lethal circle
     doc = json.loads((out / "vehicles" / "uav1.json").read_text())
-    from companion.report import closest_approach
+    from companion.run.report import closest_approach
 
     track = doc["track"]
     for p, pid in zip(mission.popup_threats, mission.popup_ids(), strict=True):

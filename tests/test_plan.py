@@ -1,4 +1,4 @@
-"""The epoch pipeline (``companion.plan``): what it promises every member's trajectory."""
+"""The epoch pipeline (``companion.epoch.plan``): what it promises every member's trajectory."""
 
 from __future__ import annotations
 
@@ -9,16 +9,16 @@ import msgspec
 import numpy as np
 import pytest
 
-from companion.geometry import compass_deg_to_heading_rad, polyline_clearance
-from companion.mission import Mission, load_mission
-from companion.plan import (
+from companion.epoch.pipeline import plan_epoch
+from companion.epoch.plan import (
     EpochInput,
     MissionPlan,
     VehicleStart,
-    plan_epoch,
     tg_accel_mps2,
     tg_turn_radius_m,
 )
+from companion.geometry import compass_deg_to_heading_rad, polyline_clearance
+from companion.mission import Mission, load_mission
 
 MISSIONS = Path(__file__).resolve().parents[1] / "missions"
 
@@ -147,7 +147,7 @@ def test_random_starts_give_trajectories_that_keep_the_plan(case, seed, with_spe
 def test_flyable_candidates_offers_only_candidates_checked_as_flown(case):
     """Every candidate offered to the team (the adaptive k included) has its TG trajectory's
     length and was checked clear of the keep-out: none is planned on a bare path length."""
-    from companion.plan import (
+    from companion.epoch.plan import (
         boundary_candidates,
         flyable_candidates,
         flyable_count,
@@ -193,7 +193,7 @@ def test_a_member_that_starts_late_still_arrives_at_tot_from_where_it_flew_on(ca
     Its late trajectory starts there, at its speed, keeps the turn-rate bound and the
     keep-out, and reaches the boundary at the same TOT* (``delay`` less to fly); a delay that
     leaves no time to fly the path gets none (the agent then holds and plans again)."""
-    from companion.plan import late_trajectory
+    from companion.epoch.plan import late_trajectory
 
     rng = np.random.default_rng(seed)
     threats = np.array([t.position_m for t in case.threats], dtype=float)
@@ -242,7 +242,7 @@ def test_boundary_candidates_drop_a_grazing_entry_while_a_steeper_one_exists(cas
     11.5 degrees: its reference dips metres into the circle and a vehicle a few metres off
     never crosses. It is dropped when a steeper candidate exists, kept when it is the only
     one (a grazing entry is better than no plan)."""
-    from companion.plan import boundary_candidates
+    from companion.epoch.plan import boundary_candidates
     from companion.planner.paths import CandidatePath
 
     target = case.targets[0]

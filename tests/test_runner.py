@@ -1,4 +1,4 @@
-"""companion/runner.py: process supervision, report and recording, with real child processes.
+"""companion/run/runner.py: process supervision, report and recording, with real child processes.
 
 The children are ``tests/runner_fake_fly.py`` (through the runner's ``--fly-cmd`` test hook)
 and, in one test, the real bundled SITL. Vehicles given by ``--connect`` need no SITL.
@@ -23,7 +23,13 @@ import pytest
 from companion.cli import main as cli_main
 from companion.log import recording_entities, uav_path, verify_recording
 from companion.mission import load_mission
-from companion.runner import RunConfig, fly_argv, free_tcp_ports, free_udp_base_port, run_mission
+from companion.run.runner import (
+    RunConfig,
+    fly_argv,
+    free_tcp_ports,
+    free_udp_base_port,
+    run_mission,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE = ROOT / "missions" / "case_study.toml"

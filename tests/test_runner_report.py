@@ -1,4 +1,4 @@
-"""companion/report.py: the mission report from hand-made per-vehicle reports."""
+"""companion/run/report.py: the mission report from hand-made per-vehicle reports."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from rich.console import Console
 
 from companion.mission import Mission, mission_from_dict
-from companion.report import (
+from companion.run.report import (
     build_report,
     closest_approach,
     json_safe,

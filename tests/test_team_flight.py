@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from companion.mission import load_mission
-from companion.report import build_report
+from companion.run.report import build_report
 from tests.conftest import (
     MISSIONS,
     ROOT,
@@ -144,7 +144,7 @@ def test_first_epoch_equals_companion_plan_from_the_same_states(
 
 def test_every_team_arrives_together_on_the_radar_boundary(case_study_flight) -> None:
     # every team, the first plan's and each reassignment's after a strike; every member of the
-    # team that flew a target crossed its boundary (the report's team: companion/report.py);
+    # team that flew a target crossed its boundary (the report's team: companion/run/report.py);
     # a tracking transient of the SITL is told apart from a plan's miss (see spread_misses)
     _, reports, _ = case_study_flight
     mission = load_mission(MISSIONS / "case_study.toml")

@@ -94,9 +94,9 @@ def bench_case_study(path: Path, *, with_heading: bool) -> dict[str, float]:
     ``with_heading``: start each trajectory with the vehicle's mission heading (then the turn
     onto the first leg adds length that only the path's corners can give back).
     """
+    from companion.epoch.plan import initial_starts, threat_graph, vehicle_candidates
     from companion.geometry import truncate_at_circle
     from companion.mission import load_mission
-    from companion.plan import initial_starts, threat_graph, vehicle_candidates
 
     mission = load_mission(path)
     threats = np.array([t.position_m for t in mission.threats], dtype=float).reshape(-1, 2)

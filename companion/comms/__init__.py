@@ -11,7 +11,7 @@ Contract
 - ``negotiate``: :class:`Negotiator`, one epoch (tables -> agreed G* -> per team agreed TOT*).
 - ``local``: a whole team of loopback peers in one process (tests, benchmarks).
 
-The agent's channel on top of these is ``companion.team.ZenohChannel``.
+The agent's channel on top of these is ``companion.vehicle.team.ZenohChannel``.
 """
 
 from companion.comms.bus import BusEvent, Clock, CoopBus, MembershipChange, MonotonicClock

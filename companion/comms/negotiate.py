@@ -160,7 +160,7 @@ class Negotiator(Generic[T, C]):
         The vehicle's bus (membership, inbox, clock).
     table_type, cf_type : type
         msgspec-decodable types of the cost table and of the coordination function
-        (for example ``companion.agent.CostTable`` and ``companion.agent.TeamMessage``).
+        (for example ``companion.epoch.pipeline.CostTable`` and ``...TeamMessage``).
     max_rounds : int
         Agreement rounds before giving up on a disagreement.
     """

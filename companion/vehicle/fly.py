@@ -27,10 +27,10 @@ import types
 from pathlib import Path
 from typing import Any
 
-from companion.agent import Agent, AgentConfig, SoloChannel
 from companion.link import GuidanceConfig, Link, LinkConfig, load_signing_key
 from companion.link.telemetry import Geodetic
 from companion.mission import Mission, MissionError, load_mission
+from companion.vehicle.agent import Agent, AgentConfig, SoloChannel
 
 __all__ = ["register", "run"]
 
@@ -70,7 +70,7 @@ def open_team_channel(args: argparse.Namespace, mission: Mission, uav_id: str) -
     """The Zenoh team channel of this vehicle, from the command line's Zenoh options."""
     from companion.comms.bus import CoopBus, MonotonicClock
     from companion.comms.config import zenoh_config
-    from companion.team import ZenohChannel
+    from companion.vehicle.team import ZenohChannel
 
     try:
         config = zenoh_config(args)

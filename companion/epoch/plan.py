@@ -1,8 +1,9 @@
-"""One planning epoch, composed from the paper's blocks (pure: no I/O).
+"""One planning epoch's glue between the paper's blocks (pure: no I/O).
 
-The same functions serve ``companion plan`` (every vehicle at once, in one process) and the
-distributed agent (each vehicle its own part, agreed over Zenoh), so both give bit-identical
-plans for identical inputs:
+:mod:`companion.epoch.pipeline` composes these into the epoch's stages. The same functions
+serve ``companion plan`` (every vehicle at once, in one process) and the distributed agent
+(each vehicle its own part, agreed over Zenoh), so both give bit-identical plans for
+identical inputs:
 
 1. :func:`vehicle_candidates` (path planner, Sec. III-A): k-best Voronoi paths from one vehicle
    to every open target, on a threat graph built once per threat set.
@@ -20,7 +21,6 @@ caller adds the epoch start to get mission time.
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
@@ -61,7 +61,6 @@ __all__ = [
     "flyable_count",
     "cost_row",
     "initial_starts",
-    "plan_epoch",
     "team_plan",
     "threat_graph",
     "vehicle_candidates",
@@ -551,79 +550,3 @@ def late_trajectory(
     if not flies_clear(traj, threats, keep_out, mission.uav(uav_id).speed_max_mps):
         return None
     return traj
-
-
-def plan_epoch(epoch: EpochInput) -> MissionPlan:
-    """Plan every vehicle at once (what each vehicle computes for its own part)."""
-    mission = epoch.mission
-    timings: dict[str, float] = {}
-    t = time.perf_counter()
-    graph = threat_graph(mission, epoch.threats_m)
-    timings["graph_s"] = time.perf_counter() - t
-    uav_ids = [u.id for u in mission.uavs if u.id in epoch.starts]
-    lethal = epoch.lethal_radius_m
-    targets = list(epoch.target_ids)
-
-    t = time.perf_counter()
-    candidates = {
-        u: vehicle_candidates(
-            graph, mission, epoch.starts[u], targets, uav_id=u, lethal_radius_m=lethal
-        )
-        for u in uav_ids
-    }
-    timings["k_best_s"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    rows = [cost_row(candidates[u], targets) for u in uav_ids]
-    ml = np.array([r[0] for r in rows]).reshape(len(uav_ids), len(targets))
-    mt = np.array([r[1] for r in rows]).reshape(len(uav_ids), len(targets))
-    sat, result = assign_targets(mission, targets, ml, mt)
-    timings["assign_s"] = time.perf_counter() - t
-    assigned = {
-        u: (targets[j] if j is not None else None)
-        for u, j in zip(uav_ids, result.assignment, strict=True)
-    }
-
-    t = time.perf_counter()
-    k_max = max(mission.planner.k, mission.intercept.k_max)
-    teams: dict[str, TeamResult] = {}
-    boundary: dict[str, BoundaryCandidates] = {}
-    for tid in targets:
-        members = sorted(u for u, a in assigned.items() if a == tid)
-        if not members:
-            continue
-        for u in members:
-            wide = vehicle_candidates(
-                graph, mission, epoch.starts[u], [tid], k=k_max, uav_id=u, lethal_radius_m=lethal
-            )[tid]
-            bc = boundary_candidates(mission, tid, wide, epoch.threats_m)
-            boundary[u] = flyable_candidates(
-                mission,
-                u,
-                epoch.starts[u],
-                bc,
-                flyable_count(mission),
-                threats_m=epoch.threats_m,
-                lethal_radius_m=lethal,
-            )
-        k_first = mission.planner.k
-        limits = {
-            u: member_limits(
-                mission, u, epoch.starts[u], epoch.threats_m, boundary[u].lengths_m[:k_first]
-            )
-            for u in members
-        }
-        teams[tid] = team_plan(mission, tid, limits, boundary)
-    timings["intercept_s"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    trajectories = {
-        u: vehicle_trajectory(mission, u, epoch.starts[u], boundary[u], team)
-        for team in teams.values()
-        if team.tot is not None
-        for u in team.members
-    }
-    timings["trajectory_s"] = time.perf_counter() - t
-    return MissionPlan(
-        graph, candidates, sat, result, assigned, teams, trajectories, boundary, timings
-    )

@@ -31,7 +31,7 @@ What it does, in order:
    group, SIGKILL after a grace period, so no orphan is left (children also get SIGTERM from
    the kernel if the runner itself dies: ``PR_SET_PDEATHSIG`` on Linux);
 6. merges ``DIR/rrd/*.rrd`` into ``DIR/mission.rrd`` (``rerun rrd merge``) and verifies it,
-   builds the mission report from ``DIR/vehicles/<uav>.json`` (:mod:`companion.report`),
+   builds the mission report from ``DIR/vehicles/<uav>.json`` (:mod:`companion.run.report`),
    writes ``DIR/report.json`` atomically and prints the per-target and per-vehicle tables;
 7. with ``--serve-web``, hosts the rerun web viewer of ``DIR/mission.rrd`` on loopback
    (``rerun --serve-web --bind 127.0.0.1``) until Ctrl-C.
@@ -73,8 +73,8 @@ from rich.text import Text
 
 from companion.log import MissionLog, RecordingError, merge_recordings, rerun_cli, verify_recording
 from companion.mission import Mission, load_mission
-from companion.plan_cmd import write_json_atomic
-from companion.report import build_report, print_tables, report_markdown
+from companion.run.plan_cmd import write_json_atomic
+from companion.run.report import build_report, print_tables, report_markdown
 
 __all__ = [
     "RunConfig",
@@ -501,7 +501,7 @@ def _start_sitl(
 
 
 def _log_world(config: RunConfig, mission: Mission, recording_id: str) -> MissionLog:
-    from companion.plan import threat_graph  # the planner, only for the graph's picture
+    from companion.epoch.plan import threat_graph  # the planner, only for the graph's picture
 
     log = MissionLog(
         config.out_dir / "rrd" / "world.rrd", recording_id=recording_id, process_name="runner"
@@ -687,7 +687,7 @@ def _serve_web(config: RunConfig, sup: Supervisor, console: Console) -> None:
 
 
 def run_mission(config: RunConfig, mission: Mission) -> int:
-    """Fly ``mission`` as :mod:`companion.runner` describes; return the exit code."""
+    """Fly ``mission`` as :mod:`companion.run.runner` describes; return the exit code."""
     console = Console()
     if not console.is_terminal:  # a log file or a pipe: room for the tables
         console = Console(width=120)

@@ -2,11 +2,11 @@
 
 Contract
 --------
-:class:`ZenohChannel` implements :class:`companion.agent.Channel` for one vehicle:
+:class:`ZenohChannel` implements :class:`companion.vehicle.agent.Channel` for one vehicle:
 
 - ``run_epoch`` runs :class:`companion.comms.Negotiator` with the agent's pure functions
   (tables -> G*, the own coordination function, the team's TOT*) and returns an
-  :class:`~companion.agent.EpochOutcome`; a disagreement comes back ``agreed=False``;
+  :class:`~companion.vehicle.agent.EpochOutcome`; a disagreement comes back ``agreed=False``;
 - ``next_epoch(at_least)``: the team's current epoch if it is ahead (join it), else
   ``at_least`` (start a new one);
 - events in (:meth:`poll_events`): liveliness changes (joined / lost), pop-up threat reports of
@@ -23,18 +23,17 @@ import math
 from collections.abc import Iterable
 from typing import Any
 
-from companion.agent import (
-    AssignmentFn,
-    CostTable,
-    EpochOutcome,
-    TeamEvent,
-    TeamMessage,
-    TeamMessageFn,
-    TotFn,
-)
 from companion.comms.bus import CoopBus, MembershipChange
 from companion.comms.messages import StateMsg, ThreatReport
 from companion.comms.negotiate import Negotiator
+from companion.epoch.pipeline import CostTable, TeamMessage
+from companion.vehicle.agent import (
+    AssignmentFn,
+    EpochOutcome,
+    TeamMessageFn,
+    TotFn,
+)
+from companion.vehicle.events import TeamEvent
 
 __all__ = ["ZenohChannel"]
 

@@ -52,30 +52,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-import msgspec
 import numpy as np
 
-from companion.geometry import heading_rad_to_compass_deg
-from companion.intercept import CoordinationFunction, coordination_function
-from companion.mission import Mission
-from companion.plan import (
-    BoundaryCandidates,
-    TeamResult,
-    VehicleStart,
-    assign_targets,
-    boundary_candidates,
-    cost_row,
-    flyable_candidates,
-    flyable_count,
-    late_trajectory,
-    member_limits,
-    team_plan,
-    threat_graph,
-    vehicle_candidates,
-    vehicle_trajectory,
+from companion.epoch.pipeline import (
+    CostTable,
+    EpochPlanner,
+    MemberCandidates,
+    TeamMessage,
+    Threats,
+    compute_team,
+    epoch_start,
 )
-from companion.reference import Orbit, Reference
+from companion.epoch.plan import TeamResult, VehicleStart
+from companion.geometry import heading_rad_to_compass_deg
+from companion.mission import Mission
 from companion.trajectory import Setpoint
+from companion.vehicle.events import TeamEvent
+from companion.vehicle.reference import Orbit, Reference
 from sim.threat_sensor import Detection, PopupSensor
 
 __all__ = [
@@ -87,109 +80,9 @@ __all__ = [
     "SoloChannel",
     "TeamEvent",
     "TeamMessage",
-    "compute_assignment",
-    "compute_team",
 ]
 
 log = logging.getLogger(__name__)
-
-
-# -- what crosses between vehicles (the comms layer wraps these in versioned envelopes) ----
-
-
-class CostTable(msgspec.Struct, frozen=True, kw_only=True):
-    """A vehicle's table for one epoch: its median costs to every target it considered."""
-
-    uav: str
-    t_propose_s: float  # proposed epoch start (mission time)
-    targets: list[str]
-    median_length_m: list[float]  # inf: unreachable
-    median_threat: list[float]
-    visited: list[str]  # targets this vehicle knows are visited
-    committed_to: str | None = None  # kept target (commit rule), not in the auction
-
-
-class TeamMessage(msgspec.Struct, frozen=True, kw_only=True):
-    """A member's contribution to its team's TOT*: its coordination function."""
-
-    uav: str
-    target: str
-    cf: CoordinationFunction
-    boundary_lengths_m: list[float]  # k_max candidates to the radar boundary (adaptive k)
-    boundary_threats: list[float]
-
-
-@dataclass(frozen=True)
-class TeamEvent:
-    """Something that may start a new epoch: ``kind`` in {popup, visited, joined, lost,
-    epoch (the team is in epoch ``subject``), retry (the last epoch was not agreed)}."""
-
-    kind: str
-    t_s: float
-    subject: str
-    position_m: tuple[float, float] | None = None
-    lethal_radius_m: float = 0.0
-
-
-def compute_assignment(
-    mission: Mission, tables: Mapping[str, CostTable]
-) -> tuple[dict[str, str | None], float, list[str]]:
-    """G* from the members' tables (deterministic: rows in mission order, columns too).
-
-    Returns the assignment of every table's vehicle (committed ones to their kept target),
-    the value V(G*), and the targets that were in the auction.
-    """
-    order = [u.id for u in mission.uavs if u.id in tables]
-    visited = set().union(*(set(t.visited) for t in tables.values())) if tables else set()
-    committed = {t.committed_to for t in tables.values() if t.committed_to}
-    open_targets = [
-        t.id
-        for t in mission.targets
-        if t.id not in visited
-        and t.id not in committed
-        and any(t.id in tab.targets for tab in tables.values())
-    ]
-    bidders = [u for u in order if tables[u].committed_to is None]
-    assigned: dict[str, str | None] = {
-        u: tables[u].committed_to for u in order if tables[u].committed_to
-    }
-    value = 0.0
-    if bidders and open_targets:
-        ml = np.full((len(bidders), len(open_targets)), np.inf)
-        mt = np.full((len(bidders), len(open_targets)), np.inf)
-        for i, u in enumerate(bidders):
-            col = {t: j for j, t in enumerate(tables[u].targets)}
-            for j, t in enumerate(open_targets):
-                if t in col:
-                    ml[i, j] = tables[u].median_length_m[col[t]]
-                    mt[i, j] = tables[u].median_threat[col[t]]
-        _, result = assign_targets(mission, open_targets, ml, mt)
-        value = float(result.value)
-        for u, choice in zip(bidders, result.assignment, strict=True):
-            assigned[u] = open_targets[choice] if choice is not None else None
-    else:
-        assigned.update(dict.fromkeys(bidders))
-    return {u: assigned[u] for u in order}, value, open_targets
-
-
-def compute_team(mission: Mission, target: str, messages: Mapping[str, TeamMessage]) -> TeamResult:
-    """TOT* of a team from its members' messages (identical on every member)."""
-    limits: dict[str, dict[str, float]] = {}
-    boundary = {}
-    for u, msg in sorted(messages.items()):
-        cf = msg.cf
-        limits[u] = {
-            "speed_min_mps": cf.speed_min_mps,
-            "speed_max_mps": cf.speed_max_mps,
-            "speed_nom_mps": cf.speed_nom_mps,
-            "orbit_threat_per_m": cf.orbit_threat_per_m,
-        }
-        if cf.orbit_time_s is not None:
-            limits[u]["orbit_time_s"] = cf.orbit_time_s
-        boundary[u] = BoundaryCandidates(
-            (), np.asarray(msg.boundary_lengths_m), np.asarray(msg.boundary_threats)
-        )
-    return team_plan(mission, target, limits, boundary)
 
 
 # -- the team channel -----------------------------------------------------------------------
@@ -335,6 +228,7 @@ class Agent:
         self.link = link
         self.channel = channel
         self.rr = mission_log
+        self.planner = EpochPlanner(self.mission)
         self.threats: dict[str, tuple[tuple[float, float], float]] = {
             tid: ((float(t.position_m[0]), float(t.position_m[1])), t.lethal_radius_m)
             for tid, t in zip(self.mission.threat_ids(), self.mission.threats, strict=True)
@@ -699,7 +593,7 @@ class Agent:
             lambda _a, _t: None,
             lambda _target, _cfs: None,
         )
-        t_sync = _epoch_start(out.tables) + self.cfg.lead_s
+        t_sync = epoch_start(out.tables) + self.cfg.lead_s
         self._event("synchronised", epoch=self.epoch, members=sorted(out.tables), t_first_s=t_sync)
         return t_sync
 
@@ -739,25 +633,14 @@ class Agent:
         # shares (their planning times, and so their proposals, may differ by a grid step: a
         # team would split, some members committed and the others re-bidding)
         committed = self._committed(t_event_grid)
-        threats = self._threats_m()
-        graph = threat_graph(m, threats)
+        known = Threats.of(self.threats)
         targets = [t.id for t in m.targets if t.id not in self.visited]
-        start = self._start_at(t_prop)
-        lethal = self._lethal_m()
-        cands = (
-            {}
-            if committed
-            else vehicle_candidates(
-                graph, m, start, targets, uav_id=self.me, lethal_radius_m=lethal
-            )
-        )
-        ml, mt = cost_row(cands, targets) if cands else (np.zeros(0), np.zeros(0))
-        table = CostTable(
-            uav=self.me,
+        table = self.planner.table(
+            self.me,
+            self._start_at(t_prop),
+            targets,
+            known,
             t_propose_s=t_prop,
-            targets=targets if cands else [],
-            median_length_m=[float(x) for x in ml],
-            median_threat=[float(x) for x in mt],
             visited=sorted(self.visited),
             committed_to=self._leg_at(t_prop)[0] if committed else None,
         )
@@ -765,7 +648,7 @@ class Agent:
         ctx: dict[str, Any] = {"teams": {}}
 
         def assignment_fn(tables: Mapping[str, CostTable]) -> dict[str, str | None]:
-            return compute_assignment(m, tables)[0]
+            return self.planner.assignment(dict(tables)).assigned
 
         def make_team_message(
             assignment: dict[str, str | None], tables: Mapping[str, CostTable]
@@ -773,46 +656,16 @@ class Agent:
             mine = assignment.get(self.me)
             if committed or mine is None:
                 return None
-            start_e = self._start_at(_epoch_start(tables))
-            k_max = max(m.planner.k, m.intercept.k_max)
-            wide = vehicle_candidates(
-                graph, m, start_e, [mine], k=k_max, uav_id=self.me, lethal_radius_m=lethal
-            )[mine]
-            if not wide:  # the agreed start moved too close to the target: abstain
+            out = self.planner.team_message(
+                self.me, self._start_at(epoch_start(dict(tables))), mine, known
+            )
+            if out is None:  # no flyable candidate from the agreed start: abstain
                 return None
-            bc = flyable_candidates(
-                m,
-                self.me,
-                start_e,
-                boundary_candidates(m, mine, wide, threats),
-                flyable_count(m),
-                threats_m=threats,
-                lethal_radius_m=lethal,
-            )
-            if len(bc.lengths_m) == 0:  # no candidate flies clear of every lethal radius
-                return None
-            ctx.update(boundary=bc, start=start_e, wide=wide)
-            lim = member_limits(m, self.me, start_e, threats, bc.lengths_m[: m.planner.k])
-            cf = coordination_function(
-                bc.lengths_m[: m.planner.k],
-                bc.threat_costs[: m.planner.k],
-                kappa=m.planner.kappa,
-                speed_min_mps=lim["speed_min_mps"],
-                speed_max_mps=lim["speed_max_mps"],
-                speed_nom_mps=lim["speed_nom_mps"],
-                orbit_time_s=lim["orbit_time_s"],
-                orbit_threat_per_m=lim["orbit_threat_per_m"],
-            )
-            return TeamMessage(
-                uav=self.me,
-                target=mine,
-                cf=cf,
-                boundary_lengths_m=[float(x) for x in bc.lengths_m],
-                boundary_threats=[float(x) for x in bc.threat_costs],
-            )
+            ctx["cands"] = out[1]
+            return out[0]
 
         def tot_fn(target: str, cfs: Mapping[str, TeamMessage]) -> Any:
-            team = compute_team(m, target, cfs)
+            team = self.planner.team(target, dict(cfs))
             ctx["teams"][target] = team
             if team.tot is None:
                 raise RuntimeError(team.failure or f"no common TOT for {target}")
@@ -820,7 +673,7 @@ class Agent:
 
         out = self.channel.run_epoch(self.epoch, table, assignment_fn, make_team_message, tot_fn)
         self._plan_costs_s.append(self.link.clock.now() - now)
-        t_start = _epoch_start(out.tables) if out.tables else t_prop
+        t_start = epoch_start(out.tables) if out.tables else t_prop
         assignment = out.assignment
         mine = assignment.get(self.me)
         self.members_used = tuple(sorted(out.tables))
@@ -869,10 +722,10 @@ class Agent:
             self._hold(t_start, "nothing reachable")
             self._complete("no open target is reachable by any vehicle", ok=False)
             return
-        if mine is None or "boundary" not in ctx:
+        if mine is None or "cands" not in ctx:
             self._hold(t_start, "unassigned")
             return
-        team = ctx["teams"].get(mine) or compute_team(m, mine, out.cfs)
+        team = ctx["teams"].get(mine) or compute_team(m, mine, dict(out.cfs))
         if out.tot is None or team.tot is None:
             self._event("team_failed", target=mine, reason=out.tot_failure or team.failure)
             self._hold(t_start, f"no common TOT for {mine}")
@@ -883,21 +736,19 @@ class Agent:
         """Switch the reference to this vehicle's part of the team's plan."""
         assert team.tot is not None and self.reference is not None
         m = self.mission
-        bc = ctx["boundary"]
+        cands: MemberCandidates = ctx["cands"]
         tot_abs = t_start + team.tot.tot_s
         t_switch = self._switch_time(t_start)
         if t_switch == t_start:
-            traj = vehicle_trajectory(m, self.me, ctx["start"], bc, team)
+            traj = self.planner.trajectory(self.me, cands, team)
         else:  # agreed too late to start at the epoch's start: start now, arrive at TOT*
-            late = late_trajectory(
-                m,
+            late = self.planner.late_trajectory(
                 self.me,
-                self._start_at(t_switch),
-                bc,
+                cands,
                 team,
+                self._start_at(t_switch),
                 t_switch - t_start,
-                threats_m=self._threats_m(),
-                lethal_radius_m=self._lethal_m(),
+                Threats.of(self.threats),
             )
             self._event(
                 "late_start", epoch=self.epoch, delay_s=t_switch - t_start, flown=late is not None
@@ -935,9 +786,10 @@ class Agent:
         )
         if self.rr is not None:
             samples = traj.sample_array(1.0)
-            wide = ctx["wide"][: m.planner.k]
+            wide = cands.wide[: m.planner.k]
             self.rr.candidates(self.me, target, [p.waypoints_m for p in wide], t_start)
-            self.rr.chosen_path(self.me, target, bc.waypoints[choice.candidate], t_start)
+            chosen = cands.boundary.waypoints[choice.candidate]
+            self.rr.chosen_path(self.me, target, chosen, t_start)
             self.rr.trajectory(self.me, samples["east_m"], samples["north_m"], t_switch)
             self.rr.team(
                 target,
@@ -1011,7 +863,7 @@ class Agent:
             _write_json(self.cfg.out_dir / "vehicles" / f"{self.me}.status.json", status)
 
     def report(self) -> dict[str, Any]:
-        """The per-vehicle report (schema in ``companion/report.py``)."""
+        """The per-vehicle report (schema in ``companion/run/report.py``)."""
         return {
             "uav": self.me,
             "status": self.status,
@@ -1056,11 +908,6 @@ class Agent:
                 now = math.nan
             self._write_status(now, force=True)
             _write_json(self.cfg.out_dir / "vehicles" / f"{self.me}.json", self.report())
-
-
-def _epoch_start(tables: Mapping[str, CostTable]) -> float:
-    """The epoch's start: the latest start any member proposed (the same for every member)."""
-    return max(t.t_propose_s for t in tables.values())
 
 
 def _crossing_fraction(p0: Sequence[float], p1: Sequence[float], c: np.ndarray, r: float) -> float:

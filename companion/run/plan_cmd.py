@@ -35,9 +35,10 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from companion.epoch.pipeline import plan_epoch
+from companion.epoch.plan import EpochInput, MissionPlan, VehicleStart, initial_starts
 from companion.geometry import compass_deg_to_heading_rad
 from companion.mission import Mission, MissionError, load_mission
-from companion.plan import EpochInput, MissionPlan, VehicleStart, initial_starts, plan_epoch
 
 __all__ = ["plan_to_json", "register", "run", "write_json_atomic"]
 

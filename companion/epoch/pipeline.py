@@ -1,0 +1,451 @@
+"""The epoch pipeline: one vehicle's part of one planning epoch, from inputs to outputs (pure).
+
+Contract
+--------
+An epoch (the paper's Fig. 2, one UAV; Sec. III) in five stages, each a method of
+:class:`EpochPlanner` on plain data (no I/O, no clock, deterministic):
+
+1. :meth:`~EpochPlanner.table`: k-best Voronoi paths from the vehicle's start at the epoch
+   start to every open target (Sec. III-A) -> its :class:`CostTable` (median length, median
+   threat per target: the target manager's input, what the vehicle publishes);
+2. :meth:`~EpochPlanner.assignment`: G* from every member's table (Sec. III-B, eq. 5-7);
+3. :meth:`~EpochPlanner.team_message`: the assigned target's candidates cut at its radar
+   boundary and checked as flown (the TG's flyable lengths), and their coordination function
+   (Sec. III-C) -> :class:`TeamMessage`, plus the :class:`MemberCandidates` kept for stage 5;
+4. :meth:`~EpochPlanner.team`: TOT* from the team's messages (identical on every member);
+5. :meth:`~EpochPlanner.trajectory` / :meth:`~EpochPlanner.late_trajectory`: the TG's
+   trajectory to the boundary at TOT* (Sec. III-D).
+
+The same planner serves ``companion plan`` (:func:`plan_epoch`: every vehicle in one
+process), each vehicle's planning worker (``companion.vehicle.worker``, in a process of its
+own so that planning never delays a setpoint) and the tests, so a team's negotiated plan
+equals ``companion plan`` on the same inputs. Times are mission seconds where absolute
+(``t_propose_s``) and durations from the epoch's start otherwise (TOT).
+
+The planner caches the threat graph of the last threat sets it saw (the graph depends on
+the threats only); that cache is its only state.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgspec
+import numpy as np
+
+from companion.assign import AssignmentResult, Satisficing
+from companion.epoch.plan import (
+    BoundaryCandidates,
+    EpochInput,
+    MissionPlan,
+    TeamResult,
+    VehicleStart,
+    assign_targets,
+    boundary_candidates,
+    cost_row,
+    flyable_candidates,
+    flyable_count,
+    late_trajectory,
+    member_limits,
+    team_plan,
+    threat_graph,
+    vehicle_candidates,
+    vehicle_trajectory,
+)
+from companion.intercept import CoordinationFunction, coordination_function
+from companion.mission import Mission
+from companion.planner import CandidatePath, ThreatGraph
+from companion.trajectory import Trajectory
+
+__all__ = [
+    "Assignment",
+    "CostTable",
+    "EpochPlanner",
+    "MemberCandidates",
+    "TeamMessage",
+    "Threats",
+    "compute_assignment",
+    "compute_team",
+    "epoch_start",
+    "plan_epoch",
+]
+
+
+# -- what crosses between vehicles (the comms layer wraps these in versioned envelopes) ----
+
+
+class CostTable(msgspec.Struct, frozen=True, kw_only=True):
+    """A vehicle's table for one epoch: its median costs to every target it considered."""
+
+    uav: str
+    t_propose_s: float  # proposed epoch start (mission time)
+    targets: list[str]
+    median_length_m: list[float]  # inf: unreachable
+    median_threat: list[float]
+    visited: list[str]  # targets this vehicle knows are visited
+    committed_to: str | None = None  # kept target (commit rule), not in the auction
+
+
+class TeamMessage(msgspec.Struct, frozen=True, kw_only=True):
+    """A member's contribution to its team's TOT*: its coordination function."""
+
+    uav: str
+    target: str
+    cf: CoordinationFunction
+    boundary_lengths_m: list[float]  # k_max candidates to the radar boundary (adaptive k)
+    boundary_threats: list[float]
+
+
+# -- the epoch's inputs and intermediate results ---------------------------------------------
+
+
+@dataclass(frozen=True)
+class Threats:
+    """The threats a vehicle knows: ENU centres ``(n, 2)`` m and lethal radii ``(n,)`` m
+    (None: no keep-out, the paths are planned on the threat costs alone)."""
+
+    positions_m: np.ndarray
+    lethal_radius_m: np.ndarray | None = None
+
+    @classmethod
+    def of(cls, known: dict[str, tuple[tuple[float, float], float]]) -> Threats:
+        """From ``{id: ((east_m, north_m), lethal_radius_m)}`` (its insertion order)."""
+        pos = np.array([p for p, _ in known.values()], dtype=float).reshape(-1, 2)
+        return cls(pos, np.array([r for _, r in known.values()], dtype=float))
+
+
+@dataclass(frozen=True)
+class MemberCandidates:
+    """What stage 3 keeps for stage 5: the start it planned from, the k_max paths to the
+    target (``wide``, full length) and their flyable boundary cuts (``boundary``)."""
+
+    target: str
+    start: VehicleStart
+    wide: tuple[CandidatePath, ...]
+    boundary: BoundaryCandidates
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """Stage 2's result: every table's vehicle -> its target (None: unassigned)."""
+
+    assigned: dict[str, str | None]
+    value: float
+    open_targets: list[str]
+    satisficing: Satisficing | None = None
+    result: AssignmentResult | None = None
+
+
+def epoch_start(tables: dict[str, CostTable]) -> float:
+    """The epoch's start: the latest start any member proposed (the same for every member)."""
+    return max(t.t_propose_s for t in tables.values())
+
+
+def compute_assignment(mission: Mission, tables: dict[str, CostTable]) -> Assignment:
+    """G* from the members' tables (deterministic: rows in mission order, columns too).
+
+    Committed vehicles keep their target (it leaves the auction); the others bid for the
+    targets no table knows as visited.
+    """
+    order = [u.id for u in mission.uavs if u.id in tables]
+    visited = set().union(*(set(t.visited) for t in tables.values())) if tables else set()
+    committed = {t.committed_to for t in tables.values() if t.committed_to}
+    open_targets = [
+        t.id
+        for t in mission.targets
+        if t.id not in visited
+        and t.id not in committed
+        and any(t.id in tab.targets for tab in tables.values())
+    ]
+    bidders = [u for u in order if tables[u].committed_to is None]
+    assigned: dict[str, str | None] = {
+        u: tables[u].committed_to for u in order if tables[u].committed_to
+    }
+    if not (bidders and open_targets):
+        assigned.update(dict.fromkeys(bidders))
+        return Assignment({u: assigned[u] for u in order}, 0.0, open_targets)
+    ml = np.full((len(bidders), len(open_targets)), np.inf)
+    mt = np.full((len(bidders), len(open_targets)), np.inf)
+    for i, u in enumerate(bidders):
+        col = {t: j for j, t in enumerate(tables[u].targets)}
+        for j, t in enumerate(open_targets):
+            if t in col:
+                ml[i, j] = tables[u].median_length_m[col[t]]
+                mt[i, j] = tables[u].median_threat[col[t]]
+    sat, result = assign_targets(mission, open_targets, ml, mt)
+    for u, choice in zip(bidders, result.assignment, strict=True):
+        assigned[u] = open_targets[choice] if choice is not None else None
+    return Assignment(
+        {u: assigned[u] for u in order}, float(result.value), open_targets, sat, result
+    )
+
+
+def compute_team(mission: Mission, target: str, messages: dict[str, TeamMessage]) -> TeamResult:
+    """TOT* of a team from its members' messages (identical on every member)."""
+    limits: dict[str, dict[str, float]] = {}
+    boundary = {}
+    for u, msg in sorted(messages.items()):
+        cf = msg.cf
+        limits[u] = {
+            "speed_min_mps": cf.speed_min_mps,
+            "speed_max_mps": cf.speed_max_mps,
+            "speed_nom_mps": cf.speed_nom_mps,
+            "orbit_threat_per_m": cf.orbit_threat_per_m,
+        }
+        if cf.orbit_time_s is not None:
+            limits[u]["orbit_time_s"] = cf.orbit_time_s
+        boundary[u] = BoundaryCandidates(
+            (), np.asarray(msg.boundary_lengths_m), np.asarray(msg.boundary_threats)
+        )
+    return team_plan(mission, target, limits, boundary)
+
+
+# -- the planner ------------------------------------------------------------------------------
+
+
+@dataclass
+class EpochPlanner:
+    """The five stages for the vehicles of one mission (see the module docstring)."""
+
+    mission: Mission
+    graphs_kept: int = 2
+    _graphs: OrderedDict[bytes, ThreatGraph] = field(default_factory=OrderedDict, repr=False)
+
+    def graph(self, threats: Threats) -> ThreatGraph:
+        """The Voronoi threat graph of these threats (built once per threat set)."""
+        key = np.ascontiguousarray(threats.positions_m, dtype=float).tobytes()
+        graph = self._graphs.get(key)
+        if graph is None:
+            graph = threat_graph(self.mission, threats.positions_m)
+            self._graphs[key] = graph
+            while len(self._graphs) > self.graphs_kept:
+                self._graphs.popitem(last=False)
+        self._graphs.move_to_end(key)
+        return graph
+
+    def candidates(
+        self, uav_id: str, start: VehicleStart, targets: list[str], threats: Threats
+    ) -> dict[str, list[CandidatePath]]:
+        """Stage 1's paths: the k-best paths to every target in ``targets``."""
+        return vehicle_candidates(
+            self.graph(threats),
+            self.mission,
+            start,
+            targets,
+            uav_id=uav_id,
+            lethal_radius_m=threats.lethal_radius_m,
+        )
+
+    def table(
+        self,
+        uav_id: str,
+        start: VehicleStart,
+        targets: list[str],
+        threats: Threats,
+        *,
+        t_propose_s: float,
+        visited: list[str],
+        committed_to: str | None = None,
+    ) -> CostTable:
+        """Stage 1: the vehicle's table (a committed vehicle bids for nothing)."""
+        cands = {} if committed_to else self.candidates(uav_id, start, targets, threats)
+        return _table(uav_id, targets, cands, t_propose_s, visited, committed_to)
+
+    def assignment(self, tables: dict[str, CostTable]) -> Assignment:
+        """Stage 2: G* (:func:`compute_assignment`)."""
+        return compute_assignment(self.mission, tables)
+
+    def member_candidates(
+        self, uav_id: str, start: VehicleStart, target: str, threats: Threats
+    ) -> MemberCandidates | None:
+        """Stage 3's candidates: k_max paths to ``target`` cut at its radar boundary and
+        checked as flown (2k of them, :func:`~companion.epoch.plan.flyable_candidates`);
+        None when none flies clear of every lethal radius."""
+        m = self.mission
+        k_max = max(m.planner.k, m.intercept.k_max)
+        wide = vehicle_candidates(
+            self.graph(threats),
+            m,
+            start,
+            [target],
+            k=k_max,
+            uav_id=uav_id,
+            lethal_radius_m=threats.lethal_radius_m,
+        )[target]
+        if not wide:  # the start is too close to the target
+            return None
+        bc = flyable_candidates(
+            m,
+            uav_id,
+            start,
+            boundary_candidates(m, target, wide, threats.positions_m),
+            flyable_count(m),
+            threats_m=threats.positions_m,
+            lethal_radius_m=threats.lethal_radius_m,
+        )
+        if len(bc.lengths_m) == 0:
+            return None
+        return MemberCandidates(target, start, tuple(wide), bc)
+
+    def message(self, uav_id: str, cands: MemberCandidates, threats: Threats) -> TeamMessage:
+        """Stage 3's message: the coordination function over the first k candidates."""
+        m = self.mission
+        k = m.planner.k
+        bc = cands.boundary
+        lim = member_limits(m, uav_id, cands.start, threats.positions_m, bc.lengths_m[:k])
+        cf = coordination_function(
+            bc.lengths_m[:k],
+            bc.threat_costs[:k],
+            kappa=m.planner.kappa,
+            speed_min_mps=lim["speed_min_mps"],
+            speed_max_mps=lim["speed_max_mps"],
+            speed_nom_mps=lim["speed_nom_mps"],
+            orbit_time_s=lim["orbit_time_s"],
+            orbit_threat_per_m=lim["orbit_threat_per_m"],
+        )
+        return TeamMessage(
+            uav=uav_id,
+            target=cands.target,
+            cf=cf,
+            boundary_lengths_m=[float(x) for x in bc.lengths_m],
+            boundary_threats=[float(x) for x in bc.threat_costs],
+        )
+
+    def team_message(
+        self, uav_id: str, start: VehicleStart, target: str, threats: Threats
+    ) -> tuple[TeamMessage, MemberCandidates] | None:
+        """Stage 3: the member's message and the candidates it was built from (None: this
+        vehicle has no flyable candidate to ``target`` from ``start``, it abstains)."""
+        cands = self.member_candidates(uav_id, start, target, threats)
+        if cands is None:
+            return None
+        return self.message(uav_id, cands, threats), cands
+
+    def team(self, target: str, messages: dict[str, TeamMessage]) -> TeamResult:
+        """Stage 4: TOT* (:func:`compute_team`)."""
+        return compute_team(self.mission, target, messages)
+
+    def trajectory(self, uav_id: str, cands: MemberCandidates, team: TeamResult) -> Trajectory:
+        """Stage 5: the member's trajectory from its planned start, timed to TOT*."""
+        return vehicle_trajectory(self.mission, uav_id, cands.start, cands.boundary, team)
+
+    def late_trajectory(
+        self,
+        uav_id: str,
+        cands: MemberCandidates,
+        team: TeamResult,
+        start: VehicleStart,
+        delay_s: float,
+        threats: Threats,
+    ) -> Trajectory | None:
+        """Stage 5 for a plan agreed ``delay_s`` after its start: from ``start`` (where the
+        reference is at the switch) to the same TOT*, or None (hold and plan again)."""
+        if uav_id not in (team.tot.choices if team.tot is not None else {}):
+            return None  # not a member of the team agreed (a late plan of another team)
+        return late_trajectory(
+            self.mission,
+            uav_id,
+            start,
+            cands.boundary,
+            team,
+            delay_s,
+            threats_m=threats.positions_m,
+            lethal_radius_m=threats.lethal_radius_m,
+        )
+
+
+def _table(
+    uav_id: str,
+    targets: list[str],
+    cands: dict[str, list[CandidatePath]],
+    t_propose_s: float,
+    visited: list[str],
+    committed_to: str | None,
+) -> CostTable:
+    ml, mt = cost_row(cands, targets) if cands else (np.zeros(0), np.zeros(0))
+    return CostTable(
+        uav=uav_id,
+        t_propose_s=t_propose_s,
+        targets=list(targets) if cands else [],
+        median_length_m=[float(x) for x in ml],
+        median_threat=[float(x) for x in mt],
+        visited=sorted(visited),
+        committed_to=committed_to,
+    )
+
+
+def plan_epoch(epoch: EpochInput, planner: EpochPlanner | None = None) -> MissionPlan:
+    """Plan every vehicle at once: the five stages as each vehicle runs them for its part,
+    with every table and message in hand (what ``companion plan`` reports)."""
+    mission = epoch.mission
+    planner = planner or EpochPlanner(mission)
+    lethal = epoch.lethal_radius_m
+    threats = Threats(
+        np.asarray(epoch.threats_m, dtype=float).reshape(-1, 2),
+        None if lethal is None else np.asarray(lethal, dtype=float),
+    )
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+    graph = planner.graph(threats)
+    timings["graph_s"] = time.perf_counter() - t
+    uav_ids = [u.id for u in mission.uavs if u.id in epoch.starts]
+    targets = list(epoch.target_ids)
+
+    t = time.perf_counter()
+    candidates = {u: planner.candidates(u, epoch.starts[u], targets, threats) for u in uav_ids}
+    tables = {
+        u: _table(u, targets, candidates[u], epoch.t0_s, [], None) for u in uav_ids
+    }
+    timings["k_best_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    agreed = planner.assignment(tables)
+    timings["assign_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    teams: dict[str, TeamResult] = {}
+    kept: dict[str, MemberCandidates] = {}
+    for tid in targets:
+        members = [u for u in uav_ids if agreed.assigned.get(u) == tid]
+        messages: dict[str, TeamMessage] = {}
+        for u in members:
+            out = planner.team_message(u, epoch.starts[u], tid, threats)
+            if out is not None:
+                messages[u], kept[u] = out
+        if members:
+            teams[tid] = planner.team(tid, messages) if messages else _no_team(tid, members)
+    timings["intercept_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    trajectories = {
+        u: planner.trajectory(u, kept[u], team)
+        for team in teams.values()
+        if team.tot is not None
+        for u in team.members
+    }
+    timings["trajectory_s"] = time.perf_counter() - t
+    sat, result = _assignment_detail(mission, agreed, tables)
+    assigned = {u: agreed.assigned.get(u) for u in uav_ids}
+    boundary = {u: c.boundary for u, c in kept.items()}
+    return MissionPlan(
+        graph, candidates, sat, result, assigned, teams, trajectories, boundary, timings
+    )
+
+
+def _no_team(target: str, members: list[str]) -> TeamResult:
+    why = f"no candidate of {members} flies clear of every lethal radius"
+    return TeamResult(target, tuple(sorted(members)), None, 0, {}, why)
+
+
+def _assignment_detail(
+    mission: Mission, agreed: Assignment, tables: dict[str, CostTable]
+) -> tuple[Any, Any]:
+    if agreed.satisficing is not None and agreed.result is not None:
+        return agreed.satisficing, agreed.result
+    # no bidder or no open target: the search on an empty problem gives the empty answer
+    order = [u for u in tables]
+    empty = np.zeros((len(order), 0))
+    return assign_targets(mission, [], empty, empty)
