@@ -27,10 +27,13 @@ import types
 from pathlib import Path
 from typing import Any
 
+from companion.epoch.pipeline import EpochPlanner
 from companion.link import GuidanceConfig, Link, LinkConfig, load_signing_key
 from companion.link.telemetry import Geodetic
 from companion.mission import Mission, MissionError, load_mission
-from companion.vehicle.agent import Agent, AgentConfig, SoloChannel
+from companion.vehicle.agent import Agent, AgentConfig
+from companion.vehicle.channel import SoloChannel
+from companion.vehicle.worker import PlanningWorker
 
 __all__ = ["register", "run"]
 
@@ -50,6 +53,20 @@ def register(sub: Any) -> None:
     p.add_argument("--lead-s", type=float, default=None, metavar="S")
     p.add_argument("--speedup", type=float, default=None, help="hint: the SITL's speed-up")
     p.add_argument("--max-mission-s", type=float, default=7200.0)
+    p.add_argument(
+        "--planning-nice",
+        type=int,
+        default=10,
+        metavar="N",
+        help="niceness added to the planning worker process (planning never delays a "
+        "setpoint; 0: the flight loop's priority)",
+    )
+    p.add_argument(
+        "--plan-inline",
+        action="store_true",
+        help="plan in the flight process instead of a worker (debugging only: a long epoch "
+        "then competes with the setpoint stream)",
+    )
     _add_zenoh(p)
     p.set_defaults(func=run)
 
@@ -61,8 +78,9 @@ def _add_zenoh(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--negotiation-deadline-s",
         type=float,
-        default=2.0,
-        help="longest wait of each negotiation phase (host seconds)",
+        default=6.0,
+        help="longest wait for a live member in each negotiation phase (host seconds; a "
+        "member lost leaves the roster at once, so this only costs time with a stuck one)",
     )
 
 
@@ -85,7 +103,8 @@ def open_team_channel(args: argparse.Namespace, mission: Mission, uav_id: str) -
 
 
 def run(args: argparse.Namespace) -> int:
-    # The setpoint stream runs on the link's thread beside planning: hand the GIL over often.
+    # The setpoint stream runs on the link's thread beside the agent and the Zenoh callbacks
+    # (planning runs in its worker process): hand the GIL over often.
     sys.setswitchinterval(0.001)
     mission = load_mission(args.mission)
     try:
@@ -124,6 +143,11 @@ def run(args: argparse.Namespace) -> int:
             ),
         ),
     )
+    planner = (
+        EpochPlanner(mission)
+        if args.plan_inline
+        else PlanningWorker(mission, nice=args.planning_nice).start()
+    )
     channel = SoloChannel(uav.id) if args.solo else open_team_channel(args, mission, uav.id)
     mission_log = _open_log(args, uav.id)
     agent = Agent(
@@ -137,11 +161,14 @@ def run(args: argparse.Namespace) -> int:
         link,
         channel,
         mission_log,
+        planner,
     )
     _stop_on_signals(agent)
     try:
         code = agent.run()
     finally:
+        if isinstance(planner, PlanningWorker):
+            planner.close()
         channel.close()
         if mission_log is not None:
             mission_log.close()

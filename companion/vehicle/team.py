@@ -27,7 +27,7 @@ from companion.comms.bus import CoopBus, MembershipChange
 from companion.comms.messages import StateMsg, ThreatReport
 from companion.comms.negotiate import Negotiator
 from companion.epoch.pipeline import CostTable, TeamMessage
-from companion.vehicle.agent import (
+from companion.vehicle.channel import (
     AssignmentFn,
     EpochOutcome,
     TeamMessageFn,

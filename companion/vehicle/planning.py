@@ -1,0 +1,194 @@
+"""One epoch as the vehicle runs it: propose, negotiate, decide (the agent's *planning* state).
+
+Contract
+--------
+:func:`propose` turns what triggered the epoch into a :class:`Proposal` (its start on the
+``lead_s / 4`` grid, the commit rule); :class:`EpochWork` binds the epoch pipeline's stages
+(``companion.epoch.pipeline``, run by a :class:`~companion.vehicle.worker.Planner`) to this
+vehicle for the channel's negotiation, and keeps what they found; :func:`decide` reads the
+negotiated :class:`~companion.vehicle.channel.EpochOutcome` into a :class:`Decision`, a
+value the agent then applies to its reference:
+
+- :class:`Fly`: the team agreed TOT*; fly this member's part (target, team, candidates);
+- :class:`Keep`: the vehicle is committed (its TOT is within ``commit_s``): nothing changes;
+- :class:`Hold`: orbit where the reference will be; ``retry`` plans again at once (the epoch
+  was not agreed, or the team found no common TOT: ``exclude`` names the target the vehicle
+  leaves out of its next table, so the target manager assigns without that team);
+- :class:`Finish`: nothing reachable is left for anyone.
+
+Rules (times in mission seconds):
+
+- the start proposed is the first point of the ``lead_s / 4`` grid at least ``lead_s``
+  after the event: members reacting to one event propose the same start; never earlier than
+  ``planning_s`` from now (a slow computer must not start an epoch before it can agree it);
+- the commit rule is evaluated on the event's grid point, which every member reacting to the
+  event shares (proposals floored by each member's own planning time may differ by a step).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from companion.epoch.pipeline import (
+    CostTable,
+    MemberCandidates,
+    TeamMessage,
+    Threats,
+    epoch_start,
+)
+from companion.epoch.plan import TeamResult, VehicleStart
+from companion.vehicle.channel import EpochOutcome
+from companion.vehicle.worker import Planner
+
+__all__ = [
+    "Decision",
+    "EpochWork",
+    "Finish",
+    "Fly",
+    "Hold",
+    "Keep",
+    "Proposal",
+    "Trigger",
+    "decide",
+    "propose",
+]
+
+
+@dataclass(frozen=True)
+class Trigger:
+    """Why an epoch starts: the event's mission time (``-inf``: now), the kinds of events
+    that called for it, and a start every member already knows (the first epoch's)."""
+
+    t_event_s: float
+    why: str
+    t_start_s: float | None = None
+
+
+@dataclass(frozen=True)
+class Proposal:
+    t_propose_s: float  # the start this vehicle proposes (the epoch's is the latest)
+    t_event_grid_s: float  # the event's grid point: where the commit rule is evaluated
+    committed: bool
+
+
+def propose(
+    trigger: Trigger,
+    now_s: float,
+    lead_s: float,
+    planning_s: float,
+    committed: Callable[[float], bool],
+) -> Proposal:
+    """The epoch start this vehicle proposes (see the module's rules)."""
+    if trigger.t_start_s is not None:
+        t = trigger.t_start_s
+        return Proposal(t, t, committed(t))
+    t_ev = trigger.t_event_s
+    base = t_ev if math.isfinite(t_ev) and t_ev > now_s - lead_s else now_s
+    grid = lead_s / 4.0
+    t_grid = math.ceil((base + lead_s) / grid) * grid
+    t_prop = max(t_grid, math.ceil((now_s + planning_s) / grid) * grid)
+    return Proposal(t_prop, t_grid, committed(t_grid))
+
+
+# -- the decision ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Fly:
+    t_start_s: float
+    target: str
+    team: TeamResult
+    cands: MemberCandidates
+
+
+@dataclass(frozen=True)
+class Keep:
+    pass
+
+
+@dataclass(frozen=True)
+class Hold:
+    t_start_s: float
+    why: str
+    retry: bool = False
+    exclude: str | None = None
+
+
+@dataclass(frozen=True)
+class Finish:
+    t_start_s: float
+    reason: str
+    ok: bool
+
+
+Decision = Fly | Keep | Hold | Finish
+
+
+@dataclass
+class EpochWork:
+    """The pipeline's stages bound to one vehicle for one epoch's negotiation.
+
+    The channel calls :meth:`assignment`, :meth:`team_message` and :meth:`tot` (pure and
+    deterministic: every member computes them on the same inputs); what they found
+    (this member's candidates, the teams' results) is kept for :func:`decide`.
+    """
+
+    planner: Planner
+    uav: str
+    threats: Threats
+    committed: bool
+    start_at: Callable[[float], VehicleStart]  # where the reference will be then
+    cands: MemberCandidates | None = None
+    teams: dict[str, TeamResult] = field(default_factory=dict)
+
+    def assignment(self, tables: Mapping[str, CostTable]) -> dict[str, str | None]:
+        return self.planner.assignment(dict(tables)).assigned
+
+    def team_message(
+        self, assignment: dict[str, str | None], tables: Mapping[str, CostTable]
+    ) -> TeamMessage | None:
+        mine = assignment.get(self.uav)
+        if self.committed or mine is None:
+            return None
+        start = self.start_at(epoch_start(dict(tables)))
+        out = self.planner.team_message(self.uav, start, mine, self.threats)
+        if out is None:  # no flyable candidate from the agreed start: abstain
+            return None
+        msg, self.cands = out
+        return msg
+
+    def tot(self, target: str, messages: Mapping[str, TeamMessage]) -> Any:
+        team = self.planner.team(target, dict(messages))
+        self.teams[target] = team
+        if team.tot is None:
+            raise RuntimeError(team.failure or f"no common TOT for {target}")
+        return team.tot
+
+
+def decide(
+    out: EpochOutcome, work: EpochWork, proposal: Proposal, *, all_visited: bool
+) -> Decision:
+    """What the vehicle does with an epoch's outcome (see the module docstring)."""
+    t_start = epoch_start(out.tables) if out.tables else proposal.t_propose_s
+    me = work.uav
+    if not out.agreed:  # never fly a disagreement
+        return Hold(t_start, f"epoch {out.epoch} not agreed: {out.detail}", retry=True)
+    if proposal.committed:
+        return Keep()
+    mine = out.assignment.get(me)
+    if not any(out.assignment.values()) and not all_visited:
+        return Finish(t_start, "no open target is reachable by any vehicle", ok=False)
+    if mine is None or work.cands is None or work.cands.target != mine:
+        return Hold(t_start, "unassigned")
+    team = work.teams.get(mine)
+    if team is None:  # the team's TOT was agreed without this member's own computation
+        team = work.planner.team(mine, dict(out.cfs))
+    if out.tot is None or team.tot is None:
+        why = out.tot_failure or team.failure or f"no common TOT for {mine}"
+        return Hold(t_start, f"no common TOT for {mine}: {why}", retry=True, exclude=mine)
+    if me not in team.tot.choices:  # the team agreed without this member's message
+        return Hold(t_start, f"left out of {mine}'s team", retry=True)
+    return Fly(t_start, mine, team, work.cands)

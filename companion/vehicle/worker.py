@@ -1,0 +1,266 @@
+"""The planning worker: the epoch pipeline in a process of its own, at a lower CPU priority.
+
+Contract
+--------
+:class:`PlanningWorker` runs an :class:`~companion.epoch.pipeline.EpochPlanner` for one
+mission in a child process and offers its stages as blocking calls with the planner's own
+names and arguments (``table``, ``assignment``, ``team_message``, ``team``, ``trajectory``,
+``late_trajectory``), so the agent takes either (:class:`Planner`). Arguments and results
+are plain data (pickled through a pipe).
+
+Why a process: the flight-critical loop (link, reference, setpoint stream, watchdog) lives
+in the companion's main process and must never wait for planning. An epoch takes tens of
+milliseconds to seconds, more on a companion computer; run beside the stream it held the
+GIL and the CPU the stream needed, and PX4's offboard-loss failsafe (``COM_OF_LOSS_T``,
+1 s) fired while the team planned. In its own process, at ``nice`` +10 by default, planning
+only gets the CPU that flying leaves (PX4 keeps its navigator apart from the flight-critical
+controllers the same way). The caller's thread waits in a pipe read, which holds no GIL.
+
+Faults: a stage that raises raises :class:`PlanningError` in the caller, with the stage's
+name and the worker's traceback; a worker that died or overran ``call_timeout_s`` (host
+seconds) is restarted, and that call raises :class:`PlanningError` too. Nothing here ends
+a flight: the agent holds and plans again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+import traceback
+from multiprocessing.connection import Connection
+from typing import Any, Protocol
+
+from companion.epoch.pipeline import (
+    Assignment,
+    CostTable,
+    EpochPlanner,
+    MemberCandidates,
+    TeamMessage,
+    Threats,
+)
+from companion.epoch.plan import TeamResult, VehicleStart
+from companion.mission import Mission
+from companion.trajectory import Trajectory
+
+__all__ = ["Planner", "PlanningError", "PlanningWorker"]
+
+log = logging.getLogger(__name__)
+
+_STAGES = frozenset(
+    {"table", "assignment", "team_message", "team", "trajectory", "late_trajectory"}
+)
+
+
+class PlanningError(RuntimeError):
+    """A planning stage failed (raised, timed out, or its worker died)."""
+
+    def __init__(self, stage: str, message: str, remote_traceback: str = "") -> None:
+        super().__init__(f"planning stage {stage!r} failed: {message}")
+        self.stage = stage
+        self.remote_traceback = remote_traceback
+
+
+class Planner(Protocol):
+    """What the agent needs of a planner: the stages of
+    :class:`~companion.epoch.pipeline.EpochPlanner` (inline, or in a worker process)."""
+
+    def table(
+        self,
+        uav_id: str,
+        start: VehicleStart,
+        targets: list[str],
+        threats: Threats,
+        *,
+        t_propose_s: float,
+        visited: list[str],
+        committed_to: str | None = None,
+    ) -> CostTable: ...
+
+    def assignment(self, tables: dict[str, CostTable]) -> Assignment: ...
+
+    def team_message(
+        self, uav_id: str, start: VehicleStart, target: str, threats: Threats
+    ) -> tuple[TeamMessage, MemberCandidates] | None: ...
+
+    def team(self, target: str, messages: dict[str, TeamMessage]) -> TeamResult: ...
+
+    def trajectory(
+        self, uav_id: str, cands: MemberCandidates, team: TeamResult
+    ) -> Trajectory: ...
+
+    def late_trajectory(
+        self,
+        uav_id: str,
+        cands: MemberCandidates,
+        team: TeamResult,
+        start: VehicleStart,
+        delay_s: float,
+        threats: Threats,
+    ) -> Trajectory | None: ...
+
+
+class PlanningWorker:
+    """An :class:`EpochPlanner` in a child process (see the module docstring).
+
+    Parameters
+    ----------
+    mission : Mission
+        The mission the planner plans (sent to the child once per start).
+    nice : int
+        Added to the child's niceness (0: the same priority as the flight loop).
+    call_timeout_s : float
+        Longest a stage may take (host seconds) before the worker is restarted.
+    """
+
+    def __init__(self, mission: Mission, *, nice: int = 10, call_timeout_s: float = 120.0):
+        self.mission = mission
+        self.nice = nice
+        self.call_timeout_s = call_timeout_s
+        self._lock = threading.Lock()
+        self._proc: Any = None
+        self._conn: Connection | None = None
+        self.calls = 0
+        self.restarts = 0
+        self.busy_s = 0.0  # host seconds spent waiting for stages
+
+    # -- life cycle -----------------------------------------------------------------------
+    def start(self) -> PlanningWorker:
+        """Start the child (idempotent); the imports it does run beside the caller."""
+        with self._lock:
+            self._ensure()
+        return self
+
+    def close(self) -> None:
+        with self._lock:
+            self._stop()
+
+    def __enter__(self) -> PlanningWorker:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._proc is None else self._proc.pid
+
+    def _ensure(self) -> Connection:
+        if self._proc is not None and self._proc.poll() is None and self._conn is not None:
+            return self._conn
+        if self._proc is not None:
+            self.restarts += 1
+            self._stop()
+        # a fresh interpreter (never a fork of this threaded process, and no re-import of the
+        # caller's __main__ as multiprocessing's spawn does), joined by a socket pair
+        ours, theirs = socket.socketpair()
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "companion.vehicle.worker", str(theirs.fileno())],
+            pass_fds=(theirs.fileno(),),
+            stdin=subprocess.DEVNULL,
+        )
+        theirs.close()
+        conn = Connection(ours.detach())
+        conn.send((self.mission, self.nice))
+        self._proc, self._conn = proc, conn
+        return conn
+
+    def _stop(self) -> None:
+        conn, proc = self._conn, self._proc
+        self._conn = self._proc = None
+        if conn is not None:
+            with contextlib.suppress(OSError, ValueError):
+                conn.send(None)  # ask it to leave
+            conn.close()
+        if proc is not None:
+            try:
+                proc.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=2.0)
+
+    # -- calls ----------------------------------------------------------------------------
+    def _call(self, stage: str, *args: Any, **kwargs: Any) -> Any:
+        with self._lock:
+            t0 = time.monotonic()
+            try:
+                return self._roundtrip(stage, args, kwargs)
+            finally:
+                self.calls += 1
+                self.busy_s += time.monotonic() - t0
+
+    def _roundtrip(self, stage: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> Any:
+        conn = self._ensure()
+        try:
+            conn.send((stage, args, kwargs))
+            deadline = time.monotonic() + self.call_timeout_s
+            while not conn.poll(0.5):
+                code = self._proc.poll()
+                if code is not None:
+                    self._stop()
+                    raise PlanningError(stage, f"the worker died (exit {code})")
+                if time.monotonic() > deadline:
+                    self._stop()
+                    raise PlanningError(stage, f"no answer in {self.call_timeout_s:g} s")
+            ok, value = conn.recv()
+        except (EOFError, OSError, BrokenPipeError) as exc:
+            self._stop()
+            raise PlanningError(stage, f"the worker's pipe broke: {exc!r}") from None
+        if not ok:
+            kind, message, tb = value
+            raise PlanningError(stage, f"{kind}: {message}", tb)
+        return value
+
+    def table(self, *args: Any, **kwargs: Any) -> CostTable:
+        return self._call("table", *args, **kwargs)
+
+    def assignment(self, tables: dict[str, CostTable]) -> Assignment:
+        return self._call("assignment", tables)
+
+    def team_message(self, *args: Any) -> tuple[TeamMessage, MemberCandidates] | None:
+        return self._call("team_message", *args)
+
+    def team(self, target: str, messages: dict[str, TeamMessage]) -> TeamResult:
+        return self._call("team", target, messages)
+
+    def trajectory(self, *args: Any) -> Trajectory:
+        return self._call("trajectory", *args)
+
+    def late_trajectory(self, *args: Any) -> Trajectory | None:
+        return self._call("late_trajectory", *args)
+
+
+def _serve(conn: Connection) -> None:
+    """The child: answer stage calls until the pipe closes or ``None`` arrives."""
+    mission, nice = conn.recv()
+    if nice:
+        with contextlib.suppress(OSError):  # not allowed here: the parent's priority
+            os.nice(nice)
+    planner = EpochPlanner(mission)
+    while True:
+        try:
+            request = conn.recv()
+        except (EOFError, OSError):
+            return
+        if request is None:
+            return
+        stage, args, kwargs = request
+        try:
+            if stage not in _STAGES:
+                raise ValueError(f"no such stage {stage!r}")
+            reply: tuple[bool, Any] = (True, getattr(planner, stage)(*args, **kwargs))
+        except Exception as exc:
+            reply = (False, (type(exc).__name__, str(exc), traceback.format_exc()))
+        try:
+            conn.send(reply)
+        except (OSError, ValueError):
+            return
+
+
+if __name__ == "__main__":  # python -m companion.vehicle.worker FD (started by PlanningWorker)
+    _serve(Connection(int(sys.argv[1])))
