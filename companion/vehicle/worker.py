@@ -125,6 +125,7 @@ class PlanningWorker:
         self._lock = threading.Lock()
         self._proc: Any = None
         self._conn: Connection | None = None
+        self._started = False
         self.calls = 0
         self.restarts = 0
         self.busy_s = 0.0  # host seconds spent waiting for stages
@@ -154,8 +155,10 @@ class PlanningWorker:
         if self._proc is not None and self._proc.poll() is None and self._conn is not None:
             return self._conn
         if self._proc is not None:
-            self.restarts += 1
             self._stop()
+        if self.calls or self._started:
+            self.restarts += 1
+        self._started = True
         # a fresh interpreter (never a fork of this threaded process, and no re-import of the
         # caller's __main__ as multiprocessing's spawn does), joined by a socket pair
         ours, theirs = socket.socketpair()

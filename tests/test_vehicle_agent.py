@@ -1,0 +1,79 @@
+"""The agent's life cycle against the bundled SITL over real UDP: faults never end a flight."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from companion.epoch.pipeline import EpochPlanner
+from companion.link import GuidanceConfig, Link, LinkConfig
+from companion.link.telemetry import Geodetic
+from companion.mission import load_mission
+from companion.vehicle.agent import TRANSITIONS, Agent, AgentConfig, Phase
+from companion.vehicle.channel import SoloChannel
+from tests.conftest import MISSIONS, sitl_for_mission, write_mission_variant
+
+pytestmark = pytest.mark.slow
+
+
+class _FailsOnce(EpochPlanner):
+    """The real planner, whose first team message raises (a bug in a stage)."""
+
+    failed = 0
+
+    def team_message(self, *args: Any) -> Any:
+        if not self.failed:
+            self.failed += 1
+            raise KeyError("u2")
+        return super().team_message(*args)
+
+
+def test_every_phase_but_done_can_end_the_flight() -> None:
+    assert all(Phase.DONE in TRANSITIONS[p] for p in Phase if p is not Phase.DONE)
+    assert TRANSITIONS[Phase.DONE] == frozenset()
+
+
+def test_a_planning_fault_holds_the_vehicle_and_it_plans_again(tmp_path: Path) -> None:
+    path = write_mission_variant(
+        MISSIONS / "popup.toml", tmp_path / "m.toml", drop=("popup_threat",)
+    )
+    mission = load_mission(path)
+    uav = mission.uavs[0]
+    home = mission.mission.home
+    with sitl_for_mission(path, speedup=20.0) as sitl:
+        link = Link.open(
+            sitl.endpoints[0].udp_url,
+            mission.sysid(uav.id),
+            home=Geodetic(home.lat_deg, home.lon_deg, home.alt_m),
+            config=LinkConfig(
+                rate_hz=mission.link.setpoint_rate_hz,
+                guidance=GuidanceConfig(
+                    speed_min_mps=uav.speed_min_mps,
+                    speed_max_mps=uav.speed_max_mps,
+                    turn_rate_max_rad_s=uav.turn_rate_max_rad_s,
+                ),
+            ),
+        )
+        planner = _FailsOnce(mission)
+        agent = Agent(
+            AgentConfig(mission=mission, uav_id=uav.id, out_dir=tmp_path, lead_s=20.0),
+            link,
+            SoloChannel(uav.id),
+            planner=planner,
+        )
+        try:
+            code = agent.run()
+        finally:
+            link.close(hand_back=True)
+    report = json.loads((tmp_path / "vehicles" / f"{uav.id}.json").read_text())
+    assert code == 0, report["reason"]
+    assert planner.failed == 1
+    kinds = [e["kind"] for e in report["events"]]
+    fault = next(e for e in report["events"] if e["kind"] == "planning_fault")
+    assert "KeyError" in fault["error"] and fault["inputs"]["targets"]
+    assert kinds[kinds.index("planning_fault") + 1] == "hold"
+    assert report["planning_faults"] == 1
+    assert set(report["arrivals_s"]) == {t.id for t in mission.targets}
