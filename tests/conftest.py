@@ -221,42 +221,41 @@ class UdpRelay:
         self.sock.close()
 
 
-def spread_misses(
-    mission: Any, targets: dict[str, Any], vehicles: dict[str, dict[str, Any]]
-) -> tuple[list[Any], list[Any]]:
-    """Split the teams whose arrival spread is 1 s or more (``targets``: a report's) into
-    (plan misses, tracking transients), both with their figures.
+def flight_misses(targets: dict[str, Any], vehicles: dict[str, dict[str, Any]]) -> list[Any]:
+    """Every way a flight missed the paper's claims, with its figures (empty: none).
 
-    A late or early member whose *reference* (the TG trajectory it was given, in its track)
-    crossed the radar boundary within 0.6 s of TOT*, but which itself was more than 200 m off
-    that reference in the minute before TOT*, missed on tracking (the SITL's controller in a
-    transient, typically while the host was too loaded to run it at its speed-up); any other
-    miss is the plan's.
+    ``targets`` is a report's (``companion/run/report.py``), ``vehicles`` the per-vehicle
+    reports. A miss is: a target not visited; a team member without an arrival on the radar
+    boundary (``missing``) or that left its team on a late plan (``dropped``); a team whose
+    arrivals spread over 1 s or more; an arrival 1 s or more off TOT*; a flown turn rate (from
+    the telemetry track) above the vehicle's limit. No miss is excused.
     """
-    plan, tracking = [], []
-    radar = {t.id: (np.asarray(t.position_m, float), t.radar_radius_m) for t in mission.targets}
+    misses: list[Any] = []
     for tid, t in targets.items():
-        if t["spread_s"] is None or t["spread_s"] < 1.0 or t["tot_s"] is None:
-            continue
-        centre, r = radar[tid]
-        tot = float(t["tot_s"])
+        if not t.get("visited", True):
+            misses.append((tid, "not visited"))
+        for key in ("missing", "dropped"):
+            if t.get(key):
+                misses.append((tid, key, t[key]))
+        if t["spread_s"] is not None and t["spread_s"] >= 1.0:
+            misses.append((tid, "spread_s", round(t["spread_s"], 3)))
         for u, err in t["tot_error_s"].items():
-            if abs(err) < 0.5 or u not in t["members"]:
-                continue
-            tr = vehicles[u]["track"]
-            ts = np.asarray(tr["t_s"], dtype=float)
-            ref = np.column_stack([tr["ref_east_m"], tr["ref_north_m"]])
-            veh = np.column_stack([tr["east_m"], tr["north_m"]])
-            n = min(len(ts), len(ref))
-            ts, ref, veh = ts[:n], ref[:n], veh[:n]
-            window = (ts > tot - 60.0) & (ts < tot + 10.0)
-            inside = np.nonzero(window & (np.hypot(*(ref - centre).T) <= r))[0]
-            ref_cross = float(ts[inside[0]]) if len(inside) else float("nan")
-            gap = float(np.hypot(*(veh - ref)[window & (ts <= tot)].T).max(initial=0.0))
-            figures = (tid, u, round(err, 2), round(ref_cross - tot, 2), round(gap))
-            # the reference is sampled every 0.5 s: its crossing is known to 0.5 s
-            if abs(ref_cross - tot) <= 0.6 and gap > 200.0:
-                tracking.append(figures)
-            else:
-                plan.append(figures)
-    return plan, tracking
+            if abs(err) >= 1.0:
+                misses.append((tid, "tot_error_s", u, round(err, 3)))
+    for u, v in vehicles.items():
+        flown = flown_turn_rate_max_deg_s(v["track"])
+        if flown > 1.01 * v["turn_rate_limit_deg_s"]:
+            misses.append((u, "flown turn rate deg/s", round(flown, 2), v["turn_rate_limit_deg_s"]))
+    return misses
+
+
+def flown_turn_rate_max_deg_s(track: dict[str, list[float]]) -> float:
+    """The largest turn rate flown, from the telemetry track's headings (samples at least
+    0.2 s apart, headings unwrapped)."""
+    t = np.asarray(track["t_s"], dtype=float)
+    if len(t) < 2:
+        return 0.0
+    h = np.unwrap(np.asarray(track["heading_rad"], dtype=float))
+    dt, dh = np.diff(t), np.diff(h)
+    ok = dt >= 0.2
+    return float(np.degrees(np.abs(dh[ok] / dt[ok])).max(initial=0.0))

@@ -20,6 +20,7 @@ from tests.conftest import (
     ROOT,
     UdpRelay,
     companion,
+    flown_turn_rate_max_deg_s,
     sitl_for_mission,
     write_mission_variant,
 )
@@ -52,7 +53,7 @@ def test_solo_flight_arrives_on_the_radar_boundary_at_the_planned_tot(tmp_path: 
     for target, t_arr in report["arrivals_s"].items():
         assert abs(t_arr - planned[target]) < 1.0, (target, t_arr - planned[target])
     assert report["commanded_turn_rate_max_deg_s"] <= m.uavs[0].turn_rate_max_deg_s + 1e-9
-    assert report["tracking"]["cross_track_max_m"] >= 0.0
+    assert flown_turn_rate_max_deg_s(report["track"]) <= 1.01 * m.uavs[0].turn_rate_max_deg_s
     # the flown track really reaches each target's radar boundary (segments between samples)
     track = report["track"]
     flown = np.column_stack([track["east_m"], track["north_m"]])

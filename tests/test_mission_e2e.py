@@ -17,7 +17,7 @@ import pytest
 
 from companion.log import recording_entities, uav_path, verify_recording
 from companion.mission import load_mission
-from tests.conftest import PNG_MAGIC, spread_misses
+from tests.conftest import PNG_MAGIC, flight_misses, flown_turn_rate_max_deg_s
 
 # one xdist worker runs every flight of this module: each module fixture flies once
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("mission_e2e")]
@@ -101,27 +101,28 @@ def test_case_study_every_team_arrives_within_one_second(case_run: Any) -> None:
     # Every team, the first plan's (the paper's Figs. 17-18) and those of the reassignments
     # after each strike, whose members start next to the target just struck, often with a
     # U-turn: each member's trajectory keeps the length its TOT was planned on at any speed.
-    # A miss is the plan's unless the member's own reference crossed on time and the vehicle
-    # was hundreds of metres off it (a SITL tracking transient): that is reported, as xfail.
+    # No miss is excused: a spread or an arrival error of 1 s or more, a member missing or
+    # dropped fails (flight_misses).
     flavor, _rc, report, _text, out = case_run
-    for tid, t in report["targets"].items():
-        assert t["missing"] == [], f"{flavor} {tid}: members without an arrival"
-    vehicles = {
+    assert flight_misses(report["targets"], _vehicles(out)) == [], (flavor, report["targets"])
+
+
+def _vehicles(out: Path) -> dict[str, Any]:
+    return {
         p.stem: json.loads(p.read_text())
         for p in (out / "vehicles").glob("*.json")
         if not p.name.endswith(".status.json")
     }
-    plan, tracking = spread_misses(load_mission(CASE), report["targets"], vehicles)
-    assert plan == [], (flavor, plan, report["targets"])
-    if tracking:
-        pytest.xfail(f"{flavor}: tracking transients, the references crossed on time: {tracking}")
 
 
-def test_case_study_no_commanded_turn_rate_above_the_limit(case_run: Any) -> None:
-    flavor, _rc, report, _text, _out = case_run
+def test_case_study_no_turn_rate_above_the_limit_commanded_or_flown(case_run: Any) -> None:
+    flavor, _rc, report, _text, out = case_run
+    vehicles = _vehicles(out)
     for uav, v in report["vehicles"].items():
         cmd = v["max_commanded_turn_rate_deg_s"]
         assert cmd is not None and cmd <= v["turn_rate_limit_deg_s"] + 1e-9, (flavor, uav, v)
+        flown = flown_turn_rate_max_deg_s(vehicles[uav]["track"])
+        assert flown <= 1.01 * v["turn_rate_limit_deg_s"], (flavor, uav, flown)
 
 
 def test_case_study_no_vehicle_inside_a_lethal_radius(case_run: Any) -> None:

@@ -22,9 +22,10 @@ from tests.conftest import (
     MISSIONS,
     ROOT,
     companion,
+    flight_misses,
+    flown_turn_rate_max_deg_s,
     fly_team_commands,
     sitl_for_mission,
-    spread_misses,
 )
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("flights")]
@@ -145,25 +146,20 @@ def test_first_epoch_equals_companion_plan_from_the_same_states(
 def test_every_team_arrives_together_on_the_radar_boundary(case_study_flight) -> None:
     # every team, the first plan's and each reassignment's after a strike; every member of the
     # team that flew a target crossed its boundary (the report's team: companion/run/report.py);
-    # a tracking transient of the SITL is told apart from a plan's miss (see spread_misses)
+    # no miss is excused (flight_misses): a late, early, missing or dropped member fails
     _, reports, _ = case_study_flight
     mission = load_mission(MISSIONS / "case_study.toml")
     targets = build_report(mission, reports)["targets"]
-    assert all(t["visited"] for t in targets.values()), targets
-    for tid, t in targets.items():
-        # a member may leave a team whose plan came too late for it (it holds, the team
-        # replans: "dropped", with its late_start event); the rest still fly it together
-        assert t["members"] and t["missing"] == [], (tid, t)
-    plan, tracking = spread_misses(mission, targets, reports)
-    assert plan == [], (plan, targets)
-    if tracking:
-        pytest.xfail(f"tracking transients, the references crossed on time: {tracking}")
+    assert all(t["visited"] and t["members"] for t in targets.values()), targets
+    assert flight_misses(targets, reports) == [], targets
 
 
-def test_no_commanded_turn_rate_above_the_vehicles_limit(case_study_flight) -> None:
+def test_no_turn_rate_above_the_vehicles_limit_commanded_or_flown(case_study_flight) -> None:
     _, reports, _ = case_study_flight
-    for r in reports.values():
+    for u, r in reports.items():
         assert r["commanded_turn_rate_max_deg_s"] <= r["turn_rate_limit_deg_s"] + 1e-9
+        flown = flown_turn_rate_max_deg_s(r["track"])
+        assert 0.5 * r["turn_rate_limit_deg_s"] < flown <= 1.01 * r["turn_rate_limit_deg_s"], u
 
 
 def test_a_lost_vehicle_is_planned_without(tmp_path: Path) -> None:

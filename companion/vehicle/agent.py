@@ -229,6 +229,7 @@ class Agent:
         team = self.channel.gather([u.id for u in self.mission.uavs], self.cfg.gather_s)
         self.channel.poll_events()  # the members already up are no news
         self._event("team", members=list(team))
+        self._measure_planning()
         t_first = self._synchronise(self._wait_state().t_s) if len(team) > 1 else None
         self._trigger = Trigger(self._wait_state().t_s, "initial", t_first)
         return Phase.PLANNING
@@ -524,6 +525,23 @@ class Agent:
             return 0.0
         return min(1.5 * max(self._plan_costs_s), 6.0 * self.cfg.lead_s)
 
+    def _measure_planning(self) -> None:
+        """Time one table from where the vehicle is, before the first epoch, and take twice
+        that (a table and a team message) as the planning time so far: the first epoch's
+        start then allows for this computer's speed and load (and the planner is warm)."""
+        now = self.link.clock.now()
+        self.planner.table(
+            self.me,
+            self._start_at(now),
+            [t.id for t in self.mission.targets],
+            Threats.of(self.threats),
+            t_propose_s=now,
+            visited=[],
+        )
+        cost = self.link.clock.now() - now
+        self._plan_costs_s.append(2.0 * cost)
+        self._event("planning_measured", table_s=cost)
+
     def _synchronise(self, now: float) -> float:
         """An empty epoch whose only outcome is a start time every member knows exactly.
 
@@ -532,7 +550,7 @@ class Agent:
         latest proposal of this one, and every member's table is then planned from there.
         """
         self.epoch = self.channel.next_epoch(self.epoch + 1)
-        table = self._empty_table(now + self.cfg.lead_s)
+        table = self._empty_table(now + max(self.cfg.lead_s, self._planning_s()))
         out = self.channel.run_epoch(
             self.epoch,
             table,

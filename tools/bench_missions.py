@@ -1,0 +1,272 @@
+"""Reliability benchmark: whole missions flown again and again, on a quiet or a busy host.
+
+Flies, ``--runs`` times each, the case study, the pop-up mission and random missions with
+pop-ups (``tools/random_mission.py``: 4-6 vehicles, 4-8 targets), each with
+``companion run MISSION --speedup S --out DIR`` exactly as a user runs it, while
+``--busy-cores C`` bounded busy-loop processes keep C cores busy beside it (each stops by
+itself after ``--busy-limit-s``, and is stopped at the end). Per mission kind it prints:
+
+- the success rate (exit 0, every target visited) and the failures' reasons;
+- the arrival spread of every team, p50 / p99 / max (s), and ``|arrival - TOT*|`` p99 / max;
+- every flight miss (a spread or arrival error of 1 s or more, a member missing or dropped);
+- the largest setpoint gap the autopilots saw (wall and sim seconds), the SITL's effective
+  speed-up (lowest), and the wall time of a run.
+
+The baseline, measured in the same process, is one run of each kind on the quiet host
+before the busy loops start (with ``--busy-cores 0`` it is the first run itself): the
+table gives each kind's median wall time as a ratio to it. A PNG histogram of the spreads
+goes beside the JSON summary.
+
+    .venv/bin/python tools/bench_missions.py --runs 20 [--busy-cores 1] [--out out/bench]
+    .venv/bin/python tools/bench_missions.py --quick        # one run of each kind
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from rich.progress import Progress
+from rich.table import Table
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tools"))
+
+from random_mission import random_mission_toml  # noqa: E402
+
+__all__ = ["main", "run_once", "summarise"]
+
+
+@dataclass
+class Outcome:
+    kind: str
+    mission: str
+    code: int
+    wall_s: float
+    reason: str = ""
+    spreads_s: list[float] = field(default_factory=list)
+    errors_s: list[float] = field(default_factory=list)
+    misses: list[Any] = field(default_factory=list)
+    gap_wall_s: float | None = None
+    gap_sim_s: float | None = None
+    speedup_min: float | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.code == 0 and not self.misses
+
+
+def _busy(limit_s: float) -> None:  # a bounded busy loop: stops by itself
+    os.nice(0)
+    end = time.monotonic() + limit_s
+    x = 0
+    while time.monotonic() < end:
+        x = (x * 1103515245 + 12345) % 2147483648
+
+
+def _missions(runs: int, out: Path) -> list[tuple[str, Path]]:
+    out.mkdir(parents=True, exist_ok=True)
+    jobs: list[tuple[str, Path]] = []
+    for i in range(runs):
+        jobs.append(("case_study", ROOT / "missions" / "case_study.toml"))
+        jobs.append(("popup", ROOT / "missions" / "popup.toml"))
+        rng = np.random.default_rng(1000 + i)
+        path = out / "missions" / f"random_{i}.toml"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(
+            random_mission_toml(
+                seed=1000 + i,
+                uavs=int(rng.integers(4, 7)),
+                targets=int(rng.integers(4, 9)),
+                threats=30,
+                popups=2,
+                name=f"random_{i}",
+            )
+        )
+        jobs.append(("random", path))
+    return jobs
+
+
+def run_once(kind: str, mission: Path, out: Path, speedup: float, timeout_s: float) -> Outcome:
+    """One ``companion run``; its report read into an :class:`Outcome`."""
+    t0 = time.monotonic()
+    argv = [sys.executable, "-m", "companion.cli", "run", str(mission), "--out", str(out),
+            "--speedup", format(speedup, "g"), "--timeout-s", format(timeout_s, "g")]  # fmt: skip
+    try:
+        proc = subprocess.run(
+            argv, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s + 120
+        )
+        code, text = proc.returncode, proc.stdout + proc.stderr
+    except subprocess.TimeoutExpired:
+        code, text = -1, "timed out"
+    wall = time.monotonic() - t0
+    path = out / "report.json"
+    report = json.loads(path.read_text()) if path.exists() else {}
+    o = Outcome(kind, mission.name, code, wall, str(report.get("reason") or text[-300:]))
+    for tid, t in (report.get("targets") or {}).items():
+        if t.get("spread_s") is not None:
+            o.spreads_s.append(float(t["spread_s"]))
+        o.errors_s += [abs(float(e)) for e in (t.get("tot_error_s") or {}).values()]
+        for key in ("missing", "dropped"):
+            if t.get(key):
+                o.misses.append((tid, key, t[key]))
+        if not t.get("visited", False):
+            o.misses.append((tid, "not visited"))
+        if (t.get("spread_s") or 0.0) >= 1.0:
+            o.misses.append((tid, "spread_s", t["spread_s"]))
+        o.misses += [(tid, "tot_error_s", u, e) for u, e in t["tot_error_s"].items() if abs(e) >= 1]
+    sitl = report.get("sitl") or {}
+    o.gap_wall_s = sitl.get("setpoint_gap_max_wall_s")
+    o.gap_sim_s = sitl.get("setpoint_gap_max_sim_s")
+    o.speedup_min = sitl.get("min_window_speedup")
+    return o
+
+
+def _pct(xs: list[float], q: float) -> float | None:
+    return float(np.percentile(xs, q)) if xs else None
+
+
+def summarise(outcomes: list[Outcome], baseline: dict[str, float]) -> dict[str, Any]:
+    """Per mission kind: the figures the table prints (JSON-ready)."""
+    out: dict[str, Any] = {}
+    for kind in sorted({o.kind for o in outcomes}):
+        os_ = [o for o in outcomes if o.kind == kind]
+        spreads = [s for o in os_ for s in o.spreads_s]
+        errors = [e for o in os_ for e in o.errors_s]
+        gaps_w = [o.gap_wall_s for o in os_ if o.gap_wall_s is not None]
+        gaps_s = [o.gap_sim_s for o in os_ if o.gap_sim_s is not None]
+        speed = [o.speedup_min for o in os_ if o.speedup_min is not None]
+        wall = float(np.median([o.wall_s for o in os_]))
+        out[kind] = {
+            "runs": len(os_),
+            "ok": sum(o.ok for o in os_),
+            "spread_p50_s": _pct(spreads, 50),
+            "spread_p99_s": _pct(spreads, 99),
+            "spread_max_s": max(spreads, default=None),
+            "tot_error_p99_s": _pct(errors, 99),
+            "tot_error_max_s": max(errors, default=None),
+            "setpoint_gap_max_wall_s": max(gaps_w, default=None),
+            "setpoint_gap_max_sim_s": max(gaps_s, default=None),
+            "effective_speedup_min": min(speed, default=None),
+            "wall_median_s": wall,
+            "wall_ratio_to_baseline": wall / baseline[kind] if baseline.get(kind) else None,
+            "failures": [
+                {"mission": o.mission, "code": o.code, "reason": o.reason, "misses": o.misses}
+                for o in os_
+                if not o.ok
+            ],
+        }
+    return out
+
+
+def _fmt(x: Any, spec: str = ".2f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def _table(summary: dict[str, Any], title: str) -> Table:
+    t = Table(title=title)
+    for col in ("mission", "ok", "spread p50/p99/max s", "|arr-TOT*| p99/max s",
+                "gap wall/sim s", "speed-up min", "wall s (x base)"):  # fmt: skip
+        t.add_column(col)
+    for kind, s in summary.items():
+        t.add_row(
+            kind,
+            f"{s['ok']}/{s['runs']}",
+            f"{_fmt(s['spread_p50_s'])}/{_fmt(s['spread_p99_s'])}/{_fmt(s['spread_max_s'])}",
+            f"{_fmt(s['tot_error_p99_s'])}/{_fmt(s['tot_error_max_s'])}",
+            f"{_fmt(s['setpoint_gap_max_wall_s'], '.3f')}/{_fmt(s['setpoint_gap_max_sim_s'])}",
+            _fmt(s["effective_speedup_min"], ".1f"),
+            f"{s['wall_median_s']:.0f} ({_fmt(s['wall_ratio_to_baseline'])})",
+        )
+    return t
+
+
+def _histogram(outcomes: list[Outcome], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for kind in sorted({o.kind for o in outcomes}):
+        xs = [s for o in outcomes if o.kind == kind for s in o.spreads_s]
+        if xs:
+            ax.hist(xs, bins=np.linspace(0.0, max(1.0, max(xs)), 41), alpha=0.6, label=kind)
+    ax.axvline(1.0, color="k", lw=1, ls="--")
+    ax.set_xlabel("arrival spread of a team (s)")
+    ax.set_ylabel("teams")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=3, help="runs of each mission kind")
+    ap.add_argument("--busy-cores", type=int, default=0, help="busy-loop processes beside")
+    ap.add_argument("--busy-limit-s", type=float, default=3600.0, help="each busy loop's life")
+    ap.add_argument("--speedup", type=float, default=20.0)
+    ap.add_argument("--timeout-s", type=float, default=900.0, help="mission-time limit a run")
+    ap.add_argument("--kinds", nargs="+", default=["case_study", "popup", "random"])
+    ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_missions")
+    ap.add_argument("--quick", action="store_true", help="one run of each kind, quiet host")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.runs, args.busy_cores = 1, 0
+    console = Console()
+    jobs = [j for j in _missions(args.runs, args.out) if j[0] in args.kinds]
+    outcomes: list[Outcome] = []
+    baseline: dict[str, float] = {}
+    busy: list[mp.Process] = []
+    try:
+        with Progress(console=console) as progress:
+            task = progress.add_task("missions", total=len(jobs) + len(args.kinds))
+            if args.busy_cores:  # the quiet baseline first, one run of each kind
+                for kind in args.kinds:
+                    mission = next(p for k, p in jobs if k == kind)
+                    o = run_once(kind, mission, args.out / f"base_{kind}", args.speedup,
+                                 args.timeout_s)  # fmt: skip
+                    baseline[kind] = o.wall_s
+                    progress.advance(task)
+                busy = [mp.Process(target=_busy, args=(args.busy_limit_s,), daemon=True)
+                        for _ in range(args.busy_cores)]  # fmt: skip
+                for b in busy:
+                    b.start()
+            else:
+                progress.advance(task, len(args.kinds))
+            for i, (kind, mission) in enumerate(jobs):
+                o = run_once(kind, mission, args.out / f"run_{i:03d}_{kind}", args.speedup,
+                             args.timeout_s)  # fmt: skip
+                outcomes.append(o)
+                baseline.setdefault(kind, o.wall_s)
+                bad = f"[red]{o.code} {o.reason[:60]} {o.misses[:2]}[/]"
+                mark = "[green]ok[/]" if o.ok else bad
+                progress.console.print(f"{kind} {mission.name}: {mark} ({o.wall_s:.0f} s)")
+                progress.advance(task)
+    finally:
+        for b in busy:
+            b.terminate()
+            b.join(timeout=5)
+    summary = summarise(outcomes, baseline)
+    title = f"{args.runs} runs each, speed-up {args.speedup:g}, {args.busy_cores} busy cores"
+    console.print(_table(summary, title))
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "summary.json").write_text(json.dumps({"title": title, "kinds": summary}, indent=1))
+    _histogram(outcomes, args.out / "spreads.png")
+    console.print(f"summary: {args.out / 'summary.json'}, histogram: {args.out / 'spreads.png'}")
+    return 0 if all(o.ok for o in outcomes) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
