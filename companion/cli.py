@@ -7,6 +7,7 @@ adds its parser and sets ``func`` (``args -> exit code``):
 - ``sitl``  (sim/cli.py)              run the bundled SITL autopilots
 - ``fly``   (companion/vehicle/fly.py)        one vehicle's companion process against a MAVLink link
 - ``run``   (companion/run/runner.py)     the whole mission locally: SITL + one ``fly`` per vehicle
+- ``sensor`` (companion/run/sensor.py)    the simulated pop-up sensor: reports from the states
 
 Exit codes: 0 success, 1 runtime failure, 2 bad input (mission file, arguments).
 """
@@ -29,6 +30,7 @@ _COMMANDS = {
     "sitl": ("sim.cli", "run the bundled SITL autopilots"),
     "fly": ("companion.vehicle.fly", "fly one vehicle: plan, agree with the team, stream"),
     "run": ("companion.run.runner", "fly a whole mission locally: SITL + a companion each"),
+    "sensor": ("companion.run.sensor", "the simulated pop-up sensor (reports over Zenoh)"),
 }
 
 

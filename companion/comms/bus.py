@@ -20,7 +20,13 @@ Contract
   negotiation messages of the current and previous epoch) and served by a queryable, so a
   vehicle that connected late or missed a message fetches it (:meth:`fetch`).
 - *threats*: reports on ``threats/<report-id>`` merged by report id (the earliest ``t_s``
-  wins, ties by reporter id, so every vehicle keeps the same one).
+  wins, ties by reporter id, so every vehicle keeps the same one). A report is accepted from
+  a vehicle of the mission or one of ``extra_sources`` (a pop-up sensor, a ground station);
+  from anyone else it is an unknown sender (dropped and logged).
+- *monitor mode* (``member=False``): a named source that is not a vehicle (the pop-up sensor
+  service, ``companion.run.sensor``) follows the team and publishes threat reports without
+  joining it: no liveliness token, so no vehicle ever counts it as a member, and
+  :meth:`members` holds only the vehicles.
 
 Zenoh callbacks run on Zenoh's threads; everything they touch is behind one lock.
 """
@@ -38,7 +44,7 @@ from typing import Any, Protocol
 import msgspec
 import zenoh
 
-from companion.comms.keys import KeyKind, ParsedKey, TeamKeys, parse_key
+from companion.comms.keys import KeyKind, ParsedKey, TeamKeys, check_id, parse_key
 from companion.comms.messages import (
     WIRE_VERSION,
     AssignmentDigest,
@@ -121,6 +127,9 @@ class CoopBus:
         Time base of deadlines and timestamps.
     extra_sources : iterable of str
         Non-vehicle ids allowed to send threat reports (a ground station, a sensor).
+    member : bool
+        True (a vehicle): declare this vehicle's liveliness token. False (monitor mode):
+        ``uav`` is the id of a source that is not a vehicle of the mission; no token.
     """
 
     def __init__(
@@ -133,13 +142,17 @@ class CoopBus:
         *,
         extra_sources: Iterable[str] = (),
         own_session: bool = False,
+        member: bool = True,
     ) -> None:
         self.keys = TeamKeys(mission)
         self.mission = mission
-        self.uav = uav
+        self.uav = check_id(uav, "source id")
         self.uavs = frozenset(mission_uavs)
-        if uav not in self.uavs:
+        self.member = member
+        if member and uav not in self.uavs:
             raise ValueError(f"uav {uav!r} is not a vehicle of the mission ({sorted(self.uavs)})")
+        if not member and uav in self.uavs:
+            raise ValueError(f"monitor {uav!r} would impersonate a vehicle of the mission")
         self.sources = self.uavs | frozenset(extra_sources)
         self.clock = clock
         self.session = session
@@ -147,7 +160,7 @@ class CoopBus:
         self._lock = threading.RLock()
         self._cond = threading.Condition(self._lock)
         self._closed = False
-        self._members: set[str] = {uav}
+        self._members: set[str] = {uav} if member else set()
         self._callbacks: list[Callable[[MembershipChange], None]] = []
         self._events: deque[BusEvent] = deque()
         self._drops: Counter[str] = Counter()
@@ -172,7 +185,7 @@ class CoopBus:
         self._alive_sub = session.liveliness().declare_subscriber(
             self.keys.alive_all, self._on_alive, history=True
         )
-        self._token = session.liveliness().declare_token(self.keys.alive(uav))
+        self._token = session.liveliness().declare_token(self.keys.alive(uav)) if member else None
 
     @classmethod
     def open(
@@ -200,6 +213,8 @@ class CoopBus:
             self._closed = True
             self._cond.notify_all()
         for entity in (self._token, self._alive_sub, self._queryable, self._sub):
+            if entity is None:
+                continue
             try:
                 entity.undeclare()
             except Exception:  # the session may already be gone
@@ -215,7 +230,8 @@ class CoopBus:
 
     # -- membership -------------------------------------------------------------------------
     def members(self) -> frozenset[str]:
-        """Vehicles whose liveliness token currently lives (this one included)."""
+        """Vehicles whose liveliness token currently lives (this one included, unless a
+        monitor)."""
         with self._lock:
             return frozenset(self._members)
 
@@ -508,6 +524,11 @@ class CoopBus:
             out = list(self._events)
             self._events.clear()
             return out
+
+    def wait_events(self, deadline_t_s: float) -> list[BusEvent]:
+        """:meth:`drain_events` once there is one (or the clock passes the deadline: ``[]``)."""
+        self.wait(lambda: bool(self._events), deadline_t_s)
+        return self.drain_events()
 
     # -- fetching what was missed ---------------------------------------------------------------
     def _on_query(self, query: zenoh.Query) -> None:

@@ -5,8 +5,13 @@ Options (units in names)::
     --uav ID                 the vehicle of the mission this process flies
     --mavlink URL            its autopilot: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT,
                              or a serial device (with --baud)
-    --solo                   plan alone (no Zenoh): fly every target in turn
+    --solo                   plan alone: fly every target in turn (no Zenoh unless Zenoh
+                             options are given: then it still publishes its state and hears
+                             pop-up threat reports, e.g. from ``companion sensor``)
     --zenoh-listen/--zenoh-connect/--zenoh-config ...   the team's Zenoh session
+    --threat-source ID       a non-vehicle sender whose threat reports are accepted
+                             (repeatable; default "sensor", the ``companion sensor`` service)
+    --state-period-s S       mission seconds between state samples on Zenoh (default 1)
     --signing-key FILE       MAVLink 2 signing (unsigned packets are then refused)
     --out DIR                DIR/vehicles/ID.json (report), ID.status.json, DIR/rrd/ID.rrd
     --recording-id RID       rerun recording id shared by every process of one mission
@@ -64,24 +69,66 @@ def _add_zenoh(p: argparse.ArgumentParser) -> None:
         default=2.0,
         help="longest wait of each negotiation phase (host seconds)",
     )
+    p.add_argument(
+        "--threat-source",
+        action="append",
+        default=None,
+        metavar="ID",
+        help="non-vehicle sender of threat reports to accept (repeatable; default: sensor)",
+    )
+    p.add_argument(
+        "--state-period-s",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="mission seconds between two state samples published on Zenoh",
+    )
 
 
-def open_team_channel(args: argparse.Namespace, mission: Mission, uav_id: str) -> Any:
-    """The Zenoh team channel of this vehicle, from the command line's Zenoh options."""
+def _zenoh_given(args: argparse.Namespace) -> bool:
+    return any(
+        getattr(args, name, None)
+        for name in ("zenoh_listen", "zenoh_connect", "zenoh_config", "zenoh_set")
+    )
+
+
+def open_team_channel(
+    args: argparse.Namespace, mission: Mission, uav_id: str, *, solo: bool = False
+) -> Any:
+    """The Zenoh team channel of this vehicle, from the command line's Zenoh options.
+
+    ``solo``: a team of one that still publishes its state and hears threat reports
+    (:class:`~companion.vehicle.team.SoloZenohChannel`).
+    """
     from companion.comms.bus import CoopBus, MonotonicClock
     from companion.comms.config import zenoh_config
-    from companion.vehicle.team import ZenohChannel
+    from companion.comms.keys import check_id
+    from companion.vehicle.team import SoloZenohChannel, ZenohChannel
 
+    ids = [u.id for u in mission.uavs]
+    sources = args.threat_source if args.threat_source is not None else ["sensor"]
     try:
         config = zenoh_config(args)
+        for src in sources:
+            check_id(src, "--threat-source")
+            if src in ids:
+                raise ValueError(f"--threat-source {src!r} is a vehicle of the mission")
+        if not args.state_period_s > 0:
+            raise ValueError(f"--state-period-s {args.state_period_s}: must be > 0")
     except ValueError as exc:
-        raise MissionError("(command line)", "--zenoh-*", None, str(exc)) from None
-    bus = CoopBus.open(config, mission.name, uav_id, [u.id for u in mission.uavs], MonotonicClock())
+        raise MissionError("(command line)", "--zenoh-*, --threat-source", None, str(exc)) from None
+    bus = CoopBus.open(config, mission.name, uav_id, ids, MonotonicClock(), extra_sources=sources)
     detect = {
         pid: p.detect_radius_m
         for pid, p in zip(mission.popup_ids(), mission.popup_threats, strict=True)
     }
-    return ZenohChannel(bus, deadline_s=args.negotiation_deadline_s, popup_detect_radius_m=detect)
+    cls = SoloZenohChannel if solo else ZenohChannel
+    return cls(
+        bus,
+        deadline_s=args.negotiation_deadline_s,
+        popup_detect_radius_m=detect,
+        state_period_s=args.state_period_s,
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -124,7 +171,10 @@ def run(args: argparse.Namespace) -> int:
             ),
         ),
     )
-    channel = SoloChannel(uav.id) if args.solo else open_team_channel(args, mission, uav.id)
+    if args.solo and not _zenoh_given(args):
+        channel: Any = SoloChannel(uav.id)
+    else:
+        channel = open_team_channel(args, mission, uav.id, solo=args.solo)
     mission_log = _open_log(args, uav.id)
     agent = Agent(
         AgentConfig(

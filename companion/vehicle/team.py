@@ -11,7 +11,16 @@ Contract
   ``at_least`` (start a new one);
 - events in (:meth:`poll_events`): liveliness changes (joined / lost), pop-up threat reports of
   any source, targets visited (from the members' states), the team moving to a later epoch;
-- events out: pop-up detections (``threats/<id>``), visits and status (``state/<uav>``).
+- events out: pop-up detections (``threats/<id>``), visits and status (``state/<uav>``);
+- state samples out (:meth:`ZenohChannel.publish_state_sample`): the vehicle's position at
+  least once per ``state_period_s`` of mission time (default 1 s), whatever the SITL
+  speed-up, for the pop-up sensor service (``companion sensor``) and other monitors; at most
+  ``max_state_rate_hz`` (20) of host time on average (a token bucket: a burst of replayed
+  samples after a long planning step still goes out).
+
+:class:`SoloZenohChannel` is a team of one (plans like ``SoloChannel``) that still publishes
+its state and hears threat reports, so ``companion fly --solo`` with Zenoh options learns
+pop-ups from a sensor service.
 
 It holds no planning logic and imports no Zenoh itself (``companion.comms`` does).
 """
@@ -30,12 +39,13 @@ from companion.epoch.pipeline import CostTable, TeamMessage
 from companion.vehicle.agent import (
     AssignmentFn,
     EpochOutcome,
+    SoloChannel,
     TeamMessageFn,
     TotFn,
 )
 from companion.vehicle.events import TeamEvent
 
-__all__ = ["ZenohChannel"]
+__all__ = ["SoloZenohChannel", "ZenohChannel"]
 
 log = logging.getLogger(__name__)
 
@@ -51,6 +61,11 @@ class ZenohChannel:
         Longest wait of each negotiation phase (bus clock: host seconds); the first epoch's.
     popup_detect_radius_m : dict, optional
         Detection radius to put in the reports of the mission's pop-ups.
+    state_period_s : float
+        Mission seconds between two state samples (:meth:`publish_state_sample`).
+    max_state_rate_hz : float
+        Average cap on state samples per host second (bus clock); bursts up to one second's
+        worth pass.
     """
 
     def __init__(
@@ -60,8 +75,17 @@ class ZenohChannel:
         deadline_s: float = 2.0,
         first_deadline_s: float = 10.0,
         popup_detect_radius_m: dict[str, float] | None = None,
+        state_period_s: float = 1.0,
+        max_state_rate_hz: float = 20.0,
     ) -> None:
+        if not state_period_s > 0 or not max_state_rate_hz > 0:
+            raise ValueError("state_period_s and max_state_rate_hz must be > 0")
         self.bus = bus
+        self.state_period_s = state_period_s
+        self.max_state_rate_hz = max_state_rate_hz
+        self._last_sample_t_s = -math.inf
+        self._tokens = max_state_rate_hz  # token bucket of host-rate budget (samples)
+        self._tokens_at = bus.clock.now()
         self.deadline_s = deadline_s
         # vehicles come up seconds apart: the first epoch waits longer for stragglers (a dead
         # member leaves the roster at once, so this costs nothing when everyone is there)
@@ -158,22 +182,96 @@ class ZenohChannel:
         )
         self._publish_state()
 
-    def _publish_state(self) -> None:
-        s = self._status
+    def publish_state_sample(
+        self,
+        t_s: float,
+        east_m: float,
+        north_m: float,
+        heading_rad: float | None = None,
+        speed_mps: float | None = None,
+    ) -> bool:
+        """Publish the vehicle's state at mission time ``t_s`` if it is due; True if sent.
+
+        Due when ``t_s`` is at least ``state_period_s`` after the last sample sent and the
+        host-rate budget allows. Call it with every telemetry sample (ENU m, ENU heading rad,
+        ground speed m/s); the status fields (phase, target, TOT, visits) are the last
+        :meth:`publish_status`'s. Never raises.
+        """
+        if not t_s - self._last_sample_t_s >= self.state_period_s:
+            return False
+        now = self.bus.clock.now()
+        cap = self.max_state_rate_hz
+        self._tokens = min(cap, self._tokens + (now - self._tokens_at) * cap)
+        self._tokens_at = now
+        if self._tokens < 1.0:
+            return False
+        self._tokens -= 1.0
+        self._last_sample_t_s = t_s
+        pose = {
+            "t_s": t_s,
+            "east_m": east_m,
+            "north_m": north_m,
+            "heading_rad": heading_rad,
+            "speed_mps": speed_mps,
+        }
+        return self._publish_state(pose)
+
+    def _publish_state(self, pose: dict[str, Any] | None = None) -> bool:
+        s = {**self._status, **(pose or {})}
         try:
             self.bus.publish_state(
                 t_s=float(s.get("t_s", math.nan)),
                 phase=str(s.get("phase", "")),
-                east_m=s.get("east_m"),
-                north_m=s.get("north_m"),
-                heading_rad=s.get("heading_rad"),
-                speed_mps=s.get("speed_mps"),
+                east_m=_opt_float(s.get("east_m")),
+                north_m=_opt_float(s.get("north_m")),
+                heading_rad=_opt_float(s.get("heading_rad")),
+                speed_mps=_opt_float(s.get("speed_mps")),
                 target=s.get("target"),
                 tot_s=s.get("tot_s"),
                 visited=dict(self._visited),
             )
         except Exception:  # a monitor message is never worth a crash
             log.exception("%s: could not publish state", self.bus.uav)
+            return False
+        return True
 
     def close(self) -> None:
         self.bus.close()
+
+
+class SoloZenohChannel(ZenohChannel):
+    """A team of one that still listens: plans alone, hears threat reports, publishes state.
+
+    What ``companion fly --solo`` uses when given Zenoh options: the vehicle plans like
+    :class:`~companion.vehicle.agent.SoloChannel` (no negotiation, no waiting for anyone) and
+    its only events are pop-up threat reports (from a sensor service or any accepted source).
+    """
+
+    def __init__(self, bus: CoopBus, **kwargs: Any) -> None:
+        super().__init__(bus, **kwargs)
+        self._solo = SoloChannel(bus.uav)
+
+    def gather(self, expected: Iterable[str], timeout_s: float) -> tuple[str, ...]:
+        return self._solo.gather(expected, timeout_s)
+
+    def next_epoch(self, at_least: int) -> int:
+        return at_least
+
+    def run_epoch(
+        self,
+        epoch: int,
+        table: CostTable,
+        compute_assignment: AssignmentFn,
+        make_team_message: TeamMessageFn,
+        compute_tot: TotFn,
+    ) -> EpochOutcome:
+        return self._solo.run_epoch(
+            epoch, table, compute_assignment, make_team_message, compute_tot
+        )
+
+    def poll_events(self) -> list[TeamEvent]:
+        return [e for e in super().poll_events() if e.kind == "popup"]
+
+
+def _opt_float(x: Any) -> float | None:
+    return None if x is None else float(x)
