@@ -8,7 +8,10 @@ says, so the runner's supervision and reporting are tested with real processes:
   ``complete`` (writes status files, a per-vehicle report visiting its share of the
   targets and a .rrd part, exits 0), ``hang`` (waits forever, with a grandchild in its
   process group), ``stubborn`` (like hang, but ignores SIGTERM), ``crash`` (waits until
-  every other vehicle's file exists, then exits 3).
+  every other vehicle's file exists, then exits 3), ``popups`` (joins Zenoh with its
+  options, publishes two states: one at every pop-up of the mission for uav1 — a point
+  test —, far away for the others; waits up to 60 s for the pop-up sensor's threat reports,
+  lists them in its report's ``popups_known`` and completes like ``complete``).
 """
 
 from __future__ import annotations
@@ -35,7 +38,32 @@ def _write(path: Path, doc: dict) -> None:
     os.replace(tmp, path)
 
 
-def _complete(args: argparse.Namespace) -> int:
+def _hear_popups(args: argparse.Namespace) -> dict:
+    from companion.comms import CoopBus, MonotonicClock
+    from companion.comms.config import peer_config
+
+    mission = load_mission(args.mission)
+    ids = [u.id for u in mission.uavs]
+    clock = MonotonicClock()
+    conf = peer_config([args.zenoh_listen], args.zenoh_connect)
+    with CoopBus.open(conf, mission.name, args.uav, ids, clock, extra_sources=["sensor"]) as bus:
+        # the sensor is the only non-vehicle peer: wait until it hears us (a state of ours
+        # reaches it only once its link is up, so publish until a report comes back)
+        want = set(mission.popup_ids()) if args.uav == ids[0] else set()
+        deadline = clock.now() + 60.0
+        k = 0
+        while not want <= set(bus.threats()) and clock.now() < deadline:
+            for p in mission.popup_threats:
+                e, n = (p.position_m if want else (1e6, 1e6))
+                bus.publish_state(t_s=float(k), phase="flying", east_m=e, north_m=n)
+                k += 1
+            bus.wait(lambda: want <= set(bus.threats()), clock.now() + 0.5)
+        if not want:
+            return {}
+        return {pid: [r.east_m, r.north_m] for pid, r in bus.threats().items()}
+
+
+def _complete(args: argparse.Namespace, popups_known: dict | None = None) -> int:
     mission = load_mission(args.mission)
     ids = [u.id for u in mission.uavs]
     i = ids.index(args.uav)
@@ -76,6 +104,7 @@ def _complete(args: argparse.Namespace) -> int:
             },
             "commanded_turn_rate_max_deg_s": 0.0,
             "replans": 0,
+            "popups_known": popups_known or {},
         },
     )
     done = [tg.id for tg in mine]
@@ -108,6 +137,8 @@ def main() -> int:
     )
     if mode == "complete":
         return _complete(args)
+    if mode == "popups":
+        return _complete(args, _hear_popups(args))
     if mode == "crash":
         others = [u.id for u in load_mission(args.mission).uavs if u.id != args.uav]
         deadline = time.monotonic() + 60.0

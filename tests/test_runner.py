@@ -29,6 +29,7 @@ from companion.run.runner import (
     free_tcp_ports,
     free_udp_base_port,
     run_mission,
+    sensor_argv,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -397,3 +398,75 @@ def test_the_bundled_sitl_starts_airborne_unless_takeoff_is_asked(
     args = argv_file.read_text().split()
     assert ("--airborne" in args) is airborne
     assert args[args.index("--vehicles") + 1] == str(len(UAVS))
+
+
+def _popup_team(tmp_path: Path) -> Path:
+    """missions/popup.toml flown by two vehicles (the fake fly needs a Zenoh team)."""
+    import tomllib
+
+    from tests.conftest import write_mission_variant
+
+    src = ROOT / "missions" / "popup.toml"
+    raw = tomllib.loads(src.read_text())
+    uav2 = dict(raw["uav"][0], id="uav2", start_m=[-23000.0, -12000.0])
+    return write_mission_variant(src, tmp_path / "popup2.toml", uav=[raw["uav"][0], uav2])
+
+
+def test_a_popup_mission_runs_the_sensor_service_and_reports_its_detections(
+    tmp_path: Path, fake: Callable
+) -> None:
+    record = fake({"*": "popups"})
+    mission_path = _popup_team(tmp_path)
+    connect = {"uav1": "udpout:127.0.0.1:9", "uav2": "udpout:127.0.0.1:10"}
+    config = _config(tmp_path, mission_path=mission_path, connect=connect)
+    assert run_mission(config, load_mission(mission_path)) == 0
+    out = config.out_dir
+    sensor_log = (out / "logs" / "sensor.log").read_text()
+    assert "companion sensor: stopped" in sensor_log  # it ended cleanly on the runner's SIGTERM
+    argvs = {u: r["argv"] for u, r in _records(record).items()}
+    listens = {u: a[a.index("--zenoh-listen") + 1] for u, a in argvs.items()}
+    sensor_ends = {
+        a[i + 1] for a in argvs.values() for i, x in enumerate(a) if x == "--zenoh-connect"
+    } - set(listens.values())
+    assert len(sensor_ends) == 1  # every fly also connects to one more peer: the sensor
+    report = json.loads((out / "report.json").read_text())
+    assert set(report["popups"]) == {"P1", "P2"}
+    for pid, p in report["popups"].items():
+        assert p["detected"] and p["detected_by"] == "uav1" and p["reporter"] == "sensor", pid
+        assert p["known_by"] == ["uav1"]
+    assert json.loads((out / "sensor.json").read_text())["ended"] == "stopped"
+
+
+def test_a_mission_without_popups_starts_no_sensor(completed: tuple) -> None:
+    config, _rc, _record = completed
+    assert not (config.out_dir / "logs" / "sensor.log").exists()
+    report = json.loads((config.out_dir / "report.json").read_text())
+    assert report["popups"] == {}
+
+
+def test_a_lone_vehicle_with_a_sensor_flies_solo_and_connects_only_to_it() -> None:
+    config = RunConfig(mission_path=CASE, out_dir=Path("o"))
+    argv = fly_argv(
+        ["fly"], config, "uav1", "udpout:127.0.0.1:14550", 7001, [], "R", sensor_port=7009
+    )
+    assert "--solo" in argv
+    i = argv.index("--zenoh-listen")
+    assert argv[i : i + 4] == [
+        "--zenoh-listen",
+        "tcp/127.0.0.1:7001",
+        "--zenoh-connect",
+        "tcp/127.0.0.1:7009",
+    ]
+    assert argv.count("--zenoh-connect") == 1
+
+
+def test_sensor_argv_listens_on_loopback_and_writes_in_the_runs_folder() -> None:
+    config = RunConfig(mission_path=CASE, out_dir=Path("o"), sensor_cmd=("sensor",))
+    assert sensor_argv(config, 7009) == [
+        "sensor",
+        str(CASE),
+        "--out",
+        "o",
+        "--zenoh-listen",
+        "tcp/127.0.0.1:7009",
+    ]

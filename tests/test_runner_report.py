@@ -330,3 +330,48 @@ def test_time_origin_falls_back_to_the_first_telemetry_sample(vehicles: dict) ->
         doc["track"]["t_s"] = [t + 5.0 for t in doc["track"]["t_s"]]
     vehicles["b"]["track"] = {"t_s": [], "east_m": [], "north_m": [], "heading_rad": []}
     assert build_report(_mission(), vehicles)["time_origin_s"] == 5.0
+
+
+def test_popups_list_the_sensors_detection_and_who_knew_of_it(vehicles: dict) -> None:
+    vehicles["b"]["popups_known"] = {"P1": [0.0, 1150.0]}
+    sensor = {
+        "source": "sensor",
+        "popups": {
+            "P1": {
+                "detected": True,
+                "observer": "c",
+                "t_s": 21.5,
+                "vehicle_m": [-2850.0, 2e3],
+                "range_m": 3e3,
+            }
+        },
+    }
+    p = build_report(_mission(), vehicles, sensor=sensor)["popups"]["P1"]
+    assert p == {
+        "detected": True,
+        "detected_by": "c",
+        "t_s": 21.5,
+        "vehicle_m": [-2850.0, 2e3],
+        "range_m": 3e3,
+        "reporter": "sensor",
+        "position_m": [0.0, 1150.0],
+        "known_by": ["b"],
+    }
+
+
+def test_popups_without_a_sensor_file_are_listed_undetected(vehicles: dict) -> None:
+    p = build_report(_mission(), vehicles)["popups"]["P1"]
+    assert (p["detected"], p["detected_by"], p["t_s"], p["known_by"]) == (False, None, None, [])
+
+
+def test_tables_print_the_popups(vehicles: dict, tmp_path: Path) -> None:
+    report = build_report(
+        _mission(),
+        vehicles,
+        sensor={"source": "sensor", "popups": {"P1": {"detected": True, "observer": "c"}}},
+    )
+    console = Console(file=(tmp_path / "t.txt").open("w"), width=160)
+    print_tables(console, report)
+    console.file.close()
+    text = (tmp_path / "t.txt").read_text()
+    assert "pop-up threats" in text and "P1" in text

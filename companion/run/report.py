@@ -53,7 +53,17 @@ team before flying its plan], "visited", "visited_s", "epoch"}},
 "events": [... every vehicle's events and the runner's, sorted by t_s (unknown last)],
 "planned": {"epoch", "assignment": {UAV: T | null}, "teams": {T: {"members", "tot_s",
 "t_start_s", "tot_from_start_s"}}, "starts": {UAV: {"position_m", "heading_deg", "speed_mps"}}},
-"time_origin_s"}``.
+"time_origin_s",
+"popups": {P: {"detected", "detected_by", "t_s", "vehicle_m", "range_m", "reporter",
+"position_m", "known_by"}}}``.
+
+- ``popups`` (one entry per ``[[popup_threat]]``, empty without any) is the pop-up sensor
+  service's account (``DIR/sensor.json``, :mod:`companion.run.sensor`): whether it detected
+  the pop-up, which vehicle's track entered the detection circle (``detected_by``), when
+  (``t_s``, mission time, interpolated between that vehicle's states) and where it was
+  (``vehicle_m``, its range ``range_m``), the report's sender id (``reporter``); ``known_by``
+  lists the vehicles whose own report says they knew of it (their ``popups_known``), i.e.
+  that the report reached them.
 
 Times in the report are the per-vehicle reports' mission times (the autopilots' clock: Unix
 seconds with the bundled SITL); the tables print them relative to ``time_origin_s`` (T0: the
@@ -393,6 +403,7 @@ def build_report(
     reason: str | None = None,
     extra_events: Sequence[Mapping[str, Any]] = (),
     mission_file: Path | None = None,
+    sensor: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The mission report (schema in the module docstring), JSON-safe.
 
@@ -409,6 +420,8 @@ def build_report(
         The runner's own events (``{"t_s", "kind", ...}``), merged into ``events``.
     mission_file
         The mission's TOML file (tools such as ``tools/plot_run.py`` read it back).
+    sensor
+        The pop-up sensor service's detections file (``DIR/sensor.json``), or None.
     """
     vehicles = {u.id: vehicles.get(u.id) for u in mission.uavs}
     targets = _targets(mission, vehicles)
@@ -427,8 +440,34 @@ def build_report(
             "events": _events(vehicles, extra_events),
             "planned": planned,
             "time_origin_s": _time_origin(planned, vehicles),
+            "popups": _popups(mission, vehicles, sensor),
         }
     )
+
+
+def _popups(
+    mission: Mission,
+    vehicles: Mapping[str, Mapping[str, Any] | None],
+    sensor: Mapping[str, Any] | None,
+) -> dict[str, Any]:
+    found = (sensor or {}).get("popups") or {}
+    out = {}
+    for pid, p in zip(mission.popup_ids(), mission.popup_threats, strict=True):
+        d = found.get(pid) or {}
+        detected = bool(d.get("detected"))
+        out[pid] = {
+            "detected": detected,
+            "detected_by": d.get("observer") if detected else None,
+            "t_s": _f(d.get("t_s")) if detected else None,
+            "vehicle_m": d.get("vehicle_m") if detected else None,
+            "range_m": _f(d.get("range_m")) if detected else None,
+            "reporter": (sensor or {}).get("source") if detected else None,
+            "position_m": list(p.position_m),
+            "known_by": sorted(
+                u for u, doc in vehicles.items() if pid in ((doc or {}).get("popups_known") or {})
+            ),
+        }
+    return out
 
 
 def _num(x: Any, fmt: str = ".2f", none: str = "-") -> str:
@@ -494,6 +533,20 @@ def print_tables(console: Console, report: Mapping[str, Any]) -> None:
             ", ".join(v.get("targets_visited", [])) or "-",
         )
     console.print(vt)
+    if report.get("popups"):
+        pt = Table(title="pop-up threats (the sensor's reports)")
+        for col in ("pop-up", "detected by", "at (s)", "vehicle at (m)", "known by"):
+            pt.add_column(col)
+        for pid, p in report["popups"].items():
+            at = p.get("vehicle_m")
+            pt.add_row(
+                pid,
+                str(p.get("detected_by") or "[red]not detected[/red]"),
+                _num(rel(p.get("t_s"))),
+                "-" if not at else f"({at[0]:.0f}, {at[1]:.0f})",
+                ", ".join(p.get("known_by") or []) or "-",
+            )
+        console.print(pt)
     if report["status"] == "complete":
         console.print("[green]complete: every target visited[/green]")
     else:

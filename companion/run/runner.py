@@ -18,20 +18,28 @@ What it does, in order:
    given by ``--connect UAV=URL`` fly against ``URL`` instead (another SITL such as
    ArduPlane's or PX4's, or a real autopilot) and their SITL twin stays idle on the ground;
 2. logs the world (region, threats, targets, Voronoi graph) to ``DIR/rrd/world.rrd``;
+   when the mission has ``[[popup_threat]]`` s, starts the pop-up sensor service
+   (``companion sensor MISSION --out DIR --zenoh-listen tcp/127.0.0.1:P_s``,
+   :mod:`companion.run.sensor`): it knows the hidden pop-ups, watches the vehicles' states
+   and publishes a threat report when one comes within a detection radius; the companions
+   learn pop-ups only from those reports, whatever autopilot they fly;
 3. starts one ``companion fly MISSION --uav ID --mavlink URL --zenoh-listen
    tcp/127.0.0.1:P_i --zenoh-connect tcp/127.0.0.1:P_j ... --out DIR --recording-id RID
    --speedup S`` per vehicle: free loopback ports, a full mesh of Zenoh peers (one
-   ``--zenoh-connect`` per other vehicle), one rerun recording id shared by all; a mission
-   of one vehicle runs it with ``--solo`` instead of the Zenoh options;
+   ``--zenoh-connect`` per other vehicle, and one to the sensor's ``P_s``), one rerun
+   recording id shared by all; a mission of one vehicle runs it with ``--solo`` (with the
+   Zenoh options only to reach the sensor, when there is one);
 4. shows progress (sim time, vehicles alive, targets done) from the files
    ``DIR/vehicles/<uav>.status.json`` the fly processes rewrite about once a second;
 5. waits until every fly process has exited, or one of its processes crashed (a non-zero
-   exit of any fly, or the SITL exiting), or ``--timeout-s`` (wall seconds) passed, or
+   exit of any fly or of the sensor, or the SITL exiting), or ``--timeout-s`` (wall seconds)
+   passed, or
    Ctrl-C / SIGTERM; then stops every process it started: SIGTERM to each child's process
    group, SIGKILL after a grace period, so no orphan is left (children also get SIGTERM from
    the kernel if the runner itself dies: ``PR_SET_PDEATHSIG`` on Linux);
 6. merges ``DIR/rrd/*.rrd`` into ``DIR/mission.rrd`` (``rerun rrd merge``) and verifies it,
-   builds the mission report from ``DIR/vehicles/<uav>.json`` (:mod:`companion.run.report`),
+   builds the mission report from ``DIR/vehicles/<uav>.json`` and the sensor's
+   ``DIR/sensor.json`` (:mod:`companion.run.report`),
    writes ``DIR/report.json`` atomically and prints the per-target and per-vehicle tables;
 7. with ``--serve-web``, hosts the rerun web viewer of ``DIR/mission.rrd`` on loopback
    (``rerun --serve-web --bind 127.0.0.1``) until Ctrl-C.
@@ -39,9 +47,10 @@ What it does, in order:
 Children's output goes to ``DIR/logs/<name>.log``. Exit code: 0 when every target was
 visited, 1 otherwise (the reason is printed and in the report), 2 on bad input.
 
-Test hooks (hidden options): ``--fly-cmd CMD`` and ``--sitl-cmd CMD`` replace the command
-prefix the runner starts (``python -m companion.cli [--log-level L] fly`` and ``... sitl``);
-the runner appends the same arguments. Tests use them to start tiny stand-in children.
+Test hooks (hidden options): ``--fly-cmd CMD``, ``--sitl-cmd CMD`` and ``--sensor-cmd CMD``
+replace the command prefix the runner starts (``python -m companion.cli [--log-level L] fly``,
+``... sitl``, ``... sensor``); the runner appends the same arguments. Tests use them to start
+tiny stand-in children.
 ``--grace-s S`` (default 8) is how long a child has between SIGTERM and SIGKILL.
 """
 
@@ -81,6 +90,7 @@ __all__ = [
     "Supervisor",
     "fly_argv",
     "free_tcp_ports",
+    "sensor_argv",
     "free_udp_base_port",
     "parse_connect",
     "register",
@@ -108,6 +118,7 @@ class RunConfig:
     log_level: str = "INFO"
     fly_cmd: tuple[str, ...] | None = None
     sitl_cmd: tuple[str, ...] | None = None
+    sensor_cmd: tuple[str, ...] | None = None
     sitl_ready_timeout_s: float = 60.0
     grace_s: float = 8.0
 
@@ -142,6 +153,7 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--fly-cmd", default=None, help=argparse.SUPPRESS)
     p.add_argument("--sitl-cmd", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--sensor-cmd", default=None, help=argparse.SUPPRESS)
     p.add_argument("--grace-s", type=float, default=8.0, help=argparse.SUPPRESS)
     p.set_defaults(func=run)
 
@@ -188,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
         log_level="DEBUG" if str(getattr(args, "log_level", "")).upper() == "DEBUG" else "INFO",
         fly_cmd=tuple(shlex.split(args.fly_cmd)) if args.fly_cmd else None,
         sitl_cmd=tuple(shlex.split(args.sitl_cmd)) if args.sitl_cmd else None,
+        sensor_cmd=tuple(shlex.split(args.sensor_cmd)) if args.sensor_cmd else None,
         grace_s=float(args.grace_s),
     )
     return run_mission(config, mission)
@@ -249,7 +262,7 @@ class Child:
     """One process the runner started (leader of its own process group)."""
 
     name: str
-    kind: str  # "sitl", "fly" or "viewer"
+    kind: str  # "sitl", "fly", "sensor" or "viewer"
     proc: subprocess.Popen[bytes]
     log_path: Path
     returncode: int | None = None
@@ -401,15 +414,22 @@ def fly_argv(
     listen_port: int,
     peer_ports: Sequence[int],
     recording_id: str,
+    *,
+    sensor_port: int | None = None,
 ) -> list[str]:
-    """The command line of one vehicle's ``companion fly`` (``--solo`` when it has no peer)."""
+    """The command line of one vehicle's ``companion fly`` (``--solo`` when it has no peer).
+
+    With ``sensor_port`` it also connects to the pop-up sensor service there (a lone vehicle
+    then flies ``--solo`` with Zenoh options: it plans alone and hears the reports).
+    """
     argv = [*prefix, str(config.mission_path), "--uav", uav_id, "--mavlink", mavlink_url]
-    if peer_ports:
-        argv += ["--zenoh-listen", f"tcp/127.0.0.1:{listen_port}"]
-        for port in peer_ports:
-            argv += ["--zenoh-connect", f"tcp/127.0.0.1:{port}"]
-    else:
+    connect = [*peer_ports, *([] if sensor_port is None else [sensor_port])]
+    if not peer_ports:
         argv.append("--solo")
+    if connect:
+        argv += ["--zenoh-listen", f"tcp/127.0.0.1:{listen_port}"]
+        for port in connect:
+            argv += ["--zenoh-connect", f"tcp/127.0.0.1:{port}"]
     argv += [
         "--out",
         str(config.out_dir),
@@ -419,6 +439,19 @@ def fly_argv(
         format(config.speedup, "g"),
     ]
     return argv
+
+
+def sensor_argv(config: RunConfig, listen_port: int) -> list[str]:
+    """The command line of the pop-up sensor service (``companion sensor``)."""
+    prefix = list(config.sensor_cmd) if config.sensor_cmd else [*_python_cli(config), "sensor"]
+    return [
+        *prefix,
+        str(config.mission_path),
+        "--out",
+        str(config.out_dir),
+        "--zenoh-listen",
+        f"tcp/127.0.0.1:{listen_port}",
+    ]
 
 
 def _sitl_argv(config: RunConfig, mission: Mission, base_port: int) -> list[str]:
@@ -458,7 +491,7 @@ def _prepare_out(out: Path) -> None:
     for pattern in ("vehicles/*.json", "rrd/*.rrd"):
         for stale in out.glob(pattern):
             stale.unlink()
-    for name in ("report.json", "mission.rrd"):
+    for name in ("report.json", "mission.rrd", "sensor.json"):
         (out / name).unlink(missing_ok=True)
 
 
@@ -576,7 +609,9 @@ def _watch(
             for child in sup.poll():
                 state.note("exit", f"{child.name} ({child.kind}) exited with {child.returncode}")
                 if state.reason is None and (child.kind == "sitl" or child.returncode != 0):
-                    what = "the SITL" if child.kind == "sitl" else f"{child.name}'s fly"
+                    what = {"sitl": "the SITL", "sensor": "the pop-up sensor"}.get(
+                        child.kind, f"{child.name}'s fly"
+                    )
                     state.reason = (
                         f"{what} exited with code {child.returncode} (log: {child.log_path})"
                     )
@@ -605,12 +640,22 @@ def _start_flies(
     mission: Mission,
     urls: Mapping[str, str],
     recording_id: str,
+    state: _RunState,
 ) -> None:
-    ports = free_tcp_ports(len(mission.uavs))
+    """Start the sensor service (a mission with pop-ups) and one fly per vehicle."""
+    ports = free_tcp_ports(len(mission.uavs) + 1)
+    sensor_port: int | None = None
+    if mission.popup_threats:
+        sensor_port = ports[-1]
+        sup.start("sensor", "sensor", sensor_argv(config, sensor_port))
+        state.note("sensor", f"pop-up sensor: {len(mission.popup_threats)} pop-ups")
     prefix = list(config.fly_cmd) if config.fly_cmd else [*_python_cli(config), "fly"]
     for i, u in enumerate(mission.uavs):
-        peers = [p for j, p in enumerate(ports) if j != i]
-        argv = fly_argv(prefix, config, u.id, urls[u.id], ports[i], peers, recording_id)
+        peers = [p for j, p in enumerate(ports[:-1]) if j != i]
+        argv = fly_argv(
+            prefix, config, u.id, urls[u.id], ports[i], peers, recording_id,
+            sensor_port=sensor_port,
+        )
         sup.start(u.id, "fly", argv)
 
 
@@ -638,8 +683,9 @@ def _finish(
     """Build the report, close the recording, merge and verify it, write and print."""
     out = config.out_dir
     vehicles = {u.id: _read_json(out / "vehicles" / f"{u.id}.json") for u in mission.uavs}
+    sensor = _read_json(out / "sensor.json")
     report = build_report(mission, vehicles, reason=state.reason, extra_events=state.events,
-                          mission_file=config.mission_path)
+                          mission_file=config.mission_path, sensor=sensor)
     if world is not None:
         _log_outcome(world, report, state)
         world.close()
@@ -654,6 +700,7 @@ def _finish(
             reason=state.reason or f"recording: {exc}",
             extra_events=state.events,
             mission_file=config.mission_path,
+            sensor=sensor,
         )
     write_json_atomic(out / "report.json", report)
     os.chmod(out / "report.json", 0o644)  # a report to share (mkstemp makes it 0600)
@@ -706,7 +753,7 @@ def run_mission(config: RunConfig, mission: Mission) -> int:
                 for i, u in enumerate(mission.uavs):
                     urls.setdefault(u.id, sitl[i])
             world = _log_world(config, mission, recording_id)
-            _start_flies(sup, config, mission, urls, recording_id)
+            _start_flies(sup, config, mission, urls, recording_id, state)
             state.note("started", f"{len(mission.uavs)} fly processes, recording {recording_id}")
             try:
                 _watch(config, mission, sup, state, err)
@@ -720,6 +767,7 @@ def run_mission(config: RunConfig, mission: Mission) -> int:
         finally:
             with _no_interrupts():
                 sup.stop(["fly"], grace_s=config.grace_s)
+                sup.stop(["sensor"], grace_s=config.grace_s)
                 sup.stop(["sitl"], grace_s=config.grace_s)
     if state.reason is not None:
         err.print(f"companion run: {state.reason}", markup=False)

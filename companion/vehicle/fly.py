@@ -106,7 +106,9 @@ def open_team_channel(
     from companion.vehicle.team import SoloZenohChannel, ZenohChannel
 
     ids = [u.id for u in mission.uavs]
-    sources = args.threat_source if args.threat_source is not None else ["sensor"]
+    # the default source stands aside in a mission that has a vehicle of that name
+    default = [] if "sensor" in ids else ["sensor"]
+    sources = args.threat_source if args.threat_source is not None else default
     try:
         config = zenoh_config(args)
         for src in sources:
