@@ -183,6 +183,20 @@ def test_popup_both_threats_detected_replanned_and_second_target_reached(popup_r
     assert report["targets"]["T1"]["visited"]
 
 
+def test_popup_sensor_service_detected_both_and_the_vehicle_heard_them(popup_run: Any) -> None:
+    """The runner's sensor service (not the companion) saw uav1 enter both detection circles,
+    and its reports reached uav1 (the lone vehicle flies --solo with Zenoh to hear them)."""
+    _rc, report, text, out = popup_run
+    mission = load_mission(POPUP)
+    for p, pid in zip(mission.popup_threats, mission.popup_ids(), strict=True):
+        got = report["popups"][pid]
+        assert got["detected"] and got["detected_by"] == "uav1", f"{pid}\n{text[-2000:]}"
+        assert got["reporter"] == "sensor" and got["known_by"] == ["uav1"]
+        # reported where the track entered the circle: about detect_radius_m from the pop-up
+        assert abs(got["range_m"] - p.detect_radius_m) < 1.0
+    assert "companion sensor:" in (out / "logs" / "sensor.log").read_text()
+
+
 def test_popup_new_path_avoids_the_popups(popup_run: Any) -> None:
     _rc, report, _text, out = popup_run
     mission = load_mission(POPUP)
