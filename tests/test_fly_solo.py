@@ -7,14 +7,21 @@ import math
 import signal
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from companion.comms import CoopBus, MonotonicClock
+from companion.comms.config import peer_config
+from companion.comms.local import free_ports
 from companion.geometry import point_polyline_distance
 from companion.mission import load_mission
+from companion.run.sensor import SensorService
 from tests.conftest import (
     MISSIONS,
     ROOT,
@@ -60,12 +67,36 @@ def test_solo_flight_arrives_on_the_radar_boundary_at_the_planned_tot(tmp_path: 
         assert point_polyline_distance(np.asarray(t.position_m), flown) <= t.radar_radius_m
 
 
+@contextmanager
+def _sensor_service(mission_path: Path) -> Iterator[tuple[SensorService, int]]:
+    """The pop-up sensor service in a thread, listening on a free loopback port."""
+    (port,) = free_ports(1)
+    mission = load_mission(mission_path)
+    conf = peer_config([f"tcp/127.0.0.1:{port}"])
+    ids = [u.id for u in mission.uavs]
+    bus = CoopBus.open(conf, mission.name, "sensor", ids, MonotonicClock(), member=False)
+    service = SensorService(bus, mission)
+    stop = threading.Event()
+    thread = threading.Thread(target=service.run, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        yield service, port
+    finally:
+        stop.set()
+        thread.join(timeout=10.0)
+        bus.close()
+
+
 def test_solo_flight_replans_around_both_popups(tmp_path: Path) -> None:
+    """The lone vehicle learns the pop-ups from the sensor service's reports (Zenoh)."""
     mission = MISSIONS / "popup.toml"
-    with sitl_for_mission(mission, speedup=20.0) as sitl:
-        report = _fly(mission, tmp_path / "out", sitl.endpoints[0].udp_url)
-    kinds = [e["kind"] for e in report["events"]]
-    assert kinds.count("popup_detected") == 2
+    with sitl_for_mission(mission, speedup=20.0) as sitl, _sensor_service(mission) as (svc, port):
+        (own,) = free_ports(1)
+        zenoh = ("--zenoh-listen", f"tcp/127.0.0.1:{own}")
+        zenoh += ("--zenoh-connect", f"tcp/127.0.0.1:{port}")
+        report = _fly(mission, tmp_path / "out", sitl.endpoints[0].udp_url, *zenoh)
+    assert set(svc.detections) == {"P1", "P2"}
+    assert {d.observer for d in svc.detections.values()} == {"uav1"}
     assert set(report["popups_known"]) == {"P1", "P2"}
     assert report["replans"] >= 3  # two pop-ups, then the second target
     m = load_mission(mission)
