@@ -10,7 +10,7 @@ All keys live under one mission id (``../shared/DESIGN.md``, "Zenoh key space"):
     coop/<mission>/epoch/<n>/assignment/<uav>        the assignment each computed (agreement)
     coop/<mission>/epoch/<n>/cf/<target>/<uav>       coordination function (or an abstention)
     coop/<mission>/epoch/<n>/tot/<target>/<uav>      TOT* each computed (agreement)
-    coop/<mission>/state/<uav>                       1-2 Hz state for monitors (and epoch discovery)
+    coop/<mission>/state/<uav>                       state: ~1 Hz host, >= 1 per mission second
 
 Ids (mission, uav, target, report id) are single key chunks: non-empty, no ``/`` and none of
 Zenoh's wildcard or reserved characters ``* $ ? #``. :func:`parse_key` returns ``None`` for

@@ -16,7 +16,7 @@ message                key (``companion.comms.keys``)               purpose
 :class:`CoordinationMsg`  ``epoch/<n>/cf/<target>/<uav>``           its coordination function
 :class:`TotDigest`     ``epoch/<n>/tot/<target>/<uav>``             TOT* it computed, per round
 :class:`ThreatReport`  ``threats/<report-id>``                      a pop-up threat
-:class:`StateMsg`      ``state/<uav>``                              state at 1-2 Hz
+:class:`StateMsg`      ``state/<uav>``                              state (status; samples)
 =====================  ==========================================  =========================
 
 :func:`decode` is strict (unknown fields, wrong types, wrong tag: rejected) and classifies a
