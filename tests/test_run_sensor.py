@@ -100,6 +100,39 @@ def _state(bus: CoopBus, t_s: float, east_m: float, north_m: float, phase: str =
     bus.publish_state(t_s=t_s, phase=phase, east_m=east_m, north_m=north_m)
 
 
+def _until(cond: Callable[[], bool], action: Callable[[], Any], what: str) -> None:
+    """Repeat ``action`` until ``cond`` holds: a put made before the peers' links and
+    subscriptions are all up is lost, so the first message of a test is sent until it lands."""
+    event = threading.Event()
+    deadline = CLOCK.now() + WAIT_S
+    while True:
+        action()
+        t_next = CLOCK.now() + 0.3
+        while CLOCK.now() < t_next:
+            if cond():
+                return
+            event.wait(0.02)
+        if CLOCK.now() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+
+
+def _first_state(
+    svc: SensorService,
+    bus: CoopBus,
+    t_s: float,
+    east_m: float,
+    north_m: float,
+    phase: str = "flying",
+) -> None:
+    """A vehicle's first state, sent until the sensor has it (repeats are ignored)."""
+    seen = svc.states_seen[bus.uav]
+    _until(
+        lambda: svc.states_seen[bus.uav] > seen,
+        lambda: _state(bus, t_s, east_m, north_m, phase),
+        f"{bus.uav}'s first state",
+    )
+
+
 def _threats(bus: CoopBus) -> dict[str, ThreatReport]:
     return bus.threats()
 
@@ -109,7 +142,7 @@ def test_a_popup_crossed_between_two_states_is_reported_once_at_its_entry(servic
     vehicle = mesh(mission, "uav1", 1, extra_sources=["sensor"])
     _wait_for(lambda: "uav1" in svc.bus.members(), WAIT_S, "the sensor to see uav1")
     # P1 is at (-15000, -2000), detect radius 6000: two states 20 km apart on either side
-    _state(vehicle, 100.0, -25000.0, -2000.0)
+    _first_state(svc, vehicle, 100.0, -25000.0, -2000.0)
     _state(vehicle, 120.0, -5000.0, -2000.0)
     assert vehicle.wait(lambda: "P1" in _threats(vehicle), CLOCK.now() + WAIT_S)
     report = _threats(vehicle)["P1"]
@@ -120,7 +153,7 @@ def test_a_popup_crossed_between_two_states_is_reported_once_at_its_entry(servic
     # coming back through P1 (and P1 again from another vehicle) reports nothing new
     other = mesh(mission, "uav2", 2, extra_sources=["sensor"])
     _state(vehicle, 140.0, -25000.0, -2000.0)
-    _state(other, 141.0, -15000.0, -2000.0)
+    _first_state(svc, other, 141.0, -15000.0, -2000.0)
     _state(other, 142.0, -15000.0, -2100.0, phase="complete")
     _wait_for(lambda: svc.states_seen["uav2"] >= 2, WAIT_S, "the sensor to see uav2's states")
     assert list(svc.detections) == ["P1"]
@@ -136,7 +169,7 @@ def test_the_state_rate_does_not_decide_what_is_detected(service, mesh) -> None:
     svc, mission, _stop, _ = service
     vehicle = mesh(mission, "uav2", 1, extra_sources=["sensor"])
     _wait_for(lambda: "uav2" in svc.bus.members(), WAIT_S, "the sensor to see uav2")
-    _state(vehicle, 0.0, -8000.0, -5000.0)  # 10 km south of P2 (-8000, 5000)
+    _first_state(svc, vehicle, 0.0, -8000.0, -5000.0)  # 10 km south of P2 (-8000, 5000)
     _state(vehicle, 40.0, -8000.0, 15000.0)  # 10 km north of it
     assert vehicle.wait(lambda: "P2" in _threats(vehicle), CLOCK.now() + WAIT_S)
     assert math.isclose(_threats(vehicle)["P2"].t_s, 40.0 * 4000.0 / 20000.0)
@@ -148,8 +181,13 @@ def test_a_threat_report_from_an_unknown_sender_is_dropped_and_counted(two_uav_p
     vehicle = mesh(mission, "uav1", 1, extra_sources=["sensor"])
     intruder = mesh(mission, "intruder", 2, member=False)
     _wait_for(lambda: "uav1" in intruder.members(), WAIT_S, "the intruder to see uav1")
-    intruder.report_threat("P9", (0.0, 0.0), lethal_radius_m=500.0, detect_radius_m=1.0, t_s=1.0)
-    assert vehicle.wait(lambda: vehicle.drops.get("unknown_sender", 0) >= 1, CLOCK.now() + WAIT_S)
+    _until(
+        lambda: vehicle.drops.get("unknown_sender", 0) >= 1,
+        lambda: intruder.report_threat(
+            "P9", (0.0, 0.0), lethal_radius_m=500.0, detect_radius_m=1.0, t_s=1.0
+        ),
+        "the intruder's report to be dropped",
+    )
     assert _threats(vehicle) == {}
 
 
@@ -160,8 +198,13 @@ def test_a_vehicle_without_the_sensor_among_its_sources_drops_its_reports(
     sensor = mesh(mission, "sensor", 0, member=False)
     vehicle = mesh(mission, "uav1", 1)
     _wait_for(lambda: "uav1" in sensor.members(), WAIT_S, "the sensor to see uav1")
-    sensor.report_threat("P1", (0.0, 0.0), lethal_radius_m=500.0, detect_radius_m=1.0, t_s=1.0)
-    assert vehicle.wait(lambda: vehicle.drops.get("unknown_sender", 0) >= 1, CLOCK.now() + WAIT_S)
+    _until(
+        lambda: vehicle.drops.get("unknown_sender", 0) >= 1,
+        lambda: sensor.report_threat(
+            "P1", (0.0, 0.0), lethal_radius_m=500.0, detect_radius_m=1.0, t_s=1.0
+        ),
+        "the sensor's report to be dropped",
+    )
     assert _threats(vehicle) == {}
 
 
@@ -172,7 +215,7 @@ def test_the_sensor_is_not_counted_as_a_team_member(service, mesh) -> None:
     assert uav1.wait_for_members(["uav1", "uav2"], WAIT_S)
     _wait_for(lambda: svc.bus.members() == {"uav1", "uav2"}, WAIT_S, "the sensor to see both")
     # a report from the sensor has reached uav1: anything it declared before has, too
-    _state(uav2, 0.0, -15000.0, -2000.0)
+    _first_state(svc, uav2, 0.0, -15000.0, -2000.0)
     assert uav1.wait(lambda: "P1" in _threats(uav1), CLOCK.now() + WAIT_S)
     assert uav1.members() == {"uav1", "uav2"}
     replies = uav1.session.liveliness().get(uav1.keys.alive_all)
@@ -190,9 +233,8 @@ def test_the_service_ends_when_every_vehicle_reports_a_final_phase(service, mesh
     uav1 = mesh(mission, "uav1", 1)
     uav2 = mesh(mission, "uav2", 2)
     _wait_for(lambda: svc.bus.members() == {"uav1", "uav2"}, WAIT_S, "the sensor to see both")
-    _state(uav1, 10.0, 20000.0, 20000.0, phase="complete")
-    _state(uav2, 10.0, 20000.0, 20000.0, phase="flying")
-    _wait_for(lambda: svc.states_seen["uav2"] >= 1, WAIT_S, "uav2's state")
+    _first_state(svc, uav1, 10.0, 20000.0, 20000.0, phase="complete")
+    _first_state(svc, uav2, 10.0, 20000.0, 20000.0, phase="flying")
     assert result == []
     _state(uav2, 11.0, 20000.0, 20000.0, phase="stopped")
     _wait_for(lambda: result == ["mission over"], WAIT_S, "the service to end")
@@ -222,9 +264,10 @@ def test_state_samples_follow_mission_time_under_a_host_rate_cap(two_uav_popup) 
 def test_a_state_sample_carries_the_last_status_and_its_own_pose(service, mesh) -> None:
     svc, mission, _stop, _ = service
     channel = ZenohChannel(mesh(mission, "uav1", 1, extra_sources=["sensor"]))
-    channel.publish_status({"t_s": 5.0, "phase": "flying", "target": "T1", "east_m": 1.0})
+    status = {"t_s": 5.0, "phase": "flying", "target": "T1", "east_m": 1.0, "north_m": 2.0}
+    _until(lambda: svc.states_seen["uav1"] >= 1, lambda: channel.publish_status(status), "status")
     assert channel.publish_state_sample(7.0, -25000.0, -2000.0, 0.5, 120.0)
-    _wait_for(lambda: svc.states_seen["uav1"] >= 2, WAIT_S, "both states")
+    _wait_for(lambda: svc.bus.states()["uav1"].t_s == 7.0, WAIT_S, "the sample")
     last = svc.bus.states()["uav1"]
     assert (last.t_s, last.east_m, last.north_m, last.heading_rad, last.speed_mps) == (
         7.0,
@@ -242,6 +285,7 @@ def test_a_solo_channel_with_zenoh_hears_only_popup_reports(service, mesh) -> No
     assert channel.gather(["uav1", "uav2"], 0.1) == ("uav1",)
     other = mesh(mission, "uav2", 2)
     _wait_for(lambda: svc.bus.members() == {"uav1", "uav2"}, WAIT_S, "the sensor to see both")
+    _first_state(svc, channel.bus, -1.0, -25000.0, 5000.0)
     assert channel.publish_state_sample(0.0, -25000.0, 5000.0)
     assert channel.publish_state_sample(1.0, 0.0, 5000.0)  # through P2's circle
     events: list[Any] = []
@@ -272,3 +316,16 @@ def test_companion_sensor_refuses_a_vehicle_id_as_its_source(two_uav_popup: Path
     from companion.cli import main
 
     assert main(["sensor", str(two_uav_popup), "--source-id", "uav1"]) == 2
+
+
+def test_a_state_sample_keeps_the_negotiation_phase_a_newcomer_reads(service, mesh) -> None:
+    svc, mission, _stop, _ = service
+    bus = mesh(mission, "uav1", 1, extra_sources=["sensor"])
+    channel = ZenohChannel(bus)
+    status = {"t_s": 5.0, "phase": "flying", "east_m": 1.0, "north_m": 2.0}
+    _until(lambda: svc.states_seen["uav1"] >= 1, lambda: channel.publish_status(status), "status")
+    bus.begin_epoch(3)  # the negotiator notes "negotiating" in the retained state
+    assert channel.publish_state_sample(6.0, 10.0, 20.0)
+    _wait_for(lambda: svc.bus.states()["uav1"].t_s == 6.0, WAIT_S, "the sample")
+    last = svc.bus.states()["uav1"]
+    assert (last.epoch, last.phase, last.east_m, last.north_m) == (3, "negotiating", 10.0, 20.0)

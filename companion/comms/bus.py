@@ -513,6 +513,35 @@ class CoopBus:
         self.publish(self.keys.state(self.uav), msg)
         return msg
 
+    def publish_pose(
+        self,
+        t_s: float,
+        east_m: float,
+        north_m: float,
+        heading_rad: float | None = None,
+        speed_mps: float | None = None,
+    ) -> StateMsg:
+        """Publish the latest state with a new pose at ``t_s`` (ENU m, rad, m/s).
+
+        Everything else (phase, target, TOT, visits) is what was last published or noted
+        (:meth:`note_phase`), so a pose sample never overwrites the negotiation phase that a
+        newcomer's :meth:`join_epoch` reads.
+        """
+        with self._lock:
+            last = self._last_state or StateMsg(**self.header(), t_s=t_s, epoch=self._floor)
+            msg = msgspec.structs.replace(
+                last,
+                t_s=float(t_s),
+                epoch=self._floor,
+                east_m=float(east_m),
+                north_m=float(north_m),
+                heading_rad=None if heading_rad is None else float(heading_rad),
+                speed_mps=None if speed_mps is None else float(speed_mps),
+            )
+            self._last_state = msg
+        self.publish(self.keys.state(self.uav), msg)
+        return msg
+
     def states(self) -> dict[str, StateMsg]:
         """Latest state of every other vehicle heard from."""
         with self._lock:

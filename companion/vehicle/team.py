@@ -194,8 +194,8 @@ class ZenohChannel:
 
         Due when ``t_s`` is at least ``state_period_s`` after the last sample sent and the
         host-rate budget allows. Call it with every telemetry sample (ENU m, ENU heading rad,
-        ground speed m/s); the status fields (phase, target, TOT, visits) are the last
-        :meth:`publish_status`'s. Never raises.
+        ground speed m/s); the other fields (phase, target, TOT, visits) are those last
+        published (``CoopBus.publish_pose``). Never raises.
         """
         if not t_s - self._last_sample_t_s >= self.state_period_s:
             return False
@@ -207,33 +207,29 @@ class ZenohChannel:
             return False
         self._tokens -= 1.0
         self._last_sample_t_s = t_s
-        pose = {
-            "t_s": t_s,
-            "east_m": east_m,
-            "north_m": north_m,
-            "heading_rad": heading_rad,
-            "speed_mps": speed_mps,
-        }
-        return self._publish_state(pose)
+        try:
+            self.bus.publish_pose(t_s, east_m, north_m, heading_rad, speed_mps)
+        except Exception:  # a monitor message is never worth a crash
+            log.exception("%s: could not publish a state sample", self.bus.uav)
+            return False
+        return True
 
-    def _publish_state(self, pose: dict[str, Any] | None = None) -> bool:
-        s = {**self._status, **(pose or {})}
+    def _publish_state(self) -> None:
+        s = self._status
         try:
             self.bus.publish_state(
                 t_s=float(s.get("t_s", math.nan)),
                 phase=str(s.get("phase", "")),
-                east_m=_opt_float(s.get("east_m")),
-                north_m=_opt_float(s.get("north_m")),
-                heading_rad=_opt_float(s.get("heading_rad")),
-                speed_mps=_opt_float(s.get("speed_mps")),
+                east_m=s.get("east_m"),
+                north_m=s.get("north_m"),
+                heading_rad=s.get("heading_rad"),
+                speed_mps=s.get("speed_mps"),
                 target=s.get("target"),
                 tot_s=s.get("tot_s"),
                 visited=dict(self._visited),
             )
         except Exception:  # a monitor message is never worth a crash
             log.exception("%s: could not publish state", self.bus.uav)
-            return False
-        return True
 
     def close(self) -> None:
         self.bus.close()
@@ -271,7 +267,3 @@ class SoloZenohChannel(ZenohChannel):
 
     def poll_events(self) -> list[TeamEvent]:
         return [e for e in super().poll_events() if e.kind == "popup"]
-
-
-def _opt_float(x: Any) -> float | None:
-    return None if x is None else float(x)
