@@ -128,9 +128,11 @@ class PopupSensor:
         """Feed one sample of vehicle ``observer``: detections since its previous sample.
 
         The first sample of a vehicle is a point test; a sample not later than the previous
-        one (a duplicate, or out of order) is ignored.
+        one (a duplicate, or out of order), or with a non-finite time or position, is ignored.
         """
         p = (float(east_m), float(north_m))
+        if not all(math.isfinite(x) for x in (t_s, *p)):
+            return []
         last = self._last.get(observer)
         if last is not None and not t_s > last[0]:
             return []

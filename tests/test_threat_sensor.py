@@ -130,3 +130,12 @@ def test_forget_drops_a_popup_reported_elsewhere() -> None:
     sensor = PopupSensor([("P1", (0.0, 0.0), 1000.0, 300.0)])
     sensor.forget("P1")
     assert sensor.update(0.0, 0.0, 0.0) == []
+
+
+def test_a_non_finite_sample_is_ignored_and_does_not_poison_the_track() -> None:
+    sensor = PopupSensor([("P1", (0.0, 0.0), 1000.0, 300.0)])
+    assert sensor.observe("uav1", 0.0, -3000.0, 0.0) == []
+    assert sensor.observe("uav1", 1.0, math.nan, 0.0) == []
+    assert sensor.observe("uav1", math.inf, 0.0, 0.0) == []
+    (d,) = sensor.observe("uav1", 2.0, 3000.0, 0.0)
+    assert math.isclose(d.t_s, 2.0 / 3.0)

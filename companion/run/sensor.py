@@ -118,7 +118,7 @@ class SensorService:
         self.states_seen[s.uav] += 1
         if s.phase:
             self._phase[s.uav] = s.phase
-        if s.east_m is None or s.north_m is None or not math.isfinite(s.t_s):
+        if s.east_m is None or s.north_m is None:
             return []
         out = []
         for det in self.sensor.observe(s.uav, s.t_s, s.east_m, s.north_m):
