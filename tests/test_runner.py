@@ -470,3 +470,15 @@ def test_sensor_argv_listens_on_loopback_and_writes_in_the_runs_folder() -> None
         "--zenoh-listen",
         "tcp/127.0.0.1:7009",
     ]
+
+
+def test_a_crashing_sensor_stops_the_run_and_says_so(tmp_path: Path, fake: Callable) -> None:
+    record = fake({"*": "hang"})
+    mission_path = _popup_team(tmp_path)
+    connect = {"uav1": "udpout:127.0.0.1:9", "uav2": "udpout:127.0.0.1:10"}
+    crash = (sys.executable, "-c", "import sys; sys.exit(3)")
+    config = _config(tmp_path, mission_path=mission_path, connect=connect, sensor_cmd=crash)
+    assert run_mission(config, load_mission(mission_path)) == 1
+    report = json.loads((config.out_dir / "report.json").read_text())
+    assert "pop-up sensor" in report["reason"] and "code 3" in report["reason"]
+    assert not any(_alive(r["pid"]) for r in _records(record).values())
