@@ -329,3 +329,47 @@ def test_a_state_sample_keeps_the_negotiation_phase_a_newcomer_reads(service, me
     _wait_for(lambda: svc.bus.states()["uav1"].t_s == 6.0, WAIT_S, "the sample")
     last = svc.bus.states()["uav1"]
     assert (last.epoch, last.phase, last.east_m, last.north_m) == (3, "negotiating", 10.0, 20.0)
+
+
+def _fly_args(*argv: str) -> Any:
+    from companion.cli import build_parser
+
+    cmd = ["fly", "m.toml", "--uav", "uav1", "--mavlink", "udpout:127.0.0.1:9", *argv]
+    return build_parser(cmd).parse_args(cmd)
+
+
+def test_fly_accepts_threat_reports_from_the_sensor_by_default(two_uav_popup) -> None:
+    from companion.vehicle.fly import open_team_channel
+
+    (port,) = free_ports(1)
+    args = _fly_args("--zenoh-listen", f"tcp/127.0.0.1:{port}")
+    channel = open_team_channel(args, load_mission(two_uav_popup), "uav1")
+    try:
+        assert isinstance(channel, ZenohChannel) and not isinstance(channel, SoloZenohChannel)
+        assert channel.bus.sources == {"uav1", "uav2", "sensor"}
+        assert channel.state_period_s == 1.0
+    finally:
+        channel.close()
+
+
+def test_fly_refuses_a_vehicle_id_as_a_threat_source(two_uav_popup) -> None:
+    from companion.mission import MissionError
+    from companion.vehicle.fly import open_team_channel
+
+    args = _fly_args("--threat-source", "uav2")
+    with pytest.raises(MissionError, match="vehicle of the mission"):
+        open_team_channel(args, load_mission(two_uav_popup), "uav1")
+
+
+def test_fly_solo_with_zenoh_options_gets_a_listening_solo_channel(two_uav_popup) -> None:
+    from companion.vehicle.fly import _zenoh_given, open_team_channel
+
+    (port,) = free_ports(1)
+    args = _fly_args("--solo", "--zenoh-listen", f"tcp/127.0.0.1:{port}", "--threat-source", "gs")
+    assert _zenoh_given(args) and not _zenoh_given(_fly_args("--solo"))
+    channel = open_team_channel(args, load_mission(two_uav_popup), "uav1", solo=True)
+    try:
+        assert isinstance(channel, SoloZenohChannel)
+        assert channel.bus.sources == {"uav1", "uav2", "gs"}
+    finally:
+        channel.close()
