@@ -394,9 +394,10 @@ class Agent:
             "heading_rad": state.heading_rad,
             "speed_mps": state.ground_speed_mps,
         }
-        publish = getattr(self.channel, "publish_state_sample", None)
-        if publish is not None:  # the team (and a sensor) see the vehicle every mission second
-            publish(state.t_s, self._pose)
+        # the team (and a pop-up sensor) see the vehicle every mission second
+        self.channel.publish_state_sample(
+            state.t_s, state.east_m, state.north_m, state.heading_rad, state.ground_speed_mps
+        )
         tracking = getattr(self.link, "tracking", None)
         if tracking is not None:
             self.record.cross_track_m.append(abs(float(tracking.cross_track_m)))

@@ -77,6 +77,15 @@ class Channel(Protocol):
 
     def publish_status(self, status: dict[str, Any]) -> None: ...
 
+    def publish_state_sample(
+        self,
+        t_s: float,
+        east_m: float,
+        north_m: float,
+        heading_rad: float | None = None,
+        speed_mps: float | None = None,
+    ) -> bool: ...
+
     def close(self) -> None: ...
 
 
@@ -124,6 +133,16 @@ class SoloChannel:
 
     def publish_status(self, status: dict[str, Any]) -> None:
         pass
+
+    def publish_state_sample(
+        self,
+        t_s: float,
+        east_m: float,
+        north_m: float,
+        heading_rad: float | None = None,
+        speed_mps: float | None = None,
+    ) -> bool:
+        return False
 
     def close(self) -> None:
         pass
