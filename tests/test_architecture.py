@@ -15,6 +15,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PURE = ["planner", "assign", "intercept", "trajectory", "epoch"]
+ADAPTERS = ("companion.vehicle", "companion.run", "companion.link", "companion.comms", "companion.log")
 IO_LIBS = {"zenoh", "pymavlink", "rerun", "mavsdk", "socket", "serial", "subprocess"}
 
 
@@ -39,8 +40,8 @@ def test_the_pure_rooms_import_no_io_library_and_no_clock(folder: str) -> None:
         roots = {name.split(".")[0] for name in _imports(path)}
         assert not roots & IO_LIBS, (path, roots & IO_LIBS)
         assert "time" not in roots or path.name == "pipeline.py", path  # timings only
-        assert not any(n.startswith(("companion.vehicle", "companion.run", "companion.link",
-                                     "companion.comms", "companion.log")) for n in _imports(path)), path  # fmt: skip
+        adapters = [n for n in _imports(path) if n.startswith(ADAPTERS)]
+        assert not adapters, (path, adapters)
 
 
 @pytest.mark.parametrize(
@@ -54,5 +55,5 @@ def test_the_flying_companion_never_imports_the_simulator(folder: str) -> None:
 def test_nothing_below_the_vehicle_imports_the_vehicle_or_the_runner() -> None:
     for folder in ["epoch", "link", "comms", "planner", "assign", "intercept", "trajectory"]:
         for path in _modules(folder):
-            bad = [n for n in _imports(path) if n.startswith(("companion.vehicle", "companion.run"))]
+            bad = [n for n in _imports(path) if n.startswith(ADAPTERS[:2])]
             assert not bad, (path, bad)
