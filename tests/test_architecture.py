@@ -15,7 +15,13 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PURE = ["planner", "assign", "intercept", "trajectory", "epoch"]
-ADAPTERS = ("companion.vehicle", "companion.run", "companion.link", "companion.comms", "companion.log")
+ADAPTERS = (
+    "companion.vehicle",
+    "companion.run",
+    "companion.link",
+    "companion.comms",
+    "companion.log",
+)
 IO_LIBS = {"zenoh", "pymavlink", "rerun", "mavsdk", "socket", "serial", "subprocess"}
 
 
