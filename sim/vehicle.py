@@ -28,6 +28,8 @@ __all__ = [
     "Noise",
     "step_vehicle",
     "ground_velocity",
+    "bank_limit_deg",
+    "G_MPS2",
 ]
 
 import cmath
@@ -35,6 +37,8 @@ import math
 import random
 from dataclasses import dataclass, replace
 
+#: standard gravity (m/s^2): coordinated turn, tan(bank) = V * turn rate / g
+G_MPS2 = 9.80665
 
 @dataclass(frozen=True)
 class VehicleParams:
@@ -54,6 +58,13 @@ class VehicleParams:
         Cruise altitude above home (the paper: constant, one per vehicle).
     wind_east_mps, wind_north_mps : float
         Constant wind, added to the ground velocity.
+    roll_time_constant_s : float
+        First-order time constant of the bank angle following its demand in the ArduPilot
+        flavour's GUIDED (ArduPlane's roll loop, about 1 s); 0 turns the roll model off
+        (the turn-rate command is flown at once, as the PX4 flavour does).
+    speed_time_constant_s : float
+        First-order time constant of the airspeed following a GUIDED_CHANGE_SPEED in the
+        ArduPilot flavour (ArduPlane's TECS, a few seconds); 0 = the acceleration limit only.
     """
 
     speed_min_mps: float = 18.0
@@ -64,6 +75,8 @@ class VehicleParams:
     altitude_m: float = 100.0
     wind_east_mps: float = 0.0
     wind_north_mps: float = 0.0
+    roll_time_constant_s: float = 1.0
+    speed_time_constant_s: float = 4.0
 
     @property
     def speed_cruise_mps(self) -> float:
@@ -106,6 +119,11 @@ class Noise:
             north_m=state.north_m + g(0.0, self.position_std_m),
             heading_rad=state.heading_rad + g(0.0, self.heading_std_rad),
         )
+
+
+def bank_limit_deg(params: VehicleParams) -> float:
+    """Bank angle (deg) of the turn-rate limit at cruise: tan(phi) = V omega_max / g."""
+    return math.degrees(math.atan(params.speed_cruise_mps * params.turn_rate_max_rad_s / G_MPS2))
 
 
 def _clip(x: float, lo: float, hi: float) -> float:
