@@ -1,30 +1,52 @@
 """``companion sitl``: run the bundled SITL from the shell.
 
 ``companion sitl --vehicles N [--mission M] [--speedup S] [--flavor ardupilot|px4]
-[--base-port P] [--tcp-base-port P | --no-tcp] [--airborne] [--wind E,N] [--noise-m S]``
+[--base-port P] [--tcp-base-port P | --no-tcp] [--sysid-base N | --sysids A,B,...]
+[--airborne] [--wind E,N] [--noise-m S]``
 
 Prints one line per vehicle (sysid and endpoints), runs until SIGINT/SIGTERM (or
 ``--duration`` sim seconds) and shuts down cleanly (exit 0).  With ``--mission`` each
 vehicle starts at its ``[[uav]]`` start_m / heading_deg with its altitude and speed and
-turn-rate limits, and home is the mission's home.
+turn-rate limits, and home is the mission's home.  Vehicle i is system ``N + i`` (default
+1 + i) unless ``--sysids`` (or the mission's ``sysid``) names each; the autopilot's
+``SYSID_THISMAV`` / ``MAV_SYS_ID`` parameter says the same.
+
+The SITL runs at most ``--speedup`` times the wall clock (slower when the host cannot keep
+up); at shutdown it prints a summary with the *effective* speed-up and a last line
+``SITL stats {json}`` (:func:`sitl_stats`: ``effective_speedup``, ``min_window_speedup``,
+``window_speedup``, ``lag_events``, ``lag_dropped_wall_s``, ``max_burst_steps``,
+``setpoint_gaps``, ``unstamped``, ...).
 """
 
 from __future__ import annotations
 
-__all__ = ["register", "main", "config_from_args", "specs_from_mission", "SitlUsageError"]
+__all__ = [
+    "register",
+    "main",
+    "config_from_args",
+    "specs_from_mission",
+    "sitl_stats",
+    "SitlUsageError",
+    "STATS_LINE_PREFIX",
+]
 
 import argparse
+import json
 import logging
 import math
 import signal
 import sys
 import threading
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from sim.autopilot import FLAVORS
-from sim.server import SitlConfig, SitlServer, VehicleSpec
+from sim.server import SitlConfig, SitlServer, VehicleSpec, default_specs
 from sim.vehicle import VehicleParams, VehicleState
+
+#: the shutdown line that carries :func:`sitl_stats` as JSON (for the runner's report)
+STATS_LINE_PREFIX = "SITL stats "
 
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
@@ -63,7 +85,21 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         help="TCP server port of vehicle 0; vehicle i uses base + 10*i (default 5760)",
     )
     p.add_argument("--no-tcp", action="store_true", help="no TCP servers")
-    p.add_argument("--base-sysid", type=int, default=1, help="system id of vehicle 0 (default 1)")
+    p.add_argument(
+        "--sysid-base",
+        "--base-sysid",
+        dest="base_sysid",
+        type=int,
+        default=1,
+        help="system id of vehicle 0; vehicle i is base + i (default 1)",
+    )
+    p.add_argument(
+        "--sysids",
+        type=_sysids,
+        default=None,
+        metavar="ID,ID,...",
+        help="one system id per vehicle, in order (instead of --sysid-base)",
+    )
     p.add_argument("--physics-hz", type=float, default=50.0, help="physics rate (default 50)")
     p.add_argument("--telemetry-hz", type=float, default=10.0, help="position telemetry rate")
     p.add_argument(
@@ -105,6 +141,16 @@ def _wind(text: str) -> tuple[float, float]:
     return east, north
 
 
+def _sysids(text: str) -> tuple[int, ...]:
+    try:
+        ids = tuple(int(x) for x in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected ID,ID,... got {text!r}") from exc
+    if not all(1 <= i <= 255 for i in ids) or len(set(ids)) != len(ids):
+        raise argparse.ArgumentTypeError(f"system ids must be distinct, 1..255: {text!r}")
+    return ids
+
+
 def specs_from_mission(mission: Any) -> tuple[VehicleSpec, ...]:
     """Vehicle specs from a loaded mission (``companion.mission.load_mission``)."""
     specs = []
@@ -121,6 +167,14 @@ def specs_from_mission(mission: Any) -> tuple[VehicleSpec, ...]:
         start = VehicleState(east_m=east, north_m=north, heading_rad=heading)
         specs.append(VehicleSpec(params, start, sysid=getattr(uav, "sysid", None)))
     return tuple(specs)
+
+
+def _with_sysids(
+    specs: tuple[VehicleSpec, ...], sysids: tuple[int, ...]
+) -> tuple[VehicleSpec, ...]:
+    if len(sysids) != len(specs):
+        raise SitlUsageError(f"--sysids gives {len(sysids)} ids for {len(specs)} vehicles")
+    return tuple(replace(s, sysid=i) for s, i in zip(specs, sysids, strict=True))
 
 
 def config_from_args(args: argparse.Namespace) -> SitlConfig:
@@ -142,6 +196,8 @@ def config_from_args(args: argparse.Namespace) -> SitlConfig:
                 )
             specs = specs[: args.vehicles]
     n = len(specs) if specs else (args.vehicles or 1)
+    if args.sysids is not None:
+        specs = _with_sysids(specs or default_specs(n), args.sysids)
     key = None
     if args.signing_key is not None:
         from companion.link.signing import load_signing_key  # one key format for both ends
@@ -204,11 +260,16 @@ def _run_from_args(args: argparse.Namespace) -> int:
         server.close()
         for s, h in previous.items():
             signal.signal(s, h)
+    _print_summary(server)
+    return 0
+
+
+def _print_summary(server: SitlServer) -> None:
+    """The shutdown summary: human lines, then one ``SITL stats {json}`` line."""
     st = server.stats
     print(
         f"SITL stopped at sim time {server.sim_time_s:.1f} s: {st.messages_in} messages in, "
-        f"{st.bad_data} bad, {st.lag_events} lag events, {len(st.backlogs)} backlogs over 1 s"
-        f" flown in a burst (longest {max((b for _, b in st.backlogs), default=0.0):.1f} s)",
+        f"{st.bad_data} bad; {st.speed_line(server.config.speedup)}",
         flush=True,
     )
     for i, ap in enumerate(server.autopilots):
@@ -220,7 +281,24 @@ def _run_from_args(args: argparse.Namespace) -> int:
             f"{c.setpoint_gaps[:20]}",
             flush=True,
         )
-    return 0
+    print(f"{STATS_LINE_PREFIX}{json.dumps(sitl_stats(server))}", flush=True)
+
+
+def sitl_stats(server: SitlServer) -> dict[str, Any]:
+    """What a run of the SITL measured, as JSON-able data (``sitl.json``, ``SITL stats``).
+
+    ``speedup`` (nominal ceiling), ``sim_time_s``, the :class:`~sim.server.SitlStats`
+    counters (``effective_speedup``, ``window_speedup``, ``min_window_speedup``,
+    ``lag_events``, ``lag_dropped_wall_s``, ``max_burst_steps``, ...) and per vehicle
+    ``setpoint_gaps`` (sim time, gap > 1 s) and ``unstamped`` setpoint counts.
+    """
+    return {
+        "speedup": server.config.speedup,
+        "sim_time_s": server.sim_time_s,
+        **server.stats.as_dict(),
+        "setpoint_gaps": [ap.counters.setpoint_gaps for ap in server.autopilots],
+        "unstamped": [ap.counters.setpoints_unstamped for ap in server.autopilots],
+    }
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,12 +15,18 @@ Vehicle ``i`` (0-based) of a SITL process has
 
 A port of 0 asks the OS for free ports (tests); :attr:`SitlServer.endpoints` tells which.
 
-Clock: physics runs on fixed steps of ``1 / physics_hz`` sim seconds; sim time advances at
-``speedup`` times the wall clock.  Every step is computed exactly whatever the speed-up;
-if the process cannot keep up, sim time lags (it never skips or stretches a step, and
-catches up at most 0.2 s of wall time (at least 0.25 s of sim time), computing every step
-in order with I/O polled between steps; a longer stall is dropped), and a
-warning is logged and sent as STATUSTEXT (at most every 10 s of wall time).
+Clock: physics runs on fixed steps of ``1 / physics_hz`` sim seconds; sim time is the only
+time the autopilots know, and ``speedup`` is its *ceiling* relative to the wall clock.
+Every step is computed exactly whatever the speed-up (a step is never skipped or
+stretched).  When the host cannot keep up (a stall, a loaded machine), the SITL simply
+runs slower: one loop iteration computes at most the steps due in ``max_burst_wall_s``
+(50 ms) of wall time, with I/O polled between steps, and the rest of the lag is dropped,
+so sim time lags the wall clock instead of racing to catch up (no backlog is ever flown
+in a burst).  A warning is then logged and sent as STATUSTEXT (at most every 10 s of wall
+time).  :class:`SitlStats` measures the *effective* speed-up: sim seconds per wall second
+over the whole run (``effective_speedup``) and over windows of ``speedup_window_wall_s``
+(``window_speedup``: the latest, ``min_window_speedup``: the slowest); a progress line
+with them is logged every ``progress_interval_wall_s``.
 Setpoint-loss timeouts (PX4 ``COM_OF_LOSS_T``, the ArduPilot flavour's companion-stream
 timeout) are never shorter than ``min_wall_timeout_s`` (0.5 s) of *wall* time, i.e. at least
 ``0.5 * speedup`` sim seconds, so a sped-up SITL does not fail safe on a loaded host's
@@ -52,6 +58,7 @@ __all__ = [
 
 import collections
 import contextlib
+import dataclasses
 import logging
 import math
 import selectors
@@ -128,6 +135,11 @@ class SitlConfig:
     epoch_unix_s: float = 1767225600.0
     peer_timeout_wall_s: float = 30.0
     max_sim_time_s: float | None = None
+    # one loop iteration computes at most the steps due in this much wall time; more lag
+    # is dropped (the SITL runs slower, it never flies a backlog in a burst)
+    max_burst_wall_s: float = 0.05
+    speedup_window_wall_s: float = 5.0  # the window of SitlStats.window_speedup
+    progress_interval_wall_s: float = 30.0  # a progress line in the log (0: none)
 
     def vehicle_specs(self) -> tuple[VehicleSpec, ...]:
         """The specs, defaulted and checked against ``vehicles``."""
@@ -176,12 +188,34 @@ class SitlStats:
     parse_errors: int = 0
     sent_datagrams: int = 0
     send_errors: int = 0
-    lag_events: int = 0
     signature_refused: int = 0
     wall_started_s: float = 0.0
-    # (sim time, sim seconds) of every backlog over 1 s computed in one burst after a host
-    # stall (the first 200): the vehicles fly it on their last setpoints
-    backlogs: list[tuple[float, float]] = field(default_factory=list)
+    # the host could not keep up: loop iterations that dropped lag, the wall seconds
+    # dropped in all (sim time fell behind the wall clock by that times the speed-up)
+    lag_events: int = 0
+    lag_dropped_wall_s: float = 0.0
+    max_burst_steps: int = 0  # most physics steps computed in one loop iteration
+    # measured sim seconds per wall second: whole run, latest window, slowest window
+    # (None until a window has closed)
+    effective_speedup: float = 0.0
+    window_speedup: float | None = None
+    min_window_speedup: float | None = None
+
+    def speed_line(self, speedup: float) -> str:
+        """One human line: the effective speed-up against the nominal one."""
+
+        def fmt(x: float | None) -> str:
+            return "n/a" if x is None else f"{x:.2f}"
+
+        return (
+            f"effective speed-up {self.effective_speedup:.2f} of {speedup:g} (window "
+            f"{fmt(self.window_speedup)}, slowest window {fmt(self.min_window_speedup)}), "
+            f"{self.lag_events} lag events dropping {self.lag_dropped_wall_s:.2f} s of wall time"
+        )
+
+    def as_dict(self) -> dict[str, Any]:
+        """The counters as plain JSON-able data (what ``sitl.json`` and ``SITL stats`` hold)."""
+        return dataclasses.asdict(self)
 
 
 @dataclass
@@ -237,6 +271,11 @@ class SitlServer:
         self._sel = selectors.DefaultSelector()
         self._vehicles: list[_Vehicle] = []
         self._last_lag_report_wall = -math.inf
+        # the steps due in max_burst_wall_s of wall time: the most one iteration computes
+        self._max_burst_steps = max(
+            1, round(config.max_burst_wall_s * config.speedup * config.physics_hz)
+        )
+        self._meter = _SpeedMeter(clock(), 0.0, config)
         self._closed = False
         try:
             for i, spec in enumerate(config.vehicle_specs()):
@@ -368,51 +407,60 @@ class SitlServer:
         """Run the event loop until :meth:`stop`, ``stop_event`` or ``max_sim_time_s``."""
         stop = stop_event or self._stop
         c = self.config
-        dt = self.dt_s
-        wall0 = self.clock() - self._k * dt / c.speedup
-        self.stats.wall_started_s = self.clock()
-        max_k = math.inf if c.max_sim_time_s is None else round(c.max_sim_time_s / dt)
-        # catch up a backlog of up to 0.2 s of wall time (at least 0.25 s of sim time): peers
-        # that extrapolate our clock at the nominal speed-up stay in step through scheduling
-        # hiccups of a loaded machine; a longer stall is dropped (sim time then lags)
-        max_lag_steps = max(2, round(max(0.25, 0.2 * c.speedup) / dt))
+        max_k = None if c.max_sim_time_s is None else round(c.max_sim_time_s / self.dt_s)
+        now = self.clock()
+        self.stats.wall_started_s = now
+        self._meter = _SpeedMeter(now, self.sim_time_s, c)
+        wall0 = now - self.sim_time_s / c.speedup  # wall time at which sim time was 0
         try:
             while not (stop.is_set() or self._stop.is_set()):
-                if self._k >= max_k:
+                if max_k is not None and self._k >= max_k:
                     break
-                now = self.clock()
-                target_k = min(max_k, math.floor((now - wall0) * c.speedup / dt + 1e-9))
-                if target_k - self._k > max_lag_steps:
-                    # behind: never race to catch up (the peers' clocks follow ours);
-                    # sim time lags the wall clock instead
-                    wall0 = self._report_lag(now)
-                    target_k = self._k + 1
-                backlog = (target_k - self._k) * dt
-                if backlog > 1.0 and len(self.stats.backlogs) < 200:
-                    self.stats.backlogs.append((round(self.sim_time_s, 1), round(backlog, 2)))
-                while self._k < target_k:
-                    self._step()
-                    self._poll(0.0)
-                next_wall = wall0 + (self._k + 1) * dt / c.speedup
-                self._poll(min(0.05, max(0.0, next_wall - self.clock())))
+                wall0 = self._iterate(wall0, max_k)
         finally:
+            self._meter.measure(self.clock(), self.sim_time_s, self.stats, final=True)
             if stop_event is None:
                 self.close()
 
-    def _report_lag(self, now: float) -> float:
-        self.stats.lag_events += 1
-        c = self.config
-        elapsed = max(now - self.stats.wall_started_s, 1e-9)
-        achieved = self.sim_time_s / elapsed
-        if now - self._last_lag_report_wall >= 10.0:
-            self._last_lag_report_wall = now
-            text = f"SITL behind: speedup {achieved:.1f} of {c.speedup:g}"
-            _LOG.warning("%s (%d vehicles)", text, len(self._vehicles))
-            for i, v in enumerate(self._vehicles):
-                v.ap.statustext(mavlink.MAV_SEVERITY_WARNING, text)
-                self._broadcast(i, v.ap.take_outbox())
-        # drop the backlog: sim time lags the wall clock instead of racing to catch up
-        return now - self._k * self.dt_s / c.speedup
+    def _iterate(self, wall0: float, max_k: int | None) -> float:
+        """One loop iteration: the steps due (at most a bounded burst), then I/O.
+
+        Returns the (possibly shifted) wall time of sim time 0.
+        """
+        c, dt = self.config, self.dt_s
+        now = self.clock()
+        target_k = math.floor((now - wall0) * c.speedup / dt + 1e-9)
+        if max_k is not None:
+            target_k = min(target_k, max_k)
+        if target_k - self._k > self._max_burst_steps:
+            # behind: never race to catch up; the SITL runs slower (sim time lags)
+            dropped_steps = target_k - self._k - self._max_burst_steps
+            wall0 += dropped_steps * dt / c.speedup
+            target_k = self._k + self._max_burst_steps
+            self._note_lag(now, dropped_steps * dt / c.speedup)
+        burst = max(0, target_k - self._k)
+        self.stats.max_burst_steps = max(self.stats.max_burst_steps, burst)
+        for _ in range(burst):
+            self._step()
+            self._poll(0.0)
+        self._meter.measure(now, self.sim_time_s, self.stats)
+        next_wall = wall0 + (self._k + 1) * dt / c.speedup
+        self._poll(min(0.05, max(0.0, next_wall - self.clock())))
+        return wall0
+
+    def _note_lag(self, now: float, dropped_wall_s: float) -> None:
+        st, c = self.stats, self.config
+        st.lag_events += 1
+        st.lag_dropped_wall_s += dropped_wall_s
+        if now - self._last_lag_report_wall < 10.0:
+            return
+        self._last_lag_report_wall = now
+        achieved = self.sim_time_s / max(now - st.wall_started_s, 1e-9)
+        text = f"SITL behind: speedup {achieved:.1f} of {c.speedup:g}"
+        _LOG.warning("%s (%d vehicles; %s)", text, len(self._vehicles), st.speed_line(c.speedup))
+        for i, v in enumerate(self._vehicles):
+            v.ap.statustext(mavlink.MAV_SEVERITY_WARNING, text)
+            self._broadcast(i, v.ap.take_outbox())
 
     def _step(self) -> None:
         self._k += 1
@@ -547,6 +595,40 @@ class SitlServer:
                 except OSError:
                     self._drop_tcp(v, conn)
                     break
+
+
+class _SpeedMeter:
+    """Measures the effective speed-up (sim s / wall s) of a run into :class:`SitlStats`.
+
+    Whole run since ``wall0_s``; windows of ``speedup_window_wall_s``; a progress line in
+    the log every ``progress_interval_wall_s`` (0: none).
+    """
+
+    def __init__(self, wall0_s: float, sim0_s: float, config: SitlConfig) -> None:
+        self._wall0_s, self._sim0_s = wall0_s, sim0_s
+        self._win_wall_s, self._win_sim_s = wall0_s, sim0_s
+        self._window_s = config.speedup_window_wall_s
+        self._progress_s = config.progress_interval_wall_s
+        self._speedup = config.speedup
+        self._last_progress_s = wall0_s
+
+    def measure(self, now_s: float, sim_s: float, stats: SitlStats, *, final: bool = False) -> None:
+        """Update ``stats`` at wall time ``now_s``, sim time ``sim_s``.
+
+        ``final``: the run ends; a partial window of at least half the length counts.
+        """
+        if now_s > self._wall0_s:
+            stats.effective_speedup = (sim_s - self._sim0_s) / (now_s - self._wall0_s)
+        win = now_s - self._win_wall_s
+        if win >= self._window_s or (final and win >= 0.5 * self._window_s > 0.0):
+            w = (sim_s - self._win_sim_s) / win
+            stats.window_speedup = w
+            low = stats.min_window_speedup
+            stats.min_window_speedup = w if low is None else min(low, w)
+            self._win_wall_s, self._win_sim_s = now_s, sim_s
+        if self._progress_s > 0.0 and now_s - self._last_progress_s >= self._progress_s:
+            self._last_progress_s = now_s
+            _LOG.info("SITL progress: sim %.1f s: %s", sim_s, stats.speed_line(self._speedup))
 
 
 def _chunk(packets: list[bytes]) -> list[bytes]:

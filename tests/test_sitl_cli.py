@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
 import queue
 import signal
@@ -15,6 +17,7 @@ import pymap3d
 import pytest
 
 from companion.mission import load_mission
+from sim.cli import STATS_LINE_PREFIX, SitlUsageError, config_from_args, register
 from sim.client import MavClient
 from tests.conftest import free_port_block
 
@@ -119,3 +122,42 @@ def test_sitl_command_exits_2_on_a_bad_command_line():
     )  # fmt: skip
     assert proc.returncode == 2
     assert "speedup" in proc.stderr
+
+
+def test_sitl_command_prints_its_effective_speedup_and_a_json_stats_line_at_shutdown():
+    proc = subprocess.run(
+        [sys.executable, "-m", "companion.cli", "sitl", "--no-tcp", "--base-port", "0",
+         "--speedup", "5", "--duration", "3"],
+        capture_output=True, text=True, cwd=ROOT, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "effective speed-up" in proc.stdout
+    last = proc.stdout.strip().splitlines()[-1]
+    assert last.startswith(STATS_LINE_PREFIX)
+    stats = json.loads(last[len(STATS_LINE_PREFIX):])
+    assert stats["speedup"] == 5.0
+    assert stats["sim_time_s"] == pytest.approx(3.0)
+    assert 0.0 < stats["effective_speedup"] <= 5.0 * 1.05
+    assert stats["unstamped"] == [0] and stats["setpoint_gaps"] == [[]]
+
+
+def _args(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    subparsers = parser.add_subparsers()
+    register(subparsers)
+    return parser.parse_args(["sitl", *argv])
+
+
+def test_sysid_base_numbers_the_vehicles_from_it():
+    config = config_from_args(_args("--vehicles", "3", "--sysid-base", "11"))
+    assert config.base_sysid == 11
+
+
+def test_sysids_give_each_vehicle_its_own_system_id():
+    config = config_from_args(_args("--vehicles", "3", "--sysids", "4,9,2"))
+    assert [s.sysid for s in config.vehicle_specs()] == [4, 9, 2]
+
+
+def test_sysids_for_another_number_of_vehicles_is_a_usage_error():
+    with pytest.raises(SitlUsageError):
+        config_from_args(_args("--vehicles", "3", "--sysids", "4,9"))

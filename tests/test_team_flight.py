@@ -18,6 +18,7 @@ import pytest
 
 from companion.mission import load_mission
 from companion.report import build_report
+from sim.cli import sitl_stats
 from tests.conftest import (
     MISSIONS,
     ROOT,
@@ -80,16 +81,9 @@ def case_study_flight(
         cmds = fly_team_commands(mission, sitl, out, speedup=SPEEDUP)
         with _team(cmds, out) as procs:
             codes = _wait_all(procs, timeout_s=240)
-        # what the SITL saw, for a failure's diagnosis: host-stall backlogs, setpoint gaps
-        (out / "sitl.json").write_text(
-            json.dumps(
-                {
-                    "backlogs": sitl.stats.backlogs,
-                    "setpoint_gaps": [ap.counters.setpoint_gaps for ap in sitl.autopilots],
-                    "unstamped": [ap.counters.setpoints_unstamped for ap in sitl.autopilots],
-                }
-            )
-        )
+        # what the SITL saw, for a failure's diagnosis: effective speed-up and lag dropped
+        # on host stalls, setpoint gaps, unstamped setpoints
+        (out / "sitl.json").write_text(json.dumps(sitl_stats(sitl)))
     return out, _reports(out), codes
 
 
