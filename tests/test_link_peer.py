@@ -25,6 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from companion.link import EventKind, Flavour, Geodetic, Link, LinkConfig, LinkEvent
 from companion.link.transport import open_transport
 from companion.trajectory import Setpoint
+from tests.conftest import wait_until as wait
 
 HOME = Geodetic(-35.363261, 149.165230, 584.0)
 EPOCH_S = 1_767_225_600.0
@@ -184,15 +185,6 @@ class PeerAutopilot:
 def east_line(t_s: float) -> Setpoint:
     """A straight reference flying east at 20 m/s."""
     return Setpoint(t_s, 20.0 * t_s, 0.0, 0.0, 20.0, 0.0)
-
-
-def wait(predicate: Callable[[], bool], timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)  # polling a condition with a deadline, not synchronisation
-    return predicate()
 
 
 def events_of(link: Link) -> list[LinkEvent]:

@@ -30,6 +30,7 @@ from companion.link import (
     LinkError,
 )
 from companion.trajectory import Setpoint
+from tests.conftest import wait_until as wait
 
 server = pytest.importorskip("sim.server")
 
@@ -98,15 +99,6 @@ def sitl(flavor: str, **overrides: float) -> Iterator[tuple[object, Link]]:
         with Link.open(ep.udp_url, ep.sysid, home=home,
                        config=LinkConfig(guidance=guidance)) as link:
             yield srv, link
-
-
-def wait(predicate: Callable[[], bool], timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)  # polling a condition with a deadline
-    return predicate()
 
 
 def fly_and_measure(link: Link, ref: LegTurnLeg, origin_s: float,

@@ -6,12 +6,12 @@ host stall is one jump of that clock; real sockets, no sleep as synchronisation.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 
 import pytest
 
 from sim.server import SitlConfig, SitlServer
+from tests.conftest import wait_until
 
 SPEEDUP = 10.0
 
@@ -27,12 +27,7 @@ class ManualClock:
 
 
 def _wait_for(predicate: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.002)  # polling a condition with a deadline
-    return predicate()
+    return wait_until(predicate, timeout_s, poll_s=0.002)
 
 
 def _advance(server: SitlServer, clock: ManualClock, wall_s: float) -> None:
