@@ -456,6 +456,7 @@ class SitlServer:
             return
         self._last_lag_report_wall = now
         achieved = self.sim_time_s / max(now - st.wall_started_s, 1e-9)
+        st.effective_speedup = achieved
         text = f"SITL behind: speedup {achieved:.1f} of {c.speedup:g}"
         _LOG.warning("%s (%d vehicles; %s)", text, len(self._vehicles), st.speed_line(c.speedup))
         for i, v in enumerate(self._vehicles):

@@ -47,6 +47,20 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 
     return predicate()
 
 
+def ardupilot_take_off(c: Any) -> None:
+    """Take an ArduPilot-flavour SITL vehicle off the way ArduPlane wants it (``c`` a
+    :class:`sim.client.MavClient`): pre-arm healthy, mode TAKEOFF, arm, "Takeoff complete"."""
+    from pymavlink.dialects.v20 import ardupilotmega as m
+
+    c.wait("SYS_STATUS", lambda s: s.onboard_control_sensors_health
+           & m.MAV_SYS_STATUS_PREARM_CHECK)  # fmt: skip
+    c.command_long(1, m.MAV_CMD_DO_SET_MODE, 1.0, 13)  # TAKEOFF
+    assert c.ack(m.MAV_CMD_DO_SET_MODE) == m.MAV_RESULT_ACCEPTED
+    c.command_long(1, m.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    assert c.ack(m.MAV_CMD_COMPONENT_ARM_DISARM) == m.MAV_RESULT_ACCEPTED
+    c.wait("STATUSTEXT", lambda s: "Takeoff complete" in s.text, timeout_s=15.0)
+
+
 def free_port_block(n: int) -> int:
     """A base port whose ``base + 10 i`` (i < n) are all free UDP ports on 127.0.0.1 now
     (the SITL's port layout)."""

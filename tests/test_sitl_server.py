@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega
 from sim.autopilot import ARDUPLANE_MODES, PX4_MODES, px4_custom_mode
 from sim.client import MavClient
 from sim.server import SitlConfig, SitlServer
-from tests.conftest import free_port_block
+from tests.conftest import ardupilot_take_off, free_port_block
 
 M = ardupilotmega
 HOME = (-35.363261, 149.165230, 584.0)
@@ -262,13 +262,7 @@ def test_px4_offboard_tracks_a_moving_circle_reference(stamp_lead_s):
 
 # ---------------------------------------------------------------- ArduPilot rules
 def _ap_takeoff_to_guided(c: MavClient, server: SitlServer) -> None:
-    c.wait("SYS_STATUS", lambda s: s.onboard_control_sensors_health
-           & M.MAV_SYS_STATUS_PREARM_CHECK)  # fmt: skip
-    c.command_long(1, M.MAV_CMD_DO_SET_MODE, 1.0, ARDUPLANE_MODES["TAKEOFF"])
-    assert c.ack(M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
-    c.command_long(1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-    assert c.ack(M.MAV_CMD_COMPONENT_ARM_DISARM) == M.MAV_RESULT_ACCEPTED
-    c.wait("STATUSTEXT", lambda s: "Takeoff complete" in s.text, timeout_s=15.0)
+    ardupilot_take_off(c)
     c.command_long(1, M.MAV_CMD_DO_SET_MODE, 1.0, ARDUPLANE_MODES["GUIDED"])
     assert c.ack(M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
 
@@ -284,12 +278,13 @@ def test_ardupilot_refuses_to_arm_before_prearm_checks_pass():
         assert c.ack(M.MAV_CMD_NAV_TAKEOFF) == M.MAV_RESULT_FAILED
 
 
-def test_ardupilot_takeoff_flow_climbs_in_takeoff_mode_then_accepts_guided():
+def test_ardupilot_takeoff_flow_levels_off_at_tkoff_alt_then_accepts_guided():
     with sitl(flavor="ardupilot", speedup=20.0, prearm_delay_s=0.5) as server, client(server) as c:
         _ap_takeoff_to_guided(c, server)
         hb = _mode(c, ARDUPLANE_MODES["GUIDED"])
         assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
-        assert server.autopilots[0].state.up_m == pytest.approx(100.0, abs=1.5)
+        # levelled off at the autopilot's own TKOFF_ALT (stock 50 m), not the mission's 100 m
+        assert server.autopilots[0].state.up_m == pytest.approx(50.0, abs=1.5)
 
 
 def test_ardupilot_guided_ignores_lat_lon_of_global_int_setpoints():
@@ -343,7 +338,8 @@ def test_ardupilot_guided_change_commands_only_as_command_int_and_held():
         assert c.ack(M.MAV_CMD_GUIDED_CHANGE_HEADING) == M.MAV_RESULT_UNSUPPORTED
         c.command_int(1, M.MAV_CMD_GUIDED_CHANGE_HEADING, 0, (0.0, 400.0, 0.0, 0.0))
         assert c.ack(M.MAV_CMD_GUIDED_CHANGE_HEADING) == M.MAV_RESULT_DENIED
-        c.command_int(1, M.MAV_CMD_GUIDED_CHANGE_HEADING, 0, (0.0, 90.0, 0.0, 0.0))  # east
+        # east; param3 is the lateral acceleration limit (ArduPlane floors 0 at 0.05 m/s^2)
+        c.command_int(1, M.MAV_CMD_GUIDED_CHANGE_HEADING, 0, (0.0, 90.0, 4.0, 0.0))
         assert c.ack(M.MAV_CMD_GUIDED_CHANGE_HEADING) == M.MAV_RESULT_ACCEPTED
         c.command_int(1, M.MAV_CMD_GUIDED_CHANGE_SPEED, 0, (0.0, 26.0, 0.0, 0.0))
         assert c.ack(M.MAV_CMD_GUIDED_CHANGE_SPEED) == M.MAV_RESULT_ACCEPTED

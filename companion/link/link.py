@@ -465,6 +465,20 @@ class Link:
 
         return self.wait_for(echoed, timeout_s)
 
+    def read_param(self, name: str, *, timeout_s: float = 2.0) -> float | None:
+        """PARAM_REQUEST_READ ``name``; its value, or None when no PARAM_VALUE came in time."""
+        sent_at = self._monotonic()
+        self.send(self._tx.param_request_read_encode(self.sysid, self.config.autopilot_component,
+                                                      name.encode("ascii"), -1))
+
+        def answered() -> bool:
+            got = self._params.get(name)
+            return got is not None and got[1] >= sent_at
+
+        if not self.wait_for(answered, timeout_s):
+            return None
+        return self._params[name][0]
+
     def arm_and_start(self, source: SetpointSource, *, altitude_m: float,
                       takeoff_alt_m: float | None = None, time_origin_s: float = 0.0,
                       timeout_s: float = 120.0) -> None:

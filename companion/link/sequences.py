@@ -8,8 +8,9 @@ It raises :class:`~companion.link.link.LinkError` when a stage is refused or tim
 
 ArduPilot (ArduPlane, as measured on its SITL)
     1. if disarmed: wait for ``MAV_SYS_STATUS_PREARM_CHECK`` healthy in SYS_STATUS;
-       PARAM_SET ``TKOFF_ALT`` (when a take-off altitude is given); mode TAKEOFF (13); arm;
-       wait for the climb to 90 % of the take-off altitude;
+       PARAM_SET ``TKOFF_ALT`` (when a take-off altitude is given; else PARAM_REQUEST_READ
+       it: the take-off levels off there); mode TAKEOFF (13); arm; wait for the climb to
+       90 % of the take-off altitude;
     2. mode GUIDED (15); MAV_CMD_GUIDED_CHANGE_ALTITUDE (COMMAND_INT, frame
        GLOBAL_RELATIVE_ALT_INT) to the flight altitude;
     3. stream (course + speed commands, which ArduPlane accepts only in GUIDED).
@@ -62,6 +63,8 @@ def _start_ardupilot(link: Link, source: SetpointSource, altitude_m: float,
             raise LinkError("ArduPilot pre-arm checks not healthy (SYS_STATUS)")
         if takeoff_alt_m is not None:
             link.set_param("TKOFF_ALT", takeoff_alt_m)
+        else:  # ArduPlane levels off at its own TKOFF_ALT, whatever the mission's altitude
+            takeoff_alt_m = link.read_param("TKOFF_ALT")
         link.set_mode("takeoff")
         link.arm()
         _wait_climb(link, takeoff_alt_m or altitude_m, timeout_s)

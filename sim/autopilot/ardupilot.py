@@ -7,15 +7,28 @@ HEARTBEAT autopilot MAV_AUTOPILOT_ARDUPILOTMEGA, custom_mode = ArduPlane mode nu
 TAKEOFF 13, GUIDED 15), base_mode as GCS_MAVLINK_Plane::base_mode(); boots in MANUAL.
 A mode it does not have => FAILED.
 
-- Take-off (:class:`Takeoff`): mode TAKEOFF, arm => roll, climb to ``TKOFF_ALT``, then
-  circle there until the user selects GUIDED.  MAV_CMD_NAV_TAKEOFF is refused (FAILED) as
-  on a non-VTOL ArduPlane.
+- Take-off (:class:`~sim.autopilot.modes.Takeoff`): mode TAKEOFF, arm => roll, climb to
+  the autopilot's own ``TKOFF_ALT`` (stock 50 m, whatever the vehicle's mission altitude),
+  then circle there until the user selects GUIDED and commands the altitude
+  (MAV_CMD_GUIDED_CHANGE_ALTITUDE, 43001).  MAV_CMD_NAV_TAKEOFF is refused (FAILED) as on a
+  non-VTOL ArduPlane.
 - GUIDED (:class:`Guided`): the plane circles its guided waypoint (``WP_LOITER_RAD``);
   the lat/lon of SET_POSITION_TARGET_GLOBAL_INT are IGNORED (altitude only);
   SET_POSITION_TARGET_LOCAL_NED is ignored; MAV_CMD_DO_REPOSITION only as COMMAND_INT
   (COMMAND_LONG => UNSUPPORTED) moves the guided waypoint (fly there, then circle it);
   MAV_CMD_GUIDED_CHANGE_SPEED/ALTITUDE/HEADING (43000/43001/43002) only as COMMAND_INT,
-  only in GUIDED (else FAILED), held until the next DO_REPOSITION.
+  only in GUIDED (else FAILED), held until the next DO_REPOSITION; a speed outside
+  ``AIRSPEED_MIN``..``AIRSPEED_MAX`` => FAILED.
+- GUIDED flies like ArduPlane's L1/TECS (:class:`RollLoop`, :func:`tecs_speed_mps`), unless
+  the vehicle's time constants are 0: the bank angle follows its demand with
+  ``VehicleParams.roll_time_constant_s`` (1 s) and the turn rate is the coordinated turn
+  ``g tan(bank) / V``; a heading command (43002) demands ``bank = 0.87 rad/rad x heading
+  error`` (ArduPlane's guidedHeading P of 5000 cd/rad) within ``ROLL_LIMIT_DEG`` and within
+  ``atan(param3 / g)``, param3 (lateral acceleration limit, m/s^2) floored at 0.05 as
+  ArduPlane does (so a 43002 with param3 = 0 barely turns: 0.3 deg of bank); circling the
+  guided waypoint demands the bank of its turn rate within ``ROLL_LIMIT_DEG``.  The
+  airspeed follows its target in GUIDED (43000's, else the cruise speed) first order with
+  ``VehicleParams.speed_time_constant_s`` (4 s), within the vehicle's acceleration limit.
 - SITL safety feature (NOT ArduPlane behaviour: real position targets never time out):
   once guidance commands have flowed in GUIDED, a gap longer than ``SITL_GUID_TMO``
   (default ``guided_timeout_s``, 3 s sim time, 0 disables) switches to LOITER around
@@ -23,14 +36,20 @@ A mode it does not have => FAILED.
 - MAV_CMD_DO_CHANGE_SPEED only in GUIDED-like modes (GUIDED, LOITER, CIRCLE, AUTO); it
   sets ``AIRSPEED_CRUISE``.
 
-Parameters (PARAM protocol, REAL32): ``SYSID_THISMAV``, ``AIRSPEED_CRUISE`` /
-``AIRSPEED_MIN`` / ``AIRSPEED_MAX`` (m/s, the vehicle's envelope), ``WP_LOITER_RAD`` (m),
-``TKOFF_ALT`` (m), ``SITL_GUID_TMO`` (s).
+Parameters (PARAM protocol; values as floats, integers C-cast as ArduPilot does), with
+the defaults of *this* vehicle so a companion reading them sees its truth:
+``SYSID_THISMAV`` (INT16, the system id), ``AIRSPEED_MIN`` / ``AIRSPEED_CRUISE`` /
+``AIRSPEED_MAX`` (m/s, the vehicle's speed envelope), ``ROLL_LIMIT_DEG`` (deg, the bank of
+the vehicle's turn-rate limit at cruise: tan(phi) = V omega_max / g), ``WP_LOITER_RAD`` (m),
+``TKOFF_ALT`` (m, stock 50), ``SITL_GUID_TMO`` (s, the SITL's own).  The names before
+ArduPlane 4.5 answer too, as aliases: ``ARSPD_FBW_MIN`` / ``ARSPD_FBW_MAX`` (m/s, INT16),
+``TRIM_ARSPD_CM`` (cm/s, INT32), ``LIM_ROLL_CD`` (centidegrees, INT16).
 """
 
 from __future__ import annotations
 
-__all__ = ["ARDUPLANE_MODES", "ArduPlane", "Guided"]
+__all__ = ["ARDUPLANE_MODES", "STOCK_TKOFF_ALT_M", "ArduPlane", "Guided", "RollLoop",
+           "tecs_speed_mps"]  # fmt: skip
 
 import math
 from typing import TYPE_CHECKING, Any
@@ -52,6 +71,7 @@ from sim.autopilot.base import (
 from sim.autopilot.modes import Hold, Loiter, ReturnHome, Takeoff
 from sim.autopilot.params import Param, ParamTable
 from sim.control import course_control, orbit_control
+from sim.vehicle import G_MPS2, VehicleParams, VehicleState, bank_limit_deg
 
 if TYPE_CHECKING:
     from sim.autopilot.core import Autopilot
@@ -71,6 +91,44 @@ ARDUPLANE_MODES: dict[str, int] = {
     "TAKEOFF": 13,
     "GUIDED": 15,
 }
+#: ArduPlane's stock TKOFF_ALT (m): the take-off levels off there
+STOCK_TKOFF_ALT_M = 50.0
+#: ArduPlane's guidedHeading P: bank (rad) demanded per radian of heading error
+GUIDED_HEADING_P = 50.0 / 57.29577951308232
+#: ArduPlane floors 43002's lateral-acceleration limit (param3) at this (m/s^2)
+MIN_HEADING_ACCEL_MPS2 = 0.05
+
+
+class RollLoop:
+    """The bank angle of a coordinated turn following its demand, first order.
+
+    ``turn_rate(state, params, bank_demand_rad, dt_s)`` advances the bank by one step
+    (time constant ``params.roll_time_constant_s``) and returns the turn rate it flies,
+    ``g tan(bank) / V`` (rad/s, ENU: positive = left).
+    """
+
+    def __init__(self, state: VehicleState) -> None:
+        v = max(state.speed_mps, 1.0)
+        self.bank_rad = math.atan(v * state.turn_rate_rad_s / G_MPS2)
+
+    def turn_rate(self, state: VehicleState, params: VehicleParams, bank_demand_rad: float,
+                  dt_s: float) -> float:  # fmt: skip
+        gain = 1.0 - math.exp(-dt_s / params.roll_time_constant_s)
+        self.bank_rad += gain * (bank_demand_rad - self.bank_rad)
+        return G_MPS2 * math.tan(self.bank_rad) / max(state.speed_mps, 1.0)
+
+
+def tecs_speed_mps(state: VehicleState, params: VehicleParams, target_mps: float,
+                   dt_s: float) -> float:  # fmt: skip
+    """Airspeed command of one step: the target approached first order (TECS-like)."""
+    tau = params.speed_time_constant_s
+    if tau <= 0.0:
+        return target_mps
+    return state.speed_mps + (1.0 - math.exp(-dt_s / tau)) * (target_mps - state.speed_mps)
+
+
+def _clip(x: float, limit: float) -> float:
+    return max(-limit, min(limit, x))
 
 
 class Guided(Mode):
@@ -87,21 +145,40 @@ class Guided(Mode):
         self.ccw = False
         self.course_rad: float | None = None
         self.speed_mps: float | None = None
+        self.heading_accel_mps2 = MIN_HEADING_ACCEL_MPS2
         self.stream_started = False
         self.last_cmd_t_s = -math.inf
+        self.roll: RollLoop | None = None
 
     def enter(self, ap: Autopilot, t_s: float) -> None:
         self.east_m, self.north_m = ap.state.east_m, ap.state.north_m
         self.radius_m = ap.loiter_radius_m()
+        self.roll = RollLoop(ap.state)
 
     def update(self, ap: Autopilot, t_s: float, dt_s: float) -> Command:
         st, p = ap.state, ap.params
-        speed = self.speed_mps if self.speed_mps is not None else ap.speed_cmd_mps
+        target = self.speed_mps if self.speed_mps is not None else ap.speed_cmd_mps
+        speed = tecs_speed_mps(st, p, target, dt_s)
+        if p.roll_time_constant_s <= 0.0 or self.roll is None:
+            return speed, self._turn_rate_demand(ap), ap.target_up_m
+        return speed, self.roll.turn_rate(st, p, self._bank_demand(ap), dt_s), ap.target_up_m
+
+    def _turn_rate_demand(self, ap: Autopilot) -> float:
+        st, p = ap.state, ap.params
         if self.course_rad is not None:
-            return speed, course_control(st, self.course_rad, p), ap.target_up_m
+            return course_control(st, self.course_rad, p)
         radius = self.radius_m or ap.loiter_radius_m()
-        turn = orbit_control(st, self.east_m, self.north_m, radius, p, clockwise=not self.ccw)
-        return speed, turn, ap.target_up_m
+        return orbit_control(st, self.east_m, self.north_m, radius, p, clockwise=not self.ccw)
+
+    def _bank_demand(self, ap: Autopilot) -> float:
+        """Bank (rad, ENU: positive = left turn) L1 asks for, within the limits."""
+        roll_limit = math.radians(ap.params_table.get("ROLL_LIMIT_DEG", 45.0))
+        if self.course_rad is None:
+            v = max(ap.state.speed_mps, 1.0)
+            return _clip(math.atan(v * self._turn_rate_demand(ap) / G_MPS2), roll_limit)
+        error = math.remainder(self.course_rad - ap.state.heading_rad, math.tau)
+        limit = min(roll_limit, math.atan(self.heading_accel_mps2 / G_MPS2))
+        return _clip(GUIDED_HEADING_P * error, limit)
 
     def lost(self, ap: Autopilot, t_s: float) -> str | None:
         if not self.stream_started:
@@ -131,6 +208,14 @@ _MODE_CLASSES: dict[str, type[Mode]] = {
     "GUIDED": Guided,
 }
 _NAMES = {v: k for k, v in ARDUPLANE_MODES.items()}
+_INT16 = _M.MAV_PARAM_TYPE_INT16
+# names before ArduPlane 4.5: alias -> (entry, scale, type)
+_ALIASES = {
+    "ARSPD_FBW_MIN": ("AIRSPEED_MIN", 1.0, _INT16),
+    "ARSPD_FBW_MAX": ("AIRSPEED_MAX", 1.0, _INT16),
+    "TRIM_ARSPD_CM": ("AIRSPEED_CRUISE", 100.0, _M.MAV_PARAM_TYPE_INT32),
+    "LIM_ROLL_CD": ("ROLL_LIMIT_DEG", 100.0, _INT16),
+}
 
 
 class ArduPlane(Flavour):
@@ -165,15 +250,16 @@ class ArduPlane(Flavour):
     def params(self, ap: Autopilot) -> ParamTable:
         p, o = ap.params, ap.options
         table = {
-            "SYSID_THISMAV": Param(o.sysid),
+            "SYSID_THISMAV": Param(o.sysid, _INT16),
             "AIRSPEED_CRUISE": Param(p.speed_cruise_mps),
             "AIRSPEED_MIN": Param(p.speed_min_mps),
             "AIRSPEED_MAX": Param(p.speed_max_mps),
+            "ROLL_LIMIT_DEG": Param(bank_limit_deg(p)),
             "WP_LOITER_RAD": Param(ap.auto_loiter_radius_m()),
-            "TKOFF_ALT": Param(p.altitude_m),
+            "TKOFF_ALT": Param(STOCK_TKOFF_ALT_M),
             "SITL_GUID_TMO": Param(o.guided_timeout_s),
         }
-        return ParamTable(table)
+        return ParamTable(table, _ALIASES)
 
     def commands(self) -> dict[int, CommandHandler]:
         return {
@@ -258,7 +344,8 @@ def _cmd_guided_change(ap: Autopilot, msg: Any, p: list[float], frame: int | Non
 def _change_speed(ap: Autopilot, g: Guided, p: list[float]) -> int:
     if int(p[0]) != _M.SPEED_TYPE_AIRSPEED if math.isfinite(p[0]) else True:
         return DENIED
-    lo, hi = ap.params.speed_min_mps, ap.params.speed_max_mps
+    lo = ap.params_table.get("AIRSPEED_MIN", ap.params.speed_min_mps)
+    hi = ap.params_table.get("AIRSPEED_MAX", ap.params.speed_max_mps)
     if not math.isfinite(p[1]) or not lo <= p[1] <= hi:
         return FAILED
     g.speed_mps = p[1]
@@ -286,6 +373,8 @@ def _change_heading(g: Guided, p: list[float]) -> int:
         g.course_rad = None
     elif kind in (_M.HEADING_TYPE_COURSE_OVER_GROUND, _M.HEADING_TYPE_HEADING):
         g.course_rad = heading_from_compass_deg(p[1])
+        accel = p[2] if math.isfinite(p[2]) else 0.0
+        g.heading_accel_mps2 = max(accel, MIN_HEADING_ACCEL_MPS2)
     else:
         return DENIED
     return ACCEPTED
