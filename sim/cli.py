@@ -2,7 +2,7 @@
 
 ``companion sitl --vehicles N [--mission M] [--speedup S] [--flavor ardupilot|px4]
 [--base-port P] [--tcp-base-port P | --no-tcp] [--sysid-base N | --sysids A,B,...]
-[--airborne] [--wind E,N] [--noise-m S]``
+[--airborne] [--wind E,N] [--noise-m S] [--no-guided-lags]``
 
 Prints one line per vehicle (sysid and endpoints), runs until SIGINT/SIGTERM (or
 ``--duration`` sim seconds) and shuts down cleanly (exit 0).  With ``--mission`` each
@@ -106,6 +106,13 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         "--airborne",
         action="store_true",
         help="start armed, flying at altitude, loitering (no take-off needed)",
+    )
+    p.add_argument(
+        "--no-guided-lags",
+        dest="guided_lags",
+        action="store_false",
+        help="ArduPilot flavour: fly GUIDED turn-rate and speed commands at once, without "
+        "ArduPlane's roll (1 s) and TECS speed (4 s) lags",
     )
     p.add_argument("--duration", type=float, default=None, help="stop after this many sim seconds")
     p.add_argument("--noise-m", type=float, default=0.0, help="reported-position noise std (m)")
@@ -223,6 +230,7 @@ def config_from_args(args: argparse.Namespace) -> SitlConfig:
         wind_east_mps=args.wind[0],
         wind_north_mps=args.wind[1],
         signing_key=key,
+        guided_lags=args.guided_lags,
     )
 
 

@@ -138,6 +138,9 @@ class SitlConfig:
     # one loop iteration computes at most the steps due in this much wall time; more lag
     # is dropped (the SITL runs slower, it never flies a backlog in a burst)
     max_burst_wall_s: float = 0.05
+    # the ArduPilot flavour's GUIDED roll and TECS speed lags (VehicleParams time
+    # constants); False flies every vehicle with them at 0 (turn rate and speed at once)
+    guided_lags: bool = True
     speedup_window_wall_s: float = 5.0  # the window of SitlStats.window_speedup
     progress_interval_wall_s: float = 30.0  # a progress line in the log (0: none)
 
@@ -303,7 +306,8 @@ class SitlServer:
             offboard_loss_timeout_s=max(
                 c.offboard_loss_timeout_s, c.speedup * c.min_wall_timeout_s
             ),
-            # the backlog a stall leaves (caught up or not) grows with the speed-up
+            # the lag a stall leaves between our clock and a companion's grows with the
+            # speed-up
             stamp_window_s=max(5.0, 0.3 * c.speedup),
             loiter_radius_m=c.loiter_radius_m,
             epoch_unix_s=c.epoch_unix_s,
@@ -313,6 +317,8 @@ class SitlServer:
             signing_key=c.signing_key,
         )
         params = spec.params
+        if not c.guided_lags:
+            params = replace(params, roll_time_constant_s=0.0, speed_time_constant_s=0.0)
         if c.wind_east_mps or c.wind_north_mps:
             params = replace(
                 params,

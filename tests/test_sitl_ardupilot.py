@@ -273,11 +273,14 @@ def test_speed_command_outside_the_airspeed_params_fails():
         assert c.ack(M.MAV_CMD_GUIDED_CHANGE_SPEED) == M.MAV_RESULT_FAILED
 
 
-def test_lags_off_the_plane_turns_at_its_airframe_limit_at_once():
-    params = VehicleParams(roll_time_constant_s=0.0, speed_time_constant_s=0.0)
-    with sitl_client(airborne=True, guided_timeout_s=0.0,
-                     specs=(VehicleSpec(params, VehicleState(heading_rad=math.pi / 2)),)
-                     ) as (server, c):  # fmt: skip
+@pytest.mark.parametrize("how", ["vehicle_params", "config"])
+def test_lags_off_the_plane_turns_at_its_airframe_limit_at_once(how: str):
+    params = VehicleParams()
+    if how == "vehicle_params":
+        params = VehicleParams(roll_time_constant_s=0.0, speed_time_constant_s=0.0)
+    spec = VehicleSpec(params, VehicleState(heading_rad=math.pi / 2))
+    with sitl_client(airborne=True, guided_timeout_s=0.0, specs=(spec,),
+                     guided_lags=how != "config") as (server, c):  # fmt: skip
         _guided(c)
         _heading(c, 180.0, 0.0)
         t0 = server.sim_time_s

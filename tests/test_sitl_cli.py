@@ -161,3 +161,9 @@ def test_sysids_give_each_vehicle_its_own_system_id():
 def test_sysids_for_another_number_of_vehicles_is_a_usage_error():
     with pytest.raises(SitlUsageError):
         config_from_args(_args("--vehicles", "3", "--sysids", "4,9"))
+
+
+def test_no_guided_lags_flies_every_vehicle_without_the_ardupilot_lags():
+    config = config_from_args(_args("--vehicles", "2", "--no-guided-lags"))
+    assert not config.guided_lags
+    assert config_from_args(_args("--vehicles", "2")).guided_lags
