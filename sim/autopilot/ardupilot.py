@@ -385,7 +385,7 @@ def _cmd_change_speed(ap: Autopilot, msg: Any, p: list[float], frame: int | None
     if not isinstance(ap.mode, (Guided, Loiter)):
         return FAILED  # ArduPlane: only in GUIDED-like modes and AUTO
     speed = p[1]
-    result = ap._cmd_change_speed(msg, p, frame, t_s)
+    result = ap.cmd_change_speed(msg, p, frame, t_s)
     if result == ACCEPTED and math.isfinite(speed) and speed >= 0:
         ap.params_table["AIRSPEED_CRUISE"] = speed
     return result

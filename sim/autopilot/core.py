@@ -502,7 +502,8 @@ class Autopilot:
         sub = int(p[2]) if math.isfinite(p[2]) and 0.0 <= p[2] <= 255.0 else 0  # NaN = unused
         return self.set_mode(self.flavour.custom_mode_of(int(p[1]), sub), t_s)
 
-    def _cmd_change_speed(self, msg: Any, p: list[float], frame: int | None, t_s: float) -> int:
+    def cmd_change_speed(self, msg: Any, p: list[float], frame: int | None, t_s: float) -> int:
+        """MAV_CMD_DO_CHANGE_SPEED: the commanded airspeed (param2; -1 = no change)."""
         speed = p[1]
         if not math.isfinite(speed):
             return DENIED
@@ -579,7 +580,7 @@ _HANDLERS: dict[int, MessageHandler] = {
 _COMMANDS: dict[int, CommandHandler] = {
     _M.MAV_CMD_COMPONENT_ARM_DISARM: Autopilot._cmd_arm,
     _M.MAV_CMD_DO_SET_MODE: Autopilot._cmd_do_set_mode,
-    _M.MAV_CMD_DO_CHANGE_SPEED: Autopilot._cmd_change_speed,
+    _M.MAV_CMD_DO_CHANGE_SPEED: Autopilot.cmd_change_speed,
     _M.MAV_CMD_NAV_LOITER_UNLIM: Autopilot._cmd_loiter_unlim,
     _M.MAV_CMD_NAV_RETURN_TO_LAUNCH: Autopilot._cmd_rtl,
     _M.MAV_CMD_SET_MESSAGE_INTERVAL: Autopilot._cmd_set_message_interval,
