@@ -163,6 +163,14 @@ def test_px4_params_are_those_of_the_vehicle_with_its_sysid_as_int32():
         assert struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == 6  # bytewise
 
 
+def test_px4_int32_param_set_bytewise_is_echoed_bytewise():
+    with sitl_client(flavor="px4") as (_, c):
+        bits = struct.unpack("<f", struct.pack("<i", 9))[0]
+        c.send(c.mav.param_set_encode(0, 1, b"MAV_SYS_ID", bits, M.MAV_PARAM_TYPE_INT32))
+        echo = c.wait("PARAM_VALUE", lambda p: p.param_id == "MAV_SYS_ID")
+        assert struct.unpack("<i", struct.pack("<f", echo.param_value))[0] == 9
+
+
 # ---------------------------------------------------------------------- system ids
 def test_sysid_param_follows_the_sysid_base_of_the_instance():
     with sitl_client(vehicles=3, base_sysid=20, index=2) as (_, c):

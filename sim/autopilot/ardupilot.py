@@ -93,8 +93,9 @@ ARDUPLANE_MODES: dict[str, int] = {
 }
 #: ArduPlane's stock TKOFF_ALT (m): the take-off levels off there
 STOCK_TKOFF_ALT_M = 50.0
-#: ArduPlane's guidedHeading P: bank (rad) demanded per radian of heading error
-GUIDED_HEADING_P = 50.0 / 57.29577951308232
+#: ArduPlane's guidedHeading P (5000 centidegrees of bank per radian of heading error),
+#: in radians of bank per radian
+GUIDED_HEADING_P = math.radians(50.0)
 #: ArduPlane floors 43002's lateral-acceleration limit (param3) at this (m/s^2)
 MIN_HEADING_ACCEL_MPS2 = 0.05
 
