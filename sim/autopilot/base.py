@@ -1,5 +1,4 @@
-"""What every flavour is built of: the flight-mode interface, the shared modes, the
-flavour interface.
+"""What every flavour is built of: the flight-mode and flavour interfaces, MAV_RESULTs.
 
 Contract
 --------
