@@ -7,8 +7,9 @@ import random
 import socket
 import subprocess
 import sys
+import time
 import tomllib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from types import ModuleType
@@ -33,6 +34,31 @@ def load_tool(relpath: str) -> ModuleType:
     sys.modules[path.stem] = module
     spec.loader.exec_module(module)
     return module
+
+
+def wait_until(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.01) -> bool:
+    """Whether ``predicate`` came true within ``timeout_s`` (polling a condition with a
+    deadline, not a sleep as synchronisation)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(poll_s)
+    return predicate()
+
+
+def ardupilot_take_off(c: Any) -> None:
+    """Take an ArduPilot-flavour SITL vehicle off the way ArduPlane wants it (``c`` a
+    :class:`sim.client.MavClient`): pre-arm healthy, mode TAKEOFF, arm, "Takeoff complete"."""
+    from pymavlink.dialects.v20 import ardupilotmega as m
+
+    c.wait("SYS_STATUS", lambda s: s.onboard_control_sensors_health
+           & m.MAV_SYS_STATUS_PREARM_CHECK)  # fmt: skip
+    c.command_long(1, m.MAV_CMD_DO_SET_MODE, 1.0, 13)  # TAKEOFF
+    assert c.ack(m.MAV_CMD_DO_SET_MODE) == m.MAV_RESULT_ACCEPTED
+    c.command_long(1, m.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    assert c.ack(m.MAV_CMD_COMPONENT_ARM_DISARM) == m.MAV_RESULT_ACCEPTED
+    c.wait("STATUSTEXT", lambda s: "Takeoff complete" in s.text, timeout_s=15.0)
 
 
 def free_port_block(n: int) -> int:
