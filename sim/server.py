@@ -81,7 +81,17 @@ _SETPOINT_IDS = frozenset(
         mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT,
     }
 )
+# ArduPlane GUIDED is steered by these COMMAND_INTs (course, speed, altitude)
+_GUIDED_COMMANDS = frozenset({43000, 43001, 43002})
 _MAX_DATAGRAM = 1400
+
+
+def _is_setpoint(msg: Any) -> bool:
+    """A position setpoint, or one of ArduPlane's guided course / speed / altitude commands."""
+    mid = msg.get_msgId()
+    return mid in _SETPOINT_IDS or (
+        mid == mavlink.MAVLINK_MSG_ID_COMMAND_INT and msg.command in _GUIDED_COMMANDS
+    )
 
 
 @dataclass(frozen=True)
@@ -203,6 +213,10 @@ class SitlStats:
     effective_speedup: float = 0.0
     window_speedup: float | None = None
     min_window_speedup: float | None = None
+    # the longest gap between two setpoints any vehicle received (position targets, or
+    # ArduPilot's guided course/speed/altitude commands), in wall and in sim seconds
+    setpoint_gap_max_wall_s: float = 0.0
+    setpoint_gap_max_sim_s: float = 0.0
 
     def speed_line(self, speedup: float) -> str:
         """One human line: the effective speed-up against the nominal one."""
@@ -237,6 +251,20 @@ class _Vehicle:
     setpoint_wall_s: collections.deque[float] = field(
         default_factory=lambda: collections.deque(maxlen=100_000)
     )
+    last_setpoint: tuple[float, float] | None = None  # (wall s, sim s) of the latest
+    setpoint_gap_max_wall_s: float = 0.0
+    setpoint_gap_max_sim_s: float = 0.0
+
+    def note_setpoint(self, wall_s: float, sim_s: float) -> tuple[float, float]:
+        """Count a setpoint's arrival; the gaps since the previous one (wall s, sim s)."""
+        gap = (0.0, 0.0)
+        if self.last_setpoint is not None:
+            gap = (wall_s - self.last_setpoint[0], sim_s - self.last_setpoint[1])
+            self.setpoint_gap_max_wall_s = max(self.setpoint_gap_max_wall_s, gap[0])
+            self.setpoint_gap_max_sim_s = max(self.setpoint_gap_max_sim_s, gap[1])
+        self.last_setpoint = (wall_s, sim_s)
+        self.setpoint_wall_s.append(wall_s)
+        return gap
 
 
 _SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink 2 signing timestamps: 10 us since 2015-01-01
@@ -564,8 +592,11 @@ class SitlServer:
             if not good:
                 peer.last_seen_wall_s = self.clock()  # a valid peer: served from now on
             good += 1
-            if msg.get_msgId() in _SETPOINT_IDS:
-                v.setpoint_wall_s.append(self.clock())
+            if _is_setpoint(msg):
+                gap_wall, gap_sim = v.note_setpoint(self.clock(), t)
+                st = self.stats
+                st.setpoint_gap_max_wall_s = max(st.setpoint_gap_max_wall_s, gap_wall)
+                st.setpoint_gap_max_sim_s = max(st.setpoint_gap_max_sim_s, gap_sim)
             try:
                 out = v.ap.handle(msg, t)
             except Exception:  # a malformed field must never stop the SITL

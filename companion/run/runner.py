@@ -480,6 +480,15 @@ class _RunState:
     reason: str | None = None
     sim_time_s: float | None = None  # latest mission time of any status file
     t0_s: float | None = None  # mission time of the first status seen (progress origin)
+    t0_wall_s: float | None = None  # host time it was seen
+
+    def effective_speedup(self) -> float | None:
+        """Mission seconds per host second since the first status (what the team sustains:
+        the SITL's ``--speedup`` is a ceiling)."""
+        if self.t0_s is None or self.t0_wall_s is None or self.sim_time_s is None:
+            return None
+        wall = time.monotonic() - self.t0_wall_s
+        return (self.sim_time_s - self.t0_s) / wall if wall > 2.0 else None
 
     def note(self, kind: str, text: str) -> None:
         self.events.append({"t_s": self.sim_time_s, "kind": kind, "uav": None, "text": text})
@@ -558,9 +567,11 @@ def _progress(
     sup: Supervisor,
     statuses: Mapping[str, Mapping[str, Any]],
     wall_s: float,
-    t0_s: float | None,
+    state: _RunState,
 ) -> Group:
-    """Progress: mission time since the first status (``t0_s``), vehicles, targets done."""
+    """Progress: mission time since the first status, vehicles, targets done, speed-up."""
+    t0_s = state.t0_s
+    speed = state.effective_speedup()
     times = [float(s["t_s"]) for s in statuses.values() if _finite(s.get("t_s"))]
     done = sorted({t for s in statuses.values() for t in (s.get("targets_done") or [])})
     flies = [c for c in sup.children.values() if c.kind == "fly"]
@@ -569,7 +580,8 @@ def _progress(
         f"mission time {max(times) - base if times else 0.0:8.1f} s   "
         f"vehicles alive {sum(c.alive for c in flies)}/{len(flies)}   "
         f"targets done {len(done)}/{len(mission.targets)} {' '.join(done)}   "
-        f"wall {wall_s:5.0f} s"
+        f"wall {wall_s:5.0f} s   "
+        f"speed-up {'-' if speed is None else format(speed, '.1f')}"
     )
     table = Table(box=None, pad_edge=False)
     for col in ("uav", "process", "phase", "target", "mission t (s)"):
@@ -617,8 +629,9 @@ def _watch(
                     )
             if times and state.t0_s is None:
                 state.t0_s = min(times)
+                state.t0_wall_s = time.monotonic()
             wall_s = time.monotonic() - started
-            live.update(_progress(mission, sup, statuses, wall_s, state.t0_s))
+            live.update(_progress(mission, sup, statuses, wall_s, state))
             if state.reason is not None:
                 return
             if not sup.alive("fly"):
@@ -702,11 +715,49 @@ def _finish(
             mission_file=config.mission_path,
             sensor=sensor,
         )
+    sitl = _sitl_stats(out / "logs" / "sitl.log")
+    if sitl is not None:
+        report["sitl"] = sitl
     write_json_atomic(out / "report.json", report)
     os.chmod(out / "report.json", 0o644)  # a report to share (mkstemp makes it 0600)
     print_tables(console, report)
+    if sitl is not None and sitl.get("setpoint_gap_max_wall_s") is not None:
+        console.print(
+            f"SITL: effective speed-up {sitl['effective_speedup']:.2f} of {sitl['speedup']:g}; "
+            f"longest setpoint gap {sitl['setpoint_gap_max_wall_s']:.3f} s wall "
+            f"({sitl['setpoint_gap_max_sim_s']:.2f} s sim)"
+        )
     console.print(f"report: {out / 'report.json'}   recording: {out / 'mission.rrd'}")
     return report
+
+
+_SITL_STATS_PREFIX = "SITL stats "  # the bundled SITL's last line (sim.cli.STATS_LINE_PREFIX)
+_SITL_REPORT_KEYS = (
+    "speedup",
+    "effective_speedup",
+    "min_window_speedup",
+    "lag_events",
+    "setpoint_gap_max_wall_s",
+    "setpoint_gap_max_sim_s",
+)
+
+
+def _sitl_stats(log_path: Path) -> dict[str, Any] | None:
+    """What the bundled SITL measured (its last ``SITL stats {json}`` line), or None (no
+    bundled SITL, or it did not get to say): the speed-up it sustained and the longest gap
+    between two setpoints any vehicle received."""
+    try:
+        lines = log_path.read_text(errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        if line.startswith(_SITL_STATS_PREFIX):
+            try:
+                doc = json.loads(line[len(_SITL_STATS_PREFIX) :])
+            except ValueError:
+                return None
+            return {k: doc.get(k) for k in _SITL_REPORT_KEYS}
+    return None
 
 
 def _serve_web(config: RunConfig, sup: Supervisor, console: Console) -> None:
