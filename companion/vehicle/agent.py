@@ -54,6 +54,7 @@ import math
 import time
 import traceback
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -166,6 +167,9 @@ class Agent:
         self._prev_pos: tuple[float, float, float] | None = None
         self._last_state_t = -math.inf
         self._stop_reason: str | None = None
+        self._control_lost: str | None = None  # the autopilot took control back: why
+        # the epoch's negotiation runs here while the loop keeps watching the telemetry
+        self._epoch_thread = ThreadPoolExecutor(1, thread_name_prefix=f"epoch-{self.me}")
 
     # -- legs: which target the reference flies to, from when ---------------------------------
     def _leg_at(self, t_s: float) -> tuple[str | None, float | None]:
@@ -235,26 +239,39 @@ class Agent:
         return Phase.PLANNING
 
     def _planning(self) -> Phase:
-        """One epoch; its decision applied. A planning fault holds and plans again."""
+        """One epoch, negotiated on a thread of its own while this loop keeps watching the
+        telemetry (an arrival during a long epoch is seen, and published to the team, when it
+        happens); its decision applied. A planning fault holds and plans again."""
         trigger, self._trigger = self._trigger, None
         assert trigger is not None
+        epoch = self._epoch_thread.submit(self._run_epoch, trigger)
+        while not epoch.done():
+            self._take_states()
+        if self._control_lost is not None:
+            return self._complete(self._control_lost, ok=False)
         try:
-            decision = self._run_epoch(trigger)
+            decision = epoch.result()
         except Exception as exc:  # never ends a flight: hold clear, plan again
             return self._planning_fault(exc, trigger)
         return self._apply(decision)
+
+    def _take_states(self) -> float:
+        """Record every state since the last look and detect arrivals; the latest time."""
+        if self._drain_link_events() and self._control_lost is None:
+            self._control_lost = self.reason
+        states = self._wait_states()
+        for state in states:
+            self._record(state)
+            self._check_arrival(state)
+        return float(states[-1].t_s)
 
     def _watching(self) -> Phase:
         """FLYING / HOLDING: every new state and event; PLANNING when an event calls for it."""
         if self._stop_reason is not None:
             return self._complete(f"stopped: {self._stop_reason}", ok=False)
-        if self._drain_link_events():
-            return Phase.DONE
-        states = self._wait_states()  # every state since the last look, planning or not
-        for state in states:
-            self._record(state)
-            self._check_arrival(state)
-        now = states[-1].t_s
+        now = self._take_states()
+        if self._control_lost is not None:
+            return self._complete(self._control_lost, ok=False)
         events = self.channel.poll_events() + self.pending
         self.pending = []
         triggers = [e for e in events if self._apply_event(e)]
@@ -416,7 +433,8 @@ class Agent:
             )
 
     def _drain_link_events(self) -> bool:
-        """Log the link's events; True when the autopilot left the companion's mode.
+        """Log the link's events; True when the autopilot left the companion's mode (the
+        reason is in ``self.reason``).
 
         CONTROL_LOST is a pilot taking over or the autopilot's own failsafe: the companion
         never fights it. This vehicle leaves the mission (its team replans without it).
@@ -426,7 +444,7 @@ class Agent:
             kind = str(getattr(ev.kind, "value", ev.kind))
             self._event(f"link_{kind}", detail=str(ev.detail), t_s=ev.t_s)
             if kind == "control_lost":
-                self._complete(f"autopilot took control back: {ev.detail}", ok=False)
+                self.reason = f"autopilot took control back: {ev.detail}"
                 return True
             if kind == "link_restored":  # the plan's timing was lost with the link: replan
                 self.pending.append(TeamEvent("retry", -math.inf, self.me))
@@ -470,6 +488,7 @@ class Agent:
             and target not in self.arrivals
             and tot is not None
             and (now < tot + 30.0)
+            and self.visited.get(target, tot) > tot - 30.0  # by the own team, not long before
         )
 
     def _all_visited(self) -> bool:
@@ -694,6 +713,8 @@ class Agent:
                 if retry:
                     self.pending.append(TeamEvent("retry", self.link.clock.now(), self.me))
                 return Phase.HOLDING
+            case Fly(target=target) if target in self.visited:  # struck while it was planned
+                return self._apply(Hold(decision.t_start_s, f"{target} visited", retry=True))
             case Fly():
                 return self._fly(decision)
         raise AssertionError(decision)
@@ -831,6 +852,7 @@ class Agent:
         }
 
     def _finish(self) -> None:
+        self._epoch_thread.shutdown(wait=False, cancel_futures=True)
         try:
             self.link.stop_stream(loiter=True)
         except Exception:
