@@ -83,21 +83,23 @@ def truncate_at_circle(
         return pts.copy()
     if np.hypot(*(pts[0] - c)) <= radius_m:
         return pts[:1].copy()
-    for i in range(len(pts) - 1):
-        a, b = pts[i], pts[i + 1]
-        d = b - a
-        f = a - c
-        qa = float(d @ d)
+    ce, cn = float(c[0]), float(c[1])
+    r2 = float(radius_m) * float(radius_m)
+    xy = pts.tolist()  # a few legs: plain floats beat numpy's per-call overhead
+    for i in range(len(xy) - 1):
+        (ae, an), (be, bn) = xy[i], xy[i + 1]
+        de, dn = be - ae, bn - an
+        fe, fn = ae - ce, an - cn
+        qa = de * de + dn * dn
         if qa == 0.0:
             continue
-        qb = 2.0 * float(f @ d)
-        qc = float(f @ f) - radius_m * radius_m
-        disc = qb * qb - 4.0 * qa * qc
+        qb = 2.0 * (fe * de + fn * dn)
+        disc = qb * qb - 4.0 * qa * (fe * fe + fn * fn - r2)
         if disc < 0.0:
             continue
         s = (-qb - math.sqrt(disc)) / (2.0 * qa)
         if 0.0 <= s <= 1.0:
-            return np.vstack([pts[: i + 1], a + s * d])
+            return np.vstack([pts[: i + 1], [ae + s * de, an + s * dn]])
     return pts.copy()
 
 

@@ -44,11 +44,9 @@ from companion.epoch.plan import (
     TeamResult,
     VehicleStart,
     assign_targets,
-    boundary_candidates,
     cost_row,
-    flyable_candidates,
-    flyable_count,
     late_trajectory,
+    member_boundary,
     member_limits,
     team_plan,
     threat_graph,
@@ -264,26 +262,12 @@ class EpochPlanner:
         """Stage 3's candidates: k_max paths to ``target`` cut at its radar boundary and
         checked as flown (2k of them, :func:`~companion.epoch.plan.flyable_candidates`);
         None when none flies clear of every lethal radius."""
-        m = self.mission
-        k_max = max(m.planner.k, m.intercept.k_max)
-        wide = vehicle_candidates(
+        wide, bc = member_boundary(
             self.graph(threats),
-            m,
-            start,
-            [target],
-            k=k_max,
-            uav_id=uav_id,
-            lethal_radius_m=threats.lethal_radius_m,
-        )[target]
-        if not wide:  # the start is too close to the target
-            return None
-        bc = flyable_candidates(
-            m,
+            self.mission,
             uav_id,
             start,
-            boundary_candidates(m, target, wide, threats.positions_m),
-            flyable_count(m),
-            threats_m=threats.positions_m,
+            target,
             lethal_radius_m=threats.lethal_radius_m,
         )
         if len(bc.lengths_m) == 0:

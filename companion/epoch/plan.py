@@ -21,7 +21,7 @@ caller adds the epoch start to get mission time.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
 import msgspec
@@ -34,7 +34,7 @@ from companion.assign import (
     satisficing,
     solve_assignment,
 )
-from companion.geometry import compass_deg_to_heading_rad, polyline_clearance, truncate_at_circle
+from companion.geometry import compass_deg_to_heading_rad, truncate_at_circle
 from companion.intercept import CoordinationFunction, NoCommonTOT, TeamTOT, plan_team
 from companion.mission import Mission, Target, Uav
 from companion.planner import (
@@ -44,7 +44,7 @@ from companion.planner import (
     k_best_paths,
     polyline_threat_cost,
 )
-from companion.trajectory import SpeedRamp, Trajectory, build_trajectory
+from companion.trajectory import SpeedRamp, Trajectory, build_trajectories, build_trajectory
 
 __all__ = [
     "BoundaryCandidates",
@@ -154,6 +154,86 @@ def _target(mission: Mission, target_id: str) -> Target:
     raise KeyError(target_id)
 
 
+class Unreachable(msgspec.Struct, frozen=True, kw_only=True):
+    """Why a vehicle has no candidate to a target this epoch (plain data: it travels in the
+    vehicle's table).
+
+    Attributes
+    ----------
+    reason : str
+        A sentence for operators and reports.
+    threat : int or None
+        Index (into the graph's threats) of the threat whose keep-out blocks the most paths,
+        when a keep-out is the reason.
+    """
+
+    reason: str
+    threat: int | None = None
+
+
+@dataclass(frozen=True)
+class Escape:
+    """The way out of the keep-outs a start lies in (Sec. III-A plans from outside them).
+
+    ``waypoints_m`` ``(e + 1, 2)`` runs from the start through ``e`` radial exits; leg ``i``
+    starts inside the circles ``circles[i]`` (indices into the threats) and is exempt from
+    their keep-out only (a straight leg leaves a circle it starts in once and for good).
+    """
+
+    waypoints_m: np.ndarray
+    circles: tuple[tuple[int, ...], ...]
+    length_m: float
+    threat_cost: float
+
+
+def escape_from(
+    mission: Mission,
+    start: VehicleStart,
+    threats_m: np.ndarray,
+    lethal_radius_m: np.ndarray | None,
+    clear_m: float,
+) -> Escape | None:
+    """Radial exits from every keep-out (lethal radius + margin) the start lies in, each
+    ending ``clear_m`` beyond its circle; None when the start is outside every keep-out.
+
+    The exit from a point inside several circles is radial from the one with the shortest
+    exit (lowest index on ties); a start exactly on a threat leaves along its heading. An
+    exit that lands inside another circle goes on from there (at most 8 legs).
+    """
+    threats = np.asarray(threats_m, dtype=float).reshape(-1, 2)
+    keep_out = _keep_out_of(mission, threats, lethal_radius_m)
+    if keep_out is None:
+        return None
+    p = np.asarray(start.position_m, dtype=float)
+    points, circles = [p], []
+    for _ in range(8):
+        dist = np.hypot(*(threats - p).T)
+        inside = np.flatnonzero(dist <= keep_out)
+        if not inside.size:
+            break
+        j = int(inside[np.argmin(keep_out[inside] - dist[inside])])
+        away = p - threats[j]
+        norm = float(np.hypot(*away))
+        unit = (
+            away / norm
+            if norm > 0.0
+            else np.array([math.cos(start.heading_rad), math.sin(start.heading_rad)])
+        )
+        p = threats[j] + unit * (keep_out[j] + clear_m)
+        points.append(p)
+        circles.append(tuple(int(i) for i in inside))
+    if not circles:
+        return None
+    w = np.array(points)
+    w.setflags(write=False)
+    return Escape(
+        w,
+        tuple(circles),
+        float(np.hypot(*np.diff(w, axis=0).T).sum()),
+        polyline_threat_cost(w, threats, mission.planner.alpha),
+    )
+
+
 def vehicle_candidates(
     graph: ThreatGraph,
     mission: Mission,
@@ -172,30 +252,136 @@ def vehicle_candidates(
     inside the circle there is no boundary left to arrive on).
 
     With ``lethal_radius_m`` (one per threat of the graph), paths that come closer to a threat
-    than its lethal radius plus ``planner.lethal_margin_m`` are dropped (the threat cost of
-    eq. (1) only discourages them); the search goes on to the next paths, up to ``k`` kept.
+    than its lethal radius plus ``planner.lethal_margin_m`` before they enter the target's
+    radar circle (what is flown: the vehicles stop on its boundary) are dropped (the threat
+    cost of eq. (1) only discourages them); the search goes on to the next paths, up to ``k``
+    kept. A start inside keep-outs plans from outside them: every path begins with the
+    :func:`escape_from` legs (its length and threat cost include them), exempt from the
+    keep-out of the circles they start in only.
+
+    :func:`vehicle_candidates_why` also says why a target got no candidate.
     """
+    return vehicle_candidates_why(
+        graph, mission, start, target_ids, k, uav_id=uav_id, lethal_radius_m=lethal_radius_m
+    )[0]
+
+
+def vehicle_candidates_why(
+    graph: ThreatGraph,
+    mission: Mission,
+    start: VehicleStart,
+    target_ids: Sequence[str],
+    k: int | None = None,
+    *,
+    uav_id: str | None = None,
+    lethal_radius_m: np.ndarray | None = None,
+) -> tuple[dict[str, list[CandidatePath]], dict[str, Unreachable]]:
+    """:func:`vehicle_candidates` and, per target left without a candidate, the reason."""
     k = mission.planner.k if k is None else k
     start_m = np.asarray(start.position_m, dtype=float)
     clearance = 0.0 if uav_id is None else 4.0 * tg_turn_radius_m(mission, mission.uav(uav_id))
     keep_out = _keep_out_m(mission, lethal_radius_m)
+    esc = None
+    if keep_out is not None and uav_id is not None:
+        radius = tg_turn_radius_m(mission, mission.uav(uav_id))
+        esc = escape_from(mission, start, graph.threats_m, lethal_radius_m, radius)
     out: dict[str, list[CandidatePath]] = {}
+    why: dict[str, Unreachable] = {}
     for tid in target_ids:
         t = _target(mission, tid)
         goal = np.asarray(t.position_m, dtype=float)
-        if float(np.hypot(*(goal - start_m))) <= t.radar_radius_m + clearance:
+        gap = float(np.hypot(*(goal - start_m)))
+        if gap <= t.radar_radius_m + clearance:
             out[tid] = []
-        elif keep_out is None:
+            why[tid] = Unreachable(
+                reason=f"starts {gap:.0f} m from {tid}, within its radar radius "
+                f"({t.radar_radius_m:.0f} m) plus two turn diameters ({clearance:.0f} m)"
+            )
+            continue
+        if keep_out is None:
             out[tid] = k_best_paths(graph, start_m, goal, k)
         else:
-            paths = k_best_paths(graph, start_m, goal, k + max(5, k // 2))
-            safe = [
-                p
-                for p in paths
-                if np.all(polyline_clearance(p.waypoints_m, graph.threats_m) > keep_out)
-            ]
-            out[tid] = safe[:k]
-    return out
+            out[tid], blocked = _clear_paths(
+                graph, mission, start_m, t, k, keep_out, esc
+            )
+            if not out[tid] and blocked is not None:
+                (j, n), margin = blocked, mission.planner.lethal_margin_m
+                why[tid] = Unreachable(
+                    reason=f"every path searched ({n}) crosses the keep-out of threat {j} "
+                    f"(lethal radius {keep_out[j] - margin:.0f} m + margin {margin:.0f} m) "
+                    f"before {tid}'s radar boundary",
+                    threat=j,
+                )
+        if not out[tid] and tid not in why:
+            why[tid] = Unreachable(reason=f"no path to {tid} in the threat graph")
+    return out, why
+
+
+def _clear_paths(
+    graph: ThreatGraph,
+    mission: Mission,
+    start_m: np.ndarray,
+    target: Target,
+    k: int,
+    keep_out: np.ndarray,
+    esc: Escape | None,
+) -> tuple[list[CandidatePath], tuple[int, int] | None]:
+    """Up to ``k`` of the ``k + max(5, k // 2)`` best paths clear of the keep-outs up to the
+    radar boundary, and, when there are none, (the threat whose keep-out the most paths
+    cross, the number of paths searched)."""
+    goal = np.asarray(target.position_m, dtype=float)
+    origin = start_m if esc is None else esc.waypoints_m[-1]
+    paths = k_best_paths(graph, origin, goal, k + max(5, k // 2))
+    if esc is not None:
+        paths = [_after_escape(esc, p, graph.kappa) for p in paths]
+    if not paths:
+        return [], None
+    exempt = 0 if esc is None else len(esc.circles)
+    cuts = [truncate_at_circle(p.waypoints_m, goal, target.radar_radius_m) for p in paths]
+    # every cut path's legs at once: (legs of all paths, threats)
+    a = np.vstack([w[:-1] if len(w) > 1 else w for w in cuts])
+    b = np.vstack([w[1:] if len(w) > 1 else w for w in cuts])
+    first = np.cumsum([0] + [max(len(w) - 1, 1) for w in cuts])
+    bad = _segment_clearance(a, b, graph.threats_m) <= keep_out[None, :]
+    for i in range(exempt):  # escape legs: exempt from the circles they start in
+        assert esc is not None
+        rows = first[:-1] + i
+        rows = rows[rows < first[1:]]
+        bad[np.ix_(rows, np.array(esc.circles[i], dtype=int))] = False
+    per_path = np.logical_or.reduceat(bad, first[:-1], axis=0)  # (paths, threats)
+    clear = np.flatnonzero(~per_path.any(axis=1))
+    safe = [paths[int(i)] for i in clear[:k]]
+    if safe:
+        return safe, None
+    return safe, (int(np.argmax(per_path.sum(axis=0))), len(paths))
+
+
+def _segment_clearance(a: np.ndarray, b: np.ndarray, points_m: np.ndarray) -> np.ndarray:
+    """Distance (m) from each of ``P`` points to each segment ``a[i] b[i]``: ``(S, P)``."""
+    q = np.asarray(points_m, dtype=float).reshape(-1, 2)
+    d = b - a
+    dd = np.einsum("ij,ij->i", d, d)
+    rel = q[None, :, :] - a[:, None, :]  # (S, P, 2)
+    s = np.clip(np.einsum("spk,sk->sp", rel, d) / np.where(dd > 0, dd, 1.0)[:, None], 0.0, 1.0)
+    gap = rel - s[..., None] * d[:, None, :]
+    return np.sqrt(np.einsum("spk,spk->sp", gap, gap))
+
+
+def _leg_clearance(waypoints_m: np.ndarray, points_m: np.ndarray) -> np.ndarray:
+    """Distance (m) from each of ``P`` points to each leg of a polyline: ``(legs, P)``."""
+    pts = np.asarray(waypoints_m, dtype=float).reshape(-1, 2)
+    if len(pts) == 1:
+        return _segment_clearance(pts, pts, points_m)
+    return _segment_clearance(pts[:-1], pts[1:], points_m)
+
+
+def _after_escape(esc: Escape, path: CandidatePath, kappa: float) -> CandidatePath:
+    """``path`` (from the escape's last exit) with the escape legs in front."""
+    w = np.vstack([esc.waypoints_m[:-1], path.waypoints_m])
+    w.setflags(write=False)
+    length = esc.length_m + path.length_m
+    threat = esc.threat_cost + path.threat_cost
+    return CandidatePath(w, length, threat, kappa * length + (1.0 - kappa) * threat)
 
 
 def cost_row(
@@ -291,47 +477,177 @@ def flyable_candidates(
     U-turn made it 1.9 km longer: 8.5 s late.)
     """
     u = mission.uav(uav_id)
-    v_max = u.speed_max_mps
-    lengths = bc.lengths_m.copy()
-    keep = np.ones(len(lengths), dtype=bool)
     threats = np.zeros((0, 2)) if threats_m is None else np.asarray(threats_m, dtype=float)
     keep_out = _keep_out_of(mission, threats, lethal_radius_m)
-    check = keep_out is not None
-    kept = built = 0
-    for j in range(len(lengths)):
-        if kept == n:
+    if keep_out is None:  # nothing to check: the first n built, the rest on path lengths
+        lengths = bc.lengths_m.copy()
+        for j, traj in enumerate(_flyable_builds(mission, u, start, bc.waypoints[:n])):
+            lengths[j] = traj.length_m
+        return BoundaryCandidates(bc.waypoints, lengths, bc.threat_costs)
+    exempt = _escape_circles(mission, start, threats, lethal_radius_m, uav_id)
+    keep: list[int] = []
+    lengths_kept: list[float] = []
+    for j, traj in enumerate(_flyable_builds(mission, u, start, bc.waypoints)):
+        if len(keep) == n:
             break
-        built = j + 1
-        traj = build_trajectory(
-            bc.waypoints[j],
-            speed_mps=v_max,
-            turn_rate_rad_s=_tg_turn_rate_rad_s(mission, u),
-            initial_heading_rad=start.heading_rad,
-            turn_radius_m=tg_turn_radius_m(mission, u),
-        )
-        lengths[j] = traj.length_m
-        if check:
-            keep[j] = flies_clear(traj, threats, keep_out, v_max)
-        kept += int(keep[j])
-    if check:  # candidates beyond those built are not known to fly clear: never offered
-        keep[built:] = False
+        if flies_clear(traj, threats, keep_out, u.speed_max_mps, exempt=exempt):
+            keep.append(j)
+            lengths_kept.append(traj.length_m)
     return BoundaryCandidates(
-        tuple(w for w, k in zip(bc.waypoints, keep, strict=True) if k),
-        lengths[keep],
+        tuple(bc.waypoints[j] for j in keep),
+        np.array(lengths_kept, dtype=float),
         bc.threat_costs[keep],
     )
 
 
+def member_boundary(
+    graph: ThreatGraph,
+    mission: Mission,
+    uav_id: str,
+    start: VehicleStart,
+    target_id: str,
+    *,
+    lethal_radius_m: np.ndarray | None = None,
+) -> tuple[list[CandidatePath], BoundaryCandidates]:
+    """A team member's paths to its target and their flyable boundary cuts, lazily.
+
+    The same result as :func:`vehicle_candidates` with ``k = intercept.k_max``, then
+    :func:`boundary_candidates`, then :func:`flyable_candidates` of :func:`flyable_count`
+    (the reference, tested equal), at a fraction of the cost: k-best paths are asked for a
+    few at a time (their best-first order makes every smaller set a prefix of a larger one)
+    and trajectories built only until enough fly clear. The paths returned are the prefix
+    fetched (at least ``planner.k`` when there are that many), not all ``k_max``.
+    """
+    m = mission
+    k_max = max(m.planner.k, m.intercept.k_max)
+    n = flyable_count(m)
+    threats = graph.threats_m
+    keep_out = _keep_out_of(m, threats, lethal_radius_m)
+    if keep_out is None:  # every candidate is offered: nothing to be lazy about
+        wide = vehicle_candidates(
+            graph, m, start, [target_id], k=k_max, uav_id=uav_id, lethal_radius_m=lethal_radius_m
+        )[target_id]
+        bc = boundary_candidates(m, target_id, wide, threats)
+        return wide, flyable_candidates(
+            m, uav_id, start, bc, n, threats_m=threats, lethal_radius_m=lethal_radius_m
+        )
+    u = m.uav(uav_id)
+    exempt = _escape_circles(m, start, threats, lethal_radius_m, uav_id)
+    builds: dict[int, Trajectory] = {}
+    fetch = min(k_max, 2 * n)
+    while True:
+        wide = vehicle_candidates(
+            graph, m, start, [target_id], k=fetch, uav_id=uav_id, lethal_radius_m=lethal_radius_m
+        )[target_id]
+        complete = fetch >= k_max  # then all the reference sees
+        bc = boundary_candidates(m, target_id, wide, threats)
+        if not complete and not _any_steep(m, target_id, bc):
+            fetch = k_max  # all grazing so far: the steep rule needs every path
+            continue
+        keep: list[int] = []
+        todo = (j for j in range(len(bc.waypoints)) if j not in builds)
+        fresh = _flyable_builds(m, u, start, [bc.waypoints[j] for j in todo])
+        for j in range(len(bc.waypoints)):
+            if len(keep) == n:
+                break
+            if j not in builds:
+                builds[j] = next(fresh)
+            if flies_clear(builds[j], threats, keep_out, u.speed_max_mps, exempt=exempt):
+                keep.append(j)
+        if len(keep) == n or complete:
+            break
+        fetch = min(k_max, 2 * fetch)
+    return wide, BoundaryCandidates(
+        tuple(bc.waypoints[j] for j in keep),
+        np.array([builds[j].length_m for j in keep], dtype=float),
+        bc.threat_costs[keep],
+    )
+
+
+def _any_steep(mission: Mission, target_id: str, bc: BoundaryCandidates) -> bool:
+    centre = np.asarray(_target(mission, target_id).position_m, dtype=float)
+    return any(_entry_incidence(w, centre) >= _MIN_ENTRY_SIN for w in bc.waypoints)
+
+
+def _flyable_builds(
+    mission: Mission, uav: Uav, start: VehicleStart, waypoints: Sequence[np.ndarray]
+) -> Iterator[Trajectory]:
+    """The candidates' trajectories at the top speed on the TG's radius, lazily."""
+    return build_trajectories(
+        waypoints,
+        speed_mps=uav.speed_max_mps,
+        turn_rate_rad_s=_tg_turn_rate_rad_s(mission, uav),
+        initial_heading_rad=start.heading_rad,
+        turn_radius_m=tg_turn_radius_m(mission, uav),
+        measure=False,
+    )
+
+
+def _escape_circles(
+    mission: Mission,
+    start: VehicleStart,
+    threats_m: np.ndarray,
+    lethal_radius_m: np.ndarray | None,
+    uav_id: str,
+) -> tuple[int, ...]:
+    """The keep-outs the start lies in (its trajectory is exempt from them until it is out)."""
+    esc = escape_from(
+        mission, start, threats_m, lethal_radius_m, tg_turn_radius_m(mission, mission.uav(uav_id))
+    )
+    return () if esc is None else esc.circles[0]
+
+
 def flies_clear(
-    traj: Trajectory, threats_m: np.ndarray, keep_out_m: np.ndarray | None, speed_max_mps: float
+    traj: Trajectory,
+    threats_m: np.ndarray,
+    keep_out_m: np.ndarray | None,
+    speed_max_mps: float,
+    *,
+    exempt: Sequence[int] = (),
 ) -> bool:
     """The trajectory as flown (a sample every 25 m or less: ``speed_max_mps`` bounds its
-    speed) stays outside every threat's keep-out."""
+    speed) stays outside every threat's keep-out.
+
+    Decided on the exact distance of the track (:meth:`Trajectory.clearance_m`) wherever it
+    is further from a keep-out's edge than the sampling can err (a chord of ``l`` metres on
+    curvature ``k`` is within ``k l^2 / 8`` of the arc), so the answer is the sampled
+    check's; only inside that band are the samples taken.
+
+    ``exempt`` names threats whose keep-out the start lies in (:func:`escape_from`): their
+    check begins where the track first leaves their circle.
+    """
     if keep_out_m is None or not len(keep_out_m):
         return True
+    threats = np.asarray(threats_m, dtype=float).reshape(-1, 2)
+    keep = np.asarray(keep_out_m, dtype=float)
+    if exempt:
+        return _flies_clear_sampled(traj, threats, keep, speed_max_mps, exempt)
+    exact = traj.clearance_m(threats)
+    v_fast = max(traj.speed_mps, traj.ramp.v0_mps if traj.ramp is not None else 0.0)
+    step_m = 25.0 * v_fast / speed_max_mps
+    band = traj.max_curvature_1pm * step_m * step_m / 8.0 + 1e-6
+    if np.all(exact - band > keep):
+        return True
+    if np.any(exact + band <= keep):
+        return False
+    return _flies_clear_sampled(traj, threats, keep, speed_max_mps, ())
+
+
+def _flies_clear_sampled(
+    traj: Trajectory,
+    threats: np.ndarray,
+    keep_out: np.ndarray,
+    speed_max_mps: float,
+    exempt: Sequence[int],
+) -> bool:
     s = traj.sample_array(25.0 / speed_max_mps)
     track = np.column_stack([s["east_m"], s["north_m"]])
-    return bool(np.all(polyline_clearance(track, threats_m) > keep_out_m))
+    gaps = _leg_clearance(track, threats) if len(track) > 1 else np.hypot(*(track - threats).T)
+    bad = np.asarray(gaps, dtype=float).reshape(-1, len(threats)) <= keep_out[None, :]
+    for j in exempt:  # legs before the track first leaves circle j are exempt from it
+        out = np.flatnonzero(np.hypot(*(track - threats[j]).T) > keep_out[j])
+        bad[: (int(out[0]) if out.size else len(bad)), j] = False
+    return not bool(bad.any())
 
 
 def flyable_count(mission: Mission) -> int:

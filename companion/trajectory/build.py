@@ -50,7 +50,8 @@ compensated (their errors are the point of the comparison of Fig. 12).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -67,7 +68,7 @@ from companion.trajectory.dubins import (
 from companion.trajectory.primitives import Primitive, end_state, evaluate, make_primitive
 from companion.trajectory.trajectory import CornerReport, SpeedRamp, Trajectory
 
-__all__ = ["build_trajectory"]
+__all__ = ["build_trajectories", "build_trajectory"]
 
 _MODES = ("matched", "min_time", "through")
 _MIN_TURN_RAD = 1e-12
@@ -201,6 +202,56 @@ def _pose(legs: _Legs, leg: int, along_m: float) -> tuple[float, float, float]:
     return e, n, float(legs.heading_rad[leg])
 
 
+class _Memo:
+    """Results of the TG's pure sub-problems, by their exact inputs: the corners and bridges
+    of one vehicle's candidates (and of one path's re-plans in :func:`_plan_best`) repeat."""
+
+    def __init__(self) -> None:
+        self.bridges: dict[tuple[object, ...], _Manoeuvre] = {}
+        self.corners: dict[tuple[object, ...], object] = {}
+
+    def ranges(self, fam: CornerFamily, limit_m: float) -> list[tuple[float, float]]:
+        key = ("ranges", fam, limit_m)
+        hit = self.corners.get(key)
+        if hit is None:
+            hit = self.corners[key] = feasible_ranges(fam, limit_m)
+        return list(hit)  # type: ignore[call-overload]
+
+    def closest_excess(
+        self, fam: CornerFamily, ranges: list[tuple[float, float]], target_m: float
+    ) -> float:
+        key = ("excess", fam, tuple(ranges), target_m)
+        hit = self.corners.get(key)
+        if hit is None:
+            hit = self.corners[key] = _closest_excess(fam, ranges, target_m)
+        return float(hit)  # type: ignore[arg-type]
+
+    def desired_d(self, fam: CornerFamily, mode: str, kappa: float | None) -> float:
+        key = ("desired", fam, mode, kappa)
+        hit = self.corners.get(key)
+        if hit is None:
+            hit = self.corners[key] = _desired_d(fam, mode, kappa)
+        return float(hit)  # type: ignore[arg-type]
+
+
+def _bridge_memo(memo: _Memo | None, legs: _Legs, leg_in: int, leg_out: int, limit_in: float,
+                 limit_out: float, radius_m: float, start: tuple[float, float, float] | None,
+                 matched: bool = True) -> _Manoeuvre:
+    """:func:`_bridge`, memoised on everything it reads (the legs it spans, exactly): the
+    candidates of one vehicle mostly share their first legs, and so their initial turn."""
+    if memo is None:
+        return _bridge(legs, leg_in, leg_out, limit_in, limit_out, radius_m, start, matched)
+    lo = max(leg_in, 0)
+    key = (leg_in, leg_out, limit_in, limit_out, radius_m, start, matched,
+           legs.start_m[lo:leg_out + 1].tobytes(), legs.unit[lo:leg_out + 1].tobytes(),
+           legs.length_m[:leg_out + 1].tobytes(), legs.heading_rad[lo:leg_out + 1].tobytes())
+    hit = memo.bridges.get(key)
+    if hit is None:
+        hit = _bridge(legs, leg_in, leg_out, limit_in, limit_out, radius_m, start, matched)
+        memo.bridges[key] = hit
+    return replace(hit, pieces=list(hit.pieces), ranges=list(hit.ranges))
+
+
 def _bridge(legs: _Legs, leg_in: int, leg_out: int, limit_in: float, limit_out: float,
             radius_m: float, start: tuple[float, float, float] | None, matched: bool = True
             ) -> _Manoeuvre:
@@ -297,11 +348,17 @@ def _total_excess(mans: list[_Manoeuvre]) -> float:
 
 
 def _plan_best(
-    legs: _Legs, radius_m: float, mode: str, kappa: float | None, initial_heading_rad: float | None
+    legs: _Legs,
+    radius_m: float,
+    mode: str,
+    kappa: float | None,
+    initial_heading_rad: float | None,
+    memo: _Memo | None = None,
 ) -> list[_Manoeuvre]:
     """:func:`_plan`, and where the initial turn's excess is left uncompensated, the same
     with the initial bridge joining a later leg (over at most 8 R of path), least error."""
-    best = _plan(legs, radius_m, mode, kappa, initial_heading_rad, 0)
+    memo = _Memo() if memo is None else memo
+    best = _plan(legs, radius_m, mode, kappa, initial_heading_rad, 0, memo)
     if mode != "matched" or initial_heading_rad is None:
         return best
     reach = np.cumsum(legs.length_m)
@@ -310,7 +367,7 @@ def _plan_best(
             break
         if abs(_wrap(float(legs.heading_rad[q] - legs.heading_rad[q - 1]))) <= _MIN_TURN_RAD:
             continue  # leg q's start share belongs to a real corner only
-        cand = _plan(legs, radius_m, mode, kappa, initial_heading_rad, q)
+        cand = _plan(legs, radius_m, mode, kappa, initial_heading_rad, q, memo)
         if abs(_total_excess(cand)) < abs(_total_excess(best)) - 1e-6 * radius_m:
             best = cand
     return best
@@ -323,6 +380,7 @@ def _plan(
     kappa: float | None,
     initial_heading_rad: float | None,
     initial_reach: int,
+    memo: _Memo | None = None,
 ) -> list[_Manoeuvre]:
     """Manoeuvres in path order, with footprints, parameters and length compensation.
 
@@ -333,7 +391,8 @@ def _plan(
     fams: list[CornerFamily | None] = [
         corner_family(abs(t), radius_m) if abs(t) > _MIN_TURN_RAD else None for t in thetas
     ]
-    wants_corner = [f.footprint_m(_desired_d(f, mode, kappa)) if f else None for f in fams]
+    memo = _Memo() if memo is None else memo
+    wants_corner = [f.footprint_m(memo.desired_d(f, mode, kappa)) if f else None for f in fams]
     theta0 = None
     if initial_heading_rad is not None:
         theta0 = _wrap(float(legs.heading_rad[0]) - initial_heading_rad)
@@ -352,25 +411,26 @@ def _plan(
     if theta0 is not None:
         assert initial_heading_rad is not None
         start = (float(legs.start_m[0][0]), float(legs.start_m[0][1]), initial_heading_rad)
-        mans.append(_bridge(legs, -1, 0, 0.0, shares[0][0], radius_m, start,
+        mans.append(_bridge_memo(memo, legs, -1, 0, 0.0, shares[0][0], radius_m, start,
                             mode == "matched"))
     run_start: int | None = -1 if start is not None else None  # leg_in of an open bridge
     out_short = False  # the open bridge's last corner was cut short by its outgoing leg
     for j, fam in enumerate(fams, start=1):  # corner j joins leg j-1 to leg j
         lim_in, lim_out = shares[j - 1][1], shares[j][0]
         if start is not None and j <= initial_reach:
-            mans[-1] = _bridge(legs, -1, j, 0.0, lim_out, radius_m, start, mode == "matched")
+            mans[-1] = _bridge_memo(memo, legs, -1, j, 0.0, lim_out, radius_m, start,
+                                    mode == "matched")
             continue
         if fam is None:
             run_start = None
             continue
-        ranges = feasible_ranges(fam, min(lim_in, lim_out))
+        ranges = memo.ranges(fam, min(lim_in, lim_out))
         if ranges:
             run_start = None
             d = (
-                _closest_excess(fam, ranges, 0.0)
+                memo.closest_excess(fam, ranges, 0.0)
                 if mode == "matched"
-                else _closest_d(ranges, _desired_d(fam, mode, kappa))
+                else _closest_d(ranges, memo.desired_d(fam, mode, kappa))
             )
             mans.append(
                 _Manoeuvre(
@@ -396,15 +456,17 @@ def _plan(
             run_start = j - 1
         out_short = lim_out < need
         limit_in = shares[run_start][1] if run_start >= 0 else 0.0
-        mans.append(_bridge(legs, run_start, j, limit_in, lim_out, radius_m,
-                            start if run_start == -1 else None, mode == "matched"))
-    _relax(mans, legs, mode, kappa)
+        mans.append(_bridge_memo(memo, legs, run_start, j, limit_in, lim_out, radius_m,
+                                 start if run_start == -1 else None, mode == "matched"))
+    _relax(mans, legs, mode, kappa, memo)
     if mode == "matched":
-        _compensate(mans, 1e-10 * radius_m)
+        _compensate(mans, 1e-10 * radius_m, memo)
     return mans
 
 
-def _relax(mans: list[_Manoeuvre], legs: _Legs, mode: str, kappa: float | None) -> None:
+def _relax(
+    mans: list[_Manoeuvre], legs: _Legs, mode: str, kappa: float | None, memo: _Memo
+) -> None:
     """Hand each family corner the leg length its neighbours left unused, then re-pick it.
 
     One forward sweep: a corner may grow up to the leg length minus what the previous
@@ -421,27 +483,27 @@ def _relax(mans: list[_Manoeuvre], legs: _Legs, mode: str, kappa: float | None) 
         limit = min(
             float(legs.length_m[mv.leg_in]) - prev_out, float(legs.length_m[mv.leg_out]) - next_in
         )
-        ranges = feasible_ranges(mv.fam, limit)
+        ranges = memo.ranges(mv.fam, limit)
         if not ranges:
             continue
         mv.ranges = ranges
         mv.limit_m = limit
         mv.d_m = (
-            _closest_excess(mv.fam, ranges, 0.0)
+            memo.closest_excess(mv.fam, ranges, 0.0)
             if mode == "matched"
-            else _closest_d(ranges, _desired_d(mv.fam, mode, kappa))
+            else _closest_d(ranges, memo.desired_d(mv.fam, mode, kappa))
         )
         mv.foot_in_m = mv.foot_out_m = mv.fam.footprint_m(mv.d_m)
 
 
-def _compensate(mans: list[_Manoeuvre], tol_m: float) -> None:
+def _compensate(mans: list[_Manoeuvre], tol_m: float, memo: _Memo) -> None:
     """Move family corners along their family to cancel the summed length error."""
     total = sum(mv.excess_m() for mv in mans)
     for mv in mans:
         if abs(total) <= tol_m or mv.fam is None:
             continue
         before = mv.excess_m()
-        mv.d_m = _closest_excess(mv.fam, mv.ranges, before - total)
+        mv.d_m = memo.closest_excess(mv.fam, mv.ranges, before - total)
         mv.foot_in_m = mv.foot_out_m = mv.fam.footprint_m(mv.d_m)
         total += mv.excess_m() - before
 
@@ -578,6 +640,90 @@ def build_trajectory(
     >>> abs(tr.length_m - 2000.0) < 1e-6, round(tr.duration_s, 6)
     (True, 40.0)
     """
+    return _build(
+        waypoints_m,
+        speed_mps=speed_mps,
+        turn_rate_rad_s=turn_rate_rad_s,
+        initial_heading_rad=initial_heading_rad,
+        loiter_turns=loiter_turns,
+        loiter_direction=loiter_direction,
+        mode=mode,
+        kappa=kappa,
+        turn_radius_m=turn_radius_m,
+        initial_speed_mps=initial_speed_mps,
+        accel_mps2=accel_mps2,
+        memo=None,
+        measure=True,
+    )
+
+
+def build_trajectories(
+    paths_m: Iterable[ArrayLike],
+    *,
+    speed_mps: float,
+    turn_rate_rad_s: float,
+    initial_heading_rad: float | None = None,
+    turn_radius_m: float | None = None,
+    measure: bool = True,
+) -> Iterator[Trajectory]:
+    """:func:`build_trajectory` of each path in turn, lazily (take what you need).
+
+    The same trajectories, primitive for primitive, as one :func:`build_trajectory` call per
+    path, but cheaper for the candidates of one vehicle: the Dubins bridges (the initial turn
+    from ``initial_heading_rad`` above all, which the candidates of one start mostly share)
+    are solved once per distinct set of legs they span and reused.
+
+    Parameters
+    ----------
+    paths_m : iterable of (n, 2) array_like
+        Waypoint paths (ENU m), each as for :func:`build_trajectory`.
+    speed_mps, turn_rate_rad_s, initial_heading_rad, turn_radius_m
+        As for :func:`build_trajectory`, the same for every path.
+    measure : bool
+        False leaves out what only reports use: each corner's ``max_deviation_m`` and
+        ``waypoint_miss_m`` (of bridges) are NaN; lengths and primitives are unchanged.
+
+    Yields
+    ------
+    Trajectory
+        One per path, in order.
+    """
+    memo = _Memo()
+    for w in paths_m:
+        yield _build(
+            w,
+            speed_mps=speed_mps,
+            turn_rate_rad_s=turn_rate_rad_s,
+            initial_heading_rad=initial_heading_rad,
+            loiter_turns=0,
+            loiter_direction=1,
+            mode="matched",
+            kappa=None,
+            turn_radius_m=turn_radius_m,
+            initial_speed_mps=None,
+            accel_mps2=None,
+            memo=memo,
+            measure=measure,
+        )
+
+
+def _build(
+    waypoints_m: ArrayLike,
+    *,
+    speed_mps: float,
+    turn_rate_rad_s: float,
+    initial_heading_rad: float | None,
+    loiter_turns: int,
+    loiter_direction: int,
+    mode: str,
+    kappa: float | None,
+    turn_radius_m: float | None,
+    initial_speed_mps: float | None,
+    accel_mps2: float | None,
+    memo: _Memo | None,
+    measure: bool,
+) -> Trajectory:
+    """The body of :func:`build_trajectory` (``memo``: Dubins bridges shared between calls)."""
     mode_used = _validate(speed_mps, turn_rate_rad_s, loiter_turns, loiter_direction, mode, kappa)
     w, index = _clean(waypoints_m)
     legs = _legs(w, index)
@@ -586,7 +732,7 @@ def build_trajectory(
     if not (math.isfinite(radius_m) and radius_m >= min_radius_m * (1.0 - 1e-12)):
         raise ValueError(f"turn_radius_m must be at least V / c = {min_radius_m:.6g} m, "
                          f"got {turn_radius_m!r}")
-    mans = _plan_best(legs, radius_m, mode_used, kappa, initial_heading_rad)
+    mans = _plan_best(legs, radius_m, mode_used, kappa, initial_heading_rad, memo)
     h_start = float(legs.heading_rad[0]) if initial_heading_rad is None else initial_heading_rad
     rate = min(turn_rate_rad_s, speed_mps / radius_m)  # |u1| of the path's arcs
     b = _Builder((float(w[0][0]), float(w[0][1]), h_start), speed_mps, rate)
@@ -603,7 +749,7 @@ def build_trajectory(
         pieces = _family_pieces(mv) if mv.kind == "family" else mv.pieces
         for sign, length in pieces:
             b.add(sign, length, "corner" if mv.kind == "family" else mv.kind)
-        reports.update(_reports(mv, b.prims[first:], legs, w, index, radius_m))
+        reports.update(_reports(mv, b.prims[first:], legs, w, index, radius_m, measure))
     b.straight_to((float(w[-1][0]), float(w[-1][1])), "leg")
     corners = tuple(reports.get(i, _straight_report(i, legs, index)) for i in range(1, len(w) - 1))
     ramp = None
@@ -639,11 +785,15 @@ def _reports(
     w: NDArray[np.float64],
     index: list[int],
     radius_m: float,
+    measure: bool = True,
 ) -> dict[int, CornerReport]:
-    """Reports of the waypoints smoothed by ``mv`` (keyed by cleaned waypoint index)."""
+    """Reports of the waypoints smoothed by ``mv`` (keyed by cleaned waypoint index); without
+    ``measure``, deviations and bridges' misses are NaN (not sampled)."""
     members = list(range(mv.leg_in + 1, mv.leg_out + 1))  # cleaned waypoint indices
     lo = max(mv.leg_in, 0)
-    if prims:
+    if not measure:
+        dev, xy = math.nan, np.zeros((0, 2))
+    elif prims:
         dev, xy = _deviation(prims, legs, lo, mv.leg_out, radius_m)
     else:
         dev, xy = 0.0, np.zeros((0, 2))
@@ -651,6 +801,8 @@ def _reports(
     out = {}
     for k, i in enumerate(members):
         miss = float(np.min(np.hypot(*(xy - w[i]).T))) if len(xy) else 0.0
+        if not measure:
+            miss = math.nan
         if mv.kind == "family":
             assert mv.fam is not None
             miss = mv.d_m - mv.fam.radius_m

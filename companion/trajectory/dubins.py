@@ -139,5 +139,8 @@ def dubins_pieces(start: tuple[float, float, float], end: tuple[float, float, fl
     >>> [round(length, 9) for _, length in p]
     [0.0, 10.0, 0.0]
     """
-    words = (dubins_word(start, end, radius_m, k) for k in range(len(WORDS)))
+    # The words in WORDS order; each CCC pair (both sides of one turn sign) solved once.
+    words = [_csc(start, end, a, b, radius_m) for kind, a, b in WORDS if kind == "csc"]
+    for s in (1, -1):
+        words.extend(_ccc(start, end, s, radius_m) or [None, None])
     return min((w for w in words if w is not None), key=pieces_length_m)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Primitive", "end_state", "evaluate", "make_primitive"]
+__all__ = ["Primitive", "clearance", "end_state", "evaluate", "make_primitive"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,3 +143,58 @@ def evaluate(
         "heading_rad": h0 + 2.0 * half,
         "turn_rate_rad_s": w,
     }
+
+
+def clearance(prims: tuple[Primitive, ...], points_m: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Exact distance (m) from each of ``P`` points to the curve the primitives trace.
+
+    Closed form per primitive (no sampling): a straight is a segment; an arc of radius ``r``
+    about centre ``c`` is at ``| |q - c| - r |`` from a point ``q`` whose direction from ``c``
+    lies within the arc's sweep, else at the distance of its nearer end.
+
+    Parameters
+    ----------
+    prims : tuple of Primitive
+        Contiguous primitives (at least one).
+    points_m : (P, 2) array
+        ENU metres.
+
+    Returns
+    -------
+    (P,) array
+        The smallest distance over every primitive.
+    """
+    q = np.asarray(points_m, dtype=float).reshape(-1, 2)
+    e0 = np.array([p.east_m for p in prims])
+    n0 = np.array([p.north_m for p in prims])
+    h0 = np.array([p.heading_rad for p in prims])
+    k = np.array([p.curvature_1pm for p in prims])
+    length = np.array([p.length_m for p in prims])
+    ends = np.array([end_state(p)[:2] for p in prims]).reshape(-1, 2)
+    # Straights: segment distance (for arcs too, from the ends: used outside the sweep).
+    a = np.column_stack([e0, n0])
+    d = ends - a
+    dd = np.einsum("ij,ij->i", d, d)
+    rel = q[:, None, :] - a[None, :, :]
+    s = np.clip(np.einsum("psk,sk->ps", rel, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
+    gap = rel - s[..., None] * d[None, :, :]
+    seg = np.sqrt(np.einsum("psk,psk->ps", gap, gap))
+    arc = k != 0.0
+    if not arc.any():
+        return np.asarray(seg.min(axis=1), dtype=float)
+    to_start = np.hypot(*(q[:, None, :] - a[None, :, :]).transpose(2, 0, 1))
+    to_end = np.hypot(*(q[:, None, :] - ends[None, :, :]).transpose(2, 0, 1))
+    rs = np.where(arc, 1.0 / np.where(arc, k, 1.0), 0.0)  # signed radius
+    ce = e0 - rs * np.sin(h0)
+    cn = n0 + rs * np.cos(h0)
+    rel_c = q[:, None, :] - np.column_stack([ce, cn])[None, :, :]
+    dist_c = np.hypot(rel_c[..., 0], rel_c[..., 1])
+    phi0 = h0 - np.sign(k) * 0.5 * math.pi  # direction of the start point from the centre
+    sweep = k * length  # signed
+    psi = np.arctan2(rel_c[..., 1], rel_c[..., 0])
+    # angle from the start direction, in the sense of travel, in [0, 2 pi)
+    along = np.remainder(np.sign(k) * (psi - phi0), 2.0 * math.pi)
+    inside = (along <= np.abs(sweep)) | (np.abs(sweep) >= 2.0 * math.pi)
+    arc_d = np.where(inside, np.abs(dist_c - np.abs(rs)), np.minimum(to_start, to_end))
+    out = np.where(arc[None, :], arc_d, seg)
+    return np.asarray(out.min(axis=1), dtype=float)

@@ -34,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.trajectory.primitives import Primitive, end_state, evaluate
+from companion.trajectory.primitives import Primitive, clearance, end_state, evaluate
 
 __all__ = ["CornerReport", "Setpoint", "SpeedRamp", "Trajectory"]
 
@@ -344,6 +344,16 @@ class Trajectory:
         v = self.ramp.speed_at(max(t_s, 0.0))
         rate = sp.turn_rate_rad_s * v / self.speed_mps
         return sp._replace(t_s=t_s, speed_mps=v, turn_rate_rad_s=rate)
+
+    def clearance_m(self, points_m: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Exact distance (m) from each of ``P`` points ``(P, 2)`` to the trajectory's track
+        from its start to ``duration_s`` (closed form per primitive, no sampling): ``(P,)``."""
+        return clearance(self.primitives, points_m)
+
+    @property
+    def max_curvature_1pm(self) -> float:
+        """Largest ``|u1| / V`` over the primitives (1 / the tightest radius), 1/m."""
+        return max(abs(p.curvature_1pm) for p in self.primitives)
 
     @property
     def max_deviation_m(self) -> float:

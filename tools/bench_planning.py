@@ -1,0 +1,241 @@
+"""Benchmark of one member's planning epoch against the code of an earlier commit.
+
+What each vehicle runs for its part of an epoch (``companion.epoch.pipeline.EpochPlanner``):
+its table (stage 1: k-best paths to every open target), its team message (stage 3: the
+assigned target's candidates cut at the radar boundary, checked as flown, and its
+coordination function) and its trajectory (stage 5), per member of
+``missions/case_study.toml`` from the mission's starts (the threat graph is cached, as the
+agent's planner caches it). The baseline is the whole ``companion`` package of
+``--baseline`` (default ``54c4c38``, before the lazy flyable candidates) taken from git
+into a temporary folder and imported under another name, so both run in this process, one
+after the other, each timed as the best of ``--reps`` runs with ``time.perf_counter``.
+
+Then, on the case study and on ``--missions`` random missions (``tools/random_mission.py``,
+4-6 vehicles, 4-8 targets), it plans the whole epoch with both (``plan_epoch``) and
+compares the agreed results: G* and every team's TOT*.
+
+Usage::
+
+    python tools/bench_planning.py            # full run
+    python tools/bench_planning.py --quick    # smoke run (3 repeats, 2 random missions)
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import io
+import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+from random_mission import random_mission_toml
+from rich.console import Console
+from rich.progress import track
+from rich.table import Table
+
+import companion.epoch.pipeline as new_pipeline
+import companion.epoch.plan as new_plan
+import companion.mission as new_mission
+
+__all__ = ["Impl", "load_baseline", "main", "plan_results"]
+
+REPO = Path(__file__).resolve().parents[1]
+CASE_STUDY = REPO / "missions" / "case_study.toml"
+
+
+class Impl:
+    """One implementation's entry points (the package in use or a baseline's)."""
+
+    def __init__(self, name: str, root: str) -> None:
+        self.name = name
+        self.pipeline = sys.modules[f"{root}.epoch.pipeline"]
+        self.plan = sys.modules[f"{root}.epoch.plan"]
+        self.mission = sys.modules[f"{root}.mission"]
+
+
+def load_baseline(commit: str, name: str = "companion_base") -> Impl:
+    """Import the ``companion`` package of ``commit`` as ``name`` (from ``git archive``)."""
+    blob = subprocess.run(
+        ["git", "archive", commit, "companion"], cwd=REPO, capture_output=True, check=True
+    ).stdout
+    root = Path(tempfile.mkdtemp(prefix="bench-baseline-"))
+    with tarfile.open(fileobj=io.BytesIO(blob)) as tar:
+        tar.extractall(root, filter="data")
+    pkg = root / name
+    (root / "companion").rename(pkg)
+    for py in pkg.rglob("*.py"):
+        lines = py.read_text().splitlines(keepends=True)
+        py.write_text(
+            "".join(
+                line.replace("companion.", f"{name}.")
+                if line.lstrip().startswith(("from companion.", "import companion."))
+                else line
+                for line in lines
+            )
+        )
+    spec = importlib.util.spec_from_file_location(
+        name, pkg / "__init__.py", submodule_search_locations=[str(pkg)]
+    )
+    assert spec is not None and spec.loader is not None
+    module: ModuleType = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    importlib.import_module(f"{name}.epoch.pipeline")
+    return Impl(f"baseline {commit}", name)
+
+
+def current() -> Impl:
+    assert new_pipeline and new_plan and new_mission  # imported above
+    return Impl("this tree", "companion")
+
+
+def _best_ms(fn: Callable[[], object], reps: int) -> float:
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times) * 1e3
+
+
+def member_stages(impl: Impl, mission: Any, reps: int) -> dict[str, dict[str, float]]:
+    """Per member of the case study's first epoch: ms of table, team message, trajectory."""
+    P, pl = impl.pipeline, impl.plan
+    starts = pl.initial_starts(mission)
+    targets = [t.id for t in mission.targets]
+    threats = P.Threats(mission.threats_m(), mission.lethal_radii_m())
+    epoch = pl.EpochInput(
+        mission, mission.threats_m(), starts, tuple(targets), mission.lethal_radii_m()
+    )
+    planner = P.EpochPlanner(mission)
+    plan = P.plan_epoch(epoch, planner)  # also warms the graph cache
+    out: dict[str, dict[str, float]] = {}
+    for u in track(list(starts), description=f"{impl.name}: members", transient=True):
+        target = plan.assigned[u]
+        team = plan.teams[target]
+        cands = planner.team_message(u, starts[u], target, threats)[1]
+        out[u] = {
+            "table": _best_ms(
+                lambda u=u: planner.table(
+                    u, starts[u], targets, threats, t_propose_s=0.0, visited=[]
+                ),
+                reps,
+            ),
+            "team_message": _best_ms(
+                lambda u=u, target=target: planner.team_message(u, starts[u], target, threats),
+                reps,
+            ),
+            "trajectory": _best_ms(
+                lambda u=u, cands=cands, team=team: planner.trajectory(u, cands, team), reps
+            ),
+        }
+    return out
+
+
+def plan_results(impl: Impl, mission: Any, starts: Any = None) -> dict[str, Any]:
+    """G* and TOT* of one epoch planned with ``plan_epoch``."""
+    pl = impl.plan
+    epoch = pl.EpochInput(
+        mission,
+        mission.threats_m(),
+        starts or pl.initial_starts(mission),
+        tuple(t.id for t in mission.targets),
+        mission.lethal_radii_m(),
+    )
+    plan = impl.pipeline.plan_epoch(epoch)
+    return {
+        "assigned": dict(plan.assigned),
+        "tot_s": {t: (r.tot.tot_s if r.tot is not None else None) for t, r in plan.teams.items()},
+    }
+
+
+def _same(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    if a["assigned"] != b["assigned"] or a["tot_s"].keys() != b["tot_s"].keys():
+        return False
+    for t, x in a["tot_s"].items():
+        y = b["tot_s"][t]
+        if (x is None) != (y is None) or (x is not None and abs(x - y) > 1e-9 * max(1.0, x)):
+            return False
+    return True
+
+
+def _random_text(seed: int) -> str:
+    rng = np.random.default_rng(seed)
+    return random_mission_toml(
+        seed=seed,
+        uavs=int(rng.integers(4, 7)),
+        targets=int(rng.integers(4, 9)),
+        threats=30,
+        name=f"bench-{seed}",
+    )
+
+
+def main(reps: int, missions: int, baseline: str) -> None:
+    console = Console()
+    base = load_baseline(baseline)
+    new = current()
+    figures = {}
+    for impl in (base, new):
+        mission = impl.mission.load_mission(CASE_STUDY)
+        figures[impl.name] = member_stages(impl, mission, reps)
+    table = Table(title=f"one member's epoch on the case study (best of {reps}, ms)")
+    for col in ("member", "stage", base.name, new.name, "ratio"):
+        table.add_column(col, justify="right")
+    totals = {base.name: [], new.name: []}
+    for u in figures[new.name]:
+        for impl in (base, new):
+            totals[impl.name].append(sum(figures[impl.name][u].values()))
+        for stage in ("table", "team_message", "trajectory"):
+            b, n = figures[base.name][u][stage], figures[new.name][u][stage]
+            table.add_row(u, stage, f"{b:.1f}", f"{n:.1f}", f"{b / n:.1f}x")
+        b, n = totals[base.name][-1], totals[new.name][-1]
+        table.add_row(u, "[bold]epoch[/]", f"{b:.1f}", f"[bold]{n:.1f}[/]", f"{b / n:.1f}x")
+    console.print(table)
+    b_mean, n_mean = statistics.mean(totals[base.name]), statistics.mean(totals[new.name])
+    console.print(
+        f"member epoch, mean over members: {b_mean:.1f} ms -> {n_mean:.1f} ms "
+        f"({b_mean / n_mean:.1f}x); slowest member {max(totals[new.name]):.1f} ms"
+    )
+    texts = [("case_study", CASE_STUDY.read_text())]
+    texts += [(f"random seed {s}", _random_text(s)) for s in range(missions)]
+    same = 0
+    diffs = []
+    for label, text in track(texts, description="agreed results", transient=True):
+        res = {}
+        for impl in (base, new):
+            m = impl.mission.mission_from_dict(_toml(text), source=label)
+            res[impl.name] = plan_results(impl, m)
+        if _same(res[base.name], res[new.name]):
+            same += 1
+        else:
+            diffs.append((label, res[base.name], res[new.name]))
+    console.print(f"same G* and TOT* as the baseline: {same} of {len(texts)} missions")
+    for label, b, n in diffs:
+        console.print(f"  {label}: baseline {b}\n  {' ' * len(label)}  now      {n}")
+
+
+def _toml(text: str) -> dict[str, Any]:
+    import tomllib
+
+    return tomllib.loads(text)
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reps", type=int, default=7)
+    ap.add_argument("--missions", type=int, default=10, help="random missions to compare")
+    ap.add_argument("--baseline", default="54c4c38", help="git commit of the baseline")
+    ap.add_argument("--quick", action="store_true", help="smoke run: 3 repeats, 2 missions")
+    a = ap.parse_args()
+    if a.quick:
+        a.reps, a.missions = 3, 2
+    main(a.reps, a.missions, a.baseline)
