@@ -16,7 +16,9 @@ Tables (defaults in brackets)::
     [intercept] k_max [80] adaptive-k limit; max_orbits [4] loiter orbits a member may add;
                 speed_margin [0.05] share of the speed range kept in reserve at each end
                 when TOT* is chosen (it absorbs what the TG cannot length-match and
-                leaves the autopilot speed to catch up with the reference)
+                leaves the autopilot speed to catch up with the reference);
+                max_delay_s [900] longest loiter a member may add (as many orbits as the
+                gap to its team needs) before the team fails and is re-assigned
     [trajectory] turn_rate_margin [0.9] TG turn rate c as a share of the vehicle's limit
                  accel_margin [0.8] TG speed-ramp acceleration as a share of accel_max_mps2
     [link]      setpoint_rate_hz [20]
@@ -118,6 +120,7 @@ class Intercept(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
     k_max: Annotated[int, msgspec.Meta(ge=1, le=1000)] = 80
     max_orbits: Annotated[int, msgspec.Meta(ge=0, le=100)] = 4
     speed_margin: Annotated[float, msgspec.Meta(ge=0.0, le=0.2)] = 0.05
+    max_delay_s: Annotated[float, msgspec.Meta(ge=0.0, le=86400.0)] = 900.0
 
 
 class TrajectoryConfig(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):

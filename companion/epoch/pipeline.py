@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -42,6 +43,7 @@ from companion.epoch.plan import (
     EpochInput,
     MissionPlan,
     TeamResult,
+    Unreachable,
     VehicleStart,
     assign_targets,
     cost_row,
@@ -50,7 +52,7 @@ from companion.epoch.plan import (
     member_limits,
     team_plan,
     threat_graph,
-    vehicle_candidates,
+    vehicle_candidates_why,
     vehicle_trajectory,
 )
 from companion.intercept import CoordinationFunction, coordination_function
@@ -68,7 +70,9 @@ __all__ = [
     "compute_assignment",
     "compute_team",
     "epoch_start",
+    "exclusions",
     "plan_epoch",
+    "unreachable_targets",
 ]
 
 
@@ -85,6 +89,9 @@ class CostTable(msgspec.Struct, frozen=True, kw_only=True):
     median_threat: list[float]
     visited: list[str]  # targets this vehicle knows are visited
     committed_to: str | None = None  # kept target (commit rule), not in the auction
+    #: why each target of ``targets`` with an infinite median has no candidate (its
+    #: ``threat`` is the id of the threat whose keep-out blocks it, if one does)
+    unreachable: dict[str, Unreachable] = msgspec.field(default_factory=dict)
 
 
 class TeamMessage(msgspec.Struct, frozen=True, kw_only=True):
@@ -107,12 +114,17 @@ class Threats:
 
     positions_m: np.ndarray
     lethal_radius_m: np.ndarray | None = None
+    ids: tuple[str, ...] | None = None  # one per threat (reasons name them); None: indices
 
     @classmethod
     def of(cls, known: dict[str, tuple[tuple[float, float], float]]) -> Threats:
         """From ``{id: ((east_m, north_m), lethal_radius_m)}`` (its insertion order)."""
         pos = np.array([p for p, _ in known.values()], dtype=float).reshape(-1, 2)
-        return cls(pos, np.array([r for _, r in known.values()], dtype=float))
+        return cls(pos, np.array([r for _, r in known.values()], dtype=float), tuple(known))
+
+    def name(self, index: int) -> str:
+        """The id of threat ``index`` (``threat<index>`` without ids)."""
+        return self.ids[index] if self.ids is not None else f"threat{index}"
 
 
 @dataclass(frozen=True)
@@ -142,11 +154,17 @@ def epoch_start(tables: dict[str, CostTable]) -> float:
     return max(t.t_propose_s for t in tables.values())
 
 
-def compute_assignment(mission: Mission, tables: dict[str, CostTable]) -> Assignment:
+def compute_assignment(
+    mission: Mission,
+    tables: dict[str, CostTable],
+    excluded: Mapping[str, Collection[str]] | None = None,
+) -> Assignment:
     """G* from the members' tables (deterministic: rows in mission order, columns too).
 
     Committed vehicles keep their target (it leaves the auction); the others bid for the
-    targets no table knows as visited.
+    targets no table knows as visited. ``excluded`` maps a target to the vehicles that may
+    not bid for it (their entry counts as unreachable): the re-assignment after a team
+    failed (:func:`exclusions`), the same on every member for the same tables.
     """
     order = [u.id for u in mission.uavs if u.id in tables]
     visited = set().union(*(set(t.visited) for t in tables.values())) if tables else set()
@@ -170,7 +188,7 @@ def compute_assignment(mission: Mission, tables: dict[str, CostTable]) -> Assign
     for i, u in enumerate(bidders):
         col = {t: j for j, t in enumerate(tables[u].targets)}
         for j, t in enumerate(open_targets):
-            if t in col:
+            if t in col and u not in (excluded or {}).get(t, ()):
                 ml[i, j] = tables[u].median_length_m[col[t]]
                 mt[i, j] = tables[u].median_threat[col[t]]
     sat, result = assign_targets(mission, open_targets, ml, mt)
@@ -179,6 +197,46 @@ def compute_assignment(mission: Mission, tables: dict[str, CostTable]) -> Assign
     return Assignment(
         {u: assigned[u] for u in order}, float(result.value), open_targets, sat, result
     )
+
+
+def exclusions(
+    failed: Mapping[str, TeamResult], excluded: Mapping[str, Collection[str]] | None = None
+) -> dict[str, tuple[str, ...]]:
+    """``excluded`` plus, for every failed team, its target -> the members to leave out
+    (``TeamResult.blocking``: those whose feasible sets miss the most others', or that had
+    no flyable candidate; all members when none is named), sorted."""
+    out = {t: set(ms) for t, ms in (excluded or {}).items()}
+    for target, team in failed.items():
+        if team.tot is None:
+            out.setdefault(target, set()).update(team.blocking or team.members)
+    return {t: tuple(sorted(ms)) for t, ms in sorted(out.items())}
+
+
+def unreachable_targets(
+    tables: Mapping[str, CostTable], mission: Mission | None = None
+) -> dict[str, list[dict[str, str | None]]]:
+    """The targets no table reaches: ``{target: [{"uav", "reason", "threat"}, ...]}``, one
+    entry per vehicle that considered it (in mission order of the targets when given)."""
+    order = [t.id for t in mission.targets] if mission is not None else None
+    seen: dict[str, list[dict[str, str | None]]] = {}
+    reached: set[str] = set()
+    for uav, tab in sorted(tables.items()):
+        for t, length in zip(tab.targets, tab.median_length_m, strict=True):
+            if np.isfinite(length):
+                reached.add(t)
+                continue
+            why = tab.unreachable.get(t)
+            seen.setdefault(t, []).append(
+                {
+                    "uav": uav,
+                    "reason": why.reason if why else "no candidate",
+                    "threat": why.threat if why else None,
+                }
+            )
+    out = {t: v for t, v in seen.items() if t not in reached}
+    if order is not None:
+        out = {t: out[t] for t in order if t in out}
+    return out
 
 
 def compute_team(mission: Mission, target: str, messages: dict[str, TeamMessage]) -> TeamResult:
@@ -228,7 +286,14 @@ class EpochPlanner:
         self, uav_id: str, start: VehicleStart, targets: list[str], threats: Threats
     ) -> dict[str, list[CandidatePath]]:
         """Stage 1's paths: the k-best paths to every target in ``targets``."""
-        return vehicle_candidates(
+        return self.candidates_why(uav_id, start, targets, threats)[0]
+
+    def candidates_why(
+        self, uav_id: str, start: VehicleStart, targets: list[str], threats: Threats
+    ) -> tuple[dict[str, list[CandidatePath]], dict[str, Unreachable]]:
+        """:meth:`candidates` and why each target left without one has none (the threat
+        named by its id)."""
+        paths, why = vehicle_candidates_why(
             self.graph(threats),
             self.mission,
             start,
@@ -236,6 +301,15 @@ class EpochPlanner:
             uav_id=uav_id,
             lethal_radius_m=threats.lethal_radius_m,
         )
+        named = {}
+        for t, w in why.items():
+            j = w.threat_index
+            named[t] = w if j is None else Unreachable(
+                reason=w.reason.replace(f"threat {j} ", f"threat {threats.name(j)} "),
+                threat_index=j,
+                threat=threats.name(j),
+            )
+        return paths, named
 
     def table(
         self,
@@ -249,12 +323,36 @@ class EpochPlanner:
         committed_to: str | None = None,
     ) -> CostTable:
         """Stage 1: the vehicle's table (a committed vehicle bids for nothing)."""
-        cands = {} if committed_to else self.candidates(uav_id, start, targets, threats)
-        return _table(uav_id, targets, cands, t_propose_s, visited, committed_to)
+        cands, why = (
+            ({}, {}) if committed_to else self.candidates_why(uav_id, start, targets, threats)
+        )
+        return _table(uav_id, targets, cands, t_propose_s, visited, committed_to, why)
 
-    def assignment(self, tables: dict[str, CostTable]) -> Assignment:
-        """Stage 2: G* (:func:`compute_assignment`)."""
-        return compute_assignment(self.mission, tables)
+    def assignment(
+        self,
+        tables: dict[str, CostTable],
+        excluded: Mapping[str, Collection[str]] | None = None,
+    ) -> Assignment:
+        """Stage 2: G* (:func:`compute_assignment`; ``excluded``: see there)."""
+        return compute_assignment(self.mission, tables, excluded)
+
+    def reassignment(
+        self,
+        tables: dict[str, CostTable],
+        failed: Mapping[str, TeamResult],
+        excluded: Mapping[str, Collection[str]] | None = None,
+    ) -> tuple[Assignment, dict[str, tuple[str, ...]]]:
+        """Stage 2 again after stage 4 failed for the teams ``failed`` (target -> result):
+        G* without their blocking members on their targets, and the exclusions used (pass
+        them back as ``excluded`` if a team of the new assignment fails too). Every member
+        computes the same from the same tables and failures."""
+        ex = exclusions(failed, excluded)
+        return compute_assignment(self.mission, tables, ex), ex
+
+    def unreachable(self, tables: Mapping[str, CostTable]) -> dict[str, list[dict[str, Any]]]:
+        """The targets no member can reach, each with every member's reason
+        (:func:`unreachable_targets`)."""
+        return unreachable_targets(tables, self.mission)
 
     def member_candidates(
         self, uav_id: str, start: VehicleStart, target: str, threats: Threats
@@ -348,6 +446,7 @@ def _table(
     t_propose_s: float,
     visited: list[str],
     committed_to: str | None,
+    why: dict[str, Unreachable] | None = None,
 ) -> CostTable:
     ml, mt = cost_row(cands, targets) if cands else (np.zeros(0), np.zeros(0))
     return CostTable(
@@ -358,6 +457,7 @@ def _table(
         median_threat=[float(x) for x in mt],
         visited=sorted(visited),
         committed_to=committed_to,
+        unreachable=dict(why or {}) if cands else {},
     )
 
 
@@ -370,6 +470,7 @@ def plan_epoch(epoch: EpochInput, planner: EpochPlanner | None = None) -> Missio
     threats = Threats(
         np.asarray(epoch.threats_m, dtype=float).reshape(-1, 2),
         None if lethal is None else np.asarray(lethal, dtype=float),
+        epoch.threat_ids,
     )
     timings: dict[str, float] = {}
     t = time.perf_counter()
@@ -379,9 +480,10 @@ def plan_epoch(epoch: EpochInput, planner: EpochPlanner | None = None) -> Missio
     targets = list(epoch.target_ids)
 
     t = time.perf_counter()
-    candidates = {u: planner.candidates(u, epoch.starts[u], targets, threats) for u in uav_ids}
+    found = {u: planner.candidates_why(u, epoch.starts[u], targets, threats) for u in uav_ids}
+    candidates = {u: found[u][0] for u in uav_ids}
     tables = {
-        u: _table(u, targets, candidates[u], epoch.t0_s, [], None) for u in uav_ids
+        u: _table(u, targets, candidates[u], epoch.t0_s, [], None, found[u][1]) for u in uav_ids
     }
     timings["k_best_s"] = time.perf_counter() - t
 
@@ -390,17 +492,21 @@ def plan_epoch(epoch: EpochInput, planner: EpochPlanner | None = None) -> Missio
     timings["assign_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    teams: dict[str, TeamResult] = {}
-    kept: dict[str, MemberCandidates] = {}
-    for tid in targets:
-        members = [u for u in uav_ids if agreed.assigned.get(u) == tid]
-        messages: dict[str, TeamMessage] = {}
-        for u in members:
-            out = planner.team_message(u, epoch.starts[u], tid, threats)
-            if out is not None:
-                messages[u], kept[u] = out
-        if members:
-            teams[tid] = planner.team(tid, messages) if messages else _no_team(tid, members)
+    # Stage 3-4, and while a team fails, stage 2 again without its blocking members (what
+    # each member does with the same tables and failures: EpochPlanner.reassignment).
+    cache: dict[tuple[str, str], tuple[TeamMessage, MemberCandidates] | None] = {}
+    failed: dict[str, TeamResult] = {}
+    excluded: dict[str, tuple[str, ...]] = {}
+    for _ in range(len(uav_ids) * max(len(targets), 1) + 1):
+        teams, kept = _teams(planner, epoch, threats, uav_ids, targets, agreed, cache)
+        broken = {tid: team for tid, team in teams.items() if team.tot is None}
+        if not broken:
+            break
+        more = exclusions(broken, excluded)
+        if more == excluded:
+            break
+        failed.update(broken)
+        agreed, excluded = compute_assignment(mission, tables, more), more
     timings["intercept_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -415,13 +521,50 @@ def plan_epoch(epoch: EpochInput, planner: EpochPlanner | None = None) -> Missio
     assigned = {u: agreed.assigned.get(u) for u in uav_ids}
     boundary = {u: c.boundary for u, c in kept.items()}
     return MissionPlan(
-        graph, candidates, sat, result, assigned, teams, trajectories, boundary, timings
+        graph,
+        candidates,
+        sat,
+        result,
+        assigned,
+        teams,
+        trajectories,
+        boundary,
+        timings,
+        unreachable=unreachable_targets(tables, mission),
+        failed_teams=failed,
     )
+
+
+def _teams(
+    planner: EpochPlanner,
+    epoch: EpochInput,
+    threats: Threats,
+    uav_ids: list[str],
+    targets: list[str],
+    agreed: Assignment,
+    cache: dict[tuple[str, str], tuple[TeamMessage, MemberCandidates] | None],
+) -> tuple[dict[str, TeamResult], dict[str, MemberCandidates]]:
+    """Stages 3 and 4 of every team of ``agreed`` (messages cached per vehicle and target)."""
+    teams: dict[str, TeamResult] = {}
+    kept: dict[str, MemberCandidates] = {}
+    for tid in targets:
+        members = [u for u in uav_ids if agreed.assigned.get(u) == tid]
+        messages: dict[str, TeamMessage] = {}
+        for u in members:
+            if (u, tid) not in cache:
+                cache[u, tid] = planner.team_message(u, epoch.starts[u], tid, threats)
+            out = cache[u, tid]
+            if out is not None:
+                messages[u], kept[u] = out
+        if members:
+            teams[tid] = planner.team(tid, messages) if messages else _no_team(tid, members)
+    return teams, kept
 
 
 def _no_team(target: str, members: list[str]) -> TeamResult:
     why = f"no candidate of {members} flies clear of every lethal radius"
-    return TeamResult(target, tuple(sorted(members)), None, 0, {}, why)
+    ids = tuple(sorted(members))
+    return TeamResult(target, ids, None, 0, {}, why, ids)
 
 
 def _assignment_detail(

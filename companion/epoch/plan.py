@@ -89,6 +89,7 @@ class EpochInput:
     target_ids: tuple[str, ...]
     lethal_radius_m: np.ndarray | None = None  # one per threat: hard keep-out of the paths
     t0_s: float = 0.0
+    threat_ids: tuple[str, ...] | None = None  # one per threat: how reasons name them
 
 
 @dataclass(frozen=True)
@@ -112,6 +113,9 @@ class TeamResult:
     k_used: int
     functions: Mapping[str, CoordinationFunction]
     failure: str | None = None
+    #: with a failure, the members to leave out of the team for it to have a common TOT
+    #: (those whose feasible sets miss the most others'; see ``pipeline.compute_assignment``)
+    blocking: tuple[str, ...] = ()
 
 
 @dataclass
@@ -125,6 +129,11 @@ class MissionPlan:
     trajectories: dict[str, Trajectory]
     boundary: dict[str, BoundaryCandidates]
     timings_s: dict[str, float] = field(default_factory=dict)
+    #: targets no vehicle reaches: {target: [{"uav", "reason", "threat"}, ...]}
+    unreachable: dict[str, list[dict[str, str | None]]] = field(default_factory=dict)
+    #: teams that found no common TOT (or had no flyable candidate) and were re-assigned
+    #: without their blocking members, by target
+    failed_teams: dict[str, TeamResult] = field(default_factory=dict)
 
 
 def initial_starts(mission: Mission) -> dict[str, VehicleStart]:
@@ -162,13 +171,16 @@ class Unreachable(msgspec.Struct, frozen=True, kw_only=True):
     ----------
     reason : str
         A sentence for operators and reports.
-    threat : int or None
+    threat_index : int or None
         Index (into the graph's threats) of the threat whose keep-out blocks the most paths,
         when a keep-out is the reason.
+    threat : str or None
+        That threat's id, where the caller knows the ids (``EpochPlanner`` fills it in).
     """
 
     reason: str
-    threat: int | None = None
+    threat_index: int | None = None
+    threat: str | None = None
 
 
 @dataclass(frozen=True)
@@ -310,7 +322,7 @@ def vehicle_candidates_why(
                     reason=f"every path searched ({n}) crosses the keep-out of threat {j} "
                     f"(lethal radius {keep_out[j] - margin:.0f} m + margin {margin:.0f} m) "
                     f"before {tid}'s radar boundary",
-                    threat=j,
+                    threat_index=j,
                 )
         if not out[tid] and tid not in why:
             why[tid] = Unreachable(reason=f"no path to {tid} in the threat graph")
@@ -749,7 +761,7 @@ def team_plan(
     empty = [m for m in members if len(boundary_k_max[m].lengths_m) == 0]
     if empty:
         why = f"no candidate of {empty} flies clear of every lethal radius"
-        return TeamResult(target_id, members, None, 0, {}, why)
+        return TeamResult(target_id, members, None, 0, {}, why, tuple(empty))
 
     def candidates(member: str, k: int) -> tuple[np.ndarray, np.ndarray]:
         bc = boundary_k_max[member]
@@ -765,9 +777,13 @@ def team_plan(
             k=k0,
             k_max=max(k0, mission.intercept.k_max),
             max_orbits=mission.intercept.max_orbits,
+            max_delay_s=mission.intercept.max_delay_s,
         )
     except NoCommonTOT as exc:
-        return TeamResult(target_id, members, None, mission.intercept.k_max, {}, str(exc))
+        blocking = tuple(sorted(exc.members)) or members
+        return TeamResult(
+            target_id, members, None, mission.intercept.k_max, {}, str(exc), blocking
+        )
     return TeamResult(target_id, members, tot, k_used, functions)
 
 

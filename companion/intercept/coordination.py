@@ -195,6 +195,7 @@ def coordination_function(
     max_orbits: int = 0,
     orbit_threat_per_m: float = 0.0,
     orbit_cost_tol: float = 1.0,
+    min_orbits: int = 0,
 ) -> CoordinationFunction:
     """Build a vehicle's coordination function from its candidate paths.
 
@@ -219,6 +220,11 @@ def coordination_function(
         Threat cost per metre of loiter orbit at ``V_nom`` (0: the start is safe).
     orbit_cost_tol : float
         Largest allowed chord error of an orbit variant's cost (same unit as the cost).
+    min_orbits : int
+        Offer only the variants with ``min_orbits..max_orbits`` circles (the candidates as
+        they are, no circle, only when 0): a team whose members' feasible sets lie far apart
+        needs many circles of one member and none of the few (see
+        :func:`companion.intercept.plan_team`).
 
     Returns
     -------
@@ -249,6 +255,8 @@ def coordination_function(
     _check_inputs(L, Jt, speed_min_mps, speed_max_mps, speed_nom_mps, kappa, orbit_cost_tol)
     if max_orbits < 0:
         raise ValueError("max_orbits must be >= 0")
+    if not 0 <= min_orbits <= max(max_orbits, 0):
+        raise ValueError(f"need 0 <= min_orbits <= max_orbits, got {min_orbits}, {max_orbits}")
     if max_orbits > 0 and not (orbit_time_s is not None and orbit_time_s > 0.0):
         raise ValueError("max_orbits > 0 needs a positive orbit_time_s")
     segs, cand, orbs, err = _candidate_segments(
@@ -262,6 +270,7 @@ def coordination_function(
         max_orbits,
         orbit_threat_per_m,
         orbit_cost_tol,
+        min_orbits,
     )
     pieces, which = _lower_envelope(segs, cand, orbs)
     return CoordinationFunction(
@@ -318,6 +327,7 @@ def _candidate_segments(
     max_orbits: int,
     q: float,
     tol: float,
+    min_orbits: int = 0,
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64], float]:
     """All segments ``(t0, t1, c0, c1)`` with their candidate index and orbit count."""
     t0 = L / v_max
@@ -327,8 +337,10 @@ def _candidate_segments(
     rows = [np.column_stack([t0, t1, base + slope * t0, base + slope * t1])]
     cands = [np.arange(L.size)]
     orbs = [np.zeros(L.size, dtype=np.int64)]
+    if min_orbits > 0:  # only the loiter variants
+        rows, cands, orbs = [np.zeros((0, 4))], [np.zeros(0, dtype=np.int64)], [cands[0][:0]]
     err = 0.0
-    for n in range(1, max_orbits + 1):
+    for n in range(max(1, min_orbits), max_orbits + 1):
         tau = n * float(orbit_time_s or 0.0)
         const = (1.0 - kappa) * q * tau * v_nom
         for i in range(L.size):

@@ -13,7 +13,14 @@ writes the whole plan. The JSON keys are a stable contract::
                         "duration_s", "max_turn_rate_deg_s", "max_deviation_m", ...}}},
      "teams": {TARGET: {"members", "tot_s", "k_used", "members_detail": {UAV: {"candidate",
                "speed_mps", "length_m", "extension_m", "orbits"}}, "coordination": {UAV:
-               [[tot_lo_s, tot_hi_s, cost_at_lo, cost_at_hi], ...]}, "failure"}}}
+               [[tot_lo_s, tot_hi_s, cost_at_lo, cost_at_hi], ...]}, "failure"}},
+     "unreachable": {TARGET: [{"uav", "reason", "threat"}, ...]},
+     "failed_teams": {TARGET: {"members", "failure", "left_out"}}}
+
+``unreachable`` names the targets no vehicle can reach, each with every vehicle's reason and
+the id of the threat whose keep-out blocks it (null when none does); ``failed_teams`` the
+teams that found no common TOT within ``intercept.max_delay_s`` (or had no flyable
+candidate) and were re-assigned without the members ``left_out``.
 
 Candidates run from the vehicle's start to the target's centre; TOTs, team lengths and
 trajectories are measured to the target's radar boundary. The file is written atomically
@@ -79,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
             starts,
             tuple(t.id for t in mission.targets),
             lethal_radius_m=mission.lethal_radii_m(),
+            threat_ids=tuple(mission.threat_ids()),
         )
     )
     elapsed = time.perf_counter() - t
@@ -206,6 +214,11 @@ def plan_to_json(
         },
         "vehicles": vehicles,
         "teams": teams,
+        "unreachable": {t: [dict(r) for r in rs] for t, rs in plan.unreachable.items()},
+        "failed_teams": {
+            t: {"members": list(f.members), "failure": f.failure, "left_out": list(f.blocking)}
+            for t, f in plan.failed_teams.items()
+        },
         "timings_s": {**plan.timings_s, "total_s": elapsed_s},
     }
 
@@ -278,3 +291,13 @@ def print_summary(console: Console, doc: dict[str, Any]) -> None:
             f"{tr['max_turn_rate_deg_s']:.2f}" if tr else "-",
         )
     console.print(vt)
+    for tid, f in doc.get("failed_teams", {}).items():
+        console.print(
+            f"[yellow]team {tid} {f['members']} failed[/] ({f['failure']}); re-assigned "
+            f"without {f['left_out']}"
+        )
+    for tid, reasons in doc.get("unreachable", {}).items():
+        console.print(f"[red]{tid} is unreachable[/]:")
+        for r in reasons:
+            threat = f" [threat {r['threat']}]" if r["threat"] else ""
+            console.print(f"  {r['uav']}: {r['reason']}{threat}")
