@@ -377,7 +377,14 @@ class EpochPlanner:
         m = self.mission
         k = m.planner.k
         bc = cands.boundary
-        lim = member_limits(m, uav_id, cands.start, threats.positions_m, bc.lengths_m[:k])
+        lim = member_limits(
+            m,
+            uav_id,
+            cands.start,
+            threats.positions_m,
+            bc.lengths_m[:k],
+            lethal_radius_m=threats.lethal_radius_m,
+        )
         cf = coordination_function(
             bc.lengths_m[:k],
             bc.threat_costs[:k],
@@ -385,7 +392,7 @@ class EpochPlanner:
             speed_min_mps=lim["speed_min_mps"],
             speed_max_mps=lim["speed_max_mps"],
             speed_nom_mps=lim["speed_nom_mps"],
-            orbit_time_s=lim["orbit_time_s"],
+            orbit_time_s=lim.get("orbit_time_s"),
             orbit_threat_per_m=lim["orbit_threat_per_m"],
         )
         return TeamMessage(

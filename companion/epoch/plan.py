@@ -708,6 +708,8 @@ def member_limits(
     start: VehicleStart,
     threats_m: np.ndarray,
     lengths_m: np.ndarray | None = None,
+    *,
+    lethal_radius_m: np.ndarray | None = None,
 ) -> dict[str, float]:
     """A member's envelope for its coordination function: its speed range less the reserve
     ``intercept.speed_margin`` at each end (kept for :func:`vehicle_trajectory`'s speed
@@ -719,7 +721,10 @@ def member_limits(
     trajectory that first ramps from the start speed to ``V`` arrives later (or earlier) than
     ``L / V``, so each end is replaced by the effective speed ``L / TOT(V)`` of the candidate
     it restricts most. Every TOT the functions then offer is flown exactly, by a cruise speed
-    within the range (:func:`vehicle_trajectory`)."""
+    within the range (:func:`vehicle_trajectory`).
+
+    A start inside a keep-out (``lethal_radius_m`` given, :func:`escape_from`) gets no
+    ``orbit_time_s``: its loiter orbits would be flown there, so it never loiters."""
     u = mission.uav(uav_id)
     p = np.asarray(start.position_m, dtype=float)
     probe = np.array([[0.0, 0.0], [1.0, 0.0]]) + p  # 1 m: threat cost per metre there
@@ -735,13 +740,16 @@ def member_limits(
         hi_eff, lo_eff = min(effective(hi)), max(effective(lo))
         if 0.0 < lo_eff < hi_eff:
             lo, hi = lo_eff, hi_eff
-    return {
+    out = {
         "speed_min_mps": lo,
         "speed_max_mps": hi,
         "speed_nom_mps": u.speed_nom_mps,
         "orbit_time_s": 2.0 * math.pi / _tg_turn_rate_rad_s(mission, u),
         "orbit_threat_per_m": polyline_threat_cost(probe, threats_m, mission.planner.alpha),
     }
+    if _escape_circles(mission, start, np.asarray(threats_m), lethal_radius_m, uav_id):
+        del out["orbit_time_s"]
+    return out
 
 
 def team_plan(

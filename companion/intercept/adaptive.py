@@ -123,8 +123,9 @@ def plan_team(
     exhausted = {m for m in ids if len(data[m][0]) < k}
 
     def build(m: str, orbits: int) -> CoordinationFunction:
+        loiters = bool(lim[m].get("orbit_time_s"))  # a member without an orbit time never does
         return coordination_function(
-            data[m][0], data[m][1], kappa=kappa, max_orbits=orbits,
+            data[m][0], data[m][1], kappa=kappa, max_orbits=orbits if loiters else 0,
             orbit_cost_tol=orbit_cost_tol, **lim[m],
         )  # fmt: skip
 
