@@ -452,3 +452,87 @@ def test_team_tot_with_orbits_is_optimal_within_the_chord_tolerance(team, max_or
         f = fs[mid]
         assert f.speed_min_mps <= c.speed_mps <= f.speed_max_mps
         assert c.length_m / c.speed_mps + c.orbits * TAU_S == pytest.approx(res.tot_s, rel=1e-9)
+
+
+# --- plan_team's delay stage: as many orbits as the gap needs --------------------------------
+
+
+def test_plan_team_loiters_as_many_orbits_as_the_gap_between_feasible_sets_needs():
+    """near arrives in [133, 200] s at the latest, far from 600 s: at least
+    ceil(400 / TAU_S) orbits, far more than max_orbits, found in one pass."""
+    table = {"far": ([90000.0], [0.0]), "near": ([20000.0], [0.0])}
+    src, _ = _source(table)
+    plan = plan_team(
+        ["near", "far"], src, _limits, kappa=KAPPA, k=1, k_max=1, max_orbits=2,
+        max_delay_s=900.0,
+    )  # fmt: skip
+    need = math.ceil((600.0 - 200.0) / TAU_S)
+    near = plan.tot.choices["near"]
+    assert near.orbits >= need > 2
+    assert near.orbits * TAU_S <= 900.0
+    assert plan.tot.choices["far"].orbits == 0
+    assert plan.tot.tot_s == pytest.approx(near.length_m / near.speed_mps + near.orbits * TAU_S)
+    assert plan.functions["near"].segment_orbits and min(plan.functions["near"].segment_orbits) > 0
+
+
+def test_plan_team_past_max_delay_names_who_would_wait_how_long():
+    table = {"far": ([90000.0], [0.0]), "near": ([20000.0], [0.0])}
+    src, _ = _source(table)
+    with pytest.raises(NoCommonTOT, match=r"max_delay_s = 300 s.*near 400 s too early") as info:
+        plan_team(
+            ["near", "far"], src, _limits, kappa=KAPPA, k=1, k_max=1, max_orbits=2,
+            max_delay_s=300.0,
+        )  # fmt: skip
+    assert info.value.members == ("near",)
+
+
+def test_a_member_without_an_orbit_time_never_loiters():
+    table = {"far": ([90000.0], [0.0]), "near": ([20000.0], [0.0])}
+    src, _ = _source(table)
+
+    def limits(member):
+        lim = _limits(member)
+        if member == "near":
+            del lim["orbit_time_s"]
+        return lim
+
+    with pytest.raises(NoCommonTOT, match="near"):
+        plan_team(
+            ["near", "far"], src, limits, kappa=KAPPA, k=1, k_max=1, max_orbits=2,
+            max_delay_s=900.0,
+        )  # fmt: skip
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.floats(15000.0, 40000.0),
+    st.floats(45000.0, 150000.0),
+    st.floats(0.0, 2000.0),
+)
+def test_a_two_member_gap_within_the_delay_bound_always_meets(near_m, far_m, threat):
+    """Whatever the gap, if the early member's wait fits max_delay_s, there is a TOT*
+    every member flies within its speed range."""
+    table = {"far": ([far_m], [threat]), "near": ([near_m], [threat])}
+    src, _ = _source(table)
+    wait = far_m / 150.0 - near_m / 100.0
+    plan = plan_team(
+        ["near", "far"], src, _limits, kappa=KAPPA, k=1, k_max=1, max_orbits=0,
+        max_delay_s=max(wait, 0.0) + 2.0 * TAU_S,
+    )  # fmt: skip
+    for c in plan.tot.choices.values():
+        assert 100.0 - 1e-9 <= c.speed_mps <= 150.0 + 1e-9
+        assert c.length_m / c.speed_mps + c.orbits * TAU_S == pytest.approx(plan.tot.tot_s)
+
+
+def test_coordination_function_with_min_orbits_offers_only_those_circles():
+    cf = coordination_function(
+        [30000.0], [0.0], speed_min_mps=100.0, speed_max_mps=150.0, speed_nom_mps=125.0,
+        kappa=KAPPA, orbit_time_s=TAU_S, max_orbits=5, min_orbits=3,
+    )  # fmt: skip
+    assert set(cf.segment_orbits) == {3, 4, 5}
+    assert cf.feasible_s[0][0] == pytest.approx(200.0 + 3 * TAU_S)
+    with pytest.raises(ValueError, match="min_orbits"):
+        coordination_function(
+            [30000.0], [0.0], speed_min_mps=100.0, speed_max_mps=150.0, speed_nom_mps=125.0,
+            kappa=KAPPA, orbit_time_s=TAU_S, max_orbits=2, min_orbits=3,
+        )  # fmt: skip

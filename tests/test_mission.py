@@ -73,6 +73,19 @@ def test_unit_out_of_range_is_refused() -> None:
     assert err.field == "uav[2].turn_rate_max_deg_s" and err.value == -3.0
 
 
+def test_max_delay_defaults_to_fifteen_minutes() -> None:
+    assert mission_from_dict(_raw()).intercept.max_delay_s == 900.0
+
+
+@pytest.mark.parametrize("value", [-1.0, 1e6, "long"])
+def test_bad_max_delay_names_file_field_and_value(value: object) -> None:
+    raw = _raw()
+    raw["intercept"]["max_delay_s"] = value
+    err = _error(raw)
+    assert err.field == "intercept.max_delay_s" and err.value == value
+    assert str(err).startswith("m.toml: intercept.max_delay_s = ")
+
+
 def test_duplicate_uav_id_is_refused() -> None:
     raw = _raw()
     raw["uav"][3]["id"] = raw["uav"][0]["id"]

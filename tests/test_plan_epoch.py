@@ -12,6 +12,8 @@ import tomllib
 import msgspec
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.epoch.pipeline import (
     CostTable,
@@ -383,3 +385,25 @@ def test_a_start_outside_every_keep_out_has_no_escape(case):
     start = initial_starts(case)["uav1"]
     assert escape_from(case, start, case.threats_m(), case.lethal_radii_m(), 800.0) is None
 
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(-3.0, 3.0))
+def test_flies_clear_decides_as_the_sampled_check(seed, offset_m):
+    """Keep-outs drawn around the track's exact clearance, within metres of its edge: the
+    exact fast path answers as the 25 m samples do (it defers to them in the band)."""
+    from companion.epoch.plan import _flies_clear_sampled, flies_clear
+
+    rng = np.random.default_rng(seed)
+    mission = load_mission(MISSIONS / "case_study.toml")
+    w = np.cumsum(rng.uniform(-6000.0, 6000.0, size=(5, 2)), axis=0)
+    traj = build_trajectory(
+        w, speed_mps=150.0, turn_rate_rad_s=0.19, initial_heading_rad=float(rng.uniform(-3, 3)),
+        turn_radius_m=150.0 / 0.19,
+    )  # fmt: skip
+    threats = rng.uniform(w.min(axis=0) - 2000.0, w.max(axis=0) + 2000.0, size=(6, 2))
+    keep = traj.clearance_m(threats) + offset_m * rng.uniform(0.0, 1.0, size=6) ** 3
+    assert mission.uav("uav1").speed_max_mps == 150.0
+    assert flies_clear(traj, threats, keep, 150.0) == _flies_clear_sampled(
+        traj, threats, keep, 150.0, ()
+    )

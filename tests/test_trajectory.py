@@ -395,3 +395,49 @@ def test_a_loiter_cannot_start_by_slowing_down():
     with pytest.raises(ValueError, match="loiter"):
         build_trajectory([[0, 0], [5000, 0]], speed_mps=SPEED, turn_rate_rad_s=RATE,
                          loiter_turns=1, initial_speed_mps=1.2 * SPEED, accel_mps2=ACCEL)
+
+
+# --- build_trajectories and the exact clearance ----------------------------------------------
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(paths(), min_size=1, max_size=4), st.floats(-math.pi, math.pi))
+def test_build_trajectories_gives_each_paths_build_trajectory_exactly(ws, heading):
+    """Shared bridges and corner solves change nothing: same primitives, same length."""
+    import dataclasses
+
+    from companion.trajectory import build_trajectories
+
+    # paths sharing their first legs, as one vehicle's candidates do
+    shared = [np.vstack([ws[0][:2], w[1:] + (ws[0][1] - w[0])]) for w in ws]
+    kw = {"speed_mps": 100.0, "turn_rate_rad_s": 0.2, "initial_heading_rad": heading}
+    for w, traj in zip(shared, build_trajectories(shared, **kw), strict=True):
+        one = build_trajectory(w, **kw)
+        assert traj.primitives == one.primitives
+        assert traj.length_m == one.length_m
+        assert [dataclasses.replace(c, max_deviation_m=0.0) for c in traj.corners] == [
+            dataclasses.replace(c, max_deviation_m=0.0) for c in one.corners
+        ]
+    lean = next(build_trajectories(shared[:1], measure=False, **kw))
+    assert lean.primitives == build_trajectory(shared[0], **kw).primitives
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(paths(), st.floats(-math.pi, math.pi), st.integers(0, 1), st.integers(0, 2**32 - 1))
+def test_clearance_is_the_exact_distance_to_the_track(w, heading, loiter, seed):
+    """Within the chord error of a dense sampling of the track, and never above it."""
+    from companion.geometry import polyline_clearance
+
+    traj = build_trajectory(w, speed_mps=100.0, turn_rate_rad_s=0.2, initial_heading_rad=heading,
+                            loiter_turns=loiter)  # fmt: skip
+    rng = np.random.default_rng(seed)
+    lo, hi = w.min(axis=0) - 1500.0, w.max(axis=0) + 1500.0
+    points = rng.uniform(lo, hi, size=(25, 2))
+    exact = traj.clearance_m(points)
+    step_m = 2.0
+    s = traj.sample_array(step_m / traj.speed_mps)
+    track = np.column_stack([s["east_m"], s["north_m"]])
+    sampled = polyline_clearance(track, points)
+    band = traj.max_curvature_1pm * step_m**2 / 8.0 + 1e-6
+    assert np.all(exact <= sampled + band)
+    assert np.all(exact >= sampled - band)
