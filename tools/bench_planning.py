@@ -7,8 +7,10 @@ coordination function) and its trajectory (stage 5), per member of
 ``missions/case_study.toml`` from the mission's starts (the threat graph is cached, as the
 agent's planner caches it). The baseline is the whole ``companion`` package of
 ``--baseline`` (default ``54c4c38``, before the lazy flyable candidates) taken from git
-into a temporary folder and imported under another name, so both run in this process, one
-after the other, each timed as the best of ``--reps`` runs with ``time.perf_counter``.
+into a temporary folder and imported under another name, so both run in this process, each
+timed as the best of ``--reps`` runs, the two in turn on each repeat, in CPU time
+(``time.process_time``: on a machine shared with other work, wall time mostly measures the
+others; ``--wall`` for ``time.perf_counter``).
 
 Then, on the case study and on ``--missions`` random missions (``tools/random_mission.py``,
 4-6 vehicles, 4-8 targets), it plans the whole epoch with both (``plan_epoch``) and
@@ -25,6 +27,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import io
+import math
 import statistics
 import subprocess
 import sys
@@ -98,17 +101,8 @@ def current() -> Impl:
     return Impl("this tree", "companion")
 
 
-def _best_ms(fn: Callable[[], object], reps: int) -> float:
-    times = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times) * 1e3
-
-
-def member_stages(impl: Impl, mission: Any, reps: int) -> dict[str, dict[str, float]]:
-    """Per member of the case study's first epoch: ms of table, team message, trajectory."""
+def _stage_calls(impl: Impl, mission: Any) -> dict[str, dict[str, Callable[[], object]]]:
+    """Per member of the case study's first epoch: its three stages as calls."""
     P, pl = impl.pipeline, impl.plan
     starts = pl.initial_starts(mission)
     targets = [t.id for t in mission.targets]
@@ -118,27 +112,39 @@ def member_stages(impl: Impl, mission: Any, reps: int) -> dict[str, dict[str, fl
     )
     planner = P.EpochPlanner(mission)
     plan = P.plan_epoch(epoch, planner)  # also warms the graph cache
-    out: dict[str, dict[str, float]] = {}
-    for u in track(list(starts), description=f"{impl.name}: members", transient=True):
+    calls: dict[str, dict[str, Callable[[], object]]] = {}
+    for u in starts:
         target = plan.assigned[u]
         team = plan.teams[target]
         cands = planner.team_message(u, starts[u], target, threats)[1]
-        out[u] = {
-            "table": _best_ms(
-                lambda u=u: planner.table(
-                    u, starts[u], targets, threats, t_propose_s=0.0, visited=[]
-                ),
-                reps,
+        calls[u] = {
+            "table": lambda u=u: planner.table(
+                u, starts[u], targets, threats, t_propose_s=0.0, visited=[]
             ),
-            "team_message": _best_ms(
-                lambda u=u, target=target: planner.team_message(u, starts[u], target, threats),
-                reps,
+            "team_message": lambda u=u, target=target: planner.team_message(
+                u, starts[u], target, threats
             ),
-            "trajectory": _best_ms(
-                lambda u=u, cands=cands, team=team: planner.trajectory(u, cands, team), reps
-            ),
+            "trajectory": lambda u=u, cands=cands, team=team: planner.trajectory(u, cands, team),
         }
-    return out
+    return calls
+
+
+def member_stages(
+    impls: list[Impl], reps: int, clock: Callable[[], float]
+) -> dict[str, dict[str, dict[str, float]]]:
+    """ms per member and stage (the best of ``reps``), every implementation timed in turn
+    on each repeat, so that a machine whose load changes treats them alike."""
+    calls = {i.name: _stage_calls(i, i.mission.load_mission(CASE_STUDY)) for i in impls}
+    first = calls[impls[0].name]
+    best = {i.name: {u: dict.fromkeys(first[u], math.inf) for u in first} for i in impls}
+    jobs = [(u, stage) for u in first for stage in first[u]]
+    for u, stage in track(jobs * reps, description="member stages", transient=True):
+        for impl in impls:
+            t0 = clock()
+            calls[impl.name][u][stage]()
+            dt = (clock() - t0) * 1e3
+            best[impl.name][u][stage] = min(best[impl.name][u][stage], dt)
+    return best
 
 
 def plan_results(impl: Impl, mission: Any, starts: Any = None) -> dict[str, Any]:
@@ -179,15 +185,14 @@ def _random_text(seed: int) -> str:
     )
 
 
-def main(reps: int, missions: int, baseline: str) -> None:
+def main(reps: int, missions: int, baseline: str, wall: bool = False) -> None:
     console = Console()
     base = load_baseline(baseline)
     new = current()
-    figures = {}
-    for impl in (base, new):
-        mission = impl.mission.load_mission(CASE_STUDY)
-        figures[impl.name] = member_stages(impl, mission, reps)
-    table = Table(title=f"one member's epoch on the case study (best of {reps}, ms)")
+    clock = time.perf_counter if wall else time.process_time
+    figures = member_stages([base, new], reps, clock)
+    what = "wall" if wall else "CPU"
+    table = Table(title=f"one member's epoch on the case study ({what} ms, best of {reps})")
     for col in ("member", "stage", base.name, new.name, "ratio"):
         table.add_column(col, justify="right")
     totals = {base.name: [], new.name: []}
@@ -234,8 +239,9 @@ if __name__ == "__main__":
     ap.add_argument("--reps", type=int, default=7)
     ap.add_argument("--missions", type=int, default=10, help="random missions to compare")
     ap.add_argument("--baseline", default="54c4c38", help="git commit of the baseline")
+    ap.add_argument("--wall", action="store_true", help="wall-clock time (default: CPU time)")
     ap.add_argument("--quick", action="store_true", help="smoke run: 3 repeats, 2 missions")
     a = ap.parse_args()
     if a.quick:
         a.reps, a.missions = 3, 2
-    main(a.reps, a.missions, a.baseline)
+    main(a.reps, a.missions, a.baseline, a.wall)
