@@ -45,6 +45,7 @@ from companion.planner import (
     polyline_threat_cost,
 )
 from companion.trajectory import SpeedRamp, Trajectory, build_trajectories, build_trajectory
+from companion.trajectory.primitives import end_state
 
 __all__ = [
     "BoundaryCandidates",
@@ -634,13 +635,23 @@ def flies_clear(
     keep = np.asarray(keep_out_m, dtype=float)
     if exempt:
         return _flies_clear_sampled(traj, threats, keep, speed_max_mps, exempt)
-    exact = traj.clearance_m(threats)
     v_fast = max(traj.speed_mps, traj.ramp.v0_mps if traj.ramp is not None else 0.0)
     step_m = 25.0 * v_fast / speed_max_mps
     band = traj.max_curvature_1pm * step_m * step_m / 8.0 + 1e-6
-    if np.all(exact - band > keep):
+    # threats further from the track's bounding box than their keep-out are clear: every
+    # point of an arc lies within its diameter of the arc's start
+    last = end_state(traj.primitives[-1])
+    ends = np.array([(p.east_m, p.north_m) for p in traj.primitives] + [last[:2]])
+    reach = 2.0 / traj.max_curvature_1pm if traj.max_curvature_1pm > 0.0 else 0.0
+    lo, hi = ends.min(axis=0) - reach, ends.max(axis=0) + reach
+    outside = np.hypot(*np.maximum(np.maximum(lo - threats, threats - hi), 0.0).T)
+    near = np.flatnonzero(outside <= keep + band)
+    if not near.size:
         return True
-    if np.any(exact + band <= keep):
+    exact = traj.clearance_m(threats[near])
+    if np.all(exact - band > keep[near]):
+        return True
+    if np.any(exact + band <= keep[near]):
         return False
     return _flies_clear_sampled(traj, threats, keep, speed_max_mps, ())
 

@@ -63,7 +63,9 @@ from companion.trajectory.dubins import (
     Piece,
     dubins_pieces,
     dubins_word,
+    dubins_words,
     pieces_length_m,
+    shortest,
 )
 from companion.trajectory.primitives import Primitive, end_state, evaluate, make_primitive
 from companion.trajectory.trajectory import CornerReport, SpeedRamp, Trajectory
@@ -270,11 +272,13 @@ def _bridge(legs: _Legs, leg_in: int, leg_out: int, limit_in: float, limit_out: 
     ins = [0.0] if start is not None else [f * limit_in for f in _BRIDGE_FRACTIONS]
     kind = "initial" if start is not None else "bridge"
     best: _Manoeuvre | None = None
+    grids: dict[float, list[list[list[Piece] | None]]] = {}  # f_in -> every word at the grid
     for words in ([None], list(range(len(WORDS)))):
         for f_in in ins:
             for word in words:
                 best = _better(best, _bridge_search(legs, leg_in, leg_out, f_in, limit_out,
-                                                    skipped, radius_m, start, kind, word))
+                                                    skipped, radius_m, start, kind, word,
+                                                    grids))
             assert best is not None
             if abs(best.excess_m()) <= 1e-6 * radius_m:
                 return best
@@ -295,24 +299,45 @@ def _better(best: _Manoeuvre | None, cand: _Manoeuvre | None) -> _Manoeuvre | No
 
 def _bridge_search(legs: _Legs, leg_in: int, leg_out: int, f_in: float, limit_out: float,
                    skipped: float, radius_m: float, start: tuple[float, float, float] | None,
-                   kind: str, word: int | None) -> _Manoeuvre | None:
-    """Best bridge of one start footprint and one Dubins word (None: the shortest)."""
+                   kind: str, word: int | None,
+                   grids: dict[float, list[list[list[Piece] | None]]] | None = None
+                   ) -> _Manoeuvre | None:
+    """Best bridge of one start footprint and one Dubins word (None: the shortest).
+
+    ``grids`` keeps every word's path at the grid footprints of each ``f_in`` (the searches
+    of one bridge share them: the same numbers, computed once)."""
     a = start if start is not None else _pose(legs, leg_in, float(legs.length_m[leg_in]) - f_in)
 
-    def make(f_out: float) -> _Manoeuvre | None:
+    def pieces_at(f_out: float) -> list[Piece] | None:
         end = _pose(legs, leg_out, f_out)
-        pieces = (dubins_pieces(a, end, radius_m) if word is None
-                  else dubins_word(a, end, radius_m, word))
+        return (dubins_pieces(a, end, radius_m) if word is None
+                else dubins_word(a, end, radius_m, word))
+
+    def manoeuvre(f_out: float, pieces: list[Piece] | None) -> _Manoeuvre | None:
         if pieces is None:
             return None
         return _Manoeuvre(leg_in, leg_out, f_in, f_out, kind, pieces=pieces,
                           replaced_m=f_in + skipped + f_out)
 
-    def err(f_out: float) -> float:
-        mv = make(f_out)
-        return mv.excess_m() if mv is not None else math.nan
+    def make(f_out: float) -> _Manoeuvre | None:
+        return manoeuvre(f_out, pieces_at(f_out))
 
-    grid = [make(f * limit_out) for f in _BRIDGE_FRACTIONS]
+    def err(f_out: float) -> float:
+        pieces = pieces_at(f_out)
+        if pieces is None:
+            return math.nan
+        return pieces_length_m(pieces) - (f_in + skipped + f_out)
+
+    feet = [f * limit_out for f in _BRIDGE_FRACTIONS]
+    if grids is None:
+        grid = [make(f) for f in feet]
+    else:
+        if f_in not in grids:
+            grids[f_in] = [dubins_words(a, _pose(legs, leg_out, f), radius_m) for f in feet]
+        grid = [
+            manoeuvre(f, shortest(ws) if word is None else ws[word])
+            for f, ws in zip(feet, grids[f_in], strict=True)
+        ]
     best: _Manoeuvre | None = None
     for lo, hi in zip(grid, grid[1:], strict=False):
         if lo is not None and hi is not None and lo.excess_m() * hi.excess_m() < 0.0:

@@ -23,7 +23,15 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["WORDS", "Piece", "dubins_pieces", "dubins_word", "pieces_length_m"]
+__all__ = [
+    "WORDS",
+    "Piece",
+    "dubins_pieces",
+    "dubins_word",
+    "dubins_words",
+    "pieces_length_m",
+    "shortest",
+]
 
 Piece = tuple[int, float]
 _TWO_PI = 2.0 * math.pi
@@ -139,8 +147,18 @@ def dubins_pieces(start: tuple[float, float, float], end: tuple[float, float, fl
     >>> [round(length, 9) for _, length in p]
     [0.0, 10.0, 0.0]
     """
-    # The words in WORDS order; each CCC pair (both sides of one turn sign) solved once.
+    return shortest(dubins_words(start, end, radius_m))
+
+
+def dubins_words(start: tuple[float, float, float], end: tuple[float, float, float],
+                 radius_m: float) -> list[list[Piece] | None]:
+    """Every word's path (:func:`dubins_word` of each index of :data:`WORDS`, in order)."""
     words = [_csc(start, end, a, b, radius_m) for kind, a, b in WORDS if kind == "csc"]
-    for s in (1, -1):
+    for s in (1, -1):  # each CCC pair (both sides of one turn sign) solved once
         words.extend(_ccc(start, end, s, radius_m) or [None, None])
+    return words
+
+
+def shortest(words: list[list[Piece] | None]) -> list[Piece]:
+    """The shortest of the words that exist (the first of equals)."""
     return min((w for w in words if w is not None), key=pieces_length_m)
