@@ -547,7 +547,8 @@ def member_boundary(
     u = m.uav(uav_id)
     exempt = _escape_circles(m, start, threats, lethal_radius_m, uav_id)
     builds: dict[int, Trajectory] = {}
-    fetch = min(k_max, 2 * n)
+    clear: dict[int, bool] = {}
+    fetch = min(k_max, 2 * n)  # grazing entries and trajectories that fail drop some
     while True:
         wide = vehicle_candidates(
             graph, m, start, [target_id], k=fetch, uav_id=uav_id, lethal_radius_m=lethal_radius_m
@@ -565,7 +566,8 @@ def member_boundary(
                 break
             if j not in builds:
                 builds[j] = next(fresh)
-            if flies_clear(builds[j], threats, keep_out, u.speed_max_mps, exempt=exempt):
+                clear[j] = flies_clear(builds[j], threats, keep_out, u.speed_max_mps, exempt=exempt)
+            if clear[j]:
                 keep.append(j)
         if len(keep) == n or complete:
             break
