@@ -43,8 +43,8 @@ from companion.run import plan_cmd
 from companion.trajectory import build_trajectory
 from tests.conftest import MISSIONS, load_tool
 
-random_mission = load_tool("tools/random_mission.py")
-load_tool("tools/bench_planning.py")  # what bench_livelock imports
+load_tool("tools/random_mission.py")  # what bench_planning imports
+bench_planning = load_tool("tools/bench_planning.py")  # and bench_livelock
 
 
 @pytest.fixture(scope="module")
@@ -53,15 +53,7 @@ def case() -> Mission:
 
 
 def _random(seed: int) -> Mission:
-    rng = np.random.default_rng(seed)
-    text = random_mission.random_mission_toml(
-        seed=seed,
-        uavs=int(rng.integers(4, 7)),
-        targets=int(rng.integers(4, 9)),
-        threats=30,
-        name=f"bench-{seed}",
-    )
-    return mission_from_dict(tomllib.loads(text))
+    return mission_from_dict(tomllib.loads(bench_planning.random_text(seed)))
 
 
 def _epoch(mission: Mission, starts: dict[str, VehicleStart] | None = None) -> EpochInput:

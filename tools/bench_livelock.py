@@ -25,8 +25,7 @@ import tomllib
 from typing import Any
 
 import numpy as np
-from bench_planning import Impl, current, load_baseline
-from random_mission import random_mission_toml
+from bench_planning import Impl, current, load_baseline, random_text
 from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
@@ -36,14 +35,7 @@ __all__ = ["hold_starts", "main", "mission_text"]
 
 def mission_text(seed: int) -> str:
     """Random mission ``seed``: 4-6 vehicles, 4-8 targets, 30 threats, 100 km."""
-    rng = np.random.default_rng(10_000 + seed)
-    return random_mission_toml(
-        seed=seed,
-        uavs=int(rng.integers(4, 7)),
-        targets=int(rng.integers(4, 9)),
-        threats=30,
-        name=f"livelock-{seed}",
-    )
+    return random_text(seed, name="livelock", draw_seed=10_000 + seed)
 
 
 def hold_starts(impl: Impl, mission: Any, seed: int) -> dict[str, Any]:

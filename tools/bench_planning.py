@@ -49,7 +49,7 @@ import companion.epoch.pipeline as new_pipeline
 import companion.epoch.plan as new_plan
 import companion.mission as new_mission
 
-__all__ = ["Impl", "load_baseline", "main", "plan_results"]
+__all__ = ["Impl", "current", "load_baseline", "main", "plan_results", "random_text"]
 
 REPO = Path(__file__).resolve().parents[1]
 CASE_STUDY = REPO / "missions" / "case_study.toml"
@@ -174,14 +174,16 @@ def _same(a: dict[str, Any], b: dict[str, Any]) -> bool:
     return True
 
 
-def _random_text(seed: int) -> str:
-    rng = np.random.default_rng(seed)
+def random_text(seed: int, *, name: str = "bench", draw_seed: int | None = None) -> str:
+    """Random mission ``seed`` (``tools/random_mission.py``: 100 km, 30 threats) with 4-6
+    vehicles and 4-8 targets, their numbers drawn with ``draw_seed`` (default ``seed``)."""
+    rng = np.random.default_rng(seed if draw_seed is None else draw_seed)
     return random_mission_toml(
         seed=seed,
         uavs=int(rng.integers(4, 7)),
         targets=int(rng.integers(4, 9)),
         threats=30,
-        name=f"bench-{seed}",
+        name=f"{name}-{seed}",
     )
 
 
@@ -211,7 +213,7 @@ def main(reps: int, missions: int, baseline: str, wall: bool = False) -> None:
         f"({b_mean / n_mean:.1f}x); slowest member {max(totals[new.name]):.1f} ms"
     )
     texts = [("case_study", CASE_STUDY.read_text())]
-    texts += [(f"random seed {s}", _random_text(s)) for s in range(missions)]
+    texts += [(f"random seed {s}", random_text(s)) for s in range(missions)]
     same = 0
     diffs = []
     for label, text in track(texts, description="agreed results", transient=True):

@@ -52,7 +52,7 @@ from companion.epoch.plan import (
     member_limits,
     team_plan,
     threat_graph,
-    vehicle_candidates_why,
+    vehicle_candidates,
     vehicle_trajectory,
 )
 from companion.intercept import CoordinationFunction, coordination_function
@@ -293,13 +293,15 @@ class EpochPlanner:
     ) -> tuple[dict[str, list[CandidatePath]], dict[str, Unreachable]]:
         """:meth:`candidates` and why each target left without one has none (the threat
         named by its id)."""
-        paths, why = vehicle_candidates_why(
+        why: dict[str, Unreachable] = {}
+        paths = vehicle_candidates(
             self.graph(threats),
             self.mission,
             start,
             targets,
             uav_id=uav_id,
             lethal_radius_m=threats.lethal_radius_m,
+            reasons=why,
         )
         named = {}
         for t, w in why.items():

@@ -6,12 +6,16 @@ serve ``companion plan`` (every vehicle at once, in one process) and the distrib
 identical inputs:
 
 1. :func:`vehicle_candidates` (path planner, Sec. III-A): k-best Voronoi paths from one vehicle
-   to every open target, on a threat graph built once per threat set.
+   to every open target, on a threat graph built once per threat set, clear of the threats'
+   keep-outs up to the radar boundary (from inside a keep-out, after its
+   :func:`escape_from` legs), and why a target has none (:class:`Unreachable`).
 2. :func:`cost_row` (input of the target manager): median length and median threat of those
    paths (the table a vehicle publishes).
 3. :func:`assign_targets` (target manager, Sec. III-B) from every vehicle's table.
 4. :func:`boundary_candidates` and :func:`team_plan` (intercept manager, Sec. III-C): the
-   candidates cut at the target's radar boundary, their coordination functions, TOT*.
+   candidates cut at the target's radar boundary, their coordination functions, TOT*;
+   :func:`member_boundary` is what a member offers (the first 2k whose trajectories fly
+   clear, :func:`flyable_candidates`, computed lazily).
 5. :func:`vehicle_trajectory` (trajectory generator, Sec. III-D) at the agreed speed.
 
 Times are durations in seconds from the epoch's start (``t0_s`` of :class:`EpochInput`); the
@@ -50,8 +54,14 @@ from companion.trajectory.primitives import end_state
 __all__ = [
     "BoundaryCandidates",
     "EpochInput",
+    "Escape",
     "MissionPlan",
     "TeamResult",
+    "Unreachable",
+    "escape_from",
+    "flies_clear",
+    "late_trajectory",
+    "member_boundary",
     "member_limits",
     "VehicleStart",
     "tg_accel_mps2",
@@ -256,6 +266,7 @@ def vehicle_candidates(
     *,
     uav_id: str | None = None,
     lethal_radius_m: np.ndarray | None = None,
+    reasons: dict[str, Unreachable] | None = None,
 ) -> dict[str, list[CandidatePath]]:
     """k-best paths from one vehicle to every listed target, best first.
 
@@ -272,24 +283,9 @@ def vehicle_candidates(
     :func:`escape_from` legs (its length and threat cost include them), exempt from the
     keep-out of the circles they start in only.
 
-    :func:`vehicle_candidates_why` also says why a target got no candidate.
+    With ``reasons``, each target left without a candidate gets its :class:`Unreachable`
+    there (the dict is filled in place, like numpy's ``out``).
     """
-    return vehicle_candidates_why(
-        graph, mission, start, target_ids, k, uav_id=uav_id, lethal_radius_m=lethal_radius_m
-    )[0]
-
-
-def vehicle_candidates_why(
-    graph: ThreatGraph,
-    mission: Mission,
-    start: VehicleStart,
-    target_ids: Sequence[str],
-    k: int | None = None,
-    *,
-    uav_id: str | None = None,
-    lethal_radius_m: np.ndarray | None = None,
-) -> tuple[dict[str, list[CandidatePath]], dict[str, Unreachable]]:
-    """:func:`vehicle_candidates` and, per target left without a candidate, the reason."""
     k = mission.planner.k if k is None else k
     start_m = np.asarray(start.position_m, dtype=float)
     clearance = 0.0 if uav_id is None else 4.0 * tg_turn_radius_m(mission, mission.uav(uav_id))
@@ -299,7 +295,7 @@ def vehicle_candidates_why(
         radius = tg_turn_radius_m(mission, mission.uav(uav_id))
         esc = escape_from(mission, start, graph.threats_m, lethal_radius_m, radius)
     out: dict[str, list[CandidatePath]] = {}
-    why: dict[str, Unreachable] = {}
+    why: dict[str, Unreachable] = {} if reasons is None else reasons
     for tid in target_ids:
         t = _target(mission, tid)
         goal = np.asarray(t.position_m, dtype=float)
@@ -327,7 +323,7 @@ def vehicle_candidates_why(
                 )
         if not out[tid] and tid not in why:
             why[tid] = Unreachable(reason=f"no path to {tid} in the threat graph")
-    return out, why
+    return out
 
 
 def _clear_paths(
