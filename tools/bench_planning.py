@@ -25,9 +25,11 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import atexit
 import importlib.util
 import io
 import math
+import shutil
 import statistics
 import subprocess
 import sys
@@ -71,6 +73,7 @@ def load_baseline(commit: str, name: str = "companion_base") -> Impl:
         ["git", "archive", commit, "companion"], cwd=REPO, capture_output=True, check=True
     ).stdout
     root = Path(tempfile.mkdtemp(prefix="bench-baseline-"))
+    atexit.register(shutil.rmtree, root, ignore_errors=True)
     with tarfile.open(fileobj=io.BytesIO(blob)) as tar:
         tar.extractall(root, filter="data")
     pkg = root / name

@@ -244,6 +244,8 @@ def _bridge_memo(memo: _Memo | None, legs: _Legs, leg_in: int, leg_out: int, lim
     if memo is None:
         return _bridge(legs, leg_in, leg_out, limit_in, limit_out, radius_m, start, matched)
     lo = max(leg_in, 0)
+    if start is not None:  # what _bridge does first: an initial turn reaches 4 R at most
+        limit_out = min(limit_out, _INITIAL_REACH_R * radius_m)
     key = (leg_in, leg_out, limit_in, limit_out, radius_m, start, matched,
            legs.start_m[lo:leg_out + 1].tobytes(), legs.unit[lo:leg_out + 1].tobytes(),
            legs.length_m[:leg_out + 1].tobytes(), legs.heading_rad[lo:leg_out + 1].tobytes())
