@@ -399,3 +399,40 @@ def test_flies_clear_decides_as_the_sampled_check(seed, offset_m):
     assert flies_clear(traj, threats, keep, 150.0) == _flies_clear_sampled(
         traj, threats, keep, 150.0, ()
     )
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.floats(0.0, 2 * math.pi),
+    st.one_of(st.just(0.0), st.floats(0.01, 0.999)),
+    st.floats(-math.pi, math.pi),
+    st.lists(st.tuples(st.floats(-4000.0, 4000.0), st.floats(-4000.0, 4000.0)), max_size=4),
+)
+def test_escape_leaves_each_circle_it_starts_in_radially(bearing, depth, heading, others):
+    """From anywhere inside a keep-out (with other threats about), every escape leg runs
+    radially away from a circle its start lies in, and the last exit is outside them all."""
+    mission = load_mission(MISSIONS / "case_study.toml")
+    threats = np.array([(0.0, 0.0), *others]).reshape(-1, 2)
+    lethal = np.full(len(threats), 500.0)
+    keep = lethal + mission.planner.lethal_margin_m
+    p = depth * keep[0] * np.array([math.cos(bearing), math.sin(bearing)])
+    esc = escape_from(mission, VehicleStart(tuple(p), heading), threats, lethal, 400.0)
+    assert esc is not None
+    w = esc.waypoints_m
+    assert np.allclose(w[0], p)
+    for i, circles in enumerate(esc.circles):
+        inside = np.hypot(*(threats - w[i]).T) <= keep
+        assert set(np.flatnonzero(inside)) == set(circles)
+        unit = (w[i + 1] - w[i]) / np.hypot(*(w[i + 1] - w[i]))
+
+        def radial(j: int, i: int = i, unit: np.ndarray = unit) -> bool:
+            away = w[i] - threats[j]
+            norm = float(np.hypot(*away))
+            if norm == 0.0:  # on the threat itself: along the heading
+                return bool(np.allclose(unit, [math.cos(heading), math.sin(heading)]))
+            return bool(np.allclose(unit, away / norm, atol=1e-9))
+
+        assert any(radial(j) for j in circles)
+    if len(esc.circles) < 8:
+        assert np.all(np.hypot(*(threats - w[-1]).T) > keep)
+    assert esc.length_m == pytest.approx(float(np.hypot(*np.diff(w, axis=0).T).sum()))
