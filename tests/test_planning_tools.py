@@ -1,0 +1,21 @@
+"""Smoke runs of the planning benchmarks: tools/bench_planning.py and tools/bench_livelock.py
+(each imports the baseline commit from git and plans with it and with this tree)."""
+
+from __future__ import annotations
+
+from tests.conftest import load_tool
+
+
+def test_bench_planning_runs_and_finds_the_baseline_results_again(capsys):
+    load_tool("tools/random_mission.py")
+    load_tool("tools/bench_planning.py").main(reps=1, missions=0, baseline="54c4c38")
+    out = capsys.readouterr().out
+    assert "member epoch, mean over members" in out
+    assert "same G* and TOT* as the baseline: 1 of 1 missions" in out
+
+
+def test_bench_livelock_runs(capsys):
+    load_tool("tools/random_mission.py")
+    load_tool("tools/bench_planning.py")
+    load_tool("tools/bench_livelock.py").main(missions=1, baseline="54c4c38")
+    assert "this tree: missions with a team without a common TOT: []" in capsys.readouterr().out
