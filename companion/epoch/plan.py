@@ -49,7 +49,6 @@ from companion.planner import (
     polyline_threat_cost,
 )
 from companion.trajectory import SpeedRamp, Trajectory, build_trajectories, build_trajectory
-from companion.trajectory.primitives import end_state
 
 __all__ = [
     "BoundaryCandidates",
@@ -636,12 +635,7 @@ def flies_clear(
     v_fast = max(traj.speed_mps, traj.ramp.v0_mps if traj.ramp is not None else 0.0)
     step_m = 25.0 * v_fast / speed_max_mps
     band = traj.max_curvature_1pm * step_m * step_m / 8.0 + 1e-6
-    # threats further from the track's bounding box than their keep-out are clear: every
-    # point of an arc lies within its diameter of the arc's start
-    last = end_state(traj.primitives[-1])
-    ends = np.array([(p.east_m, p.north_m) for p in traj.primitives] + [last[:2]])
-    reach = 2.0 / traj.max_curvature_1pm if traj.max_curvature_1pm > 0.0 else 0.0
-    lo, hi = ends.min(axis=0) - reach, ends.max(axis=0) + reach
+    lo, hi = traj.track_box_m  # threats further from it than their keep-out are clear
     outside = np.hypot(*np.maximum(np.maximum(lo - threats, threats - hi), 0.0).T)
     near = np.flatnonzero(outside <= keep + band)
     if not near.size:

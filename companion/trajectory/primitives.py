@@ -25,7 +25,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Primitive", "clearance", "end_state", "evaluate", "make_primitive"]
+__all__ = [
+    "Primitive",
+    "clearance",
+    "clearance_arrays",
+    "end_state",
+    "evaluate",
+    "make_primitive",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -164,15 +171,33 @@ def clearance(prims: tuple[Primitive, ...], points_m: NDArray[np.float64]) -> ND
     (P,) array
         The smallest distance over every primitive.
     """
-    q = np.asarray(points_m, dtype=float).reshape(-1, 2)
-    e0 = np.array([p.east_m for p in prims])
-    n0 = np.array([p.north_m for p in prims])
-    h0 = np.array([p.heading_rad for p in prims])
-    k = np.array([p.curvature_1pm for p in prims])
-    length = np.array([p.length_m for p in prims])
+    starts = np.array([(p.east_m, p.north_m) for p in prims]).reshape(-1, 2)
     ends = np.array([end_state(p)[:2] for p in prims]).reshape(-1, 2)
+    return clearance_arrays(
+        starts,
+        ends,
+        np.array([p.heading_rad for p in prims]),
+        np.array([p.curvature_1pm for p in prims]),
+        np.array([p.length_m for p in prims]),
+        points_m,
+    )
+
+
+def clearance_arrays(
+    starts_m: NDArray[np.float64],
+    ends_m: NDArray[np.float64],
+    heading_rad: NDArray[np.float64],
+    curvature_1pm: NDArray[np.float64],
+    length_m: NDArray[np.float64],
+    points_m: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """:func:`clearance` on the primitives' columns: start and end points ``(S, 2)``, start
+    heading, signed curvature and length ``(S,)`` each."""
+    q = np.asarray(points_m, dtype=float).reshape(-1, 2)
+    e0, n0 = starts_m[:, 0], starts_m[:, 1]
+    h0, k, length, ends = heading_rad, curvature_1pm, length_m, ends_m
     # Straights: segment distance (for arcs too, from the ends: used outside the sweep).
-    a = np.column_stack([e0, n0])
+    a = starts_m
     d = ends - a
     dd = np.einsum("ij,ij->i", d, d)
     rel = q[:, None, :] - a[None, :, :]

@@ -34,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.trajectory.primitives import Primitive, clearance, end_state, evaluate
+from companion.trajectory.primitives import Primitive, clearance_arrays, end_state, evaluate
 
 __all__ = ["CornerReport", "Setpoint", "SpeedRamp", "Trajectory"]
 
@@ -348,12 +348,30 @@ class Trajectory:
     def clearance_m(self, points_m: NDArray[np.float64]) -> NDArray[np.float64]:
         """Exact distance (m) from each of ``P`` points ``(P, 2)`` to the trajectory's track
         from its start to ``duration_s`` (closed form per primitive, no sampling): ``(P,)``."""
-        return clearance(self.primitives, points_m)
+        tab = self._table  # the primitives' columns, the last entry their end
+        xy = np.column_stack([tab.e0, tab.n0])
+        return clearance_arrays(
+            xy[:-1],
+            xy[1:],
+            np.asarray(tab.h0[:-1]),
+            np.asarray(tab.w[:-1]) / self.speed_mps,
+            np.diff(self._starts_m, append=self.length_m),
+            points_m,
+        )
+
+    @property
+    def track_box_m(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(lo, hi)`` ENU corners of a box holding the whole track (each arc lies within its
+        diameter of its start), m."""
+        xy = np.column_stack([self._table.e0, self._table.n0])
+        k = self.max_curvature_1pm
+        reach = 2.0 / k if k > 0.0 else 0.0
+        return xy.min(axis=0) - reach, xy.max(axis=0) + reach
 
     @property
     def max_curvature_1pm(self) -> float:
         """Largest ``|u1| / V`` over the primitives (1 / the tightest radius), 1/m."""
-        return max(abs(p.curvature_1pm) for p in self.primitives)
+        return float(np.max(np.abs(self._table.w))) / self.speed_mps
 
     @property
     def max_deviation_m(self) -> float:
