@@ -375,3 +375,11 @@ def test_tables_print_the_popups(vehicles: dict, tmp_path: Path) -> None:
     console.file.close()
     text = (tmp_path / "t.txt").read_text()
     assert "pop-up threats" in text and "P1" in text
+
+
+def test_a_target_no_table_reaches_is_named_with_its_reason(vehicles: dict) -> None:
+    why = [{"uav": "a", "reason": "every path passes a keep-out", "threat": "S1"}]
+    for doc in vehicles.values():
+        doc.setdefault("epoch_log", []).append({"epoch": 99, "unreachable": {"T9": why}})
+    report = build_report(_mission(), vehicles)
+    assert report["unreachable"] == {"T9": why}

@@ -55,7 +55,12 @@ team before flying its plan], "visited", "visited_s", "epoch"}},
 "t_start_s", "tot_from_start_s"}}, "starts": {UAV: {"position_m", "heading_deg", "speed_mps"}}},
 "time_origin_s",
 "popups": {P: {"detected", "detected_by", "t_s", "vehicle_m", "range_m", "reporter",
-"position_m", "known_by"}}}``.
+"position_m", "known_by"}},
+"unreachable": {T: [{"uav", "reason", "threat"}]}, "sitl": {...}}``.
+
+- ``unreachable`` names the targets left unvisited that the last epoch's tables could not
+  reach, with the reason (which vehicle, which threat); ``sitl`` (from ``companion run``
+  with the bundled SITL) gives the speed-up it sustained and the longest setpoint gap.
 
 - ``popups`` (one entry per ``[[popup_threat]]``, empty without any) is the pop-up sensor
   service's account (``DIR/sensor.json``, :mod:`companion.run.sensor`): whether it detected
@@ -441,8 +446,24 @@ def build_report(
             "planned": planned,
             "time_origin_s": _time_origin(planned, vehicles),
             "popups": _popups(mission, vehicles, sensor),
+            "unreachable": _unreachable(targets, vehicles),
         }
     )
+
+
+def _unreachable(
+    targets: Mapping[str, Any], vehicles: Mapping[str, Mapping[str, Any] | None]
+) -> dict[str, Any]:
+    """The targets not visited that the last epoch's tables could not reach, with the reason
+    (which vehicle, which threat): ``{target: [{"uav", "reason", "threat"}]}`` (never dropped
+    silently: ``companion plan --json`` names them the same way)."""
+    latest: dict[str, Any] = {}
+    last_epoch = -1
+    for doc in vehicles.values():
+        for e in (doc or {}).get("epoch_log") or []:
+            if e.get("unreachable") is not None and int(e.get("epoch", -1)) >= last_epoch:
+                last_epoch, latest = int(e["epoch"]), e["unreachable"]
+    return {t: why for t, why in latest.items() if not targets.get(t, {}).get("visited")}
 
 
 def _popups(

@@ -61,7 +61,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.epoch.pipeline import CostTable, EpochPlanner, Threats
+from companion.epoch.pipeline import CostTable, EpochPlanner, Threats, unreachable_targets
 from companion.epoch.plan import VehicleStart
 from companion.geometry import heading_rad_to_compass_deg
 from companion.mission import Mission
@@ -654,6 +654,7 @@ class Agent:
                 },
                 "visited": sorted(self.visited),
                 "threats": sorted(self.threats),
+                "unreachable": unreachable_targets(out.tables, self.mission),
                 "decision": type(decision).__name__.lower(),
             }
         )

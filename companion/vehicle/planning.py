@@ -188,7 +188,15 @@ def decide(
         team = work.planner.team(mine, dict(out.cfs))
     if out.tot is None or team.tot is None:
         why = out.tot_failure or team.failure or f"no common TOT for {mine}"
-        return Hold(t_start, f"no common TOT for {mine}: {why}", retry=True, exclude=mine)
+        # the members whose feasible sets block the team leave the target out of their next
+        # tables (all of them when none is named): the target manager assigns without them
+        blocking = not team.blocking or me in team.blocking
+        return Hold(
+            t_start,
+            f"no common TOT for {mine}: {why}",
+            retry=True,
+            exclude=mine if blocking else None,
+        )
     if me not in team.tot.choices:  # the team agreed without this member's message
         return Hold(t_start, f"left out of {mine}'s team", retry=True)
     return Fly(t_start, mine, team, work.cands)
