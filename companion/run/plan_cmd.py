@@ -32,8 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -44,10 +42,11 @@ from rich.table import Table
 
 from companion.epoch.pipeline import plan_epoch
 from companion.epoch.plan import EpochInput, MissionPlan, VehicleStart, initial_starts
+from companion.files import write_json_atomic
 from companion.geometry import compass_deg_to_heading_rad
 from companion.mission import Mission, MissionError, load_mission
 
-__all__ = ["plan_to_json", "register", "run", "write_json_atomic"]
+__all__ = ["plan_to_json", "register", "run"]
 
 
 def register(sub: Any) -> None:
@@ -93,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     doc = plan_to_json(mission, plan, elapsed_s=elapsed, samples_dt_s=args.samples)
     print_summary(Console(), doc)
     if args.json is not None:
-        write_json_atomic(args.json, doc)
+        write_json_atomic(args.json, doc, indent=1, allow_nan=False)
     return 0
 
 
@@ -240,19 +239,6 @@ def _trajectory_json(traj: Any, samples_dt_s: float | None) -> dict[str, Any]:
             for key in ("t_s", "east_m", "north_m", "heading_rad", "speed_mps", "turn_rate_rad_s")
         }
     return out
-
-
-def write_json_atomic(path: Path, doc: dict[str, Any]) -> None:
-    """Write JSON to ``path`` via a temporary file in the same folder, then rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(doc, f, indent=1, allow_nan=False)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def print_summary(console: Console, doc: dict[str, Any]) -> None:

@@ -80,9 +80,9 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
+from companion.files import write_json_atomic
 from companion.log import MissionLog, RecordingError, merge_recordings, rerun_cli, verify_recording
 from companion.mission import Mission, load_mission
-from companion.run.plan_cmd import write_json_atomic
 from companion.run.report import build_report, print_tables, report_markdown
 
 __all__ = [
@@ -718,7 +718,7 @@ def _finish(
     sitl = _sitl_stats(out / "logs" / "sitl.log")
     if sitl is not None:
         report["sitl"] = sitl
-    write_json_atomic(out / "report.json", report)
+    write_json_atomic(out / "report.json", report, indent=1, allow_nan=False)
     os.chmod(out / "report.json", 0o644)  # a report to share (mkstemp makes it 0600)
     print_tables(console, report)
     if sitl is not None and sitl.get("setpoint_gap_max_wall_s") is not None:

@@ -189,10 +189,10 @@ class SensorService:
     def write(self) -> None:
         if self.out_path is None:
             return
-        from companion.run.plan_cmd import write_json_atomic
+        from companion.files import write_json_atomic
 
         try:
-            write_json_atomic(self.out_path, self.summary())
+            write_json_atomic(self.out_path, self.summary(), indent=1, allow_nan=False)
         except OSError:
             log.exception("could not write %s", self.out_path)
 

@@ -63,6 +63,7 @@ import numpy as np
 
 from companion.epoch.pipeline import CostTable, EpochPlanner, Threats, unreachable_targets
 from companion.epoch.plan import VehicleStart
+from companion.files import write_json_atomic
 from companion.geometry import heading_rad_to_compass_deg
 from companion.mission import Mission
 from companion.trajectory import Setpoint
@@ -80,7 +81,7 @@ from companion.vehicle.planning import (
     decide,
     propose,
 )
-from companion.vehicle.record import VehicleRecord, write_json
+from companion.vehicle.record import VehicleRecord
 from companion.vehicle.reference import Orbit, Reference
 from companion.vehicle.worker import Planner
 
@@ -826,7 +827,7 @@ class Agent:
         }
         self.channel.publish_status(status)
         if self.cfg.out_dir is not None:
-            write_json(self.cfg.out_dir / "vehicles" / f"{self.me}.status.json", status)
+            write_json_atomic(self.cfg.out_dir / "vehicles" / f"{self.me}.status.json", status)
 
     def report(self) -> dict[str, Any]:
         """The per-vehicle report (schema in ``companion/run/report.py``)."""
@@ -864,7 +865,7 @@ class Agent:
             except Exception:
                 now = math.nan
             self._write_status(now, force=True)
-            write_json(self.cfg.out_dir / "vehicles" / f"{self.me}.json", self.report())
+            write_json_atomic(self.cfg.out_dir / "vehicles" / f"{self.me}.json", self.report())
 
 
 def _crossing_fraction(p0: Sequence[float], p1: Sequence[float], c: np.ndarray, r: float) -> float:

@@ -12,22 +12,17 @@ per-vehicle report (schema in ``companion/run/report.py``). It holds no flight l
 - ``epochs`` and ``teams``: one entry per epoch planned and per team flown;
 - the link's cross-track samples, for the tracking summary.
 
-:func:`write_json` writes a file atomically (a reader never sees half of it).
 """
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["Track", "VehicleRecord", "write_json"]
+__all__ = ["Track", "VehicleRecord"]
 
 
 @dataclass
@@ -94,24 +89,3 @@ class VehicleRecord:
             "cross_track_max_m": max(xte, default=0.0),
             "cross_track_rms_m": float(np.sqrt(np.mean(np.square(xte)))) if xte else 0.0,
         }
-
-
-def write_json(path: Path, doc: dict[str, Any]) -> None:
-    """Write ``doc`` to ``path`` atomically (a temporary file in the folder, then a rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(doc, f, default=_json_default)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    return str(obj)

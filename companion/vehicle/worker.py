@@ -5,7 +5,7 @@ Contract
 :class:`PlanningWorker` runs an :class:`~companion.epoch.pipeline.EpochPlanner` for one
 mission in a child process and offers its stages as blocking calls with the planner's own
 names and arguments (``table``, ``assignment``, ``team_message``, ``team``, ``trajectory``,
-``late_trajectory``), so the agent takes either (:class:`Planner`). Arguments and results
+``late_trajectory``), so the agent takes either (:data:`Planner`). Arguments and results
 are plain data (pickled through a pipe).
 
 Why a process: the flight-critical loop (link, reference, setpoint stream, watchdog) lives
@@ -34,7 +34,7 @@ import threading
 import time
 import traceback
 from multiprocessing.connection import Connection
-from typing import Any, Protocol
+from typing import Any
 
 from companion.epoch.pipeline import (
     Assignment,
@@ -42,9 +42,8 @@ from companion.epoch.pipeline import (
     EpochPlanner,
     MemberCandidates,
     TeamMessage,
-    Threats,
 )
-from companion.epoch.plan import TeamResult, VehicleStart
+from companion.epoch.plan import TeamResult
 from companion.mission import Mission
 from companion.trajectory import Trajectory
 
@@ -64,45 +63,6 @@ class PlanningError(RuntimeError):
         super().__init__(f"planning stage {stage!r} failed: {message}")
         self.stage = stage
         self.remote_traceback = remote_traceback
-
-
-class Planner(Protocol):
-    """What the agent needs of a planner: the stages of
-    :class:`~companion.epoch.pipeline.EpochPlanner` (inline, or in a worker process)."""
-
-    def table(
-        self,
-        uav_id: str,
-        start: VehicleStart,
-        targets: list[str],
-        threats: Threats,
-        *,
-        t_propose_s: float,
-        visited: list[str],
-        committed_to: str | None = None,
-    ) -> CostTable: ...
-
-    def assignment(self, tables: dict[str, CostTable]) -> Assignment: ...
-
-    def team_message(
-        self, uav_id: str, start: VehicleStart, target: str, threats: Threats
-    ) -> tuple[TeamMessage, MemberCandidates] | None: ...
-
-    def team(self, target: str, messages: dict[str, TeamMessage]) -> TeamResult: ...
-
-    def trajectory(
-        self, uav_id: str, cands: MemberCandidates, team: TeamResult
-    ) -> Trajectory: ...
-
-    def late_trajectory(
-        self,
-        uav_id: str,
-        cands: MemberCandidates,
-        team: TeamResult,
-        start: VehicleStart,
-        delay_s: float,
-        threats: Threats,
-    ) -> Trajectory | None: ...
 
 
 class PlanningWorker:
@@ -236,6 +196,10 @@ class PlanningWorker:
 
     def late_trajectory(self, *args: Any) -> Trajectory | None:
         return self._call("late_trajectory", *args)
+
+
+#: what the agent plans with: the stages inline, or in a worker process (same calls)
+Planner = EpochPlanner | PlanningWorker
 
 
 def _serve(conn: Connection) -> None:
