@@ -131,6 +131,15 @@ class PlanningWorker:
         conn = Connection(ours.detach())
         conn.send((self.mission, self.nice))
         self._proc, self._conn = proc, conn
+        # it answers once it runs at its priority with the planner imported: calls then
+        # never pay the start-up, and a worker that cannot start fails here
+        try:
+            ready = conn.poll(self.call_timeout_s) and conn.recv() == "ready"
+        except (EOFError, OSError):
+            ready = False
+        if not ready:
+            self._stop()
+            raise PlanningError("start", "the worker did not start")
         return conn
 
     def _stop(self) -> None:
@@ -209,6 +218,7 @@ def _serve(conn: Connection) -> None:
         with contextlib.suppress(OSError):  # not allowed here: the parent's priority
             os.nice(nice)
     planner = EpochPlanner(mission)
+    conn.send("ready")
     while True:
         try:
             request = conn.recv()
