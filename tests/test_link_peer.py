@@ -2,8 +2,13 @@
 
 The peer (:class:`PeerAutopilot`) is a few dozen lines of MAVLink 2: it answers whoever sent
 to it, publishes HEARTBEAT / SYS_STATUS / SYSTEM_TIME / GLOBAL_POSITION_INT on its own
-(speed-up aware) clock, acknowledges commands, changes mode and arming as told, and records
-everything it receives, so each test can check the order and content of what the link sent.
+(speed-up aware) clock, acknowledges the commands addressed to its system (or to all),
+changes mode and arming as told, answers PARAM_REQUEST_READ from its ``params`` (silence for
+a name it does not have, as an autopilot does), and records everything it receives, so each
+test can check the order and content of what the link sent. In its take-off mode it climbs
+at 20 m/s to its own take-off altitude (``TKOFF_ALT`` / ``MIS_TAKEOFF_ALT`` of ``params``,
+100 m without) and levels off there, whatever the companion wants; in GUIDED it climbs or
+descends to the altitude of the last MAV_CMD_GUIDED_CHANGE_ALTITUDE.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import pymap3d
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from companion.link import EventKind, Flavour, Geodetic, Link, LinkConfig, LinkEvent
+from companion.link import EventKind, Flavour, Geodetic, Link, LinkConfig, LinkEvent, start
 from companion.link.transport import open_transport
 from companion.trajectory import Setpoint
 
@@ -31,6 +36,7 @@ EPOCH_S = 1_767_225_600.0
 PX4_OFFBOARD = 6 << 16
 PX4_LOITER = (4 << 16) | (3 << 24)
 PX4_TAKEOFF = (4 << 16) | (2 << 24)
+CLIMB_PER_TICK_M = 2.0  # 20 m/s at the peer's 10 Hz telemetry
 
 
 class PeerAutopilot:
@@ -41,12 +47,15 @@ class PeerAutopilot:
                  custom_mode: int = 0, prearm_after_s: float = 0.0,
                  send_to: tuple[str, int] | None = None,
                  position_en: tuple[float, float] = (0.0, 0.0),
-                 local_origin_en: tuple[float, float] | None = None) -> None:
+                 local_origin_en: tuple[float, float] | None = None,
+                 params: dict[str, float] | None = None, up_m: float | None = None) -> None:
         self.autopilot, self.sysid, self.speedup = autopilot, sysid, speedup
+        self.params = dict(params or {})
         self.armed, self.custom_mode, self.prearm_after_s = armed, custom_mode, prearm_after_s
         self.east_m, self.north_m = position_en
         self.local_origin_en = local_origin_en
-        self.up_m = 100.0 if armed else 0.0
+        self.up_m = (100.0 if armed else 0.0) if up_m is None else up_m
+        self.guided_alt_m: float | None = None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setblocking(False)
@@ -142,10 +151,24 @@ class PeerAutopilot:
         self.send(self.tx.heartbeat_encode(mavlink2.MAV_TYPE_FIXED_WING, self.autopilot, base,
                                            self.custom_mode, mavlink2.MAV_STATE_ACTIVE))
 
+    @property
+    def takeoff_alt_m(self) -> float:
+        ardupilot = self.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
+        return self.params.get("TKOFF_ALT" if ardupilot else "MIS_TAKEOFF_ALT", 100.0)
+
+    def _climb(self) -> None:
+        target = None
+        if self.armed and self.custom_mode in (13, PX4_TAKEOFF):
+            target = self.takeoff_alt_m
+        elif self.armed and self.custom_mode == 15 and self.guided_alt_m is not None:
+            target = self.guided_alt_m
+        if target is not None:
+            step = min(max(target - self.up_m, -CLIMB_PER_TICK_M), CLIMB_PER_TICK_M)
+            self.up_m += step
+
     def _telemetry(self, now: float) -> None:
         boot_ms = int(now * 1000)
-        if self.armed and self.up_m < 100.0 and self.custom_mode in (13, PX4_TAKEOFF):
-            self.up_m = min(self.up_m + 2.0, 100.0)  # climbing at 20 m/s
+        self._climb()
         prearm = mavlink2.MAV_SYS_STATUS_PREARM_CHECK if now >= self.prearm_after_s else 0
         self.send(self.tx.sys_status_encode(mavlink2.MAV_SYS_STATUS_PREARM_CHECK,
                                             mavlink2.MAV_SYS_STATUS_PREARM_CHECK, prearm,
@@ -162,9 +185,23 @@ class PeerAutopilot:
                 boot_ms, self.north_m - on, self.east_m - oe, -self.up_m, 20.0, 0.0, 0.0))
 
     def _handle(self, msg: Any) -> None:
-        if msg.get_msgId() in (mavlink2.MAVLINK_MSG_ID_COMMAND_LONG,
-                               mavlink2.MAVLINK_MSG_ID_COMMAND_INT):
+        if getattr(msg, "target_system", 0) not in (0, self.sysid):
+            return  # for another system on the same link
+        msg_id = msg.get_msgId()
+        if msg_id in (mavlink2.MAVLINK_MSG_ID_COMMAND_LONG, mavlink2.MAVLINK_MSG_ID_COMMAND_INT):
             self._command(msg, (msg.param1, msg.param2, msg.param3))
+        elif msg_id == mavlink2.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
+            self._param_request_read(msg)
+
+    def _param_request_read(self, msg: Any) -> None:
+        names = sorted(self.params)
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+        if msg.param_index >= 0:
+            name = names[msg.param_index] if msg.param_index < len(names) else ""
+        if name in self.params:
+            self.send(self.tx.param_value_encode(name.encode(), self.params[name],
+                                                 mavlink2.MAV_PARAM_TYPE_REAL32, len(names),
+                                                 names.index(name)))
 
     def _command(self, msg: Any, p: tuple[float, float, float]) -> None:
         if msg.command == mavlink2.MAV_CMD_DO_SET_MODE:
@@ -174,6 +211,8 @@ class PeerAutopilot:
                 self.custom_mode = (int(p[1]) << 16) | (int(p[2]) << 24)
         elif msg.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
             self.armed = p[0] == 1.0
+        elif msg.command == mavlink2.MAV_CMD_GUIDED_CHANGE_ALTITUDE:
+            self.guided_alt_m = float(msg.z)
         self.send(self.tx.command_ack_encode(msg.command, mavlink2.MAV_RESULT_ACCEPTED, 0, 0,
                                              0, 0))
         self._heartbeat()
@@ -254,8 +293,8 @@ def test_link_requests_its_telemetry_with_message_intervals() -> None:
 
 def test_px4_offboard_requested_only_after_more_than_1_s_of_setpoints_above_2_hz() -> None:
     with PeerAutopilot(speedup=4.0) as peer, open_link(peer) as link:
-        link.arm_and_start(east_line, altitude_m=100.0, time_origin_s=link.clock.now()
-                           if link.clock.synced else 0.0, timeout_s=15.0)
+        start(link, east_line, altitude_m=100.0, time_origin_s=link.clock.now()
+              if link.clock.synced else 0.0, timeout_s=15.0)
         modes = peer.commands(mavlink2.MAV_CMD_DO_SET_MODE)
         offboard_t = next(t for t, m in modes if int(m.param2) == 6)
         setpoints = [t for t, _ in peer.messages(
@@ -294,8 +333,8 @@ def test_ardupilot_sequence_prearm_takeoff_arm_climb_guided_then_course_speed() 
     with PeerAutopilot(autopilot=ap, speedup=4.0, prearm_after_s=2.0) as peer, \
             open_link(peer) as link:
         link.wait_ready(5.0)
-        link.arm_and_start(east_line, altitude_m=100.0, time_origin_s=link.clock.now(),
-                           timeout_s=15.0)
+        start(link, east_line, altitude_m=100.0, time_origin_s=link.clock.now(),
+              timeout_s=15.0)
         assert wait(lambda: peer.commands(mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING), 3.0)
         modes = [(t, int(m.param2)) for t, m in peer.commands(mavlink2.MAV_CMD_DO_SET_MODE)]
         takeoff_t = next(t for t, n in modes if n == 13)

@@ -28,6 +28,7 @@ from companion.link import (
     Link,
     LinkConfig,
     LinkError,
+    start,
 )
 from companion.trajectory import Setpoint
 
@@ -137,7 +138,7 @@ def test_link_takes_off_hands_over_and_tracks_a_turning_reference_in_the_sitl(
         assert link.wait_ready(10.0) is Flavour(flavor)
         ref = LegTurnLeg(link)
         origin = link.clock.now()
-        link.arm_and_start(ref, altitude_m=100.0, time_origin_s=origin, timeout_s=30.0)
+        start(link, ref, altitude_m=100.0, time_origin_s=origin, timeout_s=30.0)
         samples = fly_and_measure(link, ref, origin, 2 * LEG_S + TURN_S)
         settled = [(c, a) for t, c, a in samples if t > 15.0]
         assert settled
@@ -162,8 +163,8 @@ def test_watchdog_puts_the_sitl_in_loiter_when_the_planner_stalls(flavor: str,
         def stalling(t_s: float) -> Setpoint | None:
             return None if planner_dead.is_set() else ref(t_s)
 
-        link.arm_and_start(stalling, altitude_m=100.0, time_origin_s=link.clock.now(),
-                           timeout_s=30.0)
+        start(link, stalling, altitude_m=100.0, time_origin_s=link.clock.now(),
+              timeout_s=30.0)
         assert link.status is not None and link.status.mode != loiter
         planner_dead.set()
         in_loiter = wait(lambda: bool(link.status and link.status.mode == loiter), 5.0)

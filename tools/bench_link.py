@@ -25,7 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from rich.console import Console
 from rich.table import Table
 
-from companion.link import Geodetic, GuidanceConfig, Link, LinkConfig
+from companion.link import Geodetic, GuidanceConfig, Link, LinkConfig, start
 from companion.trajectory import build_trajectory
 from sim.server import SitlConfig, SitlServer, default_specs
 
@@ -112,7 +112,7 @@ def bench_tracking(flavor: str, speedup: float, settle_s: float) -> dict[str, fl
                                     turn_rate_rad_s=0.9 * params.turn_rate_max_rad_s,
                                     initial_heading_rad=state.course_rad)
             origin = link.clock.now()
-            link.arm_and_start(traj.sample, altitude_m=100.0, time_origin_s=origin)
+            start(link, traj.sample, altitude_m=100.0, time_origin_s=origin)
             cross, along = _measure(link, traj, origin, settle_s)
             lag = link.course_lag_s
     return {"max_cross_m": max(map(abs, cross)), "rms_cross_m": _rms(cross),

@@ -39,6 +39,10 @@ class LinkConfig:
         a busy machine at a high SITL speed-up from looking like a dead planner).
     autopilot_component : int
         Component id of the autopilot (MAV_COMP_ID_AUTOPILOT1 = 1).
+    identify_host_s : float
+        A link that adopts its autopilot's system id listens this many host seconds past
+        the first autopilot HEARTBEAT for others on the same URL before it is ready (a bit
+        more than one HEARTBEAT period of a real autopilot, 1 Hz).
     command_timeout_s, command_retries : float, int
         Host seconds to wait for a COMMAND_ACK, and attempts.
     auto_reengage : bool
@@ -62,6 +66,7 @@ class LinkConfig:
     stall_timeout_s: float = 1.0
     stall_min_host_s: float = 0.5
     autopilot_component: int = 1
+    identify_host_s: float = 1.5
     command_timeout_s: float = 1.0
     command_retries: int = 3
     auto_reengage: bool = True

@@ -5,6 +5,10 @@ Contract
 - :func:`detect_flavour` maps a HEARTBEAT's ``autopilot`` field to a :class:`Flavour`:
   ``MAV_AUTOPILOT_ARDUPILOTMEGA`` (3) => ARDUPILOT, ``MAV_AUTOPILOT_PX4`` (12) => PX4, anything
   else => GENERIC.
+- :func:`decode_param_value` reads PARAM_VALUE's float field as the flavour encodes it
+  (MAVLink parameter protocol): ArduPilot C-casts every value to float; PX4 copies the bytes
+  of an integer parameter into the field (bytewise), so an INT32 5 arrives as the float whose
+  bit pattern is the integer 5.
 - :data:`MODES` gives, per flavour, the ``(base_mode, custom_mode, custom_sub_mode)`` arguments
   of ``MAV_CMD_DO_SET_MODE`` for the modes the link needs (``control``: the mode in which the
   companion steers, ``loiter``, ``takeoff``, ``rtl``) and how a HEARTBEAT ``custom_mode`` is
@@ -22,12 +26,14 @@ mode numbers (``MAV_CMD_DO_SET_MODE`` with the custom-mode flag) and its setpoin
 from __future__ import annotations
 
 import enum
+import struct
 from dataclasses import dataclass
 
 __all__ = [
     "MODES",
     "Flavour",
     "ModeSpec",
+    "decode_param_value",
     "detect_flavour",
     "heartbeat_custom_mode",
     "mode_by_name",
@@ -37,6 +43,8 @@ __all__ = [
 _MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 _MAV_AUTOPILOT_PX4 = 12
 _CUSTOM_MODE_ENABLED = 1  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+#: MAV_PARAM_TYPE of the integers up to 32 bits -> struct format of their low bytes.
+_BYTEWISE_INTS = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
 
 
 class Flavour(enum.Enum):
@@ -45,6 +53,11 @@ class Flavour(enum.Enum):
     ARDUPILOT = "ardupilot"
     PX4 = "px4"
     GENERIC = "generic"
+
+    @property
+    def title(self) -> str:
+        """The autopilot's own spelling, for messages: ArduPilot, PX4, generic."""
+        return {"ardupilot": "ArduPilot", "px4": "PX4"}.get(self.value, self.value)
 
 
 @dataclass(frozen=True)
@@ -145,3 +158,17 @@ def mode_name(flavour: Flavour, custom_mode: int) -> str:
 def mode_by_name(flavour: Flavour, name: str) -> ModeSpec | None:
     """The flavour's mode called ``name`` (e.g. ``"LOITER"``, ``"AUTO.LOITER"``), or None."""
     return _TABLES[flavour].get(name)
+
+
+def decode_param_value(flavour: Flavour, raw: float, param_type: int) -> float:
+    """The value a PARAM_VALUE's ``param_value`` field stands for (see the module docstring).
+
+    PX4 (and GENERIC, driven like PX4) integer types 1-6 (UINT8 .. INT32) are read from the
+    field's bytes; every other case is the float itself.
+    """
+    fmt = _BYTEWISE_INTS.get(param_type)
+    if flavour is Flavour.ARDUPILOT or fmt is None:
+        return float(raw)
+    packed = struct.pack("<f", raw)
+    size = struct.calcsize(fmt)
+    return float(struct.unpack(fmt, packed[:size])[0])

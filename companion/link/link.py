@@ -1,19 +1,41 @@
-"""The companion's MAVLink link to one autopilot.
+"""The companion's MAVLink link to one autopilot: connection, telemetry, clock, stream, commands.
+
+Layering
+--------
+The middle layer of :mod:`companion.link`. It imports only the bottom modules (transport,
+telemetry, clock, flavour, guidance, config, events, signing, streaming) and is imported by
+the flavour sequences on top (:mod:`~companion.link.params`,
+:mod:`~companion.link.sequences`, :mod:`~companion.link.flight`), never the other way: it
+offers the primitives (commands, modes, arming, the stream, parameter requests and the
+PARAM_VALUE cache); the sequences that chain them per flavour live above it.
 
 Contract
 --------
-``Link.open(url, sysid, ...)`` opens any endpoint pymavlink accepts (see
+``Link.open(url, sysid=None, ...)`` opens any endpoint pymavlink accepts (see
 :mod:`companion.link.transport`) and speaks MAVLink 2 with the explicit ``ardupilotmega``
-dialect as system ``sysid`` (the vehicle's), component 191 (MAV_COMP_ID_ONBOARD_COMPUTER),
-sending HEARTBEAT ``MAV_TYPE_ONBOARD_CONTROLLER`` at 1 Hz (of autopilot time, at least 1 Hz
-of host time). One I/O thread receives, dispatches by message id (a table, not string
-compares), sends heartbeats and runs the watchdogs; one stream thread calls the setpoint
-source and sends setpoints. Other threads (the agent) call the blocking facade methods.
+dialect as component 191 (MAV_COMP_ID_ONBOARD_COMPUTER), sending HEARTBEAT
+``MAV_TYPE_ONBOARD_CONTROLLER`` at 1 Hz (of autopilot time, at least 1 Hz of host time).
+One I/O thread receives, dispatches by message id (a table, not string compares), sends
+heartbeats and runs the watchdogs; one stream thread calls the setpoint source and sends
+setpoints. Other threads (the agent) call the blocking facade methods.
+
+Identity
+    The companion speaks as the system id of its autopilot. With ``sysid`` given, that one;
+    with ``sysid=None`` the link *adopts* the system of the first autopilot HEARTBEAT it hears
+    (component ``autopilot_component``, type not GCS / onboard controller / gimbal / ADS-B /
+    camera); until then its own HEARTBEATs go out as system 255 (so an autopilot that waits
+    to hear from a client, e.g. behind ``udpout:``, starts talking). :meth:`Link.wait_ready`
+    of an adopting link listens ``identify_host_s`` host seconds past the first autopilot
+    HEARTBEAT, and raises :class:`LinkError` naming every system it heard when more than one
+    autopilot answers on the URL ("two autopilots answer on udpin:...: system 1 (ArduPilot)
+    and system 2 (PX4); pick one with --sysid"); with ``sysid`` given and only other systems
+    heard, its error names them too.
 
 In
     Autopilot telemetry: HEARTBEAT (flavour, armed, mode), SYS_STATUS (pre-arm health),
     SYSTEM_TIME (mission clock), GLOBAL_POSITION_INT (pose), LOCAL_POSITION_NED (PX4 local
-    origin), ATTITUDE, VFR_HUD, HOME_POSITION, COMMAND_ACK, STATUSTEXT. Only packets of
+    origin), ATTITUDE, VFR_HUD, HOME_POSITION, COMMAND_ACK, STATUSTEXT, PARAM_VALUE. Only
+    packets of
     system ``sysid``, component ``autopilot_component`` are accepted; anything else -- other
     systems, bad CRC, random bytes, unknown ids, unsigned packets while signing is on -- is
     dropped and counted (:attr:`Link.counters`), never raised.
@@ -40,6 +62,13 @@ Watchdogs (not blind re-sending)
       active, the control mode is requested again (``auto_reengage``). A mode change while
       the link is up (a pilot taking over) is reported as CONTROL_LOST and never overridden.
 
+Parameters
+    :meth:`Link.request_param` sends PARAM_REQUEST_READ by name (``param_index`` -1, the id
+    NUL-padded to 16 characters); every PARAM_VALUE of the autopilot lands, decoded for the
+    flavour (:func:`~companion.link.flavour.decode_param_value`), in a cache read with
+    :meth:`Link.param`. Retries and timeouts are the caller's
+    (:func:`companion.link.params.read_params`).
+
 Signing
     With ``signing_key`` (see :func:`companion.link.signing.load_signing_key`) every outgoing
     packet is signed and every incoming packet without a valid signature is refused.
@@ -57,7 +86,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Self
 
 import msgspec
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -69,6 +98,7 @@ from companion.link.flavour import (
     MODES,
     Flavour,
     ModeSpec,
+    decode_param_value,
     detect_flavour,
     heartbeat_custom_mode,
     mode_by_name,
@@ -81,6 +111,7 @@ from companion.link.telemetry import (
     AutopilotStatus,
     Geodetic,
     LinkCounters,
+    ParamValue,
     VehicleState,
     vehicle_state_from_global_position,
 )
@@ -91,6 +122,9 @@ __all__ = ["Link", "LinkConfig", "LinkError", "SetpointSource", "TrackingError"]
 log = logging.getLogger(__name__)
 
 COMPONENT_ID = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+#: The companion's system id while it has not yet adopted its autopilot's.
+UNADOPTED_SYSID = 255
+_PARAM_ID_LEN = 16
 _PREARM_BIT = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
 _ARMED_FLAG = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
 _NOT_AUTOPILOTS = {
@@ -125,8 +159,9 @@ class Link:
     def __init__(
         self,
         transport: Transport,
-        sysid: int,
+        sysid: int | None = None,
         *,
+        url: str = "",
         home: Geodetic | None = None,
         signing_key: bytes | None = None,
         config: LinkConfig | None = None,
@@ -135,7 +170,10 @@ class Link:
         wall_clock: Callable[[], float] = time.time,
     ) -> None:
         self._transport = transport
-        self.sysid = sysid
+        #: The autopilot's (and so the companion's) system id; 0 until adopted.
+        self.sysid = sysid or 0
+        self.sysid_pinned = sysid is not None
+        self.url = url or "the link"
         self.config = config or LinkConfig()
         self._monotonic = monotonic
         self._on_event = on_event
@@ -146,11 +184,13 @@ class Link:
         self._lock = threading.RLock()
         self._tx_lock = threading.Lock()
         self._acks: dict[int, tuple[int, float]] = {}
-        self._params: dict[str, tuple[float, float]] = {}
+        self._params: dict[str, ParamValue] = {}
+        self._heard: dict[int, tuple[Flavour, float]] = {}  # autopilot sysid -> first HEARTBEAT
         self._ack_cond = threading.Condition(self._lock)
         self._counters = LinkCounters()
-        self._tx = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=COMPONENT_ID)
-        self._rx = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=COMPONENT_ID)
+        own = sysid if sysid is not None else UNADOPTED_SYSID
+        self._tx = mavlink2.MAVLink(None, srcSystem=own, srcComponent=COMPONENT_ID)
+        self._rx = mavlink2.MAVLink(None, srcSystem=own, srcComponent=COMPONENT_ID)
         self._rx.robust_parsing = True
         self.signing = signing_key is not None
         if signing_key is not None:
@@ -179,7 +219,7 @@ class Link:
             mavlink2.MAVLINK_MSG_ID_STATUSTEXT: self._on_statustext,
             mavlink2.MAVLINK_MSG_ID_PARAM_VALUE: self._on_param_value,
         }
-        self._io_thread = threading.Thread(target=self._io_loop, name=f"link-io-{sysid}",
+        self._io_thread = threading.Thread(target=self._io_loop, name=f"link-io-{url or sysid}",
                                            daemon=True)
         self._streamer = SetpointStreamer(self, monotonic=monotonic)
         self._io_thread.start()
@@ -191,23 +231,24 @@ class Link:
     def open(
         cls,
         url: str,
-        sysid: int,
+        sysid: int | None = None,
         *,
         baud: int = 115200,
         home: Geodetic | None = None,
         signing_key: bytes | None = None,
         config: LinkConfig | None = None,
         on_event: Callable[[LinkEvent], None] | None = None,
-    ) -> Link:
-        """Open ``url`` (udpin:/udpout:/tcp:/serial device) as system ``sysid``, component 191.
+    ) -> Self:
+        """Open ``url`` (udpin:/udpout:/tcp:/serial device) as component 191 of the autopilot.
 
         Parameters
         ----------
         url : str
             pymavlink connection string, e.g. ``udpout:127.0.0.1:14550``, ``tcp:host:5760``,
             ``/dev/ttyACM0`` (with ``baud``).
-        sysid : int
-            The vehicle's (and so the companion's) MAVLink system id.
+        sysid : int, optional
+            The autopilot's (and so the companion's) MAVLink system id; None (default):
+            adopt the system of the autopilot that answers on ``url`` (module docstring).
         home : Geodetic, optional
             The mission home that ENU positions are measured from; default: the autopilot's
             HOME_POSITION.
@@ -218,11 +259,12 @@ class Link:
             Called (on the link's threads: keep it short) with every :class:`LinkEvent`, in
             addition to :attr:`events`.
         """
-        transport = open_transport(url, baud=baud, sysid=sysid, component=COMPONENT_ID)
-        return cls(transport, sysid, home=home, signing_key=signing_key, config=config,
+        transport = open_transport(url, baud=baud, sysid=sysid or UNADOPTED_SYSID,
+                                   component=COMPONENT_ID)
+        return cls(transport, sysid, url=url, home=home, signing_key=signing_key, config=config,
                    on_event=on_event)
 
-    def __enter__(self) -> Link:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -315,30 +357,43 @@ class Link:
         with self._lock:
             return msgspec.structs.replace(self._counters, tx_setpoints=self._streamer.sent)
 
+    @property
+    def heard_autopilots(self) -> dict[int, Flavour]:
+        """Every autopilot system whose HEARTBEAT arrived on this URL, with its flavour."""
+        with self._lock:
+            return {sysid: flavour for sysid, (flavour, _) in self._heard.items()}
+
     def wait_ready(self, timeout_s: float = 30.0, *, require_unix_time: bool = True) -> Flavour:
         """Block until HEARTBEAT, clock (rate and, by default, Unix time) and position are in.
 
         The Unix time (SYSTEM_TIME.time_unix_usec, GPS time on a real autopilot) is the
         time base vehicles share for a common TOT; without it :meth:`MissionClock.now` runs
-        on the autopilot's boot time.
+        on the autopilot's boot time. A link that adopts its autopilot's system id also
+        listens ``config.identify_host_s`` past the first autopilot HEARTBEAT for others.
 
         Raises
         ------
         LinkError
-            If that does not happen within ``timeout_s`` host seconds; the message names
-            what is missing.
+            If that does not happen within ``timeout_s`` host seconds (the message names
+            what is missing), or when more than one autopilot answers on the URL and no
+            ``sysid`` picked one (the message names each system heard).
         """
         def checks() -> list[tuple[str, bool]]:
             return [("heartbeat", self._status is not None),
+                    ("second look for other autopilots", self._identified()),
                     ("clock rate", self.clock.rate_known),
                     ("Unix time (no GPS time yet?)",
                      self.clock.has_unix or not require_unix_time),
                     ("position", self._state is not None)]
 
-        if not self.wait_for(lambda: all(ok for _, ok in checks()), timeout_s):
+        ready = self.wait_for(lambda: all(ok for _, ok in checks()), timeout_s)
+        problem = self._identity_problem()
+        if problem is not None:
+            raise LinkError(problem)
+        if not ready:
             missing = [name for name, ok in checks() if not ok]
-            raise LinkError(f"autopilot {self.sysid} not ready after {timeout_s} s: "
-                            f"no {', '.join(missing)}")
+            raise LinkError(f"autopilot {self.sysid or '(none yet)'} on {self.url} not ready "
+                            f"after {timeout_s} s: no {', '.join(missing)}")
         flavour = self.flavour
         assert flavour is not None
         return flavour
@@ -434,21 +489,6 @@ class Link:
         if loiter and self.in_control():
             self._request_mode(MODES[self._flavour_or_generic()]["loiter"], "stop_stream")
 
-    def engage(self, *, timeout_s: float = 10.0) -> None:
-        """Enter the control mode (GUIDED / OFFBOARD) with a stream already running.
-
-        PX4 / generic: waits until setpoints have flowed for more than 1 s of autopilot
-        time (its OFFBOARD precondition) first.
-        """
-        if not self._streamer.active:
-            raise LinkError("engage() needs an active stream()")
-        from companion.link.sequences import OFFBOARD_PRESTREAM_S
-
-        if self._flavour_or_generic() is not Flavour.ARDUPILOT and not self.wait_for(
-                lambda: self.streamed_for_s() > OFFBOARD_PRESTREAM_S, timeout_s):
-            raise LinkError("setpoints did not flow for 1 s before OFFBOARD")
-        self.set_mode("control", timeout_s=timeout_s)
-
     def set_param(self, name: str, value: float, *, timeout_s: float = 2.0) -> bool:
         """PARAM_SET ``name`` (REAL32) and wait for its PARAM_VALUE echo.
 
@@ -461,27 +501,36 @@ class Link:
 
         def echoed() -> bool:
             got = self._params.get(name)
-            return got is not None and got[1] >= sent_at and abs(got[0] - value) < 1e-3
+            return got is not None and got.host_s >= sent_at and abs(got.value - value) < 1e-3
 
         return self.wait_for(echoed, timeout_s)
 
-    def arm_and_start(self, source: SetpointSource, *, altitude_m: float,
-                      takeoff_alt_m: float | None = None, time_origin_s: float = 0.0,
-                      timeout_s: float = 120.0) -> None:
-        """Flavour-specific take-off (when disarmed on the ground) and hand-over.
+    def request_param(self, name: str) -> float:
+        """Send PARAM_REQUEST_READ for ``name`` (by id: ``param_index`` -1); the host time sent.
 
-        See :func:`companion.link.sequences.start` for the sequences. ``time_origin_s`` as
-        in :meth:`stream` (default 0: the source gets the mission-clock time).
+        The answer (a PARAM_VALUE, if the autopilot has that parameter) lands in the cache
+        read by :meth:`param`; an autopilot without it says nothing.
 
         Raises
         ------
         LinkError
-            On a refused command or a timeout (``timeout_s`` host seconds per stage).
+            ``name`` is longer than MAVLink's 16-character ``param_id`` or not ASCII.
         """
-        from companion.link.sequences import start
+        try:
+            param_id = name.encode("ascii")
+        except UnicodeEncodeError:
+            raise LinkError(f"parameter name {name!r} is not ASCII") from None
+        if not param_id or len(param_id) > _PARAM_ID_LEN:
+            raise LinkError(f"parameter name {name!r}: 1 to {_PARAM_ID_LEN} characters")
+        sent_at = self._monotonic()
+        self.send(self._tx.param_request_read_encode(
+            self.sysid, self.config.autopilot_component, param_id, -1))
+        return sent_at
 
-        start(self, source, altitude_m=altitude_m, takeoff_alt_m=takeoff_alt_m,
-              time_origin_s=time_origin_s, timeout_s=timeout_s)
+    def param(self, name: str) -> ParamValue | None:
+        """The latest PARAM_VALUE of ``name`` the autopilot sent, or None."""
+        with self._lock:
+            return self._params.get(name)
 
     def streamed_for_s(self) -> float:
         """Autopilot seconds since the current stream's first setpoint was sent (0: none)."""
@@ -669,6 +718,10 @@ class Link:
             if msg_id == mavlink2.MAVLINK_MSG_ID_UNKNOWN:
                 self._counters.rx_unknown += 1
                 return
+            if (msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT
+                    and msg.get_srcComponent() == self.config.autopilot_component
+                    and msg.type not in _NOT_AUTOPILOTS):
+                self._hear_autopilot(msg.get_srcSystem(), msg.autopilot, host_s)
             if (msg.get_srcSystem() != self.sysid
                     or msg.get_srcComponent() != self.config.autopilot_component):
                 self._counters.rx_foreign += 1
@@ -683,6 +736,43 @@ class Link:
             log.exception("link %d: cannot handle message id %d", self.sysid, msg_id)
             with self._lock:
                 self._counters.rx_corrupt += 1
+
+    def _hear_autopilot(self, sysid: int, autopilot: int, host_s: float) -> None:
+        """Note an autopilot HEARTBEAT of any system; adopt the first one (lock held)."""
+        if sysid in self._heard:
+            return
+        flavour = detect_flavour(autopilot)
+        self._heard[sysid] = (flavour, host_s)
+        if not self.sysid:
+            self.sysid = sysid
+            self._tx.srcSystem = sysid  # from now on the companion speaks as its autopilot
+            log.info("link on %s: adopted system %d (%s)", self.url, sysid, flavour.title)
+        elif sysid != self.sysid:
+            log.warning("link on %s: system %d (%s) also answers; it is ignored", self.url,
+                        sysid, flavour.title)
+
+    def _identified(self) -> bool:
+        """True when the system id is settled: pinned, or adopted and listened for others."""
+        if self.sysid_pinned:
+            return True
+        with self._lock:
+            first = self._heard.get(self.sysid)
+        return first is not None and (
+            self._monotonic() - first[1] >= self.config.identify_host_s)
+
+    def _identity_problem(self) -> str | None:
+        """Why the autopilots heard on the URL leave the system id open, or None."""
+        heard = self.heard_autopilots
+        others = {s: f for s, f in heard.items() if s != self.sysid}
+        names = [f"system {s} ({f.title})" for s, f in sorted(heard.items())]
+        listed = names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+        if not self.sysid_pinned and others:
+            count = "two" if len(heard) == 2 else str(len(heard))
+            return f"{count} autopilots answer on {self.url}: {listed}; pick one with --sysid"
+        if self.sysid_pinned and others and self.sysid not in heard:
+            return (f"no autopilot system {self.sysid} on {self.url}: heard only {listed}; "
+                    f"pick one of those with --sysid, or none to adopt it")
+        return None
 
     def _periodic(self, host_s: float) -> None:
         self._check_link(host_s)
@@ -831,10 +921,16 @@ class Link:
             self._emit(EventKind.COMMAND_REFUSED, f"command {msg.command} result {msg.result}")
 
     def _on_param_value(self, msg: Any, host_s: float) -> None:
-        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(
-            "ascii", "replace")
+        raw = msg.param_id
+        name = raw if isinstance(raw, str) else bytes(raw).decode("ascii", "replace")
+        name = name.split("\x00", 1)[0]  # NUL-padded below 16 characters, bare at 16
+        value = decode_param_value(self._flavour_or_generic(), float(msg.param_value),
+                                   int(msg.param_type))
+        param = ParamValue(name=name, value=value, param_type=int(msg.param_type),
+                           index=int(msg.param_index), count=int(msg.param_count),
+                           host_s=host_s)
         with self._lock:
-            self._params[name.rstrip("\x00")] = (float(msg.param_value), host_s)
+            self._params[name] = param
             self._ack_cond.notify_all()
 
     def _on_statustext(self, msg: Any, host_s: float) -> None:

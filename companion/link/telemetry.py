@@ -9,6 +9,8 @@ Everything the link reads from the autopilot lands in one of these frozen msgspe
   ``t_s`` on the :class:`~companion.link.clock.MissionClock` timescale (the autopilot's Unix
   time) from the message's own ``time_boot_ms``;
 - :class:`AutopilotStatus` -- flavour, armed, mode (number and name), pre-arm health;
+- :class:`ParamValue` -- one PARAM_VALUE: the parameter's name (param_id without its NUL
+  padding), its value decoded for the flavour's encoding, type, index and arrival (host s);
 - :class:`LinkCounters` -- what arrived, what was dropped and why.
 
 The conversion functions are pure: a decoded pymavlink message's fields in, a Struct out.
@@ -28,6 +30,7 @@ __all__ = [
     "AutopilotStatus",
     "Geodetic",
     "LinkCounters",
+    "ParamValue",
     "VehicleState",
     "vehicle_state_from_global_position",
 ]
@@ -76,6 +79,17 @@ class AutopilotStatus(msgspec.Struct, frozen=True):
     mode: str
     system_status: int
     prearm_ok: bool | None = None  # None until a SYS_STATUS arrived
+
+
+class ParamValue(msgspec.Struct, frozen=True):
+    """One PARAM_VALUE from the autopilot (value already decoded: see ``decode_param_value``)."""
+
+    name: str
+    value: float
+    param_type: int  # MAV_PARAM_TYPE
+    index: int  # param_index (65535: not part of the indexed list)
+    count: int  # param_count
+    host_s: float  # host monotonic seconds at arrival
 
 
 class LinkCounters(msgspec.Struct):

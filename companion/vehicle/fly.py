@@ -5,12 +5,23 @@ Options (units in names)::
     --uav ID                 the vehicle of the mission this process flies
     --mavlink URL            its autopilot: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT,
                              or a serial device (with --baud)
+    --sysid N                the autopilot's MAVLink system id (SYSID_THISMAV / MAV_SYS_ID);
+                             default: adopt the one autopilot that answers on --mavlink (two
+                             answering is an error that names both). The companion speaks as
+                             system N, component 191. (A mission's [[uav]] sysid only numbers
+                             the bundled SITL's vehicles.)
     --solo                   plan alone (no Zenoh): fly every target in turn
     --zenoh-listen/--zenoh-connect/--zenoh-config ...   the team's Zenoh session
     --signing-key FILE       MAVLink 2 signing (unsigned packets are then refused)
     --out DIR                DIR/vehicles/ID.json (report), ID.status.json, DIR/rrd/ID.rrd
     --recording-id RID       rerun recording id shared by every process of one mission
     --lead-s S               epoch start after its triggering event (mission seconds)
+
+After connecting, the autopilot's limits are read (PARAM_REQUEST_READ: airspeed range,
+roll limit, take-off altitude, loiter radius) and checked against the mission's vehicle
+(:func:`companion.link.check_limits`): a mission speed outside the autopilot's airspeed range,
+or a turn rate its roll limit does not allow at the mission's top speed, is bad input (exit
+2, both values named); the safe mismatches are logged as warnings.
 
 Exit codes: 0 every target visited, 1 the mission stopped (reason in the report and on
 stderr), 2 bad input.
@@ -27,9 +38,17 @@ import types
 from pathlib import Path
 from typing import Any
 
-from companion.link import GuidanceConfig, Link, LinkConfig, load_signing_key
+from companion.link import (
+    FlightLink,
+    GuidanceConfig,
+    LimitsError,
+    LinkConfig,
+    LinkError,
+    check_limits,
+    load_signing_key,
+)
 from companion.link.telemetry import Geodetic
-from companion.mission import Mission, MissionError, load_mission
+from companion.mission import Mission, MissionError, Uav, load_mission
 from companion.vehicle.agent import Agent, AgentConfig, SoloChannel
 
 __all__ = ["register", "run"]
@@ -43,6 +62,13 @@ def register(sub: Any) -> None:
     p.add_argument("--uav", required=True, help="id of the vehicle this process flies")
     p.add_argument("--mavlink", required=True, metavar="URL", help="autopilot MAVLink endpoint")
     p.add_argument("--baud", type=int, default=115200, help="serial baud rate")
+    p.add_argument(
+        "--sysid",
+        type=_sysid,
+        default=None,
+        metavar="N",
+        help="the autopilot's MAVLink system id (default: adopt the one that answers)",
+    )
     p.add_argument("--solo", action="store_true", help="plan alone, without Zenoh")
     p.add_argument("--signing-key", type=Path, default=None, metavar="FILE")
     p.add_argument("--out", type=Path, default=None, metavar="DIR")
@@ -52,6 +78,13 @@ def register(sub: Any) -> None:
     p.add_argument("--max-mission-s", type=float, default=7200.0)
     _add_zenoh(p)
     p.set_defaults(func=run)
+
+
+def _sysid(text: str) -> int:
+    value = int(text)
+    if not 1 <= value <= 254:
+        raise argparse.ArgumentTypeError(f"{value}: a MAVLink system id is 1 to 254")
+    return value
 
 
 def _add_zenoh(p: argparse.ArgumentParser) -> None:
@@ -109,9 +142,9 @@ def run(args: argparse.Namespace) -> int:
     home = Geodetic(
         mission.mission.home.lat_deg, mission.mission.home.lon_deg, mission.mission.home.alt_m
     )
-    link = Link.open(
+    link = FlightLink.open(
         args.mavlink,
-        mission.sysid(uav.id),
+        args.sysid,
         baud=args.baud,
         home=home,
         signing_key=key,
@@ -124,6 +157,11 @@ def run(args: argparse.Namespace) -> int:
             ),
         ),
     )
+    try:
+        check_autopilot(link, uav)
+    except BaseException:
+        link.close(hand_back=False)
+        raise
     channel = SoloChannel(uav.id) if args.solo else open_team_channel(args, mission, uav.id)
     mission_log = _open_log(args, uav.id)
     agent = Agent(
@@ -149,6 +187,24 @@ def run(args: argparse.Namespace) -> int:
     if code != 0:
         print(f"companion fly {uav.id}: {agent.status}: {agent.reason}", file=sys.stderr)
     return code
+
+
+def check_autopilot(link: FlightLink, uav: Uav, *, ready_timeout_s: float = 10.0) -> None:
+    """Check the mission vehicle against the autopilot's limits; log the warnings.
+
+    A link that does not get ready here is left for the agent, which reports why. Raises
+    MissionError (exit 2) on a limit the mission exceeds.
+    """
+    try:
+        link.wait_ready(ready_timeout_s)
+    except LinkError:
+        return
+    try:
+        warnings = check_limits(link.read_limits(), uav)
+    except LimitsError as exc:
+        raise MissionError("(autopilot)", f"uav {uav.id}", link.url, str(exc)) from None
+    for warning in warnings:
+        log.warning("%s", warning)
 
 
 def _open_log(args: argparse.Namespace, uav_id: str) -> Any:
