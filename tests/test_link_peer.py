@@ -27,7 +27,17 @@ import pymap3d
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from companion.link import EventKind, Flavour, Geodetic, Link, LinkConfig, LinkEvent, start
+from companion.link import (
+    EventKind,
+    Flavour,
+    Geodetic,
+    Link,
+    LinkConfig,
+    LinkError,
+    LinkEvent,
+    start,
+)
+from companion.link.sequences import wait_takeoff
 from companion.link.transport import open_transport
 from companion.trajectory import Setpoint
 
@@ -56,6 +66,8 @@ class PeerAutopilot:
         self.local_origin_en = local_origin_en
         self.up_m = (100.0 if armed else 0.0) if up_m is None else up_m
         self.guided_alt_m: float | None = None
+        self.mode_altitudes: list[tuple[int, float]] = []  # (custom_mode asked, up_m then)
+        self.drop_param_requests = 0  # this many PARAM_REQUEST_READ are lost on the way
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setblocking(False)
@@ -194,6 +206,9 @@ class PeerAutopilot:
             self._param_request_read(msg)
 
     def _param_request_read(self, msg: Any) -> None:
+        if self.drop_param_requests > 0:
+            self.drop_param_requests -= 1
+            return
         names = sorted(self.params)
         name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
         if msg.param_index >= 0:
@@ -209,6 +224,7 @@ class PeerAutopilot:
                 self.custom_mode = int(p[1])
             else:
                 self.custom_mode = (int(p[1]) << 16) | (int(p[2]) << 24)
+            self.mode_altitudes.append((self.custom_mode, self.up_m))
         elif msg.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
             self.armed = p[0] == 1.0
         elif msg.command == mavlink2.MAV_CMD_GUIDED_CHANGE_ALTITUDE:
@@ -352,6 +368,76 @@ def test_ardupilot_sequence_prearm_takeoff_arm_climb_guided_then_course_speed() 
         assert int(heading[0][1].param1) == mavlink2.HEADING_TYPE_COURSE_OVER_GROUND
         assert 0.0 <= heading[-1][1].param2 < 360.0
         assert not peer.messages(mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED)
+
+
+ARDUPILOT = mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+
+def test_ardupilot_takes_off_to_its_own_tkoff_alt_then_climbs_to_the_mission_altitude() -> None:
+    """ArduPlane's TAKEOFF levels off at TKOFF_ALT (50 m) although the mission wants 90 m:
+    the companion waits for 50, not 90, then GUIDED and 43001 to 90 m."""
+    with PeerAutopilot(autopilot=ARDUPILOT, speedup=4.0, params={"TKOFF_ALT": 50.0}) as peer, \
+            open_link(peer) as link:
+        started = start(link, east_line, altitude_m=90.0, time_origin_s=0.0, timeout_s=15.0)
+        assert started.took_off and started.takeoff_alt_m == 50.0
+        guided_up = next(up for mode, up in peer.mode_altitudes if mode == 15)
+        assert 47.0 <= guided_up <= 50.0
+        alt = peer.commands(mavlink2.MAV_CMD_GUIDED_CHANGE_ALTITUDE)
+        assert alt and alt[0][1].z == pytest.approx(90.0)
+        assert not peer.messages(mavlink2.MAVLINK_MSG_ID_PARAM_SET)  # its TKOFF_ALT is its own
+        assert wait(lambda: peer.up_m >= 89.0, 5.0), peer.up_m
+
+
+def test_ardupilot_take_off_ends_at_the_level_off_when_tkoff_alt_is_not_reported() -> None:
+    with PeerAutopilot(autopilot=ARDUPILOT, speedup=4.0) as peer, open_link(peer) as link:
+        started = start(link, east_line, altitude_m=150.0, time_origin_s=0.0, timeout_s=20.0)
+        assert started.took_off and started.takeoff_alt_m is None
+        guided_up = next(up for mode, up in peer.mode_altitudes if mode == 15)
+        assert guided_up == pytest.approx(100.0)  # where the peer's own take-off levelled off
+
+
+def test_px4_takes_off_to_mis_takeoff_alt_and_its_setpoints_carry_the_mission_altitude() -> None:
+    with PeerAutopilot(speedup=4.0, params={"MIS_TAKEOFF_ALT": 40.0}) as peer, \
+            open_link(peer) as link:
+        started = start(link, east_line, altitude_m=90.0, time_origin_s=0.0, timeout_s=15.0)
+        assert started.took_off and started.takeoff_alt_m == 40.0
+        offboard_up = next(up for mode, up in peer.mode_altitudes if mode == PX4_OFFBOARD)
+        assert 37.0 <= offboard_up <= 40.0
+        _, sp = peer.messages(mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED)[-1]
+        assert sp.z == pytest.approx(-90.0)
+
+
+@pytest.mark.parametrize(
+    ("autopilot", "mode", "control"),
+    [(ARDUPILOT, 12, 15), (ARDUPILOT, 13, 15), (mavlink2.MAV_AUTOPILOT_PX4, PX4_LOITER,
+                                                 PX4_OFFBOARD)],
+    ids=["ardupilot-loiter", "ardupilot-takeoff", "px4-loiter"],
+)
+def test_an_airborne_vehicle_in_any_mode_is_adopted_without_a_take_off(
+        autopilot: int, mode: int, control: int) -> None:
+    with PeerAutopilot(autopilot=autopilot, armed=True, custom_mode=mode, speedup=4.0) as peer, \
+            open_link(peer) as link:
+        started = start(link, east_line, altitude_m=100.0, time_origin_s=0.0, timeout_s=15.0)
+        assert not started.took_off
+        assert [m for m, _ in peer.mode_altitudes] == [control]  # no TAKEOFF asked for
+        assert not peer.commands(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM)
+        assert not peer.messages(mavlink2.MAVLINK_MSG_ID_PARAM_REQUEST_READ)
+
+
+def test_an_armed_vehicle_still_on_the_ground_takes_off() -> None:
+    with PeerAutopilot(autopilot=ARDUPILOT, armed=True, up_m=0.0, speedup=4.0,
+                       params={"TKOFF_ALT": 30.0}) as peer, open_link(peer) as link:
+        started = start(link, east_line, altitude_m=100.0, time_origin_s=0.0, timeout_s=15.0)
+        assert started.took_off
+        assert [m for m, _ in peer.mode_altitudes] == [13, 15]
+
+
+def test_a_take_off_that_never_climbs_fails_naming_where_it_got_to() -> None:
+    with PeerAutopilot(autopilot=ARDUPILOT, speedup=4.0, params={"TKOFF_ALT": 50.0}) as peer, \
+            open_link(peer) as link:
+        link.wait_ready(5.0)  # disarmed on the ground: it never climbs
+        with pytest.raises(LinkError, match=r"take-off did not reach 50 m within 2.0 s \(at 0 m\)"):
+            wait_takeoff(link, 50.0, 2.0)
 
 
 def _stalling_sources() -> dict[str, Callable[[float], Setpoint | None]]:
