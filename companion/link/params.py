@@ -223,12 +223,12 @@ def check_limits(limits: AutopilotLimits, uav: VehicleLimits) -> list[str]:
     warnings: list[str] = []
     me = f"mission {uav.id}"
 
-    def name(field: str) -> str:
-        return limits.names.get(field) or "/".join(n for n, _ in LIMIT_PARAMS[
-            limits.flavour][field])
+    def name(field: str) -> str:  # the parameter read, or the flavour's newest name
+        return limits.names.get(field) or LIMIT_PARAMS[limits.flavour][field][0][0]
 
     def missing(field: str, what: str) -> None:
-        warnings.append(f"autopilot did not report {name(field)}: {me} {what} not checked")
+        asked = " or ".join(n for n, _ in LIMIT_PARAMS[limits.flavour][field])
+        warnings.append(f"autopilot did not report {asked}: {me} {what} not checked")
 
     if limits.airspeed_max_mps is None:
         missing("airspeed_max_mps", "speed_max_mps")
