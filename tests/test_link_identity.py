@@ -1,0 +1,86 @@
+"""Which autopilot a link speaks for: adopt the one that answers, or the one ``sysid`` picks.
+
+Two test peers (:class:`tests.test_link_peer.PeerAutopilot`) answer on one ``udpin:`` port, as
+two autopilots behind one router would; the bundled SITL is started with a non-default
+system id.
+"""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from companion.link import Flavour, Link, LinkError
+from tests.test_link_peer import ARDUPILOT, HOME, PX4_LOITER, PeerAutopilot, wait
+
+server = pytest.importorskip("sim.server")
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+@contextmanager
+def _two_autopilots_on_one_port() -> Iterator[tuple[str, PeerAutopilot, PeerAutopilot]]:
+    port = _free_udp_port()
+    to = ("127.0.0.1", port)
+    with PeerAutopilot(autopilot=ARDUPILOT, sysid=1, send_to=to) as ardupilot, \
+            PeerAutopilot(sysid=2, send_to=to) as px4:
+        yield f"udpin:127.0.0.1:{port}", ardupilot, px4
+
+
+def _heartbeats_from(peer: PeerAutopilot, sysid: int) -> list[object]:
+    return [m for _, m in peer.messages(mavlink2.MAVLINK_MSG_ID_HEARTBEAT)
+            if (m.get_srcSystem(), m.get_srcComponent()) == (sysid, 191)]
+
+
+def test_a_link_adopts_the_system_id_of_the_autopilot_it_hears() -> None:
+    with PeerAutopilot(sysid=7) as peer, Link.open(peer.url, home=HOME) as link:
+        assert link.wait_ready(5.0) is Flavour.PX4
+        assert link.sysid == 7 and not link.sysid_pinned
+        assert wait(lambda: bool(_heartbeats_from(peer, 7)), 3.0)  # it speaks as system 7
+        link.set_mode("loiter")
+        assert peer.custom_mode == PX4_LOITER  # and its commands are addressed to 7
+
+
+def test_two_autopilots_on_one_url_without_a_sysid_is_an_error_naming_both() -> None:
+    with _two_autopilots_on_one_port() as (url, _ardupilot, _px4), \
+            Link.open(url, home=HOME) as link:
+        with pytest.raises(LinkError) as err:
+            link.wait_ready(5.0)
+        assert str(err.value) == (f"two autopilots answer on {url}: system 1 (ArduPilot) and "
+                                  f"system 2 (PX4); pick one with --sysid")
+
+
+def test_a_sysid_picks_one_of_two_autopilots_on_one_url() -> None:
+    with _two_autopilots_on_one_port() as (url, ardupilot, px4), \
+            Link.open(url, 2, home=HOME) as link:
+        assert link.wait_ready(5.0) is Flavour.PX4
+        assert link.heard_autopilots == {1: Flavour.ARDUPILOT, 2: Flavour.PX4}
+        link.set_mode("loiter")
+        assert px4.custom_mode == PX4_LOITER
+        assert ardupilot.mode_altitudes == []  # system 1 was never commanded
+        assert link.counters.rx_foreign > 0  # its telemetry is dropped
+
+
+def test_a_sysid_nobody_answers_to_is_an_error_naming_who_did() -> None:
+    heard_only_1 = r"no autopilot system 5 on udpout:127.0.0.1:\d+: heard only system 1 \(PX4\)"
+    with PeerAutopilot(sysid=1) as peer, Link.open(peer.url, 5, home=HOME) as link, \
+            pytest.raises(LinkError, match=heard_only_1):
+        link.wait_ready(3.0)
+
+
+@pytest.mark.parametrize("flavor", ["ardupilot", "px4"])
+def test_a_link_adopts_a_sitl_vehicle_started_with_a_non_default_sysid(flavor: str) -> None:
+    cfg = server.SitlConfig(vehicles=1, flavor=flavor, base_port=0, tcp_base_port=None,
+                            speedup=10.0, base_sysid=42, airborne=True)
+    with server.SitlServer(cfg).running() as srv, Link.open(srv.endpoints[0].udp_url) as link:
+        assert link.wait_ready(10.0) is Flavour(flavor)
+        assert link.sysid == 42
+        link.set_mode("loiter")  # addressed to 42, accepted
