@@ -402,7 +402,7 @@ def test_px4_takes_off_to_mis_takeoff_alt_and_its_setpoints_carry_the_mission_al
         started = start(link, east_line, altitude_m=90.0, time_origin_s=0.0, timeout_s=15.0)
         assert started.took_off and started.takeoff_alt_m == 40.0
         offboard_up = next(up for mode, up in peer.mode_altitudes if mode == PX4_OFFBOARD)
-        assert 37.0 <= offboard_up <= 40.0
+        assert 30.0 <= offboard_up <= 40.0  # PX4's climb-out ends within FW_CLMBOUT_DIFF
         _, sp = peer.messages(mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED)[-1]
         assert sp.z == pytest.approx(-90.0)
 

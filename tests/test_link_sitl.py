@@ -151,6 +151,34 @@ def test_link_takes_off_hands_over_and_tracks_a_turning_reference_in_the_sitl(
                                                       "GUIDED")
 
 
+def test_an_ardupilot_sitl_on_the_ground_takes_off_to_its_tkoff_alt_then_climbs_to_90_m() -> None:
+    """The autopilot's TKOFF_ALT (50 m, its owner's setting) is not the mission's 90 m: the
+    take-off ends at 50 m and GUIDED takes the vehicle on to 90 m."""
+    with sitl("ardupilot") as (_srv, link):
+        link.wait_ready(10.0)
+        assert link.set_param("TKOFF_ALT", 50.0)  # as its owner configured it
+        ref = LegTurnLeg(link)
+        started = start(link, ref, altitude_m=90.0, time_origin_s=link.clock.now(),
+                        timeout_s=60.0)
+        assert started.took_off and started.takeoff_alt_m == pytest.approx(50.0)
+        state = link.state
+        assert state is not None and 45.0 <= state.altitude_rel_m <= 55.0
+        assert wait(lambda: bool(link.state and link.state.altitude_rel_m >= 88.0), 20.0)
+        assert link.status is not None and link.status.mode == "GUIDED"
+
+
+@pytest.mark.parametrize(("flavor", "control"), [("px4", "OFFBOARD"), ("ardupilot", "GUIDED")])
+def test_an_airborne_sitl_vehicle_is_adopted_without_a_take_off(flavor: str,
+                                                                control: str) -> None:
+    with sitl(flavor, airborne=True) as (_srv, link):
+        link.wait_ready(10.0)
+        ref = LegTurnLeg(link)
+        started = start(link, ref, altitude_m=100.0, time_origin_s=link.clock.now(),
+                        timeout_s=30.0)
+        assert not started.took_off
+        assert link.status is not None and link.status.mode == control
+
+
 @pytest.mark.parametrize(("flavor", "loiter"), [("px4", "AUTO.LOITER"), ("ardupilot", "LOITER")])
 def test_watchdog_puts_the_sitl_in_loiter_when_the_planner_stalls(flavor: str,
                                                                   loiter: str) -> None:

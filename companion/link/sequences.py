@@ -29,7 +29,8 @@ ArduPilot (ArduPlane)
        ``TKOFF_ALT`` to the mission altitude (the stream re-sends 43001 periodically);
     3. stream (course + speed commands, which ArduPlane accepts only in GUIDED).
 PX4 and generic
-    1. on the ground: read ``MIS_TAKEOFF_ALT``; arm; mode AUTO.TAKEOFF; wait as in step 1;
+    1. on the ground: read ``MIS_TAKEOFF_ALT``; arm; mode AUTO.TAKEOFF; wait as in step 1,
+       but within 10 m (PX4's climb-out ends within ``FW_CLMBOUT_DIFF``, 10 m by default);
     2. stream SET_POSITION_TARGET_LOCAL_NED (at ``altitude_m``: the climb or descent to the
        mission altitude is in the setpoints) and wait until setpoints have flowed for more
        than ``OFFBOARD_PRESTREAM_S`` of autopilot time at the stream rate (> 2 Hz): PX4's
@@ -72,8 +73,10 @@ OFFBOARD_PRESTREAM_S = 1.2
 AIRBORNE_ALT_M = 5.0
 #: Armed, system_status ACTIVE and this fast through the air (m/s): flying.
 AIRBORNE_AIRSPEED_MPS = 8.0
-#: The take-off is over this close below the autopilot's take-off altitude (m).
-TAKEOFF_DONE_M = 3.0
+#: The take-off is over this close below the autopilot's take-off altitude (m): ArduPlane
+#: ends its climb 2 m below TKOFF_ALT (mode_takeoff.cpp); PX4 fixed-wing ends its climb-out
+#: within FW_CLMBOUT_DIFF (10 m by default) of MIS_TAKEOFF_ALT.
+TAKEOFF_DONE_M = {Flavour.ARDUPILOT: 3.0, Flavour.PX4: 10.0, Flavour.GENERIC: 10.0}
 #: ... or when less than LEVEL_CLIMB_M was gained over LEVEL_WINDOW_S autopilot seconds.
 LEVEL_CLIMB_M = 1.0
 LEVEL_WINDOW_S = 5.0
@@ -174,8 +177,9 @@ def is_airborne(link: Link) -> bool:
 def wait_takeoff(link: Link, takeoff_alt_m: float | None, timeout_s: float) -> float:
     """Wait until the autopilot's own take-off is over; the altitude reached (m, above home).
 
-    Over = within ``TAKEOFF_DONE_M`` of ``takeoff_alt_m``, or, above ``AIRBORNE_ALT_M``, less
-    than ``LEVEL_CLIMB_M`` gained over the last ``LEVEL_WINDOW_S`` autopilot seconds.
+    Over = within ``TAKEOFF_DONE_M`` (of the flavour) of ``takeoff_alt_m``, or, above
+    ``AIRBORNE_ALT_M``, less than ``LEVEL_CLIMB_M`` gained over the last ``LEVEL_WINDOW_S``
+    autopilot seconds.
 
     Raises
     ------
@@ -183,13 +187,14 @@ def wait_takeoff(link: Link, takeoff_alt_m: float | None, timeout_s: float) -> f
         Neither within ``timeout_s`` host seconds (the message says where it got to).
     """
     started_t_s = link.clock.now()
+    done_m = TAKEOFF_DONE_M[link.flavour or Flavour.GENERIC]
 
     def over() -> bool:
         state = link.state
         if state is None:
             return False
         alt = state.altitude_rel_m
-        if takeoff_alt_m is not None and alt >= takeoff_alt_m - TAKEOFF_DONE_M:
+        if takeoff_alt_m is not None and alt >= takeoff_alt_m - done_m:
             return True
         if alt < AIRBORNE_ALT_M or state.t_s - started_t_s < LEVEL_WINDOW_S:
             return False
