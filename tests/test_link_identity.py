@@ -10,10 +10,12 @@ from __future__ import annotations
 import socket
 from collections.abc import Iterator
 from contextlib import contextmanager
+from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from companion.cli import build_parser
 from companion.link import Flavour, Link, LinkError
 from tests.test_link_peer import ARDUPILOT, HOME, PX4_LOITER, PeerAutopilot, wait
 
@@ -84,3 +86,18 @@ def test_a_link_adopts_a_sitl_vehicle_started_with_a_non_default_sysid(flavor: s
         assert link.wait_ready(10.0) is Flavour(flavor)
         assert link.sysid == 42
         link.set_mode("loiter")  # addressed to 42, accepted
+
+
+def _fly_args(*extra: str) -> Any:
+    argv = ["fly", "missions/case_study.toml", "--uav", "uav1", "--mavlink", "udpin:0.0.0.0:1",
+            *extra]
+    return build_parser(argv).parse_args(argv)
+
+
+def test_companion_fly_adopts_by_default_and_takes_a_sysid_from_1_to_254() -> None:
+    assert _fly_args().sysid is None
+    assert _fly_args("--sysid", "254").sysid == 254
+    for bad in ("0", "255"):
+        with pytest.raises(SystemExit) as exit_:
+            _fly_args("--sysid", bad)
+        assert exit_.value.code == 2
