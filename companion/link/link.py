@@ -35,10 +35,9 @@ In
     Autopilot telemetry: HEARTBEAT (flavour, armed, mode), SYS_STATUS (pre-arm health),
     SYSTEM_TIME (mission clock), GLOBAL_POSITION_INT (pose), LOCAL_POSITION_NED (PX4 local
     origin), ATTITUDE, VFR_HUD, HOME_POSITION, COMMAND_ACK, STATUSTEXT, PARAM_VALUE. Only
-    packets of
-    system ``sysid``, component ``autopilot_component`` are accepted; anything else -- other
-    systems, bad CRC, random bytes, unknown ids, unsigned packets while signing is on -- is
-    dropped and counted (:attr:`Link.counters`), never raised.
+    packets of system ``sysid``, component ``autopilot_component`` are accepted; anything
+    else -- other systems, bad CRC, random bytes, unknown ids, unsigned packets while
+    signing is on -- is dropped and counted (:attr:`Link.counters`), never raised.
 Out
     Setpoints from ``source(t_s)`` at ``rate_hz`` per autopilot second (default 20 Hz, at
     most ``max_host_rate_hz`` per host second):
@@ -380,7 +379,7 @@ class Link:
         """
         def checks() -> list[tuple[str, bool]]:
             return [("heartbeat", self._status is not None),
-                    ("second look for other autopilots", self._identified()),
+                    ("listening for other autopilots", self._identified()),
                     ("clock rate", self.clock.rate_known),
                     ("Unix time (no GPS time yet?)",
                      self.clock.has_unix or not require_unix_time),

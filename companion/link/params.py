@@ -18,7 +18,7 @@ On top of :class:`~companion.link.link.Link` (imports it; it never imports this 
   ``FW_AIRSPD_MIN``, ``FW_AIRSPD_MAX``, ``FW_R_LIM`` (degrees), ``NAV_LOITER_RAD``,
   ``MAV_SYS_ID``. Units: metres, m/s, degrees.
 - :func:`check_limits` ``(limits, uav)`` -> warnings, raising :class:`LimitsError` on the
-  hard errors.
+  hard errors; ``uav`` is the mission's :class:`companion.mission.Uav` (plain data).
 
 Hard errors (the mission cannot be flown as planned on this autopilot)
     - ``speed_max_mps`` above the autopilot's maximum airspeed, or ``speed_min_mps`` below
@@ -41,19 +41,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from typing import Protocol
 
 import msgspec
 
 from companion.link.config import LinkError
 from companion.link.flavour import Flavour
 from companion.link.link import Link
+from companion.mission import Uav
 
 __all__ = [
     "LIMIT_PARAMS",
     "AutopilotLimits",
     "LimitsError",
-    "VehicleLimits",
     "check_limits",
     "read_limits",
     "read_params",
@@ -97,28 +96,13 @@ class AutopilotLimits(msgspec.Struct, frozen=True, kw_only=True):
     """
 
     flavour: Flavour
+    sysid: int | None = None
+    names: dict[str, str] = msgspec.field(default_factory=dict)
     takeoff_alt_m: float | None = None
     airspeed_min_mps: float | None = None
     airspeed_max_mps: float | None = None
     roll_limit_deg: float | None = None
     loiter_radius_m: float | None = None
-    sysid: int | None = None
-    names: dict[str, str] = msgspec.field(default_factory=dict)
-
-
-class VehicleLimits(Protocol):
-    """What :func:`check_limits` needs of a mission vehicle (``companion.mission.Uav`` fits)."""
-
-    @property
-    def id(self) -> str: ...
-    @property
-    def altitude_m(self) -> float: ...
-    @property
-    def speed_min_mps(self) -> float: ...
-    @property
-    def speed_max_mps(self) -> float: ...
-    @property
-    def turn_rate_max_deg_s(self) -> float: ...
 
 
 def read_params(link: Link, names: Iterable[str], timeout_s: float = 3.0, *,
@@ -204,7 +188,7 @@ def turn_rate_limit_rad_s(roll_limit_deg: float, speed_mps: float) -> float:
     return GRAVITY_MPS2 * math.tan(math.radians(roll_limit_deg)) / speed_mps
 
 
-def check_limits(limits: AutopilotLimits, uav: VehicleLimits) -> list[str]:
+def check_limits(limits: AutopilotLimits, uav: Uav) -> list[str]:
     """Check a mission vehicle against its autopilot (see the module docstring).
 
     Returns
