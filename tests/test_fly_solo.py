@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -157,3 +158,23 @@ def test_a_5_s_link_outage_is_reported_and_the_flight_resumes(tmp_path: Path) ->
     last = report["teams"][-1]
     assert last["t_start_s"] > t_restored
     assert abs(report["arrivals_s"][last["target"]] - last["tot_s"]) < 1.0
+
+
+def test_a_mission_faster_than_the_autopilot_allows_exits_2_naming_both_speeds(
+    tmp_path: Path,
+) -> None:
+    """The SITL's autopilot is set up for 90-150 m/s (FW_AIRSPD_MAX 150); a mission asking its
+    vehicle for 170 m/s is refused before take-off, with both values named."""
+    flown = write_mission_variant(
+        MISSIONS / "popup.toml", tmp_path / "m.toml", drop=("popup_threat",)
+    )
+    raw = tomllib.loads(flown.read_text())
+    faster = write_mission_variant(
+        flown, tmp_path / "faster.toml", uav=[{**raw["uav"][0], "speed_max_mps": 170.0}]
+    )
+    with sitl_for_mission(flown, speedup=20.0) as sitl:
+        proc = companion(*_solo_args(faster, tmp_path / "out", sitl.endpoints[0].udp_url),
+                         timeout=60)
+        assert sitl.autopilots[0].mode_name() != "OFFBOARD"  # never handed over
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "mission uav1 speed_max_mps 170 > autopilot FW_AIRSPD_MAX 150" in proc.stderr

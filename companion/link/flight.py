@@ -29,7 +29,7 @@ class FlightLink(Link):
 
     _limits: AutopilotLimits | None = None
 
-    def read_limits(self, timeout_s: float = 3.0) -> AutopilotLimits:
+    def read_limits(self, timeout_s: float = 2.0) -> AutopilotLimits:
         """The autopilot's limits (:func:`companion.link.params.read_limits`), read once."""
         if self._limits is None:
             self._limits = read_limits(self, timeout_s)

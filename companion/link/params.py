@@ -105,7 +105,7 @@ class AutopilotLimits(msgspec.Struct, frozen=True, kw_only=True):
     loiter_radius_m: float | None = None
 
 
-def read_params(link: Link, names: Iterable[str], timeout_s: float = 3.0, *,
+def read_params(link: Link, names: Iterable[str], timeout_s: float = 2.0, *,
                 retries: int = 3) -> dict[str, float]:
     """Read parameters by name; the ones the autopilot did not answer are absent.
 
@@ -117,7 +117,8 @@ def read_params(link: Link, names: Iterable[str], timeout_s: float = 3.0, *,
         Parameter ids, at most 16 characters each.
     timeout_s : float
         Host seconds for the whole read, shared by ``retries`` rounds: each round
-        re-requests the names still unanswered and waits ``timeout_s / retries``.
+        re-requests the names still unanswered and waits ``timeout_s / retries``. Only a
+        missing (or lost) parameter costs the whole of it; answers end the read at once.
 
     Returns
     -------
@@ -147,7 +148,7 @@ def read_params(link: Link, names: Iterable[str], timeout_s: float = 3.0, *,
     return out
 
 
-def read_limits(link: Link, timeout_s: float = 3.0) -> AutopilotLimits:
+def read_limits(link: Link, timeout_s: float = 2.0) -> AutopilotLimits:
     """The autopilot's :class:`AutopilotLimits`, read with its flavour's names.
 
     Newer names are read first; an older name is asked only for the fields the newer one left
