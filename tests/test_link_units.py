@@ -334,3 +334,39 @@ def test_turn_preview_replaces_the_rate_feed_forward() -> None:
     ahead = Setpoint(2.0, 40.0, 0.0, 0.2, 20.0, 0.1)  # ...but turning in 2 s
     cmd = course_speed_command(sp, 0.0, 0.0, CFG, preview=ahead)
     assert cmd.course_rad == pytest.approx(0.2)
+
+
+# -- layering --------------------------------------------------------------------------
+_LAYERS = {  # module -> layer; a module imports only modules of lower layers
+    "transport": 0, "telemetry": 0, "clock": 0, "flavour": 0, "guidance": 0, "config": 0,
+    "events": 0, "signing": 0, "streaming": 0,
+    "link": 1,
+    "params": 2, "sequences": 3, "flight": 4,
+}
+
+
+def _link_imports(module: str) -> set[str]:
+    import ast
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "companion" / "link" / f"{module}.py"
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("companion.link."):
+            names.add(str(node.module).rsplit(".", 1)[1])
+    return names
+
+
+@pytest.mark.parametrize("module", sorted(_LAYERS))
+def test_link_modules_import_downwards_only(module: str) -> None:
+    upward = {m for m in _link_imports(module) if _LAYERS[m] > _LAYERS[module]}
+    level = {m for m in _link_imports(module) if _LAYERS[m] == _LAYERS[module] > 0}
+    assert not upward and not level, (module, upward | level)
+
+
+def test_every_link_module_opens_with_a_contract() -> None:
+    import importlib
+
+    for module in _LAYERS:
+        doc = importlib.import_module(f"companion.link.{module}").__doc__ or ""
+        assert len(doc.splitlines()) > 3, module
