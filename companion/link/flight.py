@@ -4,8 +4,8 @@ Contract
 --------
 The top of :mod:`companion.link`: imports :class:`~companion.link.link.Link`,
 :mod:`~companion.link.params` and :mod:`~companion.link.sequences`; nothing in the package
-imports it but the package facade. :class:`FlightLink` adds no state and no behaviour of its
-own, only calls:
+imports it but the package facade. :class:`FlightLink` adds no behaviour of its own and no
+state but the limits it read; it only calls:
 
 - :meth:`FlightLink.read_limits` -> :func:`companion.link.params.read_limits` (cached: the
   take-off reuses the ``TKOFF_ALT`` / ``MIS_TAKEOFF_ALT`` it read);
