@@ -302,9 +302,13 @@ def test_state_is_enu_metres_from_the_mission_home_with_units() -> None:
 def test_link_requests_its_telemetry_with_message_intervals() -> None:
     with PeerAutopilot() as peer, open_link(peer) as link:
         link.wait_ready(5.0)
-        asked = {int(m.param1) for _, m in peer.commands(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL)}
-        assert {mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME} <= asked
+        wanted = {mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME}
+
+        def asked() -> set[int]:
+            return {int(m.param1)
+                    for _, m in peer.commands(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL)}
+
+        assert wait(lambda: wanted <= asked(), 3.0), asked()  # the peer records on its thread
 
 
 def test_px4_offboard_requested_only_after_more_than_1_s_of_setpoints_above_2_hz() -> None:
