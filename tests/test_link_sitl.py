@@ -161,8 +161,7 @@ def test_an_ardupilot_sitl_on_the_ground_takes_off_to_its_tkoff_alt_then_climbs_
         started = start(link, ref, altitude_m=90.0, time_origin_s=link.clock.now(),
                         timeout_s=60.0)
         assert started.took_off and started.takeoff_alt_m == pytest.approx(50.0)
-        state = link.state
-        assert state is not None and 45.0 <= state.altitude_rel_m <= 55.0
+        assert started.took_off_to_m is not None and 47.0 <= started.took_off_to_m <= 52.0
         assert wait(lambda: bool(link.state and link.state.altitude_rel_m >= 88.0), 20.0)
         assert link.status is not None and link.status.mode == "GUIDED"
 

@@ -89,6 +89,7 @@ class Started(msgspec.Struct, frozen=True):
     flavour: Flavour
     took_off: bool  # False: found airborne and adopted
     takeoff_alt_m: float | None = None  # the autopilot's take-off altitude, when it took off
+    took_off_to_m: float | None = None  # where the take-off ended (m above home), when it did
     altitude_m: float = 0.0  # the mission altitude it was sent to
 
 
@@ -115,7 +116,7 @@ def start(link: Link, source: SetpointSource, *, altitude_m: float,
     """
     flavour = link.wait_ready(timeout_s)
     airborne = is_airborne(link)
-    takeoff_alt_m = None
+    takeoff_alt_m = took_off_to_m = None
     if not airborne:
         takeoff_alt_m = _takeoff_alt_m(link, limits)
         if flavour is Flavour.ARDUPILOT:
@@ -127,7 +128,7 @@ def start(link: Link, source: SetpointSource, *, altitude_m: float,
         else:
             link.arm()
             link.set_mode("takeoff")
-        wait_takeoff(link, takeoff_alt_m, timeout_s)
+        took_off_to_m = wait_takeoff(link, takeoff_alt_m, timeout_s)
     else:
         log.info("link %d: airborne (%s), adopted without a take-off", link.sysid,
                  link.status.mode if link.status else "?")
@@ -143,7 +144,7 @@ def start(link: Link, source: SetpointSource, *, altitude_m: float,
         link.stream(source, altitude_m=altitude_m, time_origin_s=time_origin_s)
         engage(link, timeout_s=timeout_s)
     return Started(flavour=flavour, took_off=not airborne, takeoff_alt_m=takeoff_alt_m,
-                   altitude_m=altitude_m)
+                   took_off_to_m=took_off_to_m, altitude_m=altitude_m)
 
 
 def engage(link: Link, *, timeout_s: float = 10.0) -> None:
