@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.cli import build_parser
 from companion.link import Flavour, Link, LinkError
+from companion.link.identity import Identity
 from tests.test_link_peer import ARDUPILOT, HOME, PX4_LOITER, PeerAutopilot, wait
 
 server = pytest.importorskip("sim.server")
@@ -101,3 +102,25 @@ def test_companion_fly_adopts_by_default_and_takes_a_sysid_from_1_to_254() -> No
         with pytest.raises(SystemExit) as exit_:
             _fly_args("--sysid", bad)
         assert exit_.value.code == 2
+
+
+def test_identity_adopts_the_first_autopilot_and_names_three_that_answer() -> None:
+    identity = Identity(None, "udpin:0.0.0.0:14550")
+    assert identity.hear(3, Flavour.PX4, 10.0) == "adopted" and identity.sysid == 3
+    assert not identity.settled(11.0, 1.5) and identity.settled(11.5, 1.5)
+    assert identity.hear(3, Flavour.PX4, 11.0) == "known"
+    assert identity.problem() is None
+    assert identity.hear(1, Flavour.ARDUPILOT, 12.0) == "other"
+    identity.hear(2, Flavour.GENERIC, 12.0)
+    assert identity.problem() == ("3 autopilots answer on udpin:0.0.0.0:14550: system 1 "
+                                  "(ArduPilot), system 2 (generic) and system 3 (PX4); pick one "
+                                  "with --sysid")
+
+
+def test_a_pinned_identity_heard_beside_another_autopilot_is_settled() -> None:
+    identity = Identity(2, "tcp:127.0.0.1:5760")
+    assert identity.settled(0.0, 1.5)
+    assert identity.hear(1, Flavour.ARDUPILOT, 0.0) == "other"
+    assert identity.problem() is not None  # only system 1 so far
+    identity.hear(2, Flavour.PX4, 0.1)
+    assert identity.problem() is None

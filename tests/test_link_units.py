@@ -339,7 +339,7 @@ def test_turn_preview_replaces_the_rate_feed_forward() -> None:
 # -- layering --------------------------------------------------------------------------
 _LAYERS = {  # module -> layer; a module imports only modules of lower layers
     "transport": 0, "telemetry": 0, "clock": 0, "flavour": 0, "guidance": 0, "config": 0,
-    "events": 0, "signing": 0, "streaming": 0,
+    "events": 0, "signing": 0, "streaming": 0, "identity": 0,
     "link": 1,
     "params": 2, "sequences": 3, "flight": 4,
 }

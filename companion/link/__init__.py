@@ -27,7 +27,8 @@ Modules, imported downwards only (each states its contract in its docstring):
   :mod:`~companion.link.params` (parameter reads, autopilot limits, the mission check);
 - middle: :mod:`~companion.link.link` (:class:`Link`: connection, identity, telemetry,
   clock, stream host, commands);
-- bottom: :mod:`~companion.link.streaming` (the setpoint thread),
+- bottom: :mod:`~companion.link.identity` (which autopilot the link speaks for),
+  :mod:`~companion.link.streaming` (the setpoint thread),
   :mod:`~companion.link.telemetry` (typed states), :mod:`~companion.link.clock` (mission
   clock), :mod:`~companion.link.transport` (sockets), :mod:`~companion.link.flavour`
   (ArduPilot / PX4 / generic numbers), :mod:`~companion.link.guidance` (pure ENU->NED and

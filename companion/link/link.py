@@ -3,7 +3,8 @@
 Layering
 --------
 The middle layer of :mod:`companion.link`. It imports only the bottom modules (transport,
-telemetry, clock, flavour, guidance, config, events, signing, streaming) and is imported by
+telemetry, clock, identity, flavour, guidance, config, events, signing, streaming) and is
+imported by
 the flavour sequences on top (:mod:`~companion.link.params`,
 :mod:`~companion.link.sequences`, :mod:`~companion.link.flight`), never the other way: it
 offers the primitives (commands, modes, arming, the stream, parameter requests and the
@@ -23,13 +24,13 @@ Identity
     The companion speaks as the system id of its autopilot. With ``sysid`` given, that one;
     with ``sysid=None`` the link *adopts* the system of the first autopilot HEARTBEAT it hears
     (component ``autopilot_component``, type not GCS / onboard controller / gimbal / ADS-B /
-    camera); until then its own HEARTBEATs go out as system 255 (so an autopilot that waits
-    to hear from a client, e.g. behind ``udpout:``, starts talking). :meth:`Link.wait_ready`
-    of an adopting link listens ``identify_host_s`` host seconds past the first autopilot
-    HEARTBEAT, and raises :class:`LinkError` naming every system it heard when more than one
-    autopilot answers on the URL ("two autopilots answer on udpin:...: system 1 (ArduPilot)
-    and system 2 (PX4); pick one with --sysid"); with ``sysid`` given and only other systems
-    heard, its error names them too.
+    camera; :mod:`companion.link.identity`); until then its own HEARTBEATs go out as system
+    255 (so an autopilot that waits to hear from a client, e.g. behind ``udpout:``, starts
+    talking). :meth:`Link.wait_ready` of an adopting link listens ``identify_host_s`` host
+    seconds past the first autopilot HEARTBEAT, and raises :class:`LinkError` naming every
+    system it heard when more than one autopilot answers on the URL ("two autopilots answer
+    on udpin:...: system 1 (ArduPilot) and system 2 (PX4); pick one with --sysid"); with
+    ``sysid`` given and only other systems heard, its error names them too.
 
 In
     Autopilot telemetry: HEARTBEAT (flavour, armed, mode), SYS_STATUS (pre-arm health),
@@ -104,6 +105,7 @@ from companion.link.flavour import (
     mode_name,
 )
 from companion.link.guidance import ned_yaw_to_enu_heading
+from companion.link.identity import Identity
 from companion.link.signing import signing_timestamp
 from companion.link.streaming import SetpointSource, SetpointStreamer, TrackingError
 from companion.link.telemetry import (
@@ -169,10 +171,8 @@ class Link:
         wall_clock: Callable[[], float] = time.time,
     ) -> None:
         self._transport = transport
-        #: The autopilot's (and so the companion's) system id; 0 until adopted.
-        self.sysid = sysid or 0
-        self.sysid_pinned = sysid is not None
         self.url = url or "the link"
+        self._identity = Identity(sysid, self.url)
         self.config = config or LinkConfig()
         self._monotonic = monotonic
         self._on_event = on_event
@@ -184,7 +184,6 @@ class Link:
         self._tx_lock = threading.Lock()
         self._acks: dict[int, tuple[int, float]] = {}
         self._params: dict[str, ParamValue] = {}
-        self._heard: dict[int, tuple[Flavour, float]] = {}  # autopilot sysid -> first HEARTBEAT
         self._ack_cond = threading.Condition(self._lock)
         self._counters = LinkCounters()
         own = sysid if sysid is not None else UNADOPTED_SYSID
@@ -357,10 +356,20 @@ class Link:
             return msgspec.structs.replace(self._counters, tx_setpoints=self._streamer.sent)
 
     @property
+    def sysid(self) -> int:
+        """The autopilot's (and so the companion's) system id; 0 until adopted."""
+        return self._identity.sysid
+
+    @property
+    def sysid_pinned(self) -> bool:
+        """True when the system id was given, False when it is adopted."""
+        return self._identity.pinned
+
+    @property
     def heard_autopilots(self) -> dict[int, Flavour]:
         """Every autopilot system whose HEARTBEAT arrived on this URL, with its flavour."""
         with self._lock:
-            return {sysid: flavour for sysid, (flavour, _) in self._heard.items()}
+            return self._identity.heard
 
     def wait_ready(self, timeout_s: float = 30.0, *, require_unix_time: bool = True) -> Flavour:
         """Block until HEARTBEAT, clock (rate and, by default, Unix time) and position are in.
@@ -379,14 +388,16 @@ class Link:
         """
         def checks() -> list[tuple[str, bool]]:
             return [("heartbeat", self._status is not None),
-                    ("listening for other autopilots", self._identified()),
+                    ("listening for other autopilots", self._identity.settled(
+                        self._monotonic(), self.config.identify_host_s)),
                     ("clock rate", self.clock.rate_known),
                     ("Unix time (no GPS time yet?)",
                      self.clock.has_unix or not require_unix_time),
                     ("position", self._state is not None)]
 
         ready = self.wait_for(lambda: all(ok for _, ok in checks()), timeout_s)
-        problem = self._identity_problem()
+        with self._lock:
+            problem = self._identity.problem()
         if problem is not None:
             raise LinkError(problem)
         if not ready:
@@ -738,40 +749,14 @@ class Link:
 
     def _hear_autopilot(self, sysid: int, autopilot: int, host_s: float) -> None:
         """Note an autopilot HEARTBEAT of any system; adopt the first one (lock held)."""
-        if sysid in self._heard:
-            return
         flavour = detect_flavour(autopilot)
-        self._heard[sysid] = (flavour, host_s)
-        if not self.sysid:
-            self.sysid = sysid
+        heard = self._identity.hear(sysid, flavour, host_s)
+        if heard == "adopted":
             self._tx.srcSystem = sysid  # from now on the companion speaks as its autopilot
             log.info("link on %s: adopted system %d (%s)", self.url, sysid, flavour.title)
-        elif sysid != self.sysid:
+        elif heard == "other":
             log.warning("link on %s: system %d (%s) also answers; it is ignored", self.url,
                         sysid, flavour.title)
-
-    def _identified(self) -> bool:
-        """True when the system id is settled: pinned, or adopted and listened for others."""
-        if self.sysid_pinned:
-            return True
-        with self._lock:
-            first = self._heard.get(self.sysid)
-        return first is not None and (
-            self._monotonic() - first[1] >= self.config.identify_host_s)
-
-    def _identity_problem(self) -> str | None:
-        """Why the autopilots heard on the URL leave the system id open, or None."""
-        heard = self.heard_autopilots
-        others = {s: f for s, f in heard.items() if s != self.sysid}
-        names = [f"system {s} ({f.title})" for s, f in sorted(heard.items())]
-        listed = names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
-        if not self.sysid_pinned and others:
-            count = "two" if len(heard) == 2 else str(len(heard))
-            return f"{count} autopilots answer on {self.url}: {listed}; pick one with --sysid"
-        if self.sysid_pinned and others and self.sysid not in heard:
-            return (f"no autopilot system {self.sysid} on {self.url}: heard only {listed}; "
-                    f"pick one of those with --sysid, or none to adopt it")
-        return None
 
     def _periodic(self, host_s: float) -> None:
         self._check_link(host_s)

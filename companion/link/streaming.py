@@ -66,10 +66,11 @@ _LOCAL_NED_MASK = (
 class StreamHost(Protocol):
     """What the streamer needs from the link that owns it."""
 
-    sysid: int
     config: LinkConfig
     clock: MissionClock
 
+    @property
+    def sysid(self) -> int: ...
     @property
     def state(self) -> VehicleState | None: ...
     @property
