@@ -98,7 +98,6 @@ from companion.link.flavour import (
     MODES,
     Flavour,
     ModeSpec,
-    decode_param_value,
     detect_flavour,
     heartbeat_custom_mode,
     mode_by_name,
@@ -106,7 +105,7 @@ from companion.link.flavour import (
 )
 from companion.link.guidance import ned_yaw_to_enu_heading
 from companion.link.identity import Identity
-from companion.link.signing import signing_timestamp
+from companion.link.signing import enable_signing
 from companion.link.streaming import SetpointSource, SetpointStreamer, TrackingError
 from companion.link.telemetry import (
     AutopilotStatus,
@@ -114,6 +113,7 @@ from companion.link.telemetry import (
     LinkCounters,
     ParamValue,
     VehicleState,
+    param_value_from_message,
     vehicle_state_from_global_position,
 )
 from companion.link.transport import Transport, open_transport
@@ -192,7 +192,7 @@ class Link:
         self._rx.robust_parsing = True
         self.signing = signing_key is not None
         if signing_key is not None:
-            self._setup_signing(signing_key, wall_clock())
+            enable_signing(self._tx, self._rx, signing_key, wall_clock())
         self._status: AutopilotStatus | None = None
         self._state: VehicleState | None = None
         self._recent: deque[VehicleState] = deque(maxlen=_RECENT_STATES)
@@ -616,16 +616,6 @@ class Link:
     # ==================================================================================
     # sending
     # ==================================================================================
-    def _setup_signing(self, key: bytes, wall_s: float) -> None:
-        if len(key) != 32:
-            raise ValueError("MAVLink 2 signing key must be 32 bytes")
-        self._tx.signing.secret_key = key
-        self._tx.signing.sign_outgoing = True
-        self._tx.signing.timestamp = signing_timestamp(wall_s)
-        self._rx.signing.secret_key = key
-        self._rx.signing.timestamp = signing_timestamp(wall_s)
-        self._rx.signing.allow_unsigned_callback = None  # refuse every unsigned packet
-
     def send(self, msg: Any) -> None:
         """Pack (signed when signing is on) and send one MAVLink message object."""
         with self._tx_lock:
@@ -905,16 +895,12 @@ class Link:
             self._emit(EventKind.COMMAND_REFUSED, f"command {msg.command} result {msg.result}")
 
     def _on_param_value(self, msg: Any, host_s: float) -> None:
-        raw = msg.param_id
-        name = raw if isinstance(raw, str) else bytes(raw).decode("ascii", "replace")
-        name = name.split("\x00", 1)[0]  # NUL-padded below 16 characters, bare at 16
-        value = decode_param_value(self._flavour_or_generic(), float(msg.param_value),
-                                   int(msg.param_type))
-        param = ParamValue(name=name, value=value, param_type=int(msg.param_type),
-                           index=int(msg.param_index), count=int(msg.param_count),
-                           host_s=host_s)
+        param = param_value_from_message(
+            param_id=msg.param_id, param_value=msg.param_value, param_type=msg.param_type,
+            param_index=msg.param_index, param_count=msg.param_count,
+            flavour=self._flavour_or_generic(), host_s=host_s)
         with self._lock:
-            self._params[name] = param
+            self._params[param.name] = param
             self._ack_cond.notify_all()
 
     def _on_statustext(self, msg: Any, host_s: float) -> None:

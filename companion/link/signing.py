@@ -9,6 +9,8 @@ Key file formats (decided by content, in this order):
    so a key set up with MAVProxy matches).
 
 An empty file is an error. The same function serves the SITL, so both ends agree.
+:func:`enable_signing` sets a pymavlink codec pair up with a key: sign everything sent,
+refuse every received packet without a valid signature.
 """
 
 from __future__ import annotations
@@ -16,8 +18,9 @@ from __future__ import annotations
 import hashlib
 import string
 from pathlib import Path
+from typing import Any
 
-__all__ = ["SigningKeyError", "load_signing_key", "signing_timestamp"]
+__all__ = ["SigningKeyError", "enable_signing", "load_signing_key", "signing_timestamp"]
 
 _KEY_LEN = 32
 _SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z, MAVLink 2 signing epoch
@@ -51,3 +54,16 @@ def load_signing_key(path: str | Path) -> bytes:
 def signing_timestamp(unix_s: float) -> int:
     """MAVLink 2 signing timestamp (10 microsecond units since 2015-01-01) of a Unix time."""
     return max(int((unix_s - _SIGNING_EPOCH_UNIX_S) * 100_000), 0)
+
+
+def enable_signing(tx: Any, rx: Any, key: bytes, wall_s: float) -> None:
+    """Sign all that codec ``tx`` packs and refuse all that ``rx`` parses unsigned (pymavlink
+    ``MAVLink`` objects; ``wall_s`` the Unix time that seeds the signing timestamp)."""
+    if len(key) != _KEY_LEN:
+        raise ValueError("MAVLink 2 signing key must be 32 bytes")
+    tx.signing.secret_key = key
+    tx.signing.sign_outgoing = True
+    tx.signing.timestamp = signing_timestamp(wall_s)
+    rx.signing.secret_key = key
+    rx.signing.timestamp = signing_timestamp(wall_s)
+    rx.signing.allow_unsigned_callback = None  # refuse every unsigned packet

@@ -23,7 +23,7 @@ import math
 import msgspec
 import pymap3d
 
-from companion.link.flavour import Flavour
+from companion.link.flavour import Flavour, decode_param_value
 from companion.link.guidance import ned_yaw_to_enu_heading
 
 __all__ = [
@@ -32,6 +32,7 @@ __all__ = [
     "LinkCounters",
     "ParamValue",
     "VehicleState",
+    "param_value_from_message",
     "vehicle_state_from_global_position",
 ]
 
@@ -143,4 +144,20 @@ def vehicle_state_from_global_position(
         lat_deg=lat,
         lon_deg=lon,
         alt_msl_m=alt,
+    )
+
+
+def param_value_from_message(*, param_id: str | bytes, param_value: float, param_type: int,
+                             param_index: int, param_count: int, flavour: Flavour,
+                             host_s: float) -> ParamValue:
+    """A :class:`ParamValue` from PARAM_VALUE fields: ``param_id`` without its NUL padding
+    (NUL-terminated below 16 characters, bare at 16), the value decoded for ``flavour``."""
+    name = param_id if isinstance(param_id, str) else bytes(param_id).decode("ascii", "replace")
+    return ParamValue(
+        name=name.split("\x00", 1)[0],
+        value=decode_param_value(flavour, float(param_value), int(param_type)),
+        param_type=int(param_type),
+        index=int(param_index),
+        count=int(param_count),
+        host_s=host_s,
     )
