@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from companion.epoch.pipeline import EpochPlanner
-from companion.link import GuidanceConfig, Link, LinkConfig
+from companion.link import FlightLink, GuidanceConfig, LinkConfig
 from companion.link.telemetry import Geodetic
 from companion.mission import load_mission
 from companion.vehicle.agent import TRANSITIONS, Agent, AgentConfig, Phase
@@ -44,7 +44,7 @@ def test_a_planning_fault_holds_the_vehicle_and_it_plans_again(tmp_path: Path) -
     uav = mission.uavs[0]
     home = mission.mission.home
     with sitl_for_mission(path, speedup=20.0) as sitl:
-        link = Link.open(
+        link = FlightLink.open(
             sitl.endpoints[0].udp_url,
             mission.sysid(uav.id),
             home=Geodetic(home.lat_deg, home.lon_deg, home.alt_m),

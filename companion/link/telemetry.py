@@ -9,6 +9,8 @@ Everything the link reads from the autopilot lands in one of these frozen msgspe
   ``t_s`` on the :class:`~companion.link.clock.MissionClock` timescale (the autopilot's Unix
   time) from the message's own ``time_boot_ms``;
 - :class:`AutopilotStatus` -- flavour, armed, mode (number and name), pre-arm health;
+- :class:`ParamValue` -- one PARAM_VALUE: the parameter's name (param_id without its NUL
+  padding), its value decoded for the flavour's encoding, type, index and arrival (host s);
 - :class:`LinkCounters` -- what arrived, what was dropped and why.
 
 The conversion functions are pure: a decoded pymavlink message's fields in, a Struct out.
@@ -21,14 +23,16 @@ import math
 import msgspec
 import pymap3d
 
-from companion.link.flavour import Flavour
+from companion.link.flavour import Flavour, decode_param_value
 from companion.link.guidance import ned_yaw_to_enu_heading
 
 __all__ = [
     "AutopilotStatus",
     "Geodetic",
     "LinkCounters",
+    "ParamValue",
     "VehicleState",
+    "param_value_from_message",
     "vehicle_state_from_global_position",
 ]
 
@@ -76,6 +80,17 @@ class AutopilotStatus(msgspec.Struct, frozen=True):
     mode: str
     system_status: int
     prearm_ok: bool | None = None  # None until a SYS_STATUS arrived
+
+
+class ParamValue(msgspec.Struct, frozen=True):
+    """One PARAM_VALUE from the autopilot (value already decoded: see ``decode_param_value``)."""
+
+    name: str
+    value: float
+    param_type: int  # MAV_PARAM_TYPE
+    index: int  # param_index (65535: not part of the indexed list)
+    count: int  # param_count
+    host_s: float  # host monotonic seconds at arrival
 
 
 class LinkCounters(msgspec.Struct):
@@ -129,4 +144,20 @@ def vehicle_state_from_global_position(
         lat_deg=lat,
         lon_deg=lon,
         alt_msl_m=alt,
+    )
+
+
+def param_value_from_message(*, param_id: str | bytes, param_value: float, param_type: int,
+                             param_index: int, param_count: int, flavour: Flavour,
+                             host_s: float) -> ParamValue:
+    """A :class:`ParamValue` from PARAM_VALUE fields: ``param_id`` without its NUL padding
+    (NUL-terminated below 16 characters, bare at 16), the value decoded for ``flavour``."""
+    name = param_id if isinstance(param_id, str) else bytes(param_id).decode("ascii", "replace")
+    return ParamValue(
+        name=name.split("\x00", 1)[0],
+        value=decode_param_value(flavour, float(param_value), int(param_type)),
+        param_type=int(param_type),
+        index=int(param_index),
+        count=int(param_count),
+        host_s=host_s,
     )
