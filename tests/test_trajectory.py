@@ -441,3 +441,19 @@ def test_clearance_is_the_exact_distance_to_the_track(w, heading, loiter, seed):
     band = traj.max_curvature_1pm * step_m**2 / 8.0 + 1e-6
     assert np.all(exact <= sampled + band)
     assert np.all(exact >= sampled - band)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(paths(), st.floats(-math.pi, math.pi), st.floats(0.6, 1.0))
+def test_a_shared_build_cache_changes_no_trajectory(w, heading, share):
+    """One path at two speeds on one turn radius (what vehicle_trajectory builds), with a
+    cache shared between the builds and without."""
+    from companion.trajectory import BuildCache
+
+    cache = BuildCache()
+    kw = {"turn_rate_rad_s": RATE, "initial_heading_rad": heading, "turn_radius_m": R}
+    for speed in (SPEED, share * SPEED, SPEED):
+        shared = build_trajectory(w, speed_mps=speed, cache=cache, **kw)
+        alone = build_trajectory(w, speed_mps=speed, **kw)
+        assert shared.primitives == alone.primitives
+        assert repr(shared.corners) == repr(alone.corners)  # (NaN fields compare unequal)

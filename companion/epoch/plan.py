@@ -48,7 +48,13 @@ from companion.planner import (
     k_best_paths,
     polyline_threat_cost,
 )
-from companion.trajectory import SpeedRamp, Trajectory, build_trajectories, build_trajectory
+from companion.trajectory import (
+    BuildCache,
+    SpeedRamp,
+    Trajectory,
+    build_trajectories,
+    build_trajectory,
+)
 
 __all__ = [
     "BoundaryCandidates",
@@ -828,7 +834,9 @@ def vehicle_trajectory(
     c = _tg_turn_rate_rad_s(mission, uav)
     radius = tg_turn_radius_m(mission, uav)
 
-    def build(speed: float, v0: float | None) -> Trajectory:
+    cache = BuildCache()  # every build below has the same geometry
+
+    def build(speed: float, v0: float | None, measure: bool = True) -> Trajectory:
         return build_trajectory(
             waypoints,
             speed_mps=speed,
@@ -838,9 +846,12 @@ def vehicle_trajectory(
             turn_radius_m=radius,
             initial_speed_mps=v0,
             accel_mps2=tg_accel_mps2(mission, uav),
+            cache=cache,
+            measure=measure,
         )
 
-    traj = build(min(choice.speed_mps, uav.speed_max_mps), None)
+    first_speed = min(choice.speed_mps, uav.speed_max_mps)
+    traj = build(first_speed, None, measure=False)  # its lengths only, unless it is the one
     path_m = traj.length_m - traj.loiter_length_m
     flying_s = team.tot.tot_s - choice.orbits * 2.0 * math.pi / c
     v0 = start.speed_mps
@@ -849,7 +860,7 @@ def vehicle_trajectory(
         if math.isfinite(ramped) and not (choice.orbits and v0 > ramped):
             return build(float(np.clip(ramped, uav.speed_min_mps, uav.speed_max_mps)), v0)
     speed = float(np.clip(path_m / flying_s, uav.speed_min_mps, uav.speed_max_mps))
-    return traj if abs(speed - traj.speed_mps) <= 1e-12 * speed else build(speed, None)
+    return build(first_speed if abs(speed - traj.speed_mps) <= 1e-12 * speed else speed, None)
 
 
 def late_trajectory(

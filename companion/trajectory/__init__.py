@@ -12,13 +12,14 @@ the family between them); ``Trajectory.sample(t_s)`` / ``sample_array(dt_s)`` sa
 offline, ``TrajectoryFollower`` in real time (``step(dt_s)``, ``at(t_s)``, ``replan``).
 """
 
-from companion.trajectory.build import build_trajectories, build_trajectory
+from companion.trajectory.build import BuildCache, build_trajectories, build_trajectory
 from companion.trajectory.corner import CornerFamily, corner_family
 from companion.trajectory.follower import TrajectoryFollower
 from companion.trajectory.primitives import Primitive
 from companion.trajectory.trajectory import CornerReport, Setpoint, SpeedRamp, Trajectory
 
 __all__ = [
+    "BuildCache",
     "CornerFamily",
     "CornerReport",
     "Primitive",

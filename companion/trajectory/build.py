@@ -70,7 +70,7 @@ from companion.trajectory.dubins import (
 from companion.trajectory.primitives import Primitive, end_state, evaluate, make_primitive
 from companion.trajectory.trajectory import CornerReport, SpeedRamp, Trajectory
 
-__all__ = ["build_trajectories", "build_trajectory"]
+__all__ = ["BuildCache", "build_trajectories", "build_trajectory"]
 
 _MODES = ("matched", "min_time", "through")
 _MIN_TURN_RAD = 1e-12
@@ -204,9 +204,11 @@ def _pose(legs: _Legs, leg: int, along_m: float) -> tuple[float, float, float]:
     return e, n, float(legs.heading_rad[leg])
 
 
-class _Memo:
-    """Results of the TG's pure sub-problems, by their exact inputs: the corners and bridges
-    of one vehicle's candidates (and of one path's re-plans in :func:`_plan_best`) repeat."""
+class BuildCache:
+    """Results of the TG's pure sub-problems (Dubins bridges, corner solves) by their exact
+    inputs, to share between :func:`build_trajectory` calls whose paths have legs or corners
+    in common: one vehicle's candidates, or one path built at several speeds on one
+    ``turn_radius_m``. Sharing one changes no result, only the time."""
 
     def __init__(self) -> None:
         self.bridges: dict[tuple[object, ...], _Manoeuvre] = {}
@@ -236,7 +238,7 @@ class _Memo:
         return float(hit)  # type: ignore[arg-type]
 
 
-def _bridge_memo(memo: _Memo | None, legs: _Legs, leg_in: int, leg_out: int, limit_in: float,
+def _bridge_memo(memo: BuildCache | None, legs: _Legs, leg_in: int, leg_out: int, limit_in: float,
                  limit_out: float, radius_m: float, start: tuple[float, float, float] | None,
                  matched: bool = True) -> _Manoeuvre:
     """:func:`_bridge`, memoised on everything it reads (the legs it spans, exactly): the
@@ -380,11 +382,11 @@ def _plan_best(
     mode: str,
     kappa: float | None,
     initial_heading_rad: float | None,
-    memo: _Memo | None = None,
+    memo: BuildCache | None = None,
 ) -> list[_Manoeuvre]:
     """:func:`_plan`, and where the initial turn's excess is left uncompensated, the same
     with the initial bridge joining a later leg (over at most 8 R of path), least error."""
-    memo = _Memo() if memo is None else memo
+    memo = BuildCache() if memo is None else memo
     best = _plan(legs, radius_m, mode, kappa, initial_heading_rad, 0, memo)
     if mode != "matched" or initial_heading_rad is None:
         return best
@@ -407,7 +409,7 @@ def _plan(
     kappa: float | None,
     initial_heading_rad: float | None,
     initial_reach: int,
-    memo: _Memo | None = None,
+    memo: BuildCache | None = None,
 ) -> list[_Manoeuvre]:
     """Manoeuvres in path order, with footprints, parameters and length compensation.
 
@@ -418,7 +420,7 @@ def _plan(
     fams: list[CornerFamily | None] = [
         corner_family(abs(t), radius_m) if abs(t) > _MIN_TURN_RAD else None for t in thetas
     ]
-    memo = _Memo() if memo is None else memo
+    memo = BuildCache() if memo is None else memo
     wants_corner = [f.footprint_m(memo.desired_d(f, mode, kappa)) if f else None for f in fams]
     theta0 = None
     if initial_heading_rad is not None:
@@ -492,7 +494,7 @@ def _plan(
 
 
 def _relax(
-    mans: list[_Manoeuvre], legs: _Legs, mode: str, kappa: float | None, memo: _Memo
+    mans: list[_Manoeuvre], legs: _Legs, mode: str, kappa: float | None, memo: BuildCache
 ) -> None:
     """Hand each family corner the leg length its neighbours left unused, then re-pick it.
 
@@ -523,7 +525,7 @@ def _relax(
         mv.foot_in_m = mv.foot_out_m = mv.fam.footprint_m(mv.d_m)
 
 
-def _compensate(mans: list[_Manoeuvre], tol_m: float, memo: _Memo) -> None:
+def _compensate(mans: list[_Manoeuvre], tol_m: float, memo: BuildCache) -> None:
     """Move family corners along their family to cancel the summed length error."""
     total = sum(mv.excess_m() for mv in mans)
     for mv in mans:
@@ -617,6 +619,8 @@ def build_trajectory(
     turn_radius_m: float | None = None,
     initial_speed_mps: float | None = None,
     accel_mps2: float | None = None,
+    cache: BuildCache | None = None,
+    measure: bool = True,
 ) -> Trajectory:
     """Turn a waypoint path into a flyable trajectory (paper Sec. III-D, Algorithms 1 and 2).
 
@@ -650,6 +654,11 @@ def build_trajectory(
         (:class:`~companion.trajectory.trajectory.SpeedRamp`), a reference the airframe can
         fly. The path's arcs stay within the turn-rate bound for any speed up to
         ``turn_radius_m * c``; a loiter (radius ``V / c``) must not start faster than ``V``.
+    cache : BuildCache, optional
+        Sub-problems solved by earlier builds given the same cache (same result, faster).
+    measure : bool
+        False leaves out what only reports use: each corner's ``max_deviation_m`` and
+        ``waypoint_miss_m`` (of bridges) are NaN; lengths and primitives are unchanged.
 
     Returns
     -------
@@ -679,8 +688,8 @@ def build_trajectory(
         turn_radius_m=turn_radius_m,
         initial_speed_mps=initial_speed_mps,
         accel_mps2=accel_mps2,
-        memo=None,
-        measure=True,
+        memo=cache,
+        measure=measure,
     )
 
 
@@ -715,7 +724,7 @@ def build_trajectories(
     Trajectory
         One per path, in order.
     """
-    memo = _Memo()
+    memo = BuildCache()
     for w in paths_m:
         yield _build(
             w,
@@ -747,7 +756,7 @@ def _build(
     turn_radius_m: float | None,
     initial_speed_mps: float | None,
     accel_mps2: float | None,
-    memo: _Memo | None,
+    memo: BuildCache | None,
     measure: bool,
 ) -> Trajectory:
     """The body of :func:`build_trajectory` (``memo``: Dubins bridges shared between calls)."""
