@@ -457,3 +457,15 @@ def test_a_shared_build_cache_changes_no_trajectory(w, heading, share):
         alone = build_trajectory(w, speed_mps=speed, **kw)
         assert shared.primitives == alone.primitives
         assert repr(shared.corners) == repr(alone.corners)  # (NaN fields compare unequal)
+
+
+def test_a_path_back_to_the_start_pose_still_flies_its_loop():
+    """Out 400 m west and back, starting heading east: an initial bridge straight to the end
+    (where the start pose is again) would fly nothing (found by hypothesis; 54c4c38 raised
+    IndexError on an empty trajectory)."""
+    w = np.array([[0.0, 0.0], [-400.0, 0.0], [0.0, 0.0]])
+    tr = build_trajectory(w, speed_mps=50.0, turn_rate_rad_s=0.25, turn_radius_m=300.0,
+                          initial_heading_rad=0.0)  # fmt: skip
+    assert tr.primitives and tr.length_m >= tr.path_length_m
+    end = tr.sample(tr.duration_s)
+    assert (end.east_m, end.north_m) == pytest.approx((0.0, 0.0), abs=1e-6)

@@ -320,6 +320,8 @@ def _bridge_search(legs: _Legs, leg_in: int, leg_out: int, f_in: float, limit_ou
     def manoeuvre(f_out: float, pieces: list[Piece] | None) -> _Manoeuvre | None:
         if pieces is None:
             return None
+        if pieces_length_m(pieces) <= 1e-12 < f_in + skipped + f_out:
+            return None  # it flies nothing: the path came back to the start's pose
         return _Manoeuvre(leg_in, leg_out, f_in, f_out, kind, pieces=pieces,
                           replaced_m=f_in + skipped + f_out)
 
