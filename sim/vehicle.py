@@ -122,8 +122,11 @@ class Noise:
 
 
 def bank_limit_deg(params: VehicleParams) -> float:
-    """Bank angle (deg) of the turn-rate limit at cruise: tan(phi) = V omega_max / g."""
-    return math.degrees(math.atan(params.speed_cruise_mps * params.turn_rate_max_rad_s / G_MPS2))
+    """Bank angle (deg) that flies the turn-rate limit at the top speed: tan(phi) =
+    V_max omega_max / g. The vehicle turns at ``turn_rate_max_rad_s`` at every speed of its
+    envelope (the unicycle's limit), so its roll limit must allow that turn at ``V_max``
+    (an autopilot reporting less could not fly the vehicle's own turns)."""
+    return math.degrees(math.atan(params.speed_max_mps * params.turn_rate_max_rad_s / G_MPS2))
 
 
 def _clip(x: float, lo: float, hi: float) -> float:

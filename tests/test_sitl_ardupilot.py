@@ -146,8 +146,8 @@ def test_airspeed_and_roll_limit_params_are_those_of_the_vehicle():
         assert _read(c, "AIRSPEED_MIN").param_value == pytest.approx(15.0)
         assert _read(c, "AIRSPEED_MAX").param_value == pytest.approx(35.0)
         assert _read(c, "ARSPD_FBW_MAX").param_value == pytest.approx(35.0)
-        # tan(phi) = V omega / g at the cruise speed (25 m/s)
-        phi = math.degrees(math.atan(25.0 * math.radians(15.0) / G_MPS2))
+        # tan(phi) = V omega / g at the top speed (35 m/s): its turns at every speed
+        phi = math.degrees(math.atan(35.0 * math.radians(15.0) / G_MPS2))
         assert _read(c, "ROLL_LIMIT_DEG").param_value == pytest.approx(phi, abs=1e-3)
 
 
@@ -155,7 +155,7 @@ def test_px4_params_are_those_of_the_vehicle_with_its_sysid_as_int32():
     with sitl_client(flavor="px4", vehicles=2, base_sysid=5, index=1) as (_, c):
         assert _read(c, "FW_AIRSPD_MIN").param_value == pytest.approx(18.0)
         assert _read(c, "FW_AIRSPD_MAX").param_value == pytest.approx(28.0)
-        phi = math.degrees(math.atan(23.0 * math.radians(10.0) / G_MPS2))
+        phi = math.degrees(math.atan(28.0 * math.radians(10.0) / G_MPS2))  # at the top speed
         assert _read(c, "FW_R_LIM").param_value == pytest.approx(phi, abs=1e-3)
         assert _read(c, "MIS_TAKEOFF_ALT").param_value == pytest.approx(100.0)
         sysid = _read(c, "MAV_SYS_ID")
@@ -235,14 +235,18 @@ def test_heading_command_banks_in_over_the_roll_time_constant():
         _guided(c)
         _heading(c, 0.0, 20.0)  # north, settle there first
         _sim_until(server, c, server.sim_time_s + 30.0)
-        limit_deg = _read(c, "ROLL_LIMIT_DEG").param_value
+        # the bank it can hold: the roll limit, or the turn-rate limit's bank at its speed
+        p = VehicleParams()
+        flown = math.degrees(math.atan(p.speed_cruise_mps * p.turn_rate_max_rad_s / G_MPS2))
+        demand_deg = _read(c, "ROLL_LIMIT_DEG").param_value
+        limit_deg = min(demand_deg, flown)
         _heading(c, 240.0, 20.0)
         t0 = server.sim_time_s
         samples = _attitudes(c, t0, t0 + 5.0)
         early = [abs(math.degrees(a.roll)) for t, a in samples if 0.2 <= t <= 0.5]
         late = [abs(math.degrees(a.roll)) for t, a in samples if t >= 4.0]
         # first order, tau 1 s: 1 - exp(-0.5) = 39 % of the limit at 0.5 s
-        assert early and max(early) < 0.45 * limit_deg
+        assert early and max(early) < 0.45 * demand_deg
         assert late and min(late) > 0.97 * limit_deg
 
 
