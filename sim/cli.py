@@ -107,12 +107,20 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="start armed, flying at altitude, loitering (no take-off needed)",
     )
-    p.add_argument(
+    lags = p.add_mutually_exclusive_group()
+    lags.add_argument(
+        "--guided-lags",
+        dest="guided_lags",
+        action="store_true",
+        help="ArduPilot flavour: fly GUIDED with ArduPlane's roll (1 s) and TECS speed (4 s) "
+        "lags, as real ArduPlane responds (the companion's course law does not lead them "
+        "yet: off by default)",
+    )
+    lags.add_argument(
         "--no-guided-lags",
         dest="guided_lags",
         action="store_false",
-        help="ArduPilot flavour: fly GUIDED turn-rate and speed commands at once, without "
-        "ArduPlane's roll (1 s) and TECS speed (4 s) lags",
+        help="fly GUIDED turn-rate and speed commands at once (the default)",
     )
     p.add_argument("--duration", type=float, default=None, help="stop after this many sim seconds")
     p.add_argument("--noise-m", type=float, default=0.0, help="reported-position noise std (m)")

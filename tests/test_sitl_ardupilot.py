@@ -33,6 +33,7 @@ def sitl_client(**kw: Any) -> Iterator[tuple[SitlServer, MavClient]]:
     kw.setdefault("tcp_base_port", None)
     kw.setdefault("speedup", 10.0)
     kw.setdefault("flavor", "ardupilot")
+    kw.setdefault("guided_lags", True)  # ArduPlane's roll and TECS lags, as measured
     kw.setdefault("vehicles", len(kw.get("specs", ())) or 1)
     index = kw.pop("index", 0)
     with SitlServer(SitlConfig(**kw)).running() as server:

@@ -40,7 +40,7 @@ Parameters (PARAM protocol; values as floats, integers C-cast as ArduPilot does)
 the defaults of *this* vehicle so a companion reading them sees its truth:
 ``SYSID_THISMAV`` (INT16, the system id), ``AIRSPEED_MIN`` / ``AIRSPEED_CRUISE`` /
 ``AIRSPEED_MAX`` (m/s, the vehicle's speed envelope), ``ROLL_LIMIT_DEG`` (deg, the bank of
-the vehicle's turn-rate limit at its top speed: tan(phi) = V_max omega_max / g), ``WP_LOITER_RAD`` (m),
+the turn-rate limit at the top speed: tan(phi) = V_max omega_max / g), ``WP_LOITER_RAD`` (m),
 ``TKOFF_ALT`` (m, stock 50), ``SITL_GUID_TMO`` (s, the SITL's own).  The names before
 ArduPlane 4.5 answer too, as aliases: ``ARSPD_FBW_MIN`` / ``ARSPD_FBW_MAX`` (m/s, INT16),
 ``TRIM_ARSPD_CM`` (cm/s, INT32), ``LIM_ROLL_CD`` (centidegrees, INT16).
