@@ -61,6 +61,7 @@ import contextlib
 import dataclasses
 import logging
 import math
+import os
 import selectors
 import socket
 import threading
@@ -439,6 +440,10 @@ class SitlServer:
     # ------------------------------------------------------------------ loop
     def run(self, stop_event: threading.Event | None = None) -> None:
         """Run the event loop until :meth:`stop`, ``stop_event`` or ``max_sim_time_s``."""
+        # an autopilot has a processor of its own: ask for priority over the companions
+        # (refused without CAP_SYS_NICE; a busy host then makes the SITL run slower)
+        with contextlib.suppress(OSError, AttributeError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), -5)
         stop = stop_event or self._stop
         c = self.config
         max_k = None if c.max_sim_time_s is None else round(c.max_sim_time_s / self.dt_s)

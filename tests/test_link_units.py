@@ -370,3 +370,25 @@ def test_every_link_module_opens_with_a_contract() -> None:
     for module in _LAYERS:
         doc = importlib.import_module(f"companion.link.{module}").__doc__ or ""
         assert len(doc.splitlines()) > 3, module
+
+
+def test_a_flight_critical_thread_asks_for_a_higher_priority_where_allowed() -> None:
+    import os
+    import threading
+
+    from companion.link.streaming import FLIGHT_CRITICAL_NICE, prioritise_this_thread
+
+    got: dict[str, object] = {}
+
+    def thread() -> None:
+        got["ok"] = prioritise_this_thread()
+        got["nice"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    t = threading.Thread(target=thread)
+    t.start()
+    t.join()
+    if got["ok"]:
+        assert got["nice"] == FLIGHT_CRITICAL_NICE
+    else:  # no privilege: it keeps the process's own
+        assert got["nice"] == os.getpriority(os.PRIO_PROCESS, 0)
+    assert os.getpriority(os.PRIO_PROCESS, 0) != FLIGHT_CRITICAL_NICE  # the caller's unchanged

@@ -19,8 +19,9 @@ from companion.log import recording_entities, uav_path, verify_recording
 from companion.mission import load_mission
 from tests.conftest import PNG_MAGIC, flight_misses, flown_turn_rate_max_deg_s
 
-# one xdist worker runs every flight of this module: each module fixture flies once
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("mission_e2e")]
+# one xdist worker runs every team flight of the suite, one at a time (each flies five
+# companions and the SITL: two at once on two cores measured the host, not the product)
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("flights")]
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE = ROOT / "missions" / "case_study.toml"

@@ -106,7 +106,12 @@ from companion.link.flavour import (
 from companion.link.guidance import ned_yaw_to_enu_heading
 from companion.link.identity import Identity
 from companion.link.signing import enable_signing
-from companion.link.streaming import SetpointSource, SetpointStreamer, TrackingError
+from companion.link.streaming import (
+    SetpointSource,
+    SetpointStreamer,
+    TrackingError,
+    prioritise_this_thread,
+)
 from companion.link.telemetry import (
     AutopilotStatus,
     Geodetic,
@@ -653,6 +658,7 @@ class Link:
     # I/O thread
     # ==================================================================================
     def _io_loop(self) -> None:
+        prioritise_this_thread()  # telemetry feeds the clock the stream runs on
         next_hb = self._monotonic()
         backoff_until = -math.inf
         while not self._closing.is_set():

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -47,11 +48,23 @@ from companion.link.guidance import (
 )
 from companion.link.telemetry import VehicleState
 
-__all__ = ["SetpointSource", "SetpointStreamer", "StreamHost", "TrackingError"]
+__all__ = [
+    "FLIGHT_CRITICAL_NICE",
+    "SetpointSource",
+    "SetpointStreamer",
+    "StreamHost",
+    "TrackingError",
+    "prioritise_this_thread",
+]
 
 log = logging.getLogger(__name__)
 
 SetpointSource = Callable[[float], SetpointLike | None]
+
+#: niceness the flight-critical threads (setpoint stream, telemetry I/O) ask for: above the
+#: planning worker (+10) and an ordinary process (0), as PX4 runs its controllers above its
+#: navigator; refused without the privilege (CAP_SYS_NICE), and then they run at 0
+FLIGHT_CRITICAL_NICE = -5
 
 _LATE_TOLERANCE = 0.5  # a tick later than half a period re-anchors the schedule
 _ALTITUDE_REFRESH = 5  # ArduPlane: 43001 every 5 refresh periods
@@ -194,6 +207,7 @@ class SetpointStreamer:
 
     # -- stream thread -------------------------------------------------------------------
     def _loop(self) -> None:
+        prioritise_this_thread()
         cfg, clock = self._host.config, self._host.clock
         next_tick = self._monotonic()
         while not self._closing.is_set():
@@ -334,3 +348,13 @@ def _command_int(host: StreamHost, command: int, p1: float, p2: float, p3: float
     return mavlink2.MAVLink_command_int_message(
         host.sysid, host.config.autopilot_component, frame, command, 0, 0, p1, p2, p3, 0, 0,
         0, z)
+
+
+def prioritise_this_thread(nice: int = FLIGHT_CRITICAL_NICE) -> bool:
+    """Ask the OS to run the calling thread at ``nice`` (Linux: per thread); False where
+    that is not allowed or not supported (it then keeps the process's priority)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+    except (OSError, AttributeError):
+        return False
+    return True
