@@ -215,10 +215,33 @@ def test_clock_follows_a_sitl_that_dropped_a_backlog_without_running_back() -> N
 def test_clock_extrapolates_between_messages_at_the_estimated_rate() -> None:
     host = FakeHost()
     clock = MissionClock(host)
-    _feed(clock, host, speedup=4.0, seconds=1.0)
+    _feed(clock, host, speedup=4.0, seconds=1.0)  # a message every 0.05 host s
     t1 = clock.now()
-    host.t += 0.5
-    assert clock.now() - t1 == pytest.approx(2.0, rel=1e-2)
+    host.t += 0.2  # four message intervals without one
+    assert clock.now() - t1 == pytest.approx(0.8, rel=1e-2)
+
+
+def test_clock_of_an_autopilot_gone_quiet_runs_on_at_a_quarter_rate() -> None:
+    # a SITL at speed-up 20 starved by its host for 0.5 s sends nothing and does not run:
+    # extrapolated at the rate the clock would be 10 s into its future (setpoints stamped
+    # beyond the window the SITL propagates them in); it runs on slowly instead
+    host = FakeHost()
+    clock = MissionClock(host)
+    boot = 5.0
+    for _ in range(200):  # 2 host s of telemetry every 10 ms
+        clock.observe_boot(int(boot * 1000), host.t)
+        host.t += 0.01
+        boot += 0.2
+    last = boot - 0.2
+    readings = []
+    for _ in range(50):
+        host.t += 0.01
+        readings.append(clock.boot_s())
+    assert all(b > a for a, b in zip(readings, readings[1:], strict=False))  # never still
+    # 5 intervals (0.05 s) at the rate, then a quarter: (0.05 + 0.25 * 0.45) * 20 = 3.25 s
+    assert readings[-1] - last == pytest.approx(3.25, abs=0.25)
+    clock.observe_boot(int(boot * 1000), host.t)  # it resumes where it stopped
+    assert clock.boot_s() - boot < 3.5
 
 
 def test_clock_reads_unix_time_from_system_time() -> None:

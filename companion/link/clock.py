@@ -28,6 +28,13 @@ Before any SYSTEM_TIME with a non-zero Unix time arrived, :meth:`now` returns bo
 (``has_unix`` is False). So a companion paces itself on the autopilot's time and a SITL's
 speed-up is handled without sleeps.
 
+A sped-up SITL (rate above 1.5) that goes quiet (no message for five of its message
+intervals, 0.02-0.5 host seconds) is most likely stalled itself (starved by its host: it no
+longer catches up afterwards, it runs slower): the clock then runs on at a quarter of the rate
+instead of racing ahead of it, so it is never more than a fraction of a second of host time
+ahead when the autopilot's messages resume (at speed-up 20, a 0.5 s stall had put it 10 s
+into the autopilot's future, beyond the window in which a stamped setpoint is propagated).
+
 The host clock is passed in (``monotonic``), so tests drive the clock exactly.
 """
 
@@ -45,6 +52,9 @@ _REBOOT_JUMP_S = 1.0  # boot time going backwards by more than this = autopilot 
 _STALL_HOST_S = 0.15  # a sample this far behind the extrapolation (host s at the rate) ...
 _STALL_MIN_S = 1.0  # ... and at least this far (autopilot s): the autopilot's time fell behind
 _SLEW = 0.25  # while the autopilot's time catches up with the clock, the clock runs this slow
+_QUIET_PERIODS = 5.0  # the autopilot silent for this many message intervals ...
+_QUIET_MIN_S, _QUIET_MAX_S = 0.02, 0.5  # ... (host s, bounded): run on at _SLEW, not the rate
+_SPED_UP = 1.5  # ... when it is a sped-up SITL (a real autopilot's time goes on in a radio gap)
 
 
 class MissionClock:
@@ -76,6 +86,8 @@ class MissionClock:
         self._rate_fitted = False
         self._last_out_boot_s = float("-inf")
         self._last_out_host_s = float("-inf")
+        self._last_msg: tuple[float, float] | None = None  # (host s, boot s) of the newest
+        self._msg_interval_s = _QUIET_MAX_S / _QUIET_PERIODS  # host s between messages (EMA)
         self._changed = threading.Condition(self._lock)
 
     # -- observations ------------------------------------------------------------------
@@ -172,10 +184,15 @@ class MissionClock:
         return self._monotonic() if host_s is None else host_s
 
     def _add(self, boot_s: float, host_s: float) -> None:
+        last = self._last_msg
         if self._samples and boot_s < self._samples[-1][1] - _REBOOT_JUMP_S:
             self._samples.clear()  # autopilot rebooted: its boot clock restarted
             self._last_out_boot_s = float("-inf")
-        elif self._rate_fitted and self._samples:
+            last = None
+        if last is not None and host_s > last[0]:
+            self._msg_interval_s += 0.1 * (host_s - last[0] - self._msg_interval_s)
+        self._last_msg = (host_s, boot_s if last is None else max(boot_s, last[1]))
+        if last is not None and self._rate_fitted and self._samples:
             ahead = max(b + self._rate * (host_s - h) for h, b in self._samples) - boot_s
             if ahead > max(_STALL_HOST_S * self._rate, _STALL_MIN_S):
                 self._samples.clear()  # keeps _last_out_boot_s: never back, slews until caught up
@@ -211,6 +228,12 @@ class MissionClock:
         if not self._samples:
             return self._last_out_boot_s if self._last_out_boot_s > float("-inf") else float("nan")
         est = max(b + self._rate * (host_s - h) for h, b in self._samples)
+        if self._last_msg is not None and self._rate > _SPED_UP:  # a quiet, sped-up SITL
+            quiet = min(max(_QUIET_PERIODS * self._msg_interval_s, _QUIET_MIN_S), _QUIET_MAX_S)
+            silent = host_s - self._last_msg[0]
+            if silent > quiet:
+                run_on = quiet + _SLEW * (silent - quiet)
+                est = min(est, self._last_msg[1] + self._rate * run_on)
         if est < self._last_out_boot_s:  # the autopilot's time is behind what we said: slew
             slew = _SLEW * self._rate * max(host_s - self._last_out_host_s, 0.0)
             est = self._last_out_boot_s + slew
