@@ -122,6 +122,15 @@ class Threats:
         pos = np.array([p for p, _ in known.values()], dtype=float).reshape(-1, 2)
         return cls(pos, np.array([r for _, r in known.values()], dtype=float), tuple(known))
 
+    @staticmethod
+    def known_of(mission: Mission) -> dict[str, tuple[tuple[float, float], float]]:
+        """The mission's known threats as ``{id: ((east_m, north_m), lethal_radius_m)}``
+        (its pop-ups are not known until reported)."""
+        return {
+            tid: ((float(t.position_m[0]), float(t.position_m[1])), t.lethal_radius_m)
+            for tid, t in zip(mission.threat_ids(), mission.threats, strict=True)
+        }
+
     def name(self, index: int) -> str:
         """The id of threat ``index`` (``threat<index>`` without ids)."""
         return self.ids[index] if self.ids is not None else f"threat{index}"

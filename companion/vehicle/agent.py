@@ -119,6 +119,9 @@ class AgentConfig:
     telemetry_timeout_s: float = 10.0  # wall seconds without telemetry => give up
     poll_s: float = 0.01  # wall seconds between looks at the link's latest state
     gather_s: float = 15.0  # wall seconds to wait for the whole team before the first epoch
+    # host seconds one table took on this computer (measured before the team gathers): twice
+    # that, in mission time, is the planning time the first epoch allows for
+    planning_host_s: float | None = None
 
 
 class Agent:
@@ -140,10 +143,7 @@ class Agent:
         self.channel = channel
         self.rr = mission_log
         self.planner: Planner = planner if planner is not None else EpochPlanner(self.mission)
-        self.threats: dict[str, tuple[tuple[float, float], float]] = {
-            tid: ((float(t.position_m[0]), float(t.position_m[1])), t.lethal_radius_m)
-            for tid, t in zip(self.mission.threat_ids(), self.mission.threats, strict=True)
-        }
+        self.threats = Threats.known_of(self.mission)
         self.visited: dict[str, float] = {}
         self.arrivals: dict[str, float] = {}
         self.epoch = 0
@@ -234,7 +234,8 @@ class Agent:
         team = self.channel.gather([u.id for u in self.mission.uavs], self.cfg.gather_s)
         self.channel.poll_events()  # the members already up are no news
         self._event("team", members=list(team))
-        self._measure_planning()
+        if self.cfg.planning_host_s is not None:  # one table, timed before the team gathered
+            self._plan_costs_s.append(2.0 * self.cfg.planning_host_s * self.link.clock.rate)
         t_first = self._synchronise(self._wait_state().t_s) if len(team) > 1 else None
         self._trigger = Trigger(self._wait_state().t_s, "initial", t_first)
         return Phase.PLANNING
@@ -545,23 +546,6 @@ class Agent:
         if not self._plan_costs_s:
             return 0.0
         return min(1.5 * max(self._plan_costs_s), 6.0 * self.cfg.lead_s)
-
-    def _measure_planning(self) -> None:
-        """Time one table from where the vehicle is, before the first epoch, and take twice
-        that (a table and a team message) as the planning time so far: the first epoch's
-        start then allows for this computer's speed and load (and the planner is warm)."""
-        now = self.link.clock.now()
-        self.planner.table(
-            self.me,
-            self._start_at(now),
-            [t.id for t in self.mission.targets],
-            Threats.of(self.threats),
-            t_propose_s=now,
-            visited=[],
-        )
-        cost = self.link.clock.now() - now
-        self._plan_costs_s.append(2.0 * cost)
-        self._event("planning_measured", table_s=cost)
 
     def _synchronise(self, now: float) -> float:
         """An empty epoch whose only outcome is a start time every member knows exactly.

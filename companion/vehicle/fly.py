@@ -39,11 +39,13 @@ import logging
 import signal
 import sys
 import threading
+import time
 import types
 from pathlib import Path
 from typing import Any
 
-from companion.epoch.pipeline import EpochPlanner
+from companion.epoch.pipeline import EpochPlanner, Threats
+from companion.epoch.plan import initial_starts
 from companion.link import (
     FlightLink,
     GuidanceConfig,
@@ -235,6 +237,7 @@ def run(args: argparse.Namespace) -> int:
         if args.plan_inline
         else PlanningWorker(mission, nice=args.planning_nice).start()
     )
+    planning_host_s = measure_planning(planner, mission, uav.id)
     if args.solo and not _zenoh_given(args):
         channel: Any = SoloChannel(uav.id)
     else:
@@ -247,6 +250,7 @@ def run(args: argparse.Namespace) -> int:
             out_dir=args.out,
             lead_s=lead_s,
             max_mission_s=args.max_mission_s,
+            planning_host_s=planning_host_s,
         ),
         link,
         channel,
@@ -284,6 +288,21 @@ def check_autopilot(link: FlightLink, uav: Uav, *, ready_timeout_s: float = 10.0
         raise MissionError("(autopilot)", f"uav {uav.id}", link.url, str(exc)) from None
     for warning in warnings:
         log.warning("%s", warning)
+
+
+def measure_planning(planner: Any, mission: Mission, uav_id: str) -> float:
+    """Host seconds one table takes on this computer (from the mission's start, before the
+    team gathers: members enter the first epoch together, and it allows for this speed)."""
+    t0 = time.monotonic()
+    planner.table(
+        uav_id,
+        initial_starts(mission)[uav_id],
+        [t.id for t in mission.targets],
+        Threats.of(Threats.known_of(mission)),
+        t_propose_s=0.0,
+        visited=[],
+    )
+    return time.monotonic() - t0
 
 
 def _open_log(args: argparse.Namespace, uav_id: str) -> Any:
