@@ -2,8 +2,13 @@
 
 The peer (:class:`PeerAutopilot`) is a few dozen lines of MAVLink 2: it answers whoever sent
 to it, publishes HEARTBEAT / SYS_STATUS / SYSTEM_TIME / GLOBAL_POSITION_INT on its own
-(speed-up aware) clock, acknowledges commands, changes mode and arming as told, and records
-everything it receives, so each test can check the order and content of what the link sent.
+(speed-up aware) clock, acknowledges the commands addressed to its system (or to all),
+changes mode and arming as told, answers PARAM_REQUEST_READ from its ``params`` (silence for
+a name it does not have, as an autopilot does), and records everything it receives, so each
+test can check the order and content of what the link sent. In its take-off mode it climbs
+at 20 m/s to its own take-off altitude (``TKOFF_ALT`` / ``MIS_TAKEOFF_ALT`` of ``params``,
+100 m without) and levels off there, whatever the companion wants; in GUIDED it climbs or
+descends to the altitude of the last MAV_CMD_GUIDED_CHANGE_ALTITUDE.
 """
 
 from __future__ import annotations
@@ -22,7 +27,17 @@ import pymap3d
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from companion.link import EventKind, Flavour, Geodetic, Link, LinkConfig, LinkEvent
+from companion.link import (
+    EventKind,
+    Flavour,
+    Geodetic,
+    Link,
+    LinkConfig,
+    LinkError,
+    LinkEvent,
+    start,
+)
+from companion.link.sequences import wait_takeoff
 from companion.link.transport import open_transport
 from companion.trajectory import Setpoint
 from tests.conftest import wait_until as wait
@@ -32,6 +47,7 @@ EPOCH_S = 1_767_225_600.0
 PX4_OFFBOARD = 6 << 16
 PX4_LOITER = (4 << 16) | (3 << 24)
 PX4_TAKEOFF = (4 << 16) | (2 << 24)
+CLIMB_PER_TICK_M = 2.0  # 20 m/s at the peer's 10 Hz telemetry
 
 
 class PeerAutopilot:
@@ -42,12 +58,17 @@ class PeerAutopilot:
                  custom_mode: int = 0, prearm_after_s: float = 0.0,
                  send_to: tuple[str, int] | None = None,
                  position_en: tuple[float, float] = (0.0, 0.0),
-                 local_origin_en: tuple[float, float] | None = None) -> None:
+                 local_origin_en: tuple[float, float] | None = None,
+                 params: dict[str, float] | None = None, up_m: float | None = None) -> None:
         self.autopilot, self.sysid, self.speedup = autopilot, sysid, speedup
+        self.params = dict(params or {})
         self.armed, self.custom_mode, self.prearm_after_s = armed, custom_mode, prearm_after_s
         self.east_m, self.north_m = position_en
         self.local_origin_en = local_origin_en
-        self.up_m = 100.0 if armed else 0.0
+        self.up_m = (100.0 if armed else 0.0) if up_m is None else up_m
+        self.guided_alt_m: float | None = None
+        self.mode_altitudes: list[tuple[int, float]] = []  # (custom_mode asked, up_m then)
+        self.drop_param_requests = 0  # this many PARAM_REQUEST_READ are lost on the way
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setblocking(False)
@@ -143,10 +164,24 @@ class PeerAutopilot:
         self.send(self.tx.heartbeat_encode(mavlink2.MAV_TYPE_FIXED_WING, self.autopilot, base,
                                            self.custom_mode, mavlink2.MAV_STATE_ACTIVE))
 
+    @property
+    def takeoff_alt_m(self) -> float:
+        ardupilot = self.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
+        return self.params.get("TKOFF_ALT" if ardupilot else "MIS_TAKEOFF_ALT", 100.0)
+
+    def _climb(self) -> None:
+        target = None
+        if self.armed and self.custom_mode in (13, PX4_TAKEOFF):
+            target = self.takeoff_alt_m
+        elif self.armed and self.custom_mode == 15 and self.guided_alt_m is not None:
+            target = self.guided_alt_m
+        if target is not None:
+            step = min(max(target - self.up_m, -CLIMB_PER_TICK_M), CLIMB_PER_TICK_M)
+            self.up_m += step
+
     def _telemetry(self, now: float) -> None:
         boot_ms = int(now * 1000)
-        if self.armed and self.up_m < 100.0 and self.custom_mode in (13, PX4_TAKEOFF):
-            self.up_m = min(self.up_m + 2.0, 100.0)  # climbing at 20 m/s
+        self._climb()
         prearm = mavlink2.MAV_SYS_STATUS_PREARM_CHECK if now >= self.prearm_after_s else 0
         self.send(self.tx.sys_status_encode(mavlink2.MAV_SYS_STATUS_PREARM_CHECK,
                                             mavlink2.MAV_SYS_STATUS_PREARM_CHECK, prearm,
@@ -163,9 +198,26 @@ class PeerAutopilot:
                 boot_ms, self.north_m - on, self.east_m - oe, -self.up_m, 20.0, 0.0, 0.0))
 
     def _handle(self, msg: Any) -> None:
-        if msg.get_msgId() in (mavlink2.MAVLINK_MSG_ID_COMMAND_LONG,
-                               mavlink2.MAVLINK_MSG_ID_COMMAND_INT):
+        if getattr(msg, "target_system", 0) not in (0, self.sysid):
+            return  # for another system on the same link
+        msg_id = msg.get_msgId()
+        if msg_id in (mavlink2.MAVLINK_MSG_ID_COMMAND_LONG, mavlink2.MAVLINK_MSG_ID_COMMAND_INT):
             self._command(msg, (msg.param1, msg.param2, msg.param3))
+        elif msg_id == mavlink2.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
+            self._param_request_read(msg)
+
+    def _param_request_read(self, msg: Any) -> None:
+        if self.drop_param_requests > 0:
+            self.drop_param_requests -= 1
+            return
+        names = sorted(self.params)
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+        if msg.param_index >= 0:
+            name = names[msg.param_index] if msg.param_index < len(names) else ""
+        if name in self.params:
+            self.send(self.tx.param_value_encode(name.encode(), self.params[name],
+                                                 mavlink2.MAV_PARAM_TYPE_REAL32, len(names),
+                                                 names.index(name)))
 
     def _command(self, msg: Any, p: tuple[float, float, float]) -> None:
         if msg.command == mavlink2.MAV_CMD_DO_SET_MODE:
@@ -173,8 +225,11 @@ class PeerAutopilot:
                 self.custom_mode = int(p[1])
             else:
                 self.custom_mode = (int(p[1]) << 16) | (int(p[2]) << 24)
+            self.mode_altitudes.append((self.custom_mode, self.up_m))
         elif msg.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
             self.armed = p[0] == 1.0
+        elif msg.command == mavlink2.MAV_CMD_GUIDED_CHANGE_ALTITUDE:
+            self.guided_alt_m = float(msg.z)
         self.send(self.tx.command_ack_encode(msg.command, mavlink2.MAV_RESULT_ACCEPTED, 0, 0,
                                              0, 0))
         self._heartbeat()
@@ -239,15 +294,19 @@ def test_state_is_enu_metres_from_the_mission_home_with_units() -> None:
 def test_link_requests_its_telemetry_with_message_intervals() -> None:
     with PeerAutopilot() as peer, open_link(peer) as link:
         link.wait_ready(5.0)
-        asked = {int(m.param1) for _, m in peer.commands(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL)}
-        assert {mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME} <= asked
+        wanted = {mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME}
+
+        def asked() -> set[int]:
+            return {int(m.param1)
+                    for _, m in peer.commands(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL)}
+
+        assert wait(lambda: wanted <= asked(), 3.0), asked()  # the peer records on its thread
 
 
 def test_px4_offboard_requested_only_after_more_than_1_s_of_setpoints_above_2_hz() -> None:
     with PeerAutopilot(speedup=4.0) as peer, open_link(peer) as link:
-        link.arm_and_start(east_line, altitude_m=100.0, time_origin_s=link.clock.now()
-                           if link.clock.synced else 0.0, timeout_s=15.0)
+        start(link, east_line, altitude_m=100.0, time_origin_s=link.clock.now()
+              if link.clock.synced else 0.0, timeout_s=15.0)
         modes = peer.commands(mavlink2.MAV_CMD_DO_SET_MODE)
         offboard_t = next(t for t, m in modes if int(m.param2) == 6)
         setpoints = [t for t, _ in peer.messages(
@@ -286,8 +345,8 @@ def test_ardupilot_sequence_prearm_takeoff_arm_climb_guided_then_course_speed() 
     with PeerAutopilot(autopilot=ap, speedup=4.0, prearm_after_s=2.0) as peer, \
             open_link(peer) as link:
         link.wait_ready(5.0)
-        link.arm_and_start(east_line, altitude_m=100.0, time_origin_s=link.clock.now(),
-                           timeout_s=15.0)
+        start(link, east_line, altitude_m=100.0, time_origin_s=link.clock.now(),
+              timeout_s=15.0)
         assert wait(lambda: peer.commands(mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING), 3.0)
         modes = [(t, int(m.param2)) for t, m in peer.commands(mavlink2.MAV_CMD_DO_SET_MODE)]
         takeoff_t = next(t for t, n in modes if n == 13)
@@ -305,6 +364,76 @@ def test_ardupilot_sequence_prearm_takeoff_arm_climb_guided_then_course_speed() 
         assert int(heading[0][1].param1) == mavlink2.HEADING_TYPE_COURSE_OVER_GROUND
         assert 0.0 <= heading[-1][1].param2 < 360.0
         assert not peer.messages(mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED)
+
+
+ARDUPILOT = mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+
+def test_ardupilot_takes_off_to_its_own_tkoff_alt_then_climbs_to_the_mission_altitude() -> None:
+    """ArduPlane's TAKEOFF levels off at TKOFF_ALT (50 m) although the mission wants 90 m:
+    the companion waits for 50, not 90, then GUIDED and 43001 to 90 m."""
+    with PeerAutopilot(autopilot=ARDUPILOT, speedup=4.0, params={"TKOFF_ALT": 50.0}) as peer, \
+            open_link(peer) as link:
+        started = start(link, east_line, altitude_m=90.0, time_origin_s=0.0, timeout_s=15.0)
+        assert started.took_off and started.takeoff_alt_m == 50.0
+        guided_up = next(up for mode, up in peer.mode_altitudes if mode == 15)
+        assert 47.0 <= guided_up <= 50.0
+        alt = peer.commands(mavlink2.MAV_CMD_GUIDED_CHANGE_ALTITUDE)
+        assert alt and alt[0][1].z == pytest.approx(90.0)
+        assert not peer.messages(mavlink2.MAVLINK_MSG_ID_PARAM_SET)  # its TKOFF_ALT is its own
+        assert wait(lambda: peer.up_m >= 89.0, 5.0), peer.up_m
+
+
+def test_ardupilot_take_off_ends_at_the_level_off_when_tkoff_alt_is_not_reported() -> None:
+    with PeerAutopilot(autopilot=ARDUPILOT, speedup=4.0) as peer, open_link(peer) as link:
+        started = start(link, east_line, altitude_m=150.0, time_origin_s=0.0, timeout_s=20.0)
+        assert started.took_off and started.takeoff_alt_m is None
+        guided_up = next(up for mode, up in peer.mode_altitudes if mode == 15)
+        assert guided_up == pytest.approx(100.0)  # where the peer's own take-off levelled off
+
+
+def test_px4_takes_off_to_mis_takeoff_alt_and_its_setpoints_carry_the_mission_altitude() -> None:
+    with PeerAutopilot(speedup=4.0, params={"MIS_TAKEOFF_ALT": 40.0}) as peer, \
+            open_link(peer) as link:
+        started = start(link, east_line, altitude_m=90.0, time_origin_s=0.0, timeout_s=15.0)
+        assert started.took_off and started.takeoff_alt_m == 40.0
+        offboard_up = next(up for mode, up in peer.mode_altitudes if mode == PX4_OFFBOARD)
+        assert 30.0 <= offboard_up <= 40.0  # PX4's climb-out ends within FW_CLMBOUT_DIFF
+        _, sp = peer.messages(mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED)[-1]
+        assert sp.z == pytest.approx(-90.0)
+
+
+@pytest.mark.parametrize(
+    ("autopilot", "mode", "control"),
+    [(ARDUPILOT, 12, 15), (ARDUPILOT, 13, 15), (mavlink2.MAV_AUTOPILOT_PX4, PX4_LOITER,
+                                                 PX4_OFFBOARD)],
+    ids=["ardupilot-loiter", "ardupilot-takeoff", "px4-loiter"],
+)
+def test_an_airborne_vehicle_in_any_mode_is_adopted_without_a_take_off(
+        autopilot: int, mode: int, control: int) -> None:
+    with PeerAutopilot(autopilot=autopilot, armed=True, custom_mode=mode, speedup=4.0) as peer, \
+            open_link(peer) as link:
+        started = start(link, east_line, altitude_m=100.0, time_origin_s=0.0, timeout_s=15.0)
+        assert not started.took_off
+        assert [m for m, _ in peer.mode_altitudes] == [control]  # no TAKEOFF asked for
+        assert not peer.commands(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM)
+        assert not peer.messages(mavlink2.MAVLINK_MSG_ID_PARAM_REQUEST_READ)
+
+
+def test_an_armed_vehicle_still_on_the_ground_takes_off() -> None:
+    with PeerAutopilot(autopilot=ARDUPILOT, armed=True, up_m=0.0, speedup=4.0,
+                       params={"TKOFF_ALT": 30.0}) as peer, open_link(peer) as link:
+        started = start(link, east_line, altitude_m=100.0, time_origin_s=0.0, timeout_s=15.0)
+        assert started.took_off
+        assert [m for m, _ in peer.mode_altitudes] == [13, 15]
+
+
+def test_a_take_off_that_never_climbs_fails_naming_where_it_got_to() -> None:
+    with PeerAutopilot(autopilot=ARDUPILOT, speedup=4.0, params={"TKOFF_ALT": 50.0}) as peer, \
+            open_link(peer) as link:
+        link.wait_ready(5.0)  # disarmed on the ground: it never climbs
+        with pytest.raises(LinkError, match=r"take-off did not reach 50 m within 2.0 s \(at 0 m\)"):
+            wait_takeoff(link, 50.0, 2.0)
 
 
 def _stalling_sources() -> dict[str, Callable[[float], Setpoint | None]]:

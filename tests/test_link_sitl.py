@@ -28,6 +28,7 @@ from companion.link import (
     Link,
     LinkConfig,
     LinkError,
+    start,
 )
 from companion.trajectory import Setpoint
 from tests.conftest import wait_until as wait
@@ -129,7 +130,7 @@ def test_link_takes_off_hands_over_and_tracks_a_turning_reference_in_the_sitl(
         assert link.wait_ready(10.0) is Flavour(flavor)
         ref = LegTurnLeg(link)
         origin = link.clock.now()
-        link.arm_and_start(ref, altitude_m=100.0, time_origin_s=origin, timeout_s=30.0)
+        start(link, ref, altitude_m=100.0, time_origin_s=origin, timeout_s=30.0)
         samples = fly_and_measure(link, ref, origin, 2 * LEG_S + TURN_S)
         settled = [(c, a) for t, c, a in samples if t > 15.0]
         assert settled
@@ -140,6 +141,33 @@ def test_link_takes_off_hands_over_and_tracks_a_turning_reference_in_the_sitl(
         status = link.status
         assert status is not None and status.mode == ("OFFBOARD" if flavor == "px4" else
                                                       "GUIDED")
+
+
+def test_an_ardupilot_sitl_on_the_ground_takes_off_to_its_tkoff_alt_then_climbs_to_90_m() -> None:
+    """The autopilot's TKOFF_ALT (50 m, its owner's setting) is not the mission's 90 m: the
+    take-off ends at 50 m and GUIDED takes the vehicle on to 90 m."""
+    with sitl("ardupilot") as (_srv, link):
+        link.wait_ready(10.0)
+        assert link.set_param("TKOFF_ALT", 50.0)  # as its owner configured it
+        ref = LegTurnLeg(link)
+        started = start(link, ref, altitude_m=90.0, time_origin_s=link.clock.now(),
+                        timeout_s=60.0)
+        assert started.took_off and started.takeoff_alt_m == pytest.approx(50.0)
+        assert started.took_off_to_m is not None and 47.0 <= started.took_off_to_m <= 52.0
+        assert wait(lambda: bool(link.state and link.state.altitude_rel_m >= 88.0), 20.0)
+        assert link.status is not None and link.status.mode == "GUIDED"
+
+
+@pytest.mark.parametrize(("flavor", "control"), [("px4", "OFFBOARD"), ("ardupilot", "GUIDED")])
+def test_an_airborne_sitl_vehicle_is_adopted_without_a_take_off(flavor: str,
+                                                                control: str) -> None:
+    with sitl(flavor, airborne=True) as (_srv, link):
+        link.wait_ready(10.0)
+        ref = LegTurnLeg(link)
+        started = start(link, ref, altitude_m=100.0, time_origin_s=link.clock.now(),
+                        timeout_s=30.0)
+        assert not started.took_off
+        assert link.status is not None and link.status.mode == control
 
 
 @pytest.mark.parametrize(("flavor", "loiter"), [("px4", "AUTO.LOITER"), ("ardupilot", "LOITER")])
@@ -154,8 +182,8 @@ def test_watchdog_puts_the_sitl_in_loiter_when_the_planner_stalls(flavor: str,
         def stalling(t_s: float) -> Setpoint | None:
             return None if planner_dead.is_set() else ref(t_s)
 
-        link.arm_and_start(stalling, altitude_m=100.0, time_origin_s=link.clock.now(),
-                           timeout_s=30.0)
+        start(link, stalling, altitude_m=100.0, time_origin_s=link.clock.now(),
+              timeout_s=30.0)
         assert link.status is not None and link.status.mode != loiter
         planner_dead.set()
         in_loiter = wait(lambda: bool(link.status and link.status.mode == loiter), 5.0)
