@@ -122,8 +122,13 @@ class Noise:
 
 
 def bank_limit_deg(params: VehicleParams) -> float:
-    """Bank angle (deg) of the turn-rate limit at cruise: tan(phi) = V omega_max / g."""
-    return math.degrees(math.atan(params.speed_cruise_mps * params.turn_rate_max_rad_s / G_MPS2))
+    """Bank angle (deg) of the turn-rate limit at top speed: tan(phi) = V_max omega_max / g.
+
+    At top speed, so the vehicle's turn-rate limit can be flown at every speed of its
+    envelope (a companion checks a mission's turn rate against this bank at its top speed,
+    :func:`companion.link.check_limits`); below it the unicycle's turn-rate limit binds.
+    """
+    return math.degrees(math.atan(params.speed_max_mps * params.turn_rate_max_rad_s / G_MPS2))
 
 
 def _clip(x: float, lo: float, hi: float) -> float:
