@@ -132,6 +132,24 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="EAST,NORTH",
         help="constant wind in m/s, ENU components (default 0,0)",
     )
+    p.add_argument(
+        "--clock-offsets-s",
+        type=_offsets,
+        default=(),
+        metavar="S0,S1,...",
+        help="seconds added to each vehicle's SYSTEM_TIME Unix time (clocks that disagree, "
+        "as separate autopilots' do; default none)",
+    )
+
+
+def _offsets(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated seconds") from None
+    if not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"{text!r}: offsets must be finite")
+    return values
 
 
 class SitlUsageError(ValueError):
@@ -231,7 +249,14 @@ def config_from_args(args: argparse.Namespace) -> SitlConfig:
         wind_north_mps=args.wind[1],
         signing_key=key,
         guided_lags=args.guided_lags,
+        clock_offsets_s=_checked_offsets(args.clock_offsets_s, n),
     )
+
+
+def _checked_offsets(offsets: tuple[float, ...], n: int) -> tuple[float, ...]:
+    if offsets and len(offsets) != n:
+        raise SitlUsageError(f"--clock-offsets-s: {len(offsets)} offsets for {n} vehicles")
+    return offsets
 
 
 def _run_from_args(args: argparse.Namespace) -> int:

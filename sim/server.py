@@ -143,6 +143,9 @@ class SitlConfig:
     signing_key: bytes | None = None  # MAVLink 2 signing: sign all, refuse unsigned
     seed: int = 0
     epoch_unix_s: float = 1767225600.0
+    # seconds added to vehicle i's SYSTEM_TIME Unix time (a team whose clocks disagree, as
+    # separate autopilots' do); () = none
+    clock_offsets_s: tuple[float, ...] = ()
     peer_timeout_wall_s: float = 30.0
     max_sim_time_s: float | None = None
     # one loop iteration computes at most the steps due in this much wall time; more lag
@@ -338,7 +341,7 @@ class SitlServer:
             # speed-up
             stamp_window_s=max(5.0, 0.3 * c.speedup),
             loiter_radius_m=c.loiter_radius_m,
-            epoch_unix_s=c.epoch_unix_s,
+            epoch_unix_s=c.epoch_unix_s + (c.clock_offsets_s[i] if c.clock_offsets_s else 0.0),
             airborne=c.airborne,
             position_noise_m=c.position_noise_m,
             noise_seed=c.seed + i,

@@ -24,6 +24,10 @@ autopilot's future). It slows rather than holds still: a clock held still for se
 autopilot time gives the setpoint stream nothing fresh to send, and PX4's offboard-loss
 failsafe took a vehicle out of a case-study flight after a SITL stall.
 
+A constant ``offset_s`` is added to the autopilot's Unix time (0 by default): the
+correction onto a team's one clock when each vehicle is a separate SITL with a clock of its
+own (``companion run --arduplane`` measures it); a real autopilot's GPS time needs none.
+
 Before any SYSTEM_TIME with a non-zero Unix time arrived, :meth:`now` returns boot time
 (``has_unix`` is False). So a companion paces itself on the autopilot's time and a SITL's
 speed-up is handled without sleeps.
@@ -58,6 +62,8 @@ class MissionClock:
         Host seconds of samples used for the rate estimate.
     max_samples : int
         Most samples kept in the window.
+    offset_s : float
+        Seconds added to the autopilot's Unix time (module docstring); not to boot time.
     """
 
     def __init__(
@@ -66,8 +72,10 @@ class MissionClock:
         *,
         window_s: float = 5.0,
         max_samples: int = 100,
+        offset_s: float = 0.0,
     ) -> None:
         self._monotonic = monotonic
+        self._offset_s = float(offset_s)
         self._window_s = window_s
         self._samples: deque[tuple[float, float]] = deque(maxlen=max_samples)
         self._lock = threading.Lock()
@@ -86,7 +94,7 @@ class MissionClock:
         boot_s = time_boot_ms / 1000.0
         with self._lock:
             if time_unix_usec > 0:
-                self._unix_minus_boot_s = time_unix_usec / 1e6 - boot_s
+                self._unix_minus_boot_s = time_unix_usec / 1e6 + self._offset_s - boot_s
             self._add(boot_s, self._host(host_s))
 
     def observe_boot(self, time_boot_ms: int, host_s: float | None = None) -> None:

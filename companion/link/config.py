@@ -56,6 +56,11 @@ class LinkConfig:
         ArduPlane: also sample the source one course lag ahead (``t + tau``) to enter turns
         on time. Needs a source that is a pure function of ``t`` (``Trajectory.sample``,
         ``TrajectoryFollower.at``); set False for a stateful one.
+    clock_offset_s : float
+        Seconds added to the autopilot's Unix time to make the mission clock
+        (:class:`~companion.link.clock.MissionClock`). 0 for a real autopilot (its GPS time
+        is the team's clock); for a team of separate SITLs, each with a clock of its own,
+        the correction ``companion run`` measured onto the team's one clock.
     """
 
     rate_hz: float = 20.0
@@ -73,5 +78,6 @@ class LinkConfig:
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
     course_deadband_deg: float = 0.2
     speed_deadband_mps: float = 0.2
+    clock_offset_s: float = 0.0
     refresh_s: float = 1.0
     preview: bool = True

@@ -177,7 +177,7 @@ class Link:
         self._monotonic = monotonic
         self._on_event = on_event
         self.events: queue.Queue[LinkEvent] = queue.Queue(maxsize=10_000)
-        self.clock = MissionClock(monotonic)
+        self.clock = MissionClock(monotonic, offset_s=self.config.clock_offset_s)
         self._home = home
         self._home_from_autopilot = home is None
         self._lock = threading.RLock()

@@ -4,6 +4,7 @@
 
     companion run MISSION [--speedup S] [--flavor ardupilot|px4] [--out DIR] [--serve-web]
                           [--connect UAV=URL ...] [--timeout-s T] [--takeoff]
+                          [--arduplane PATH [--arduplane-defaults FILE ...]]
 
 What it does, in order:
 
@@ -17,6 +18,20 @@ What it does, in order:
    The SITL simulates every vehicle of the mission (vehicle i = the i-th ``[[uav]]``); those
    given by ``--connect UAV=URL`` fly against ``URL`` instead (another SITL such as
    ArduPlane's or PX4's, or a real autopilot) and their SITL twin stays idle on the ground;
+   With ``--arduplane PATH`` (an ArduPlane SITL binary built elsewhere; the project never
+   builds ArduPilot) it starts one real ArduPlane SITL per vehicle instead
+   (:mod:`companion.run.arduplane`): first the runner moves itself into a private network
+   namespace (the binary binds 0.0.0.0; every child then shares that namespace's loopback;
+   no namespace = exit 2, the binary is never started outside one), then instance ``i``
+   (``-I i``, ``--sysid`` the mission's, ``--home`` the mission's home and the vehicle's
+   heading, ``--model plane``, ``--speedup S``, ``--defaults FILE,...`` (default: the
+   binary's ``../../../Tools/autotest/models/plane.parm``), one ``--start-time`` for all) in
+   ``DIR/arduplane/I<i>``, its output in ``DIR/logs/arduplane-<uav>.log``. The vehicles start
+   on the ground at home (a mission's ``start_m`` is only the bundled SITL's) and take off.
+   Each instance's clock is read over its SERIAL1 (TCP ``5762 + 10 i``) and each fly gets
+   ``--clock-offset-s``, the correction onto the first instance's clock: one time base for
+   the team's TOT (separate SITLs start their clocks a moment apart). The fly connects to
+   ``tcp:127.0.0.1:5760+10i``;
 2. logs the world (region, threats, targets, Voronoi graph) to ``DIR/rrd/world.rrd``;
    when the mission has ``[[popup_threat]]`` s, starts the pop-up sensor service
    (``companion sensor MISSION --out DIR --zenoh-listen tcp/127.0.0.1:P_s``,
@@ -41,6 +56,10 @@ What it does, in order:
    builds the mission report from ``DIR/vehicles/<uav>.json`` and the sensor's
    ``DIR/sensor.json`` (:mod:`companion.run.report`),
    writes ``DIR/report.json`` atomically and prints the per-target and per-vehicle tables;
+   the report's ``clock`` section says how far apart the members' mission clocks were
+   (``clock.max_disagreement_s``: the largest spread at one host instant, from the clock
+   readings in the fly processes' status files, :mod:`companion.run.team_clock`), the
+   ``time_base`` and the ``offsets_s`` given to the flies;
 7. with ``--serve-web``, hosts the rerun web viewer of ``DIR/mission.rrd`` on loopback
    (``rerun --serve-web --bind 127.0.0.1``) until Ctrl-C.
 
@@ -80,10 +99,13 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
+from companion.link import LinkError
 from companion.log import MissionLog, RecordingError, merge_recordings, rerun_cli, verify_recording
 from companion.mission import Mission, load_mission
+from companion.run import arduplane
 from companion.run.plan_cmd import write_json_atomic
 from companion.run.report import build_report, print_tables, report_markdown
+from companion.run.team_clock import ClockWatch
 
 __all__ = [
     "RunConfig",
@@ -121,6 +143,10 @@ class RunConfig:
     sensor_cmd: tuple[str, ...] | None = None
     sitl_ready_timeout_s: float = 60.0
     grace_s: float = 8.0
+    arduplane: Path | None = None  # an ArduPlane SITL binary: one instance per vehicle
+    arduplane_defaults: tuple[Path, ...] = ()  # its --defaults files (checked)
+    sitl_clock_offsets_s: tuple[float, ...] = ()  # bundled SITL: per-vehicle clock offsets
+    clock_offsets_s: tuple[float, ...] = ()  # given to the flies (--clock-offset-s)
 
 
 # -- CLI -------------------------------------------------------------------------------------
@@ -151,6 +177,25 @@ def register(sub: Any) -> None:
         help="start the bundled SITL's vehicles on the ground (arm, take off) instead of "
         "airborne at their mission start",
     )
+    p.add_argument(
+        "--arduplane",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="fly one real ArduPlane SITL per vehicle (this binary), in a private network "
+        "namespace",
+    )
+    p.add_argument(
+        "--arduplane-defaults",
+        type=Path,
+        action="append",
+        default=None,
+        metavar="FILE",
+        help="ArduPlane --defaults file (repeatable, later ones override; default: "
+        "PATH/../../../Tools/autotest/models/plane.parm)",
+    )
+    p.add_argument("--sitl-clock-offsets-s", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--clock-offsets-s", default=None, help=argparse.SUPPRESS)
     p.add_argument("--fly-cmd", default=None, help=argparse.SUPPRESS)
     p.add_argument("--sitl-cmd", default=None, help=argparse.SUPPRESS)
     p.add_argument("--sensor-cmd", default=None, help=argparse.SUPPRESS)
@@ -184,6 +229,12 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--speedup {args.speedup}: must be > 0")
         if args.timeout_s is not None and not args.timeout_s > 0:
             raise ValueError(f"--timeout-s {args.timeout_s}: must be > 0")
+        binary, defaults = check_arduplane_options(args.arduplane, args.arduplane_defaults)
+        if binary is not None and connect:
+            raise ValueError("--arduplane and --connect: give one or the other")
+        n = len(mission.uavs)
+        sitl_offsets = parse_offsets(args.sitl_clock_offsets_s, n, "--sitl-clock-offsets-s")
+        fly_offsets = parse_offsets(args.clock_offsets_s, n, "--clock-offsets-s")
     except ValueError as exc:
         err.print(f"companion run: error: {exc}", markup=False)
         return 2
@@ -202,8 +253,45 @@ def run(args: argparse.Namespace) -> int:
         sitl_cmd=tuple(shlex.split(args.sitl_cmd)) if args.sitl_cmd else None,
         sensor_cmd=tuple(shlex.split(args.sensor_cmd)) if args.sensor_cmd else None,
         grace_s=float(args.grace_s),
+        arduplane=binary,
+        arduplane_defaults=defaults,
+        sitl_clock_offsets_s=sitl_offsets,
+        clock_offsets_s=fly_offsets,
     )
     return run_mission(config, mission)
+
+
+def check_arduplane_options(
+    binary: Path | None, defaults: Sequence[Path] | None
+) -> tuple[Path | None, tuple[Path, ...]]:
+    """``--arduplane`` and ``--arduplane-defaults`` checked (:func:`arduplane.check_arduplane`).
+
+    Raises
+    ------
+    ValueError
+        Naming the option and its value (also ``--arduplane-defaults`` without
+        ``--arduplane``).
+    """
+    if binary is None:
+        if defaults:
+            raise ValueError(f"--arduplane-defaults {defaults[0]}: needs --arduplane PATH")
+        return None, ()
+    given: Sequence[Path | None] = defaults or [None]
+    checked = [arduplane.check_arduplane(binary, d) for d in given]
+    return checked[0][0], tuple(d for _, d in checked)
+
+
+def parse_offsets(text: str | None, n: int, option: str) -> tuple[float, ...]:
+    """``"0,1.5"`` -> ``(0.0, 1.5)``: one finite number of seconds per vehicle, or ``()``."""
+    if text is None:
+        return ()
+    try:
+        values = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise ValueError(f"{option} {text!r}: expected {n} comma-separated seconds") from None
+    if len(values) != n or not all(abs(v) < float("inf") for v in values):
+        raise ValueError(f"{option} {text!r}: expected {n} finite comma-separated seconds")
+    return values
 
 
 # -- ports -----------------------------------------------------------------------------------
@@ -296,8 +384,10 @@ class Supervisor:
         *,
         on_line: Callable[[str], None] | None = None,
         env: Mapping[str, str] | None = None,
+        cwd: Path | None = None,
     ) -> Child:
-        """Start ``argv``; with ``on_line``, stdout lines are also passed to it (a thread)."""
+        """Start ``argv`` (in ``cwd``); with ``on_line``, stdout lines are also passed to it
+        (a thread)."""
         log_path = self.log_dir / f"{name}.log"
         log_file = open(log_path, "wb")  # noqa: SIM115 -- the child writes it; closed below
         try:
@@ -309,6 +399,7 @@ class Supervisor:
                 start_new_session=True,
                 preexec_fn=self._pre_exec,
                 env=dict(env) if env is not None else None,
+                cwd=cwd,
             )
         finally:
             if on_line is None:
@@ -416,8 +507,11 @@ def fly_argv(
     recording_id: str,
     *,
     sensor_port: int | None = None,
+    extra: Sequence[str] = (),
 ) -> list[str]:
     """The command line of one vehicle's ``companion fly`` (``--solo`` when it has no peer).
+
+    ``extra`` is appended (``--sysid N --clock-offset-s S`` for an ArduPlane instance).
 
     With ``sensor_port`` it also connects to the pop-up sensor service there (a lone vehicle
     then flies ``--solo`` with Zenoh options: it plans alone and hears the reports).
@@ -437,6 +531,7 @@ def fly_argv(
         recording_id,
         "--speedup",
         format(config.speedup, "g"),
+        *extra,
     ]
     return argv
 
@@ -470,6 +565,11 @@ def _sitl_argv(config: RunConfig, mission: Mission, base_port: int) -> list[str]
         str(base_port),
         "--no-tcp",
         *(["--airborne"] if config.airborne else []),
+        *(
+            ["--clock-offsets-s", ",".join(format(x, "g") for x in config.sitl_clock_offsets_s)]
+            if config.sitl_clock_offsets_s
+            else []
+        ),
     ]
 
 
@@ -481,6 +581,9 @@ class _RunState:
     sim_time_s: float | None = None  # latest mission time of any status file
     t0_s: float | None = None  # mission time of the first status seen (progress origin)
     t0_wall_s: float | None = None  # host time it was seen
+    clocks: ClockWatch = field(default_factory=ClockWatch)
+    offsets_s: dict[str, float] | None = None  # given to the flies (--clock-offset-s)
+    time_base: str = "autopilot Unix time (GPS time on a real vehicle)"
 
     def effective_speedup(self) -> float | None:
         """Mission seconds per host second since the first status (what the team sustains:
@@ -540,6 +643,70 @@ def _start_sitl(
             raise RuntimeError(f"the SITL was not ready in {config.sitl_ready_timeout_s:g} s")
     state.note("sitl_ready", f"SITL ready: {n} vehicles from UDP port {base}")
     return dict(urls)
+
+
+def _start_arduplanes(
+    sup: Supervisor, config: RunConfig, mission: Mission, state: _RunState
+) -> dict[str, str]:
+    """One ArduPlane SITL per vehicle (in the private network namespace already entered);
+    their clocks measured (``state.offsets_s``); return ``{uav: pymavlink URL}``."""
+    assert config.arduplane is not None
+    if not arduplane.loopback_only():  # never the binary where it could listen beyond lo
+        raise arduplane.NamespaceError("not in a private network namespace (interfaces: "
+                                       f"{[n for _, n in socket.if_nameindex()]})")
+    home = mission.mission.home
+    start_time_s = int(time.time())  # one start second for the team (a readable date)
+    for i, u in enumerate(mission.uavs):
+        cwd = config.out_dir / "arduplane" / f"I{i}"
+        cwd.mkdir(parents=True, exist_ok=True)
+        argv = arduplane.arduplane_argv(
+            config.arduplane,
+            config.arduplane_defaults,
+            instance=i,
+            sysid=mission.sysid(u.id),
+            home=(home.lat_deg, home.lon_deg, home.alt_m),
+            heading_deg=u.heading_deg,
+            speedup=config.speedup,
+            start_time_s=start_time_s,
+        )
+        sup.start(f"arduplane-{u.id}", "sitl", argv, cwd=cwd)
+    probes = [f"tcp:127.0.0.1:{arduplane.probe_port(i)}" for i in range(len(mission.uavs))]
+    _wait_listening(sup, [arduplane.probe_port(i) for i in range(len(mission.uavs))],
+                    config.sitl_ready_timeout_s)
+    try:
+        offsets = arduplane.measure_offsets_s(
+            probes, [mission.sysid(u.id) for u in mission.uavs],
+            timeout_s=config.sitl_ready_timeout_s,
+        )
+    except LinkError as exc:
+        raise RuntimeError(f"ArduPlane clock probe: {exc}") from None
+    if config.clock_offsets_s:  # a test's own corrections instead of the measured ones
+        offsets = list(config.clock_offsets_s)
+    state.offsets_s = {u.id: off for u, off in zip(mission.uavs, offsets, strict=True)}
+    state.time_base = f"ArduPlane SITL {mission.uavs[0].id}'s clock (offsets measured)"
+    state.note("sitl_ready", f"{len(mission.uavs)} ArduPlane SITLs; clock offsets "
+               + ", ".join(f"{k} {v:+.3f} s" for k, v in state.offsets_s.items()))
+    return {u.id: f"tcp:127.0.0.1:{arduplane.mavlink_port(i)}"
+            for i, u in enumerate(mission.uavs)}
+
+
+def _wait_listening(sup: Supervisor, ports: Sequence[int], timeout_s: float) -> None:
+    """Until every loopback TCP port accepts a connection (a SITL exiting first fails)."""
+    deadline = time.monotonic() + timeout_s
+    waiting = list(ports)
+    while waiting:
+        for child in sup.children.values():
+            if child.kind == "sitl" and child.proc.poll() is not None:
+                raise RuntimeError(f"{child.name} exited with code {child.proc.returncode} "
+                                   f"before it was ready (log: {child.log_path})")
+        try:
+            with socket.create_connection(("127.0.0.1", waiting[0]), timeout=0.5):
+                waiting.pop(0)
+        except OSError:
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"no ArduPlane SITL listening on TCP port {waiting[0]} "
+                                   f"after {timeout_s:g} s") from None
+            time.sleep(0.2)
 
 
 def _log_world(config: RunConfig, mission: Mission, recording_id: str) -> MissionLog:
@@ -616,6 +783,8 @@ def _watch(
     with Live(console=console, refresh_per_second=2, transient=False) as live:
         while True:
             statuses = _statuses(config.out_dir, mission)
+            for uav, status in statuses.items():
+                state.clocks.add(uav, status)
             times = [float(s["t_s"]) for s in statuses.values() if _finite(s.get("t_s"))]
             state.sim_time_s = max(times) if times else state.sim_time_s
             for child in sup.poll():
@@ -665,9 +834,14 @@ def _start_flies(
     prefix = list(config.fly_cmd) if config.fly_cmd else [*_python_cli(config), "fly"]
     for i, u in enumerate(mission.uavs):
         peers = [p for j, p in enumerate(ports[:-1]) if j != i]
+        extra = []
+        if config.arduplane is not None:
+            extra += ["--sysid", str(mission.sysid(u.id))]
+        if state.offsets_s is not None:
+            extra += ["--clock-offset-s", repr(state.offsets_s[u.id])]
         argv = fly_argv(
             prefix, config, u.id, urls[u.id], ports[i], peers, recording_id,
-            sensor_port=sensor_port,
+            sensor_port=sensor_port, extra=extra,
         )
         sup.start(u.id, "fly", argv)
 
@@ -718,6 +892,7 @@ def _finish(
     sitl = _sitl_stats(out / "logs" / "sitl.log")
     if sitl is not None:
         report["sitl"] = sitl
+    report["clock"] = state.clocks.report(state.offsets_s, state.time_base)
     write_json_atomic(out / "report.json", report)
     os.chmod(out / "report.json", 0o644)  # a report to share (mkstemp makes it 0600)
     print_tables(console, report)
@@ -727,6 +902,10 @@ def _finish(
             f"longest setpoint gap {sitl['setpoint_gap_max_wall_s']:.3f} s wall "
             f"({sitl['setpoint_gap_max_sim_s']:.2f} s sim)"
         )
+    worst = report["clock"]["max_disagreement_s"]
+    if worst is not None:
+        console.print(f"clocks: members disagreed by at most {worst:.3f} s "
+                      f"({report['clock']['time_base']})")
     console.print(f"report: {out / 'report.json'}   recording: {out / 'mission.rrd'}")
     return report
 
@@ -791,6 +970,13 @@ def run_mission(config: RunConfig, mission: Mission) -> int:
         console = Console(width=120)
     err = Console(stderr=True)
     out = config.out_dir
+    if config.arduplane is not None:
+        try:  # before any child or thread: they all inherit the private namespace
+            arduplane.enter_private_network()
+        except arduplane.NamespaceError as exc:
+            err.print(f"companion run: error: --arduplane needs a private network namespace "
+                      f"(the binary binds 0.0.0.0): {exc}", markup=False)
+            return 2
     _prepare_out(out)
     recording_id = f"{mission.name}-{uuid.uuid4().hex[:12]}"
     state = _RunState()
@@ -799,10 +985,19 @@ def run_mission(config: RunConfig, mission: Mission) -> int:
     with _sigterm_as_interrupt():
         try:
             urls = dict(config.connect)
-            if any(u.id not in urls for u in mission.uavs):
+            if config.arduplane is not None:
+                urls = _start_arduplanes(sup, config, mission, state)
+            elif any(u.id not in urls for u in mission.uavs):
                 sitl = _start_sitl(sup, config, mission, state)
                 for i, u in enumerate(mission.uavs):
                     urls.setdefault(u.id, sitl[i])
+                if not config.connect:
+                    state.time_base = "the bundled SITL's clock (one for every vehicle)"
+                if config.clock_offsets_s:
+                    state.offsets_s = {
+                        u.id: off
+                        for u, off in zip(mission.uavs, config.clock_offsets_s, strict=True)
+                    }
             world = _log_world(config, mission, recording_id)
             _start_flies(sup, config, mission, urls, recording_id, state)
             state.note("started", f"{len(mission.uavs)} fly processes, recording {recording_id}")

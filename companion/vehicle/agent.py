@@ -825,7 +825,13 @@ class Agent:
         }
         self.channel.publish_status(status)
         if self.cfg.out_dir is not None:
-            write_json(self.cfg.out_dir / "vehicles" / f"{self.me}.status.json", status)
+            # one reading of the mission clock against the host's monotonic clock (one for
+            # every process of the host): the runner compares the members' clocks with it
+            clock = {"host_s": time.monotonic(), "mission_s": self.link.clock.now()}
+            write_json(
+                self.cfg.out_dir / "vehicles" / f"{self.me}.status.json",
+                {**status, "clock": clock},
+            )
 
     def report(self) -> dict[str, Any]:
         """The per-vehicle report (schema in ``companion/run/report.py``)."""

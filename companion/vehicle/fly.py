@@ -21,6 +21,10 @@ Options (units in names)::
     --out DIR                DIR/vehicles/ID.json (report), ID.status.json, DIR/rrd/ID.rrd
     --recording-id RID       rerun recording id shared by every process of one mission
     --lead-s S               epoch start after its triggering event (mission seconds)
+    --clock-offset-s S       seconds added to the autopilot's Unix time for the mission clock
+                             (default 0: a real autopilot's GPS time is the team's clock;
+                             ``companion run --arduplane`` passes each SITL's measured
+                             correction onto the team's one clock)
 
 After connecting, the autopilot's limits are read (PARAM_REQUEST_READ: airspeed range,
 roll limit, take-off altitude, loiter radius) and checked against the mission's vehicle
@@ -36,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 import threading
@@ -98,8 +103,21 @@ def register(sub: Any) -> None:
         help="plan in the flight process instead of a worker (debugging only: a long epoch "
         "then competes with the setpoint stream)",
     )
+    p.add_argument(
+        "--clock-offset-s",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="seconds added to the autopilot's Unix time (a SITL team's clock correction)",
+    )
     _add_zenoh(p)
     p.set_defaults(func=run)
+
+
+def _finite_offset(offset_s: float) -> float:
+    if not math.isfinite(offset_s):
+        raise MissionError("(command line)", "--clock-offset-s", offset_s, "must be finite")
+    return float(offset_s)
 
 
 def _sysid(text: str) -> int:
@@ -218,6 +236,7 @@ def run(args: argparse.Namespace) -> int:
         signing_key=key,
         config=LinkConfig(
             rate_hz=mission.link.setpoint_rate_hz,
+            clock_offset_s=_finite_offset(args.clock_offset_s),
             guidance=GuidanceConfig(
                 speed_min_mps=uav.speed_min_mps,
                 speed_max_mps=uav.speed_max_mps,

@@ -1,0 +1,95 @@
+"""The paper's claims on real ArduPlane SITLs: ``companion run --arduplane`` (marker
+``arduplane``).
+
+Run only when ``ARDUPLANE_BIN`` names an ``arduplane`` SITL binary built elsewhere (the
+project never builds ArduPilot); ``ARDUPLANE_DEFAULTS`` is its defaults file (default: the
+binary's ``../../../Tools/autotest/models/plane.parm``). Otherwise every test here is skipped
+with that reason, before anything is started. Each flight is asserted on the FLOWN
+telemetry (report.json, :func:`tests.conftest.flight_misses`): every target visited, every
+member crossed its radar boundary, spread < 1 s, every ``|arrival - TOT*| < 1 s``, the
+flown turn rate within the limit; and the members' clocks agreed to within 0.1 s.
+
+One flight at a time (``xdist_group``): a host of two cores cannot fly several teams of
+SITLs at speed-up 4 at once.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.conftest import MISSIONS, ROOT, flight_misses, write_mission_variant
+
+_BIN = os.environ.get("ARDUPLANE_BIN")
+_SPEEDUP = os.environ.get("ARDUPLANE_SPEEDUP", "4")
+
+pytestmark = [
+    pytest.mark.arduplane,
+    pytest.mark.xdist_group("arduplane"),
+    pytest.mark.skipif(not _BIN, reason="ARDUPLANE_BIN (an arduplane SITL binary) is not set"),
+]
+
+SMALL = MISSIONS / "small_plane_home.toml"
+
+
+def _fly(mission: Path, out: Path, timeout_s: float = 1500.0) -> dict[str, Any]:
+    """``companion run MISSION --arduplane $ARDUPLANE_BIN``; the report (exit code checked)."""
+    argv = [sys.executable, "-m", "companion.cli", "run", str(mission), "--arduplane", str(_BIN),
+            "--speedup", _SPEEDUP, "--out", str(out), "--timeout-s", format(timeout_s, "g")]
+    if os.environ.get("ARDUPLANE_DEFAULTS"):
+        argv += ["--arduplane-defaults", os.environ["ARDUPLANE_DEFAULTS"]]
+    done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout_s + 120.0, check=False)
+    report: dict[str, Any] = json.loads((out / "report.json").read_text())
+    assert done.returncode == 0, (done.returncode, report.get("reason"), done.stderr[-2000:])
+    return report
+
+
+def _vehicles(out: Path) -> dict[str, dict[str, Any]]:
+    return {p.stem: json.loads(p.read_text()) for p in (out / "vehicles").glob("uav*[0-9].json")}
+
+
+def _assert_claims(report: dict[str, Any], out: Path) -> None:
+    assert flight_misses(report["targets"], _vehicles(out)) == []
+    worst = report["clock"]["max_disagreement_s"]
+    assert worst is None or worst < 0.1, report["clock"]
+
+
+def test_a_lone_arduplane_takes_off_at_home_and_strikes_on_time(tmp_path: Path) -> None:
+    raw = tomllib.loads(SMALL.read_text())
+    solo = write_mission_variant(SMALL, tmp_path / "solo.toml", uav=raw["uav"][:1])
+    report = _fly(solo, tmp_path / "out")
+    _assert_claims(report, tmp_path / "out")
+    assert report["clock"]["max_disagreement_s"] is None  # one member: nothing to compare
+
+
+def test_a_team_of_three_arduplanes_arrives_together(tmp_path: Path) -> None:
+    raw = tomllib.loads(SMALL.read_text())
+    uav3 = dict(raw["uav"][0], id="uav3", heading_deg=90.0, altitude_m=160.0,
+                start_m=[200.0, 0.0])
+    three = write_mission_variant(SMALL, tmp_path / "three.toml",
+                                  mission=dict(raw["mission"], name="three_arduplanes"),
+                                  uav=[*raw["uav"], uav3])
+    report = _fly(three, tmp_path / "out")
+    _assert_claims(report, tmp_path / "out")
+    assert sorted(report["targets"]["T1"]["members"]) == ["uav1", "uav2", "uav3"]
+
+
+def test_a_popup_threat_is_reported_and_avoided_by_arduplanes(tmp_path: Path) -> None:
+    popup = write_mission_variant(
+        SMALL, tmp_path / "popup.toml",
+        mission=dict(tomllib.loads(SMALL.read_text())["mission"], name="small_plane_popup"),
+        popup_threat=[{"id": "P1", "position_m": [1900.0, -300.0], "detect_radius_m": 900.0,
+                       "lethal_radius_m": 80.0}],
+    )
+    report = _fly(popup, tmp_path / "out")
+    _assert_claims(report, tmp_path / "out")
+    sensor = json.loads((tmp_path / "out" / "sensor.json").read_text())
+    assert sensor["popups"]["P1"]["detected"], sensor

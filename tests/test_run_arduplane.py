@@ -1,0 +1,186 @@
+"""``companion run --arduplane``: its argument checks, the instance command line, and the
+team's one time base (clock readings compared, offsets applied), without ArduPilot.
+
+The flights on a real ArduPlane SITL are in ``tests/test_arduplane_flights.py`` (marker
+``arduplane``).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from companion.cli import main as cli_main
+from companion.link.clock import MissionClock
+from companion.run import arduplane
+from companion.run.runner import parse_offsets
+from companion.run.team_clock import ClockWatch, max_disagreement_s
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSION = ROOT / "missions" / "small_plane_home.toml"
+
+
+def _binary(tmp_path: Path, *, tree: bool = True, executable: bool = True) -> Path:
+    """A stand-in ``build/sitl/bin/arduplane`` (writes a marker if it is ever run), with the
+    stock ``Tools/autotest/models/plane.parm`` of its tree when ``tree``."""
+    root = tmp_path / "ardupilot"
+    binary = root / "build" / "sitl" / "bin" / "arduplane"
+    binary.parent.mkdir(parents=True)
+    binary.write_text(f"#!/bin/sh\ntouch {tmp_path / 'ran'}\n")
+    binary.chmod(0o755 if executable else 0o644)
+    if tree:
+        parm = root / "Tools" / "autotest" / "models" / "plane.parm"
+        parm.parent.mkdir(parents=True)
+        parm.write_text("SIM_WIND_SPD 0\n")
+    return binary
+
+
+def _run(tmp_path: Path, *extra: str) -> int:
+    return cli_main(["run", str(MISSION), "--out", str(tmp_path / "out"), *extra])
+
+
+# -- argument checks ----------------------------------------------------------------------
+def test_a_missing_arduplane_binary_exits_2_naming_the_option(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert _run(tmp_path, "--arduplane", str(tmp_path / "nope")) == 2
+    err = capsys.readouterr().err
+    assert "--arduplane" in err and "nope" in err and "no such file" in err
+
+
+def test_a_binary_that_is_not_executable_exits_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    binary = _binary(tmp_path, executable=False)
+    assert _run(tmp_path, "--arduplane", str(binary)) == 2
+    assert "not executable" in capsys.readouterr().err
+
+
+def test_a_missing_defaults_file_exits_2_naming_the_option(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    binary = _binary(tmp_path)
+    rc = _run(tmp_path, "--arduplane", str(binary), "--arduplane-defaults", str(tmp_path / "x"))
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "--arduplane-defaults" in err and str(tmp_path / "x") in err
+
+
+def test_without_a_stock_plane_parm_the_defaults_option_is_required(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    binary = _binary(tmp_path, tree=False)
+    assert _run(tmp_path, "--arduplane", str(binary)) == 2
+    assert "--arduplane-defaults is required" in capsys.readouterr().err
+
+
+def test_defaults_without_the_binary_exit_2(tmp_path: Path) -> None:
+    assert _run(tmp_path, "--arduplane-defaults", str(MISSION)) == 2
+
+
+def test_arduplane_and_connect_together_exit_2(tmp_path: Path) -> None:
+    binary = _binary(tmp_path)
+    assert _run(tmp_path, "--arduplane", str(binary), "--connect", "uav1=tcp:127.0.0.1:9") == 2
+
+
+def test_the_stock_defaults_are_the_binarys_tree_plane_parm(tmp_path: Path) -> None:
+    binary = _binary(tmp_path)
+    got_binary, got_defaults = arduplane.check_arduplane(binary, None)
+    assert got_binary == binary.resolve()
+    assert got_defaults == (tmp_path / "ardupilot/Tools/autotest/models/plane.parm").resolve()
+
+
+def test_the_binary_is_never_started_without_a_private_network_namespace(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def refuse() -> None:
+        raise arduplane.NamespaceError("unshare(CLONE_NEWNET) failed: Operation not permitted")
+
+    monkeypatch.setattr(arduplane, "enter_private_network", refuse)
+    binary = _binary(tmp_path)
+    assert _run(tmp_path, "--arduplane", str(binary)) == 2
+    assert "private network namespace" in capsys.readouterr().err
+    assert not (tmp_path / "ran").exists()
+    assert not (tmp_path / "out" / "report.json").exists()
+
+
+@pytest.mark.parametrize("text", ["1,x", "1", "1,2,3", "0,inf"])
+def test_per_vehicle_offsets_must_be_one_finite_number_each(text: str) -> None:
+    with pytest.raises(ValueError, match="--clock-offsets-s"):
+        parse_offsets(text, 2, "--clock-offsets-s")
+
+
+# -- the instance's command line -----------------------------------------------------------
+def test_an_instance_is_started_as_a_multi_vehicle_arduplane_user_does() -> None:
+    argv = arduplane.arduplane_argv(
+        Path("/ap/arduplane"),
+        [Path("/ap/plane.parm"), Path("/w/wind.parm")],
+        instance=2,
+        sysid=3,
+        home=(-35.363262, 149.165237, 584.0),
+        heading_deg=100.0,
+        speedup=4.0,
+        start_time_s=1797534000,
+    )
+
+    def value(opt: str) -> str:
+        return argv[argv.index(opt) + 1]
+
+    assert argv[0] == "/ap/arduplane"
+    assert (value("-I"), value("--sysid"), value("--model"), value("--speedup")) == (
+        "2", "3", "plane", "4",
+    )
+    assert value("--home") == "-35.3632620,149.1652370,584,100"
+    assert value("--defaults") == "/ap/plane.parm,/w/wind.parm"
+    assert value("--start-time") == "1797534000"
+    assert value("--serial0") == "tcp:0"  # no wait: its clock starts with the instance
+    assert (arduplane.mavlink_port(2), arduplane.probe_port(2)) == (5780, 5782)
+
+
+# -- one time base -------------------------------------------------------------------------
+def test_clocks_that_agree_have_no_disagreement() -> None:
+    same = [(h, 1000.0 + 4.0 * h) for h in (0.0, 1.0, 2.0, 3.0)]
+    shifted = [(h + 0.5, 1000.0 + 4.0 * (h + 0.5)) for h in (0.0, 1.0, 2.0)]
+    assert max_disagreement_s({"a": same, "b": shifted}) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_constant_offset_between_members_is_their_disagreement() -> None:
+    a = [(h, 4.0 * h) for h in (0.0, 1.0, 2.0, 3.0)]
+    b = [(h + 0.3, 4.0 * (h + 0.3) + 0.85) for h in (0.0, 1.0, 2.0)]
+    assert max_disagreement_s({"a": a, "b": b}) == pytest.approx(0.85)
+
+
+def test_a_drift_is_measured_at_its_largest() -> None:
+    a = [(h, 4.0 * h) for h in range(11)]
+    b = [(h + 0.5, 3.9 * (h + 0.5)) for h in range(10)]
+    assert max_disagreement_s({"a": a, "b": b}) == pytest.approx(0.1 * 9.5)  # b: to 9.5 s
+
+
+def test_readings_that_never_overlap_in_host_time_give_none() -> None:
+    a = [(0.0, 0.0), (1.0, 4.0)]
+    b = [(5.0, 20.0), (6.0, 24.0)]
+    assert max_disagreement_s({"a": a, "b": b}) is None
+    assert max_disagreement_s({"a": a}) is None
+
+
+def test_the_watch_keeps_only_new_finite_readings() -> None:
+    watch = ClockWatch()
+    watch.add("a", {"clock": {"host_s": 1.0, "mission_s": 4.0}})
+    watch.add("a", {"clock": {"host_s": 1.0, "mission_s": 4.0}})  # the same file re-read
+    watch.add("a", {"clock": {"host_s": 2.0, "mission_s": math.nan}})
+    watch.add("a", {"t_s": 3.0})  # a status without a clock reading
+    watch.add("a", {"clock": {"host_s": "x", "mission_s": 1.0}})
+    assert watch.readings == {"a": [(1.0, 4.0)]}
+    assert watch.report({"a": 0.0}, "test")["offsets_s"] == {"a": 0.0}
+
+
+def test_the_mission_clock_adds_its_offset_to_the_unix_time_only() -> None:
+    host = [10.0]
+    clock = MissionClock(lambda: host[0], offset_s=-0.85)
+    clock.observe_system_time(1_797_534_000_000_000, 20_000, host_s=10.0)
+    assert clock.now() == pytest.approx(1_797_534_000.0 - 0.85)
+    assert clock.to_unix_s(21_000) == pytest.approx(1_797_534_001.0 - 0.85)
+    assert clock.to_boot_s(clock.now()) == pytest.approx(20.0)
+    assert clock.boot_s() == pytest.approx(20.0)
