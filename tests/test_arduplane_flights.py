@@ -33,6 +33,7 @@ _SPEEDUP = os.environ.get("ARDUPLANE_SPEEDUP", "4")
 pytestmark = [
     pytest.mark.arduplane,
     pytest.mark.xdist_group("arduplane"),
+    pytest.mark.timeout(1800),  # a flight of SITLs at speed-up 4 takes minutes
     pytest.mark.skipif(not _BIN, reason="ARDUPLANE_BIN (an arduplane SITL binary) is not set"),
 ]
 

@@ -7,8 +7,10 @@ The flights on a real ArduPlane SITL are in ``tests/test_arduplane_flights.py`` 
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -17,6 +19,7 @@ from companion.link.clock import MissionClock
 from companion.run import arduplane
 from companion.run.runner import parse_offsets
 from companion.run.team_clock import ClockWatch, max_disagreement_s
+from tests.conftest import companion, flight_misses
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "missions" / "small_plane_home.toml"
@@ -184,3 +187,31 @@ def test_the_mission_clock_adds_its_offset_to_the_unix_time_only() -> None:
     assert clock.to_unix_s(21_000) == pytest.approx(1_797_534_001.0 - 0.85)
     assert clock.to_boot_s(clock.now()) == pytest.approx(20.0)
     assert clock.boot_s() == pytest.approx(20.0)
+
+
+# -- one time base, flown on the bundled SITL -------------------------------------------------
+def _fly_bundled(tmp_path: Path, *extra: str) -> dict[str, Any]:
+    """missions/small_plane.toml on the bundled SITL (PX4 flavour, airborne, speed-up 10)."""
+    out = tmp_path / "out"
+    done = companion("run", str(ROOT / "missions" / "small_plane.toml"),
+                     "--speedup", "10", "--out", str(out), "--timeout-s", "240", *extra)
+    report: dict[str, Any] = json.loads((out / "report.json").read_text())
+    assert done.returncode == 0, (report.get("reason"), done.stderr[-2000:])
+    return report
+
+
+@pytest.mark.slow
+def test_the_report_measures_clocks_that_disagree(tmp_path: Path) -> None:
+    report = _fly_bundled(tmp_path, "--sitl-clock-offsets-s", "0,1.5")
+    assert report["clock"]["max_disagreement_s"] == pytest.approx(1.5, abs=0.1)
+
+
+@pytest.mark.slow
+def test_clock_offsets_put_the_team_back_on_one_time_base(tmp_path: Path) -> None:
+    report = _fly_bundled(tmp_path, "--sitl-clock-offsets-s", "0,1.5",
+                          "--clock-offsets-s", "0,-1.5")
+    assert report["clock"]["max_disagreement_s"] < 0.1
+    assert report["clock"]["offsets_s"] == {"uav1": 0.0, "uav2": -1.5}
+    vehicles = {p.stem: json.loads(p.read_text())
+                for p in (tmp_path / "out" / "vehicles").glob("uav*[0-9].json")}
+    assert flight_misses(report["targets"], vehicles) == []
