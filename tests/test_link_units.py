@@ -96,6 +96,37 @@ def test_on_the_reference_the_law_commands_its_heading_and_speed() -> None:
     assert cmd.accel_limit_mps2 == pytest.approx(22.0 * math.radians(10.0))
 
 
+def test_a_steady_lead_is_integrated_away_within_the_clamp() -> None:
+    # a plane that flies faster over the ground than the airspeed it is sent (ArduPlane: TAS
+    # above EAS) sits ahead of the reference: the integral keeps lowering the command
+    sp = Setpoint(0.0, 0.0, 0.0, 0.0, 22.0, 0.0)
+    cmd = course_speed_command(sp, 12.0, 0.0, CFG)
+    p_only = cmd.speed_mps
+    for _ in range(2000):  # 200 s at 10 Hz
+        cmd = course_speed_command(sp, 12.0, 0.0, CFG, dt_s=0.1,
+                                   along_integral_mps=cmd.along_integral_mps)
+    assert cmd.along_integral_mps == pytest.approx(CFG.along_integral_max_mps)
+    assert cmd.speed_mps == pytest.approx(p_only - CFG.along_integral_max_mps)
+
+
+def test_the_along_track_integral_does_not_wind_up_into_a_saturated_command() -> None:
+    sp = Setpoint(0.0, 0.0, 0.0, 0.0, 29.0, 0.0)
+    cmd = course_speed_command(sp, -100.0, 0.0, CFG)  # far behind: at speed_max already
+    for _ in range(100):
+        cmd = course_speed_command(sp, -100.0, 0.0, CFG, dt_s=0.1,
+                                   along_integral_mps=cmd.along_integral_mps)
+    assert cmd.speed_mps == pytest.approx(30.0)
+    assert cmd.along_integral_mps == 0.0
+
+
+def test_the_turn_limit_follows_a_ground_speed_above_the_command() -> None:
+    sp = Setpoint(0.0, 0.0, 0.0, 0.0, 22.0, 0.0)
+    fast = course_speed_command(sp, 0.0, 0.0, CFG, ground_speed_mps=25.0)
+    slow = course_speed_command(sp, 0.0, 0.0, CFG, ground_speed_mps=18.0)
+    assert fast.accel_limit_mps2 == pytest.approx(25.0 * math.radians(10.0))
+    assert slow.accel_limit_mps2 == pytest.approx(22.0 * math.radians(10.0))
+
+
 @given(angles, st.floats(1.0, 2000.0))
 def test_left_of_the_reference_turns_right_and_never_beyond_perpendicular(
     heading: float, offset: float

@@ -36,11 +36,19 @@ handles directly, at the stream rate:
   its tuning), so :class:`CourseLagEstimator` measures it in flight: it fits the
   first-order course-hold model ``omega = (chi_cmd - chi) / tau`` to telemetry (course,
   turn rate) and the commands in force, using only informative, unsaturated samples;
-- longitudinal: ``V_cmd = V_r - e_along / along_time_s``, saturated to
-  ``[speed_min, speed_max]``: ahead of the reference slows down, behind speeds up;
+- longitudinal: ``V_cmd = V_r - e_along / along_time_s - J``, saturated to
+  ``[speed_min, speed_max]``: ahead of the reference slows down, behind speeds up. ``J`` is
+  a slow, clamped integral of the along-track error (``dJ/dt = e_along / (along_time_s *
+  along_integral_s)``, only while ``|e_along| < V_r * along_time_s`` and not further into a
+  saturated command): 43000 sets the *airspeed*, and a real ArduPlane flies over the ground
+  faster than it (true airspeed above the equivalent airspeed it holds, wind, TECS bias;
+  measured on its SITL at 684 m AMSL: 5-6 %), which a proportional law alone leaves as a
+  steady lead (12 m, an arrival 0.45 s early);
 - the turn is limited through 43002's ``param3`` (lateral acceleration) to
-  ``V * turn_rate_max``, so the commanded course never asks for more than the vehicle's
-  turn rate.
+  ``V * turn_rate_max`` with ``V`` the larger of the commanded airspeed and the measured
+  ground speed: at a ground speed above the command (the same 5-6 %, or a command lowered
+  to wait for the reference), ``V_cmd * turn_rate_max`` would hold the plane below the TG's
+  own turn rate and every tight turn overshoot.
 
 A lead-point helper (:func:`lead_point`) is kept for autopilots that only take positions;
 its point lies ``lead_s`` seconds ahead along the reference heading, far beyond where the
@@ -171,6 +179,8 @@ class GuidanceConfig:
         Time constant of the along-track (timing) correction.
     integral_s, integral_max_rad : float
         Integral time and clamp of the cross-track integral term.
+    along_integral_s, along_integral_max_mps : float
+        Integral time and clamp of the along-track integral term (0 s: off).
     """
 
     speed_min_mps: float | None = None
@@ -184,6 +194,8 @@ class GuidanceConfig:
     along_time_s: float = 8.0
     integral_s: float = 12.0
     integral_max_rad: float = math.radians(20.0)
+    along_integral_s: float = 20.0
+    along_integral_max_mps: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -196,6 +208,7 @@ class CourseSpeed:
     cross_track_m: float  # + = vehicle left of the reference
     along_track_m: float  # + = vehicle ahead of the reference
     integral_rad: float = 0.0  # the cross-track integral after this step (feed it back)
+    along_integral_mps: float = 0.0  # the along-track integral after this step (feed back)
 
     @property
     def course_compass_deg(self) -> float:
@@ -214,6 +227,8 @@ def course_speed_command(
     dt_s: float = 0.0,
     heading_lag_s: float | None = None,
     preview: SetpointLike | None = None,
+    along_integral_mps: float = 0.0,
+    ground_speed_mps: float | None = None,
 ) -> CourseSpeed:
     """Course and airspeed that bring the vehicle onto the moving reference ``sp``.
 
@@ -235,6 +250,11 @@ def course_speed_command(
         The reference one lag ahead (``t + tau``). Its heading change replaces the
         feed-forward ``omega_r * tau``, so a turn is entered (and left) ``tau`` early, as a
         lagging autopilot needs; equal to it inside a constant-rate turn.
+    along_integral_mps : float
+        The previous step's :attr:`CourseSpeed.along_integral_mps` (updated with ``dt_s``).
+    ground_speed_mps : float, optional
+        The vehicle's measured ground speed: the lateral-acceleration limit is the larger
+        of it and the commanded airspeed times the turn-rate limit.
     """
     c, s = math.cos(sp.heading_rad), math.sin(sp.heading_rad)
     de, dn = east_m - sp.east_m, north_m - sp.north_m
@@ -253,15 +273,25 @@ def course_speed_command(
     else:
         course += sp.turn_rate_rad_s * lag
     lo, hi = _speed_limits(v_ref, config)
-    speed = min(max(v_ref - along / config.along_time_s, lo), hi)
+    wanted = v_ref - along / config.along_time_s - along_integral_mps
+    if config.along_integral_s > 0.0 and dt_s > 0.0 and abs(along) < v_ref * config.along_time_s:
+        step = along / (config.along_time_s * config.along_integral_s) * min(dt_s, 1.0)
+        # no wind-up further into a saturated command (ahead at the floor, behind at the top)
+        if not ((step > 0.0 and wanted <= lo) or (step < 0.0 and wanted >= hi)):
+            along_integral_mps += step
+    amax = config.along_integral_max_mps
+    along_integral_mps = min(max(along_integral_mps, -amax), amax)
+    speed = min(max(v_ref - along / config.along_time_s - along_integral_mps, lo), hi)
     turn_max = config.turn_rate_max_rad_s or config.fallback_turn_rate_rad_s
+    v_turn = speed if ground_speed_mps is None else max(speed, ground_speed_mps)
     return CourseSpeed(
         course_rad=wrap_pi(course),
         speed_mps=speed,
-        accel_limit_mps2=speed * turn_max,
+        accel_limit_mps2=v_turn * turn_max,
         cross_track_m=cross,
         along_track_m=along,
         integral_rad=integral_rad,
+        along_integral_mps=along_integral_mps,
     )
 
 

@@ -271,11 +271,14 @@ class SetpointStreamer:
             return
         self._observe_course_lag(st)
         prev = st.guidance
+        state = host.state
         cmd = course_speed_command(
             sp, pos[0], pos[1], cfg.guidance,
             integral_rad=prev.integral_rad if prev else 0.0,
+            along_integral_mps=prev.along_integral_mps if prev else 0.0,
             dt_s=sp.t_s - st.guidance_t_s if prev else 0.0,
-            heading_lag_s=self._course_lag.lag_s, preview=preview)
+            heading_lag_s=self._course_lag.lag_s, preview=preview,
+            ground_speed_mps=state.ground_speed_mps if state is not None else None)
         st.guidance, st.guidance_t_s = cmd, sp.t_s
         self._tracking = TrackingError(sp.t_s, cmd.cross_track_m, cmd.along_track_m)
         now = self._monotonic()
