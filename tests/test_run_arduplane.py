@@ -215,3 +215,12 @@ def test_clock_offsets_put_the_team_back_on_one_time_base(tmp_path: Path) -> Non
     vehicles = {p.stem: json.loads(p.read_text())
                 for p in (tmp_path / "out" / "vehicles").glob("uav*[0-9].json")}
     assert flight_misses(report["targets"], vehicles) == []
+
+
+def test_the_clock_reading_is_the_newest_autopilot_sample_not_an_extrapolation() -> None:
+    host = [10.0]
+    clock = MissionClock(lambda: host[0], offset_s=0.5)
+    assert clock.latest() is None
+    clock.observe_system_time(1_797_534_000_000_000, 20_000, host_s=10.0)
+    host[0] = 13.0  # the autopilot went quiet (a stall): the reading stays where it was
+    assert clock.latest() == pytest.approx((10.0, 1_797_534_000.5))

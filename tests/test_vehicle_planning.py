@@ -111,6 +111,13 @@ def test_a_team_without_a_common_tot_replans_at_once_without_that_target(case: M
     assert isinstance(d, Hold) and d.retry and d.exclude == target
 
 
+def test_an_assigned_member_without_a_flyable_candidate_plans_again(case: Mission) -> None:
+    out, work, proposal = _solo_epoch(case, "uav1")
+    work.cands = None  # it abstained: no candidate clear of the keep-outs from its start
+    d = decide(out, work, proposal, all_visited=False)
+    assert isinstance(d, Hold) and d.retry and "no flyable candidate" in d.why
+
+
 def test_nothing_assigned_to_anyone_finishes_the_mission(case: Mission) -> None:
     out, work, proposal = _solo_epoch(case, "uav1")
     empty = EpochOutcome(out.epoch, out.tables, {"uav1": None}, True)

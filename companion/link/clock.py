@@ -132,6 +132,17 @@ class MissionClock:
         with self._lock:
             return self._rate
 
+    def latest(self) -> tuple[float, float] | None:
+        """The newest autopilot time sample as ``(host_s, t_s)``: the host monotonic time it
+        arrived and the autopilot's time then on the :meth:`now` scale; None before any (or
+        right after a stall, until the next). Not extrapolated: comparing two autopilots'
+        clocks with it measures the autopilots, not this estimator."""
+        with self._lock:
+            if not self._samples:
+                return None
+            host_s, boot_s = self._samples[-1]
+            return host_s, boot_s + (self._unix_minus_boot_s or 0.0)
+
     def boot_s(self) -> float:
         """The autopilot's time since boot now, in seconds (``nan`` before any sample)."""
         with self._lock:

@@ -825,9 +825,10 @@ class Agent:
         }
         self.channel.publish_status(status)
         if self.cfg.out_dir is not None:
-            # one reading of the mission clock against the host's monotonic clock (one for
-            # every process of the host): the runner compares the members' clocks with it
-            clock = {"host_s": time.monotonic(), "mission_s": self.link.clock.now()}
+            # the autopilot's newest time sample against the host's monotonic clock (one
+            # for every process of the host): the runner compares the members' clocks with it
+            latest = self.link.clock.latest()
+            clock = None if latest is None else {"host_s": latest[0], "mission_s": latest[1]}
             write_json(
                 self.cfg.out_dir / "vehicles" / f"{self.me}.status.json",
                 {**status, "clock": clock},

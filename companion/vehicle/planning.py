@@ -181,6 +181,10 @@ def decide(
     mine = out.assignment.get(me)
     if not any(out.assignment.values()) and not all_visited:
         return Finish(t_start, "no open target is reachable by any vehicle", ok=False)
+    if mine is not None and work.cands is None:  # abstained: no flyable candidate from the
+        # agreed start (e.g. a hold orbit heading away, its first turn into a keep-out); a
+        # later start, further round the orbit, may have one: plan again, never hold forever
+        return Hold(t_start, f"no flyable candidate to {mine} from the agreed start", retry=True)
     if mine is None or work.cands is None or work.cands.target != mine:
         return Hold(t_start, "unassigned")
     team = work.teams.get(mine)
