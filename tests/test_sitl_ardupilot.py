@@ -146,8 +146,8 @@ def test_airspeed_and_roll_limit_params_are_those_of_the_vehicle():
         assert _read(c, "AIRSPEED_MIN").param_value == pytest.approx(15.0)
         assert _read(c, "AIRSPEED_MAX").param_value == pytest.approx(35.0)
         assert _read(c, "ARSPD_FBW_MAX").param_value == pytest.approx(35.0)
-        # tan(phi) = V omega / g at the cruise speed (25 m/s)
-        phi = math.degrees(math.atan(25.0 * math.radians(15.0) / G_MPS2))
+        # tan(phi) = V omega / g at the top speed (35 m/s): the turn-rate limit at every speed
+        phi = math.degrees(math.atan(35.0 * math.radians(15.0) / G_MPS2))
         assert _read(c, "ROLL_LIMIT_DEG").param_value == pytest.approx(phi, abs=1e-3)
 
 
@@ -155,7 +155,7 @@ def test_px4_params_are_those_of_the_vehicle_with_its_sysid_as_int32():
     with sitl_client(flavor="px4", vehicles=2, base_sysid=5, index=1) as (_, c):
         assert _read(c, "FW_AIRSPD_MIN").param_value == pytest.approx(18.0)
         assert _read(c, "FW_AIRSPD_MAX").param_value == pytest.approx(28.0)
-        phi = math.degrees(math.atan(23.0 * math.radians(10.0) / G_MPS2))
+        phi = math.degrees(math.atan(28.0 * math.radians(10.0) / G_MPS2))  # at top speed
         assert _read(c, "FW_R_LIM").param_value == pytest.approx(phi, abs=1e-3)
         assert _read(c, "MIS_TAKEOFF_ALT").param_value == pytest.approx(100.0)
         sysid = _read(c, "MAV_SYS_ID")
@@ -235,7 +235,11 @@ def test_heading_command_banks_in_over_the_roll_time_constant():
         _guided(c)
         _heading(c, 0.0, 20.0)  # north, settle there first
         _sim_until(server, c, server.sim_time_s + 30.0)
-        limit_deg = _read(c, "ROLL_LIMIT_DEG").param_value
+        # the bank it settles at: the roll limit, or below it at cruise speed the bank of the
+        # vehicle's turn-rate limit (ROLL_LIMIT_DEG is that bank at top speed)
+        p = VehicleParams()
+        at_cruise = math.degrees(math.atan(p.speed_cruise_mps * p.turn_rate_max_rad_s / G_MPS2))
+        limit_deg = min(_read(c, "ROLL_LIMIT_DEG").param_value, at_cruise)
         _heading(c, 240.0, 20.0)
         t0 = server.sim_time_s
         samples = _attitudes(c, t0, t0 + 5.0)
