@@ -811,7 +811,14 @@ class Agent:
         }
         self.channel.publish_status(status)
         if self.cfg.out_dir is not None:
-            write_json_atomic(self.cfg.out_dir / "vehicles" / f"{self.me}.status.json", status)
+            # the autopilot's newest time sample against the host's monotonic clock (one
+            # for every process of the host): the runner compares the members' clocks with it
+            latest = self.link.clock.latest()
+            clock = None if latest is None else {"host_s": latest[0], "mission_s": latest[1]}
+            write_json_atomic(
+                self.cfg.out_dir / "vehicles" / f"{self.me}.status.json",
+                {**status, "clock": clock},
+            )
 
     def report(self) -> dict[str, Any]:
         """The per-vehicle report (schema in ``companion/run/report.py``)."""
