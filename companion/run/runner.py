@@ -221,7 +221,6 @@ def parse_connect(items: Sequence[str], mission: Mission) -> dict[str, str]:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``companion run`` (exit code)."""
-    err = Console(stderr=True)
     mission = load_mission(args.mission)  # MissionError -> exit 2 in companion.cli
     try:
         connect = parse_connect(args.connect, mission)
@@ -236,7 +235,7 @@ def run(args: argparse.Namespace) -> int:
         sitl_offsets = parse_offsets(args.sitl_clock_offsets_s, n, "--sitl-clock-offsets-s")
         fly_offsets = parse_offsets(args.clock_offsets_s, n, "--clock-offsets-s")
     except ValueError as exc:
-        err.print(f"companion run: error: {exc}", markup=False)
+        print(f"companion run: error: {exc}", file=sys.stderr)  # one line, never wrapped
         return 2
     config = RunConfig(
         mission_path=args.mission,
@@ -974,8 +973,8 @@ def run_mission(config: RunConfig, mission: Mission) -> int:
         try:  # before any child or thread: they all inherit the private namespace
             arduplane.enter_private_network()
         except arduplane.NamespaceError as exc:
-            err.print(f"companion run: error: --arduplane needs a private network namespace "
-                      f"(the binary binds 0.0.0.0): {exc}", markup=False)
+            print(f"companion run: error: --arduplane needs a private network namespace "
+                  f"(the binary binds 0.0.0.0): {exc}", file=sys.stderr)
             return 2
     _prepare_out(out)
     recording_id = f"{mission.name}-{uuid.uuid4().hex[:12]}"
