@@ -458,8 +458,12 @@ class CoopBus:
             return max(self._epoch_seen.values(), default=-1)
 
     # -- publishing ---------------------------------------------------------------------------
-    def publish(self, key: str, msg: Message) -> int:
-        """Publish (reliably, without batching delay) and retain; returns the bytes sent."""
+    def publish(self, key: str, msg: Message, *, droppable: bool = False) -> int:
+        """Publish (reliably, without batching delay) and retain; returns the bytes sent.
+
+        ``droppable`` (a state sample for monitors and the sensor, superseded by the next):
+        dropped when the transport is congested rather than blocking the publishing thread
+        (a blocked put stalled a companion's threads, its setpoint stream included)."""
         data = encode(msg)
         with self._lock:
             if self._closed:
@@ -469,7 +473,8 @@ class CoopBus:
             self._bytes_out += len(data)
             if isinstance(msg, ThreatReport):
                 self._merge_threat(msg)
-        self.session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+        congestion = zenoh.CongestionControl.DROP if droppable else zenoh.CongestionControl.BLOCK
+        self.session.put(key, data, congestion_control=congestion, express=True)
         return len(data)
 
     def header(self) -> dict[str, Any]:
@@ -539,7 +544,7 @@ class CoopBus:
                 speed_mps=None if speed_mps is None else float(speed_mps),
             )
             self._last_state = msg
-        self.publish(self.keys.state(self.uav), msg)
+        self.publish(self.keys.state(self.uav), msg, droppable=True)
         return msg
 
     def states(self) -> dict[str, StateMsg]:
