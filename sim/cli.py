@@ -122,6 +122,14 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_false",
         help="fly GUIDED turn-rate and speed commands at once (the default)",
     )
+    p.add_argument(
+        "--pace-wall-s",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="companion pacing: sim time waits up to S wall seconds for a streaming "
+        "companion's overdue setpoint (a lockstep, as PX4 SITL's; default 1; 0 = off)",
+    )
     p.add_argument("--duration", type=float, default=None, help="stop after this many sim seconds")
     p.add_argument("--noise-m", type=float, default=0.0, help="reported-position noise std (m)")
     p.add_argument("--seed", type=int, default=0, help="noise seed")
@@ -257,6 +265,7 @@ def config_from_args(args: argparse.Namespace) -> SitlConfig:
         wind_north_mps=args.wind[1],
         signing_key=key,
         guided_lags=args.guided_lags,
+        pace_max_wait_wall_s=max(0.0, args.pace_wall_s),
         clock_offsets_s=_checked_offsets(args.clock_offsets_s, n),
     )
 

@@ -27,6 +27,17 @@ time).  :class:`SitlStats` measures the *effective* speed-up: sim seconds per wa
 over the whole run (``effective_speedup``) and over windows of ``speedup_window_wall_s``
 (``window_speedup``: the latest, ``min_window_speedup``: the slowest); a progress line
 with them is logged every ``progress_interval_wall_s``.
+Companion pacing (``pace_max_wait_wall_s`` > 0; ``companion run`` turns it on): a lockstep
+with the companions, as PX4's SITL lockstep waits for its autopilot. A vehicle flying a
+companion's stream (PX4 OFFBOARD, ArduPlane GUIDED) whose next setpoint is overdue, by more
+than ``pace_factor`` times its usual interval (sim seconds, at least ``pace_min_gap_s``),
+holds the sim clock until the setpoint comes, for at most ``pace_max_wait_wall_s`` of wall
+time; past that the vehicle counts as no longer streaming (its failsafe then runs in sim
+time) until a setpoint comes again.  So a companion's host stall of ``w`` wall seconds
+costs the vehicle about what it would at speed-up 1, not ``w * speedup`` sim seconds of
+flight on a stale setpoint.  The wall-time gaps are still measured and reported as they
+were (``setpoint_gap_max_wall_s``: what a real autopilot would see at speed-up 1), and so
+are the holds (``pace_holds``, ``pace_held_wall_s``, ``pace_timeouts``).
 Setpoint-loss timeouts (PX4 ``COM_OF_LOSS_T``, the ArduPilot flavour's companion-stream
 timeout) are never shorter than ``min_wall_timeout_s`` (0.5 s) of *wall* time, i.e. at least
 ``0.5 * speedup`` sim seconds, so a sped-up SITL does not fail safe on a loaded host's
@@ -152,6 +163,10 @@ class SitlConfig:
     # one loop iteration computes at most the steps due in this much wall time; more lag
     # is dropped (the SITL runs slower, it never flies a backlog in a burst)
     max_burst_wall_s: float = 0.05
+    # companion pacing (module docstring): 0 = off
+    pace_max_wait_wall_s: float = 0.0
+    pace_min_gap_s: float = 0.25
+    pace_factor: float = 3.0
     # the ArduPilot flavour's GUIDED roll and TECS speed lags (VehicleParams time
     # constants); False flies every vehicle with them at 0 (turn rate and speed at once)
     guided_lags: bool = False
@@ -221,6 +236,11 @@ class SitlStats:
     # ArduPilot's guided course/speed/altitude commands), in wall and in sim seconds
     setpoint_gap_max_wall_s: float = 0.0
     setpoint_gap_max_sim_s: float = 0.0
+    # companion pacing: holds of the sim clock for an overdue setpoint, the wall seconds
+    # held in all, and holds that ran out (the vehicle then counts as not streaming)
+    pace_holds: int = 0
+    pace_held_wall_s: float = 0.0
+    pace_timeouts: int = 0
 
     def speed_line(self, speedup: float) -> str:
         """One human line: the effective speed-up against the nominal one."""
@@ -258,6 +278,11 @@ class _Vehicle:
     last_setpoint: tuple[float, float] | None = None  # (wall s, sim s) of the latest
     setpoint_gap_max_wall_s: float = 0.0
     setpoint_gap_max_sim_s: float = 0.0
+    # companion pacing: streaming (a setpoint came since the last hold ran out), the usual
+    # sim interval between setpoints (a running mean), the wall time a hold began
+    streaming: bool = False
+    interval_sim_s: float | None = None
+    held_since_wall_s: float | None = None
 
     def note_setpoint(self, wall_s: float, sim_s: float) -> tuple[float, float]:
         """Count a setpoint's arrival; the gaps since the previous one (wall s, sim s)."""
@@ -266,7 +291,12 @@ class _Vehicle:
             gap = (wall_s - self.last_setpoint[0], sim_s - self.last_setpoint[1])
             self.setpoint_gap_max_wall_s = max(self.setpoint_gap_max_wall_s, gap[0])
             self.setpoint_gap_max_sim_s = max(self.setpoint_gap_max_sim_s, gap[1])
+            if self.streaming and gap[1] > 0.0:
+                mean = self.interval_sim_s
+                self.interval_sim_s = gap[1] if mean is None else 0.9 * mean + 0.1 * gap[1]
         self.last_setpoint = (wall_s, sim_s)
+        self.streaming = True
+        self.held_since_wall_s = None
         self.setpoint_wall_s.append(wall_s)
         return gap
 
@@ -480,6 +510,16 @@ class SitlServer:
             wall0 += dropped_steps * dt / c.speedup
             target_k = self._k + self._max_burst_steps
             self._note_lag(now, dropped_steps * dt / c.speedup)
+        held = False
+        if c.pace_max_wait_wall_s > 0.0:
+            limit_k = self._pace_limit_k(now)
+            if limit_k is not None and target_k > max(limit_k, self._k):
+                # a companion's setpoint is overdue: sim time waits for it
+                held_steps = target_k - max(limit_k, self._k)
+                wall0 += held_steps * dt / c.speedup
+                self.stats.pace_held_wall_s += held_steps * dt / c.speedup
+                target_k = max(limit_k, self._k)
+                held = target_k == self._k
         burst = max(0, target_k - self._k)
         self.stats.max_burst_steps = max(self.stats.max_burst_steps, burst)
         for _ in range(burst):
@@ -487,8 +527,32 @@ class SitlServer:
             self._poll(0.0)
         self._meter.measure(now, self.sim_time_s, self.stats)
         next_wall = wall0 + (self._k + 1) * dt / c.speedup
-        self._poll(min(0.05, max(0.0, next_wall - self.clock())))
+        # held: wait for the setpoint (select wakes on it), a step's wall time at most
+        wait = dt / c.speedup if held else next_wall - self.clock()
+        self._poll(min(0.05, max(0.0, wait)))
         return wall0
+
+    def _pace_limit_k(self, now: float) -> int | None:
+        """The last step sim time may reach before a companion setpoint is overdue, or None."""
+        c = self.config
+        limit: int | None = None
+        for v in self._vehicles:
+            if not (v.streaming and v.last_setpoint and v.ap.mode.follows_companion):
+                continue
+            interval = v.interval_sim_s if v.interval_sim_s is not None else c.pace_min_gap_s
+            due_s = v.last_setpoint[1] + max(c.pace_min_gap_s, c.pace_factor * interval)
+            due_k = math.floor(due_s / self.dt_s + 1e-9)
+            if due_k <= self._k:  # overdue: hold, for pace_max_wait_wall_s at most
+                if v.held_since_wall_s is None:
+                    v.held_since_wall_s = now
+                    self.stats.pace_holds += 1
+                elif now - v.held_since_wall_s > c.pace_max_wait_wall_s:
+                    v.streaming = False  # gone: its failsafe runs in sim time from here
+                    v.held_since_wall_s = None
+                    self.stats.pace_timeouts += 1
+                    continue
+            limit = due_k if limit is None else min(limit, due_k)
+        return limit
 
     def _note_lag(self, now: float, dropped_wall_s: float) -> None:
         st, c = self.stats, self.config

@@ -252,10 +252,11 @@ def test_clock_extrapolates_between_messages_at_the_estimated_rate() -> None:
     assert clock.now() - t1 == pytest.approx(0.8, rel=1e-2)
 
 
-def test_clock_of_an_autopilot_gone_quiet_runs_on_at_a_quarter_rate() -> None:
-    # a SITL at speed-up 20 starved by its host for 0.5 s sends nothing and does not run:
-    # extrapolated at the rate the clock would be 10 s into its future (setpoints stamped
-    # beyond the window the SITL propagates them in); it runs on slowly instead
+def test_clock_of_an_autopilot_gone_quiet_runs_on_at_real_time() -> None:
+    # a SITL at speed-up 20 starved by its host (or holding for a companion) for 0.5 s
+    # sends nothing and does not run: extrapolated at the rate the clock would be 10 s into
+    # its future (setpoints stamped for a part of the trajectory the vehicle has not
+    # reached); it runs on at real time instead
     host = FakeHost()
     clock = MissionClock(host)
     boot = 5.0
@@ -269,10 +270,10 @@ def test_clock_of_an_autopilot_gone_quiet_runs_on_at_a_quarter_rate() -> None:
         host.t += 0.01
         readings.append(clock.boot_s())
     assert all(b > a for a, b in zip(readings, readings[1:], strict=False))  # never still
-    # 5 intervals (0.05 s) at the rate, then a quarter: (0.05 + 0.25 * 0.45) * 20 = 3.25 s
-    assert readings[-1] - last == pytest.approx(3.25, abs=0.25)
+    # 5 intervals (0.05 s) at the rate, then real time: 0.05 * 20 + 0.45 = 1.45 s
+    assert readings[-1] - last == pytest.approx(1.45, abs=0.2)
     clock.observe_boot(int(boot * 1000), host.t)  # it resumes where it stopped
-    assert clock.boot_s() - boot < 3.5
+    assert clock.boot_s() - boot < 1.6
 
 
 def test_clock_reads_unix_time_from_system_time() -> None:

@@ -167,3 +167,8 @@ def test_guided_lags_are_off_unless_asked_for():
     assert not config_from_args(_args("--vehicles", "2", "--no-guided-lags")).guided_lags
     assert not config_from_args(_args("--vehicles", "2")).guided_lags
     assert config_from_args(_args("--vehicles", "2", "--guided-lags")).guided_lags
+
+
+def test_companion_pacing_is_on_for_a_second_unless_turned_off():
+    assert config_from_args(_args("--vehicles", "2")).pace_max_wait_wall_s == 1.0
+    assert config_from_args(_args("--vehicles", "2", "--pace-wall-s", "0")).pace_max_wait_wall_s == 0

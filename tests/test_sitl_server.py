@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega
 from sim.autopilot import ARDUPLANE_MODES, PX4_MODES, px4_custom_mode
 from sim.client import MavClient
 from sim.server import SitlConfig, SitlServer
-from tests.conftest import ardupilot_take_off, free_port_block
+from tests.conftest import ardupilot_take_off, free_port_block, wait_until
 
 M = ardupilotmega
 HOME = (-35.363261, 149.165230, 584.0)
@@ -430,3 +430,55 @@ def test_every_recent_peer_gets_the_telemetry():
             assert b.wait("HEARTBEAT").get_srcSystem() == 1
             a.command_long(1, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
             assert b.ack(M.MAV_CMD_REQUEST_MESSAGE) == M.MAV_RESULT_ACCEPTED  # replies go to all
+
+
+# ---------------------------------------------------------------- companion pacing
+def _offboard_streaming(c: MavClient, server: SitlServer, wall_s: float) -> float:
+    """Into OFFBOARD, then a setpoint every 10 ms of wall time for ``wall_s``; the sim time
+    the last one was sent at."""
+    result = None
+    while result != M.MAV_RESULT_ACCEPTED:
+        c.local_ned_setpoint(1, 500.0, 0.0, -100.0)
+        c.command_long(1, M.MAV_CMD_DO_SET_MODE, 1.0, 6.0)
+        result = c.ack(M.MAV_CMD_DO_SET_MODE)
+    end = time.monotonic() + wall_s
+    while time.monotonic() < end:
+        c.local_ned_setpoint(1, 500.0, 0.0, -100.0)
+        time.sleep(0.01)
+    return server.sim_time_s
+
+
+def test_pacing_holds_sim_time_while_a_streaming_companion_is_overdue_then_runs_on():
+    with sitl(flavor="px4", airborne=True, speedup=10.0, pace_max_wait_wall_s=3.0) as server:
+        with client(server) as c:
+            last_s = _offboard_streaming(c, server, 0.5)
+            assert wait_until(lambda: server.stats.pace_holds >= 1, 2.0)
+            held_s = server.sim_time_s
+            time.sleep(0.5)  # 5 s of sim time at speed-up 10, were it not held
+            assert server.sim_time_s == held_s
+            # held at the setpoint's due time: a few of its usual 0.1 s intervals late
+            assert held_s - last_s < 1.0
+            assert server.autopilots[0].mode_name() == "OFFBOARD"
+            assert server.stats.pace_timeouts == 0
+            _offboard_streaming(c, server, 0.3)
+            assert server.sim_time_s > held_s + 1.0  # the stream resumed: so did sim time
+            assert server.stats.pace_held_wall_s >= 0.5
+
+
+def test_pacing_gives_up_after_its_wall_limit_and_the_failsafe_runs_in_sim_time():
+    with sitl(flavor="px4", airborne=True, speedup=10.0, pace_max_wait_wall_s=0.5) as server:
+        with client(server) as c:
+            _offboard_streaming(c, server, 0.3)
+            assert wait_until(lambda: server.stats.pace_timeouts == 1, 3.0)
+            _mode(c, PX4_MODES["AUTO.LOITER"])  # offboard lost, in sim time after the hold
+            holds = server.stats.pace_holds
+            t_s = server.sim_time_s
+            assert wait_until(lambda: server.sim_time_s > t_s + 5.0, 3.0)
+            assert server.stats.pace_holds == holds  # a loitering vehicle is never waited for
+
+
+def test_pacing_is_off_unless_asked_for():
+    with sitl(flavor="px4", airborne=True, speedup=10.0) as server, client(server) as c:
+        last_s = _offboard_streaming(c, server, 0.3)
+        assert wait_until(lambda: server.sim_time_s > last_s + 3.0, 3.0)
+        assert server.stats.pace_holds == 0

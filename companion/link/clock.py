@@ -33,11 +33,14 @@ Before any SYSTEM_TIME with a non-zero Unix time arrived, :meth:`now` returns bo
 speed-up is handled without sleeps.
 
 A sped-up SITL (rate above 1.5) that goes quiet (no message for five of its message
-intervals, 0.02-0.5 host seconds) is most likely stalled itself (starved by its host: it no
-longer catches up afterwards, it runs slower): the clock then runs on at a quarter of the rate
-instead of racing ahead of it, so it is never more than a fraction of a second of host time
-ahead when the autopilot's messages resume (at speed-up 20, a 0.5 s stall had put it 10 s
-into the autopilot's future, beyond the window in which a stamped setpoint is propagated).
+intervals, 0.02-0.5 host seconds) is most likely stalled itself (starved by its host, or
+holding its clock for a companion's overdue setpoint: it no longer catches up afterwards,
+it runs slower): the clock then runs on at real time (one autopilot second per host second,
+at most a quarter of the rate) instead of racing ahead of it, so it is about as far ahead
+when the autopilot's messages resume as the quiet spell was long (at speed-up 20, a 0.5 s
+stall had put it 10 s into the autopilot's future, and a quarter of the rate still 2.5 s:
+its setpoints, stamped that far ahead, turned the vehicle into a turn it had not reached).
+It still moves on, so the setpoint stream has fresh setpoints to send.
 
 The host clock is passed in (``monotonic``), so tests drive the clock exactly.
 """
@@ -59,6 +62,7 @@ _SLEW = 0.25  # while the autopilot's time catches up with the clock, the clock 
 _QUIET_PERIODS = 5.0  # the autopilot silent for this many message intervals ...
 _QUIET_MIN_S, _QUIET_MAX_S = 0.02, 0.5  # ... (host s, bounded): run on at _SLEW, not the rate
 _SPED_UP = 1.5  # ... when it is a sped-up SITL (a real autopilot's time goes on in a radio gap)
+_QUIET_RUN_ON = 1.0  # ... then at this rate (autopilot s per host s; at most _SLEW * the rate)
 
 
 class MissionClock:
@@ -251,8 +255,10 @@ class MissionClock:
             quiet = min(max(_QUIET_PERIODS * self._msg_interval_s, _QUIET_MIN_S), _QUIET_MAX_S)
             silent = host_s - self._last_msg[0]
             if silent > quiet:
-                run_on = quiet + _SLEW * (silent - quiet)
-                est = min(est, self._last_msg[1] + self._rate * run_on)
+                run_on = self._rate * quiet + min(_SLEW * self._rate, _QUIET_RUN_ON) * (
+                    silent - quiet
+                )
+                est = min(est, self._last_msg[1] + run_on)
         if est < self._last_out_boot_s:  # the autopilot's time is behind what we said: slew
             slew = _SLEW * self._rate * max(host_s - self._last_out_host_s, 0.0)
             est = self._last_out_boot_s + slew

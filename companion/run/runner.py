@@ -899,7 +899,9 @@ def _finish(
         console.print(
             f"SITL: effective speed-up {sitl['effective_speedup']:.2f} of {sitl['speedup']:g}; "
             f"longest setpoint gap {sitl['setpoint_gap_max_wall_s']:.3f} s wall "
-            f"({sitl['setpoint_gap_max_sim_s']:.2f} s sim)"
+            f"({sitl['setpoint_gap_max_sim_s']:.2f} s sim); sim time held "
+            f"{sitl.get('pace_held_wall_s', 0.0):.2f} s for overdue setpoints "
+            f"({sitl.get('pace_holds', 0)} holds, {sitl.get('pace_timeouts', 0)} ran out)"
         )
     worst = report["clock"]["max_disagreement_s"]
     if worst is not None:
@@ -917,6 +919,9 @@ _SITL_REPORT_KEYS = (
     "lag_events",
     "setpoint_gap_max_wall_s",
     "setpoint_gap_max_sim_s",
+    "pace_holds",
+    "pace_held_wall_s",
+    "pace_timeouts",
 )
 
 

@@ -138,6 +138,8 @@ class Guided(Mode):
     Entered with the waypoint at the current position (as ArduPlane does).
     """
 
+    follows_companion = True
+
     def __init__(self, custom_mode: int, name: str) -> None:
         super().__init__(custom_mode, name)
         self.east_m = 0.0

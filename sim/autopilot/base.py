@@ -97,6 +97,9 @@ class Mode:
     autonomous: ClassVar[bool] = True
     #: armed on the ground in this mode, the vehicle rolls and takes off
     launches: ClassVar[bool] = False
+    #: the vehicle flies a companion's setpoint stream (PX4 OFFBOARD, ArduPlane GUIDED):
+    #: what the SITL's companion pacing waits for (``SitlConfig.pace_max_wait_wall_s``)
+    follows_companion: ClassVar[bool] = False
 
     def __init__(self, custom_mode: int, name: str) -> None:
         self.custom_mode = custom_mode

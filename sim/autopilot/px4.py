@@ -107,6 +107,8 @@ class _Target:
 class Offboard(Mode):
     """OFFBOARD: fly the companion's latest setpoint (the flavour's target)."""
 
+    follows_companion = True
+
     def __init__(self, custom_mode: int, name: str, flavour: Px4) -> None:
         super().__init__(custom_mode, name)
         self.flavour = flavour
