@@ -171,4 +171,5 @@ def test_guided_lags_are_off_unless_asked_for():
 
 def test_companion_pacing_is_on_for_a_second_unless_turned_off():
     assert config_from_args(_args("--vehicles", "2")).pace_max_wait_wall_s == 1.0
-    assert config_from_args(_args("--vehicles", "2", "--pace-wall-s", "0")).pace_max_wait_wall_s == 0
+    off = config_from_args(_args("--vehicles", "2", "--pace-wall-s", "0"))
+    assert off.pace_max_wait_wall_s == 0

@@ -14,8 +14,11 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega
 
 from sim.autopilot import ARDUPLANE_MODES, PX4_MODES, px4_custom_mode
+from sim.autopilot.core import Autopilot, AutopilotOptions
 from sim.client import MavClient
+from sim.control import Reference
 from sim.server import SitlConfig, SitlServer
+from sim.vehicle import VehicleParams, VehicleState
 from tests.conftest import ardupilot_take_off, free_port_block, wait_until
 
 M = ardupilotmega
@@ -230,7 +233,9 @@ def test_px4_offboard_tracks_a_moving_circle_reference(stamp_lead_s):
     # valid on arrival, a stamp 4 s ahead pulled it 90 m ahead)
     radius, speed = 400.0, 23.0
     omega = speed / radius
-    with sitl(flavor="px4", airborne=True, speedup=25.0) as server, client(server) as c:
+    # paced: a loaded host's stall of this test's client must not fly 25 x its length
+    sitl_ = sitl(flavor="px4", airborne=True, speedup=25.0, pace_max_wait_wall_s=1.0)
+    with sitl_ as server, client(server) as c:
 
         def send_ref():
             t = server.sim_time_s
@@ -449,32 +454,32 @@ def _offboard_streaming(c: MavClient, server: SitlServer, wall_s: float) -> floa
 
 
 def test_pacing_holds_sim_time_while_a_streaming_companion_is_overdue_then_runs_on():
-    with sitl(flavor="px4", airborne=True, speedup=10.0, pace_max_wait_wall_s=3.0) as server:
-        with client(server) as c:
-            last_s = _offboard_streaming(c, server, 0.5)
-            assert wait_until(lambda: server.stats.pace_holds >= 1, 2.0)
-            held_s = server.sim_time_s
-            time.sleep(0.5)  # 5 s of sim time at speed-up 10, were it not held
-            assert server.sim_time_s == held_s
-            # held at the setpoint's due time: a few of its usual 0.1 s intervals late
-            assert held_s - last_s < 1.0
-            assert server.autopilots[0].mode_name() == "OFFBOARD"
-            assert server.stats.pace_timeouts == 0
-            _offboard_streaming(c, server, 0.3)
-            assert server.sim_time_s > held_s + 1.0  # the stream resumed: so did sim time
-            assert server.stats.pace_held_wall_s >= 0.5
+    paced = sitl(flavor="px4", airborne=True, speedup=10.0, pace_max_wait_wall_s=3.0)
+    with paced as server, client(server) as c:
+        last_s = _offboard_streaming(c, server, 0.5)
+        assert wait_until(lambda: server.stats.pace_holds >= 1, 2.0)
+        held_s = server.sim_time_s
+        time.sleep(0.5)  # 5 s of sim time at speed-up 10, were it not held
+        assert server.sim_time_s == held_s
+        # held at the setpoint's due time: a few of its usual 0.1 s intervals late
+        assert held_s - last_s < 1.0
+        assert server.autopilots[0].mode_name() == "OFFBOARD"
+        assert server.stats.pace_timeouts == 0
+        _offboard_streaming(c, server, 0.3)
+        assert server.sim_time_s > held_s + 1.0  # the stream resumed: so did sim time
+        assert server.stats.pace_held_wall_s >= 0.5
 
 
 def test_pacing_gives_up_after_its_wall_limit_and_the_failsafe_runs_in_sim_time():
-    with sitl(flavor="px4", airborne=True, speedup=10.0, pace_max_wait_wall_s=0.5) as server:
-        with client(server) as c:
-            _offboard_streaming(c, server, 0.3)
-            assert wait_until(lambda: server.stats.pace_timeouts == 1, 3.0)
-            _mode(c, PX4_MODES["AUTO.LOITER"])  # offboard lost, in sim time after the hold
-            holds = server.stats.pace_holds
-            t_s = server.sim_time_s
-            assert wait_until(lambda: server.sim_time_s > t_s + 5.0, 3.0)
-            assert server.stats.pace_holds == holds  # a loitering vehicle is never waited for
+    paced = sitl(flavor="px4", airborne=True, speedup=10.0, pace_max_wait_wall_s=0.5)
+    with paced as server, client(server) as c:
+        _offboard_streaming(c, server, 0.3)
+        assert wait_until(lambda: server.stats.pace_timeouts == 1, 3.0)
+        _mode(c, PX4_MODES["AUTO.LOITER"])  # offboard lost, in sim time after the hold
+        holds = server.stats.pace_holds
+        t_s = server.sim_time_s
+        assert wait_until(lambda: server.sim_time_s > t_s + 5.0, 3.0)
+        assert server.stats.pace_holds == holds  # a loitering vehicle is never waited for
 
 
 def test_pacing_is_off_unless_asked_for():
@@ -482,3 +487,63 @@ def test_pacing_is_off_unless_asked_for():
         last_s = _offboard_streaming(c, server, 0.3)
         assert wait_until(lambda: server.sim_time_s > last_s + 3.0, 3.0)
         assert server.stats.pace_holds == 0
+
+
+# ---------------------------------------------------------------- stamped setpoints
+def _s_turn(t_s: float, speed: float, rate: float) -> Reference:
+    """40 s east, 4 s turning left, 4 s turning right, then straight on."""
+    r, t0 = Reference(0.0, 0.0, 0.0, speed, 0.0), 0.0
+    for length, w in ((40.0, 0.0), (4.0, rate), (4.0, -rate), (1e9, 0.0)):
+        r = Reference(r.east_m, r.north_m, r.heading_rad, speed, w)
+        if t_s <= t0 + length:
+            return r.propagate(t_s - t0)
+        r, t0 = r.propagate(length), t0 + length
+    raise AssertionError
+
+
+def _worst_error_through_an_s_turn(ahead_s: float) -> float:
+    """Largest distance from the S-turn (past 39 s) of a PX4-flavour vehicle streamed
+    10 Hz setpoints sampled and stamped ``ahead_s`` in its future."""
+    speed, rate = 140.0, math.radians(10.8)
+    params = VehicleParams(90.0, 150.0, math.radians(12.0), accel_max_mps2=5.0,
+                           roll_time_constant_s=0.0, speed_time_constant_s=0.0)  # fmt: skip
+    options = AutopilotOptions(flavor="px4", airborne=True, stamp_window_s=10.0)
+    ap = Autopilot(options, params, VehicleState(heading_rad=0.0, speed_mps=speed))
+    mav = M.MAVLink(None)
+    dt, t, next_s, worst = 0.02, 0.0, 0.0, 0.0
+    mask = M.POSITION_TARGET_TYPEMASK_AX_IGNORE | M.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    mask |= M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    while t < 60.0:
+        if t >= next_s:
+            r = _s_turn(t + ahead_s, speed, rate)
+            msg = M.MAVLink_set_position_target_local_ned_message(
+                int((t + ahead_s) * 1000), 1, 1, M.MAV_FRAME_LOCAL_NED, mask,
+                r.north_m, r.east_m, -100.0,
+                speed * math.sin(r.heading_rad), speed * math.cos(r.heading_rad), 0.0,
+                0.0, 0.0, 0.0, math.pi / 2 - r.heading_rad, -r.turn_rate_rad_s,
+            )  # fmt: skip
+            msg.pack(mav)
+            ap.handle(msg, t)
+            if ap.mode_name() != "OFFBOARD" and t > 1.5:
+                mode = M.MAVLink_command_long_message(
+                    1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0
+                )
+                mode.pack(mav)
+                ap.handle(mode, t)
+            next_s += 0.1
+        ap.step(dt, t + dt)
+        t += dt
+        if t > 39.0:
+            r = _s_turn(t, speed, rate)
+            worst = max(worst, math.hypot(ap.state.east_m - r.east_m, ap.state.north_m - r.north_m))
+    assert ap.mode_name() == "OFFBOARD"
+    return worst
+
+
+def test_px4_flies_a_setpoint_stamped_in_its_future_when_its_time_comes():
+    # a companion whose clock runs ahead of the autopilot's (after a SITL stall) streams the
+    # reference ahead: propagated backwards from there, it would carry a turn the vehicle has
+    # not reached (measured: 2 s ahead, 170 m off instead of 41 m through an S-turn)
+    on_time = _worst_error_through_an_s_turn(0.0)
+    for ahead_s in (1.0, 2.0):
+        assert _worst_error_through_an_s_turn(ahead_s) == pytest.approx(on_time, abs=1.0)

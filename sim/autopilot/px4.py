@@ -17,7 +17,10 @@ OFFBOARD 6, STABILIZED 7); boots in POSCTL.  A mode it does not have => DENIED.
   ~0) => a reference unicycle tracked with :func:`sim.control.tracking_control`,
   propagated at constant speed and turn rate from the setpoint's ``time_boot_ms`` (our
   sim clock; used if within ``stamp_window_s`` of it either way, else the arrival time)
-  until the next one; position only => circle that point at ``NAV_LOITER_RAD``; velocity
+  until the next one; a setpoint stamped in our future (a companion whose clock ran ahead
+  of ours) waits in a queue until its time comes, while the current one is flown on (one
+  propagated backwards from the future would carry a turn the vehicle has not reached);
+  position only => circle that point at ``NAV_LOITER_RAD``; velocity
   only => hold that course and speed.
 - MAV_CMD_DO_REPOSITION (LONG or INT) => AUTO.LOITER around the point.
 
@@ -56,6 +59,7 @@ if TYPE_CHECKING:
     from sim.autopilot.core import Autopilot
 
 _M = mavlink
+_MAX_PENDING = 512  # queued future setpoints (a companion 2.5 s ahead at 200 Hz)
 
 
 def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
@@ -128,7 +132,7 @@ class Offboard(Mode):
         )
 
     def update(self, ap: Autopilot, t_s: float, dt_s: float) -> Command:
-        st, p, tg = ap.state, ap.params, self.flavour.target
+        st, p, tg = ap.state, ap.params, self.flavour.current_target(t_s)
         if tg.kind == "track" and tg.ref is not None:
             ref = tg.ref.propagate(t_s - tg.ref_t_s)
             v, w = tracking_control(st, ref, ap.gains)
@@ -184,6 +188,23 @@ class Px4(Flavour):
     def __init__(self) -> None:
         self.stream = _SetpointStream()
         self.target = _Target()
+        self.pending: list[_Target] = []  # "track" targets stamped in the future, by time
+
+    def current_target(self, t_s: float) -> _Target:
+        """The target to fly at ``t_s``: the latest queued one whose time has come."""
+        while self.pending and self.pending[0].ref_t_s <= t_s:
+            self.target = self.pending.pop(0)
+        return self.target
+
+    def _set_target(self, target: _Target, t_s: float) -> None:
+        if target.kind == "track" and target.ref_t_s > t_s and self.target.kind == "track":
+            # newer news supersedes whatever was queued for its time or later
+            self.pending = [p for p in self.pending if p.ref_t_s < target.ref_t_s]
+            if len(self.pending) < _MAX_PENDING:
+                self.pending.append(target)
+            return
+        self.pending.clear()
+        self.target = target
 
     def modes(self) -> dict[str, int]:
         return PX4_MODES
@@ -309,11 +330,11 @@ class Px4(Flavour):
         if has_pos and math.isfinite(heading):
             v = speed if speed > 0.5 else ap.cruise_speed_mps()
             ref = Reference(east, north, heading, v, turn)
-            self.target = _Target("track", ref, self._ref_time(ap, msg, t_s))
+            self._set_target(_Target("track", ref, self._ref_time(ap, msg, t_s)), t_s)
         elif has_pos:
-            self.target = _Target("goto", east_m=east, north_m=north)
+            self._set_target(_Target("goto", east_m=east, north_m=north), t_s)
         else:
-            self.target = _Target("course", course_rad=heading, speed_mps=speed)
+            self._set_target(_Target("course", course_rad=heading, speed_mps=speed), t_s)
 
     def _note_gap(self, ap: Autopilot, t_s: float) -> None:
         if self.stream.last_t_s > -math.inf and isinstance(ap.mode, Offboard):
