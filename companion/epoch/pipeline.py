@@ -23,7 +23,9 @@ equals ``companion plan`` on the same inputs. Times are mission seconds where ab
 (``t_propose_s``) and durations from the epoch's start otherwise (TOT).
 
 The planner caches the threat graph of the last threat sets it saw (the graph depends on
-the threats only); that cache is its only state.
+the threats only) and, per vehicle and target, the TG plans of stage 3's builds from the
+start it last planned from (stage 5 builds one of those paths again, at another speed, on
+the same geometry); those caches are its only state, and neither changes a result.
 """
 
 from __future__ import annotations
@@ -58,7 +60,7 @@ from companion.epoch.plan import (
 from companion.intercept import CoordinationFunction, coordination_function
 from companion.mission import Mission
 from companion.planner import CandidatePath, ThreatGraph
-from companion.trajectory import Trajectory
+from companion.trajectory import BuildCache, Trajectory
 
 __all__ = [
     "Assignment",
@@ -278,6 +280,10 @@ class EpochPlanner:
     mission: Mission
     graphs_kept: int = 2
     _graphs: OrderedDict[bytes, ThreatGraph] = field(default_factory=OrderedDict, repr=False)
+    # (uav, target) -> the start of stage 3's builds and their cache (one start per uav)
+    _builds: dict[tuple[str, str], tuple[VehicleStart, BuildCache]] = field(
+        default_factory=dict, repr=False
+    )
 
     def graph(self, threats: Threats) -> ThreatGraph:
         """The Voronoi threat graph of these threats (built once per threat set)."""
@@ -371,6 +377,7 @@ class EpochPlanner:
         """Stage 3's candidates: k_max paths to ``target`` cut at its radar boundary and
         checked as flown (2k of them, :func:`~companion.epoch.plan.flyable_candidates`);
         None when none flies clear of every lethal radius."""
+        cache = self._build_cache(uav_id, start, target)
         wide, bc = member_boundary(
             self.graph(threats),
             self.mission,
@@ -378,6 +385,7 @@ class EpochPlanner:
             start,
             target,
             lethal_radius_m=threats.lethal_radius_m,
+            cache=cache,
         )
         if len(bc.lengths_m) == 0:
             return None
@@ -430,7 +438,18 @@ class EpochPlanner:
 
     def trajectory(self, uav_id: str, cands: MemberCandidates, team: TeamResult) -> Trajectory:
         """Stage 5: the member's trajectory from its planned start, timed to TOT*."""
-        return vehicle_trajectory(self.mission, uav_id, cands.start, cands.boundary, team)
+        kept = self._builds.get((uav_id, cands.target))
+        cache = kept[1] if kept is not None and kept[0] == cands.start else None
+        return vehicle_trajectory(self.mission, uav_id, cands.start, cands.boundary, team, cache)
+
+    def _build_cache(self, uav_id: str, start: VehicleStart, target: str) -> BuildCache:
+        """A new cache for stage 3's builds of ``uav_id`` to ``target`` from ``start``, kept
+        for stage 5 (the caches of the vehicle's other starts are dropped)."""
+        for key in [k for k, (s, _) in self._builds.items() if k[0] == uav_id and s != start]:
+            del self._builds[key]
+        cache = BuildCache()
+        self._builds[uav_id, target] = (start, cache)
+        return cache
 
     def late_trajectory(
         self,

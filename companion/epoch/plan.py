@@ -467,6 +467,7 @@ def flyable_candidates(
     *,
     threats_m: np.ndarray | None = None,
     lethal_radius_m: np.ndarray | None = None,
+    cache: BuildCache | None = None,
 ) -> BoundaryCandidates:
     """The first ``n`` flyable candidates, their lengths replaced by their TG trajectories'.
 
@@ -495,13 +496,13 @@ def flyable_candidates(
     keep_out = _keep_out_of(mission, threats, lethal_radius_m)
     if keep_out is None:  # nothing to check: the first n built, the rest on path lengths
         lengths = bc.lengths_m.copy()
-        for j, traj in enumerate(_flyable_builds(mission, u, start, bc.waypoints[:n])):
+        for j, traj in enumerate(_flyable_builds(mission, u, start, bc.waypoints[:n], cache)):
             lengths[j] = traj.length_m
         return BoundaryCandidates(bc.waypoints, lengths, bc.threat_costs)
     exempt = _escape_circles(mission, start, threats, lethal_radius_m, uav_id)
     keep: list[int] = []
     lengths_kept: list[float] = []
-    for j, traj in enumerate(_flyable_builds(mission, u, start, bc.waypoints)):
+    for j, traj in enumerate(_flyable_builds(mission, u, start, bc.waypoints, cache)):
         if len(keep) == n:
             break
         if flies_clear(traj, threats, keep_out, u.speed_max_mps, exempt=exempt):
@@ -522,6 +523,7 @@ def member_boundary(
     target_id: str,
     *,
     lethal_radius_m: np.ndarray | None = None,
+    cache: BuildCache | None = None,
 ) -> tuple[list[CandidatePath], BoundaryCandidates]:
     """A team member's paths to its target and their flyable boundary cuts, lazily.
 
@@ -531,8 +533,12 @@ def member_boundary(
     few at a time (their best-first order makes every smaller set a prefix of a larger one)
     and trajectories built only until enough fly clear. The paths returned are the prefix
     fetched (at least ``planner.k`` when there are that many), not all ``k_max``.
+
+    ``cache`` (a :class:`~companion.trajectory.BuildCache`, filled in place) keeps the builds'
+    plans: give it to :func:`vehicle_trajectory` of the chosen candidate to reuse them.
     """
     m = mission
+    cache = BuildCache() if cache is None else cache
     k_max = max(m.planner.k, m.intercept.k_max)
     n = flyable_count(m)
     threats = graph.threats_m
@@ -543,7 +549,8 @@ def member_boundary(
         )[target_id]
         bc = boundary_candidates(m, target_id, wide, threats)
         return wide, flyable_candidates(
-            m, uav_id, start, bc, n, threats_m=threats, lethal_radius_m=lethal_radius_m
+            m, uav_id, start, bc, n, threats_m=threats, lethal_radius_m=lethal_radius_m,
+            cache=cache,
         )
     u = m.uav(uav_id)
     exempt = _escape_circles(m, start, threats, lethal_radius_m, uav_id)
@@ -561,7 +568,7 @@ def member_boundary(
             continue
         keep: list[int] = []
         todo = (j for j in range(len(bc.waypoints)) if j not in builds)
-        fresh = _flyable_builds(m, u, start, [bc.waypoints[j] for j in todo])
+        fresh = _flyable_builds(m, u, start, [bc.waypoints[j] for j in todo], cache)
         for j in range(len(bc.waypoints)):
             if len(keep) == n:
                 break
@@ -586,7 +593,11 @@ def _any_steep(mission: Mission, target_id: str, bc: BoundaryCandidates) -> bool
 
 
 def _flyable_builds(
-    mission: Mission, uav: Uav, start: VehicleStart, waypoints: Sequence[np.ndarray]
+    mission: Mission,
+    uav: Uav,
+    start: VehicleStart,
+    waypoints: Sequence[np.ndarray],
+    cache: BuildCache | None = None,
 ) -> Iterator[Trajectory]:
     """The candidates' trajectories at the top speed on the TG's radius, lazily."""
     return build_trajectories(
@@ -596,6 +607,7 @@ def _flyable_builds(
         initial_heading_rad=start.heading_rad,
         turn_radius_m=tg_turn_radius_m(mission, uav),
         measure=False,
+        cache=cache,
     )
 
 
@@ -810,6 +822,7 @@ def vehicle_trajectory(
     start: VehicleStart,
     boundary: BoundaryCandidates,
     team: TeamResult,
+    cache: BuildCache | None = None,
 ) -> Trajectory:
     """The TG trajectory of one member, timed to arrive on the boundary at TOT*.
 
@@ -826,6 +839,9 @@ def vehicle_trajectory(
     TOT* (``SpeedRamp.cruise_speed``), so the reference never asks for a speed step and still
     arrives on time. (A loiter that would have to start by slowing down keeps the step: its
     radius ``V / c`` is too tight for the faster start speed.)
+
+    ``cache``: the :class:`~companion.trajectory.BuildCache` of :func:`member_boundary`'s
+    builds from the same start (the same result, without planning the path again).
     """
     assert team.tot is not None
     choice = team.tot.choices[uav_id]
@@ -833,8 +849,8 @@ def vehicle_trajectory(
     waypoints = boundary.waypoints[choice.candidate]
     c = _tg_turn_rate_rad_s(mission, uav)
     radius = tg_turn_radius_m(mission, uav)
-
-    cache = BuildCache()  # every build below has the same geometry
+    # every build below has the same geometry (that of the flyable builds too: one radius)
+    cache = BuildCache() if cache is None else cache
 
     def build(speed: float, v0: float | None, measure: bool = True) -> Trajectory:
         return build_trajectory(

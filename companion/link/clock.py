@@ -88,6 +88,9 @@ class MissionClock:
         self._offset_s = float(offset_s)
         self._window_s = window_s
         self._samples: deque[tuple[float, float]] = deque(maxlen=max_samples)
+        # the sample the extrapolation starts from (the largest boot - rate * host: the
+        # least transport delay at the fitted rate), kept with the samples and the rate
+        self._anchor: tuple[float, float] | None = None
         self._lock = threading.Lock()
         self._unix_minus_boot_s: float | None = None
         self._rate = 1.0
@@ -118,6 +121,7 @@ class MissionClock:
         """Forget the rate samples (after a link outage); the clock still never runs back."""
         with self._lock:
             self._samples.clear()
+            self._anchor = None
 
     # -- readings ----------------------------------------------------------------------
     @property
@@ -211,11 +215,13 @@ class MissionClock:
         if last is not None and host_s > last[0]:
             self._msg_interval_s += 0.1 * (host_s - last[0] - self._msg_interval_s)
         self._last_msg = (host_s, boot_s if last is None else max(boot_s, last[1]))
-        if last is not None and self._rate_fitted and self._samples:
-            ahead = max(b + self._rate * (host_s - h) for h, b in self._samples) - boot_s
+        if last is not None and self._rate_fitted and self._samples and self._anchor:
+            h, b = self._anchor
+            ahead = b + self._rate * (host_s - h) - boot_s
             if ahead > max(_STALL_HOST_S * self._rate, _STALL_MIN_S):
                 self._samples.clear()  # keeps _last_out_boot_s: never back, slews until caught up
         spacing = 0.5 * self._window_s / (self._samples.maxlen or 1)
+        changed = False
         if len(self._samples) >= 2 and host_s - self._samples[-2][0] < spacing:
             # more messages than the samples can hold over the window (a fast SITL, many
             # streams): the newest slot keeps its least delayed sample, so the kept samples
@@ -223,11 +229,17 @@ class MissionClock:
             h, b = self._samples[-1]
             if boot_s - self._rate * host_s >= b - self._rate * h:
                 self._samples[-1] = (host_s, boot_s)
+                changed = True
         else:
             self._samples.append((host_s, boot_s))
+            changed = True
         while self._samples and host_s - self._samples[0][0] > self._window_s:
             self._samples.popleft()
-        self._rate = self._fit_rate()
+            changed = True
+        if changed:  # else the samples, so the rate and the anchor, are those of before
+            self._rate = self._fit_rate()
+            rate = self._rate
+            self._anchor = max(self._samples, key=lambda s: s[1] - rate * s[0], default=None)
         self._changed.notify_all()
 
     def _fit_rate(self) -> float:
@@ -246,7 +258,8 @@ class MissionClock:
     def _boot_now(self, host_s: float) -> float:
         if not self._samples:
             return self._last_out_boot_s if self._last_out_boot_s > float("-inf") else float("nan")
-        est = max(b + self._rate * (host_s - h) for h, b in self._samples)
+        h, b = self._anchor or self._samples[-1]
+        est = b + self._rate * (host_s - h)  # the largest of the samples' extrapolations
         if self._last_msg is not None and self._rate > _SPED_UP:  # a quiet, sped-up SITL
             quiet = min(max(_QUIET_PERIODS * self._msg_interval_s, _QUIET_MIN_S), _QUIET_MAX_S)
             silent = host_s - self._last_msg[0]

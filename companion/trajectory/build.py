@@ -61,11 +61,10 @@ from companion.trajectory.corner import CornerFamily, corner_family, feasible_ra
 from companion.trajectory.dubins import (
     WORDS,
     Piece,
-    dubins_pieces,
+    dubins_lengths,
     dubins_word,
-    dubins_words,
+    dubins_word_length,
     pieces_length_m,
-    shortest,
 )
 from companion.trajectory.primitives import Primitive, end_state, evaluate, make_primitive
 from companion.trajectory.trajectory import CornerReport, SpeedRamp, Trajectory
@@ -213,6 +212,28 @@ class BuildCache:
     def __init__(self) -> None:
         self.bridges: dict[tuple[object, ...], _Manoeuvre] = {}
         self.corners: dict[tuple[object, ...], object] = {}
+        # whole manoeuvre plans by path and geometry: with ``turn_radius_m`` fixed, the plan
+        # does not depend on the speed, so a path built at several speeds is planned once
+        self.plans: dict[tuple[object, ...], list[_Manoeuvre]] = {}
+
+    def plan(
+        self,
+        w: NDArray[np.float64],
+        legs: _Legs,
+        radius_m: float,
+        mode: str,
+        kappa: float | None,
+        initial_heading_rad: float | None,
+    ) -> list[_Manoeuvre]:
+        """:func:`_plan_best` of the cleaned waypoints ``w`` (``legs`` are theirs), memoised
+        (the manoeuvres returned are shared: read them, never change them)."""
+        key = (w.tobytes(), radius_m, mode, kappa, initial_heading_rad)
+        hit = self.plans.get(key)
+        if hit is None:
+            hit = self.plans[key] = _plan_best(
+                legs, radius_m, mode, kappa, initial_heading_rad, self
+            )
+        return hit
 
     def ranges(self, fam: CornerFamily, limit_m: float) -> list[tuple[float, float]]:
         key = ("ranges", fam, limit_m)
@@ -276,7 +297,8 @@ def _bridge(legs: _Legs, leg_in: int, leg_out: int, limit_in: float, limit_out: 
     ins = [0.0] if start is not None else [f * limit_in for f in _BRIDGE_FRACTIONS]
     kind = "initial" if start is not None else "bridge"
     best: _Manoeuvre | None = None
-    grids: dict[float, list[list[list[Piece] | None]]] = {}  # f_in -> every word at the grid
+    # f_in -> every word's length at the grid's footprints
+    grids: dict[float, list[tuple[tuple[float, float, float], list[float]]]] = {}
     for words in ([None], list(range(len(WORDS)))):
         for f_in in ins:
             for word in words:
@@ -304,58 +326,75 @@ def _better(best: _Manoeuvre | None, cand: _Manoeuvre | None) -> _Manoeuvre | No
 def _bridge_search(legs: _Legs, leg_in: int, leg_out: int, f_in: float, limit_out: float,
                    skipped: float, radius_m: float, start: tuple[float, float, float] | None,
                    kind: str, word: int | None,
-                   grids: dict[float, list[list[list[Piece] | None]]] | None = None
-                   ) -> _Manoeuvre | None:
+                   grids: dict[float, list[tuple[tuple[float, float, float], list[float]]]]
+                   | None = None) -> _Manoeuvre | None:
     """Best bridge of one start footprint and one Dubins word (None: the shortest).
 
-    ``grids`` keeps every word's path at the grid footprints of each ``f_in`` (the searches
-    of one bridge share them: the same numbers, computed once)."""
+    The search compares lengths only (:func:`dubins_lengths`, exactly the lengths of the
+    paths); the pieces of the one bridge returned are built at the end. ``grids`` keeps
+    every word's length at the grid footprints of each ``f_in`` (the searches of one bridge
+    share them: the same numbers, computed once)."""
     a = start if start is not None else _pose(legs, leg_in, float(legs.length_m[leg_in]) - f_in)
+    inf = math.inf
 
-    def pieces_at(f_out: float) -> list[Piece] | None:
-        end = _pose(legs, leg_out, f_out)
-        return (dubins_pieces(a, end, radius_m) if word is None
-                else dubins_word(a, end, radius_m, word))
+    def pick(lengths: list[float]) -> tuple[float, int]:
+        """(length, word) of ``word`` or, for None, of the shortest (the first of equals)."""
+        if word is not None:
+            return lengths[word], word
+        best = min(lengths)
+        return best, lengths.index(best)
 
-    def manoeuvre(f_out: float, pieces: list[Piece] | None) -> _Manoeuvre | None:
-        if pieces is None:
+    def entry(f_out: float, length: float, w: int) -> tuple[float, float, int] | None:
+        """(footprint, excess, word) of a bridge ending ``f_out`` along leg_out, or None."""
+        if length == inf:
             return None
-        if pieces_length_m(pieces) <= 1e-12 < f_in + skipped + f_out:
+        replaced = f_in + skipped + f_out
+        if length <= 1e-12 < replaced:
             return None  # it flies nothing: the path came back to the start's pose
-        return _Manoeuvre(leg_in, leg_out, f_in, f_out, kind, pieces=pieces,
-                          replaced_m=f_in + skipped + f_out)
-
-    def make(f_out: float) -> _Manoeuvre | None:
-        return manoeuvre(f_out, pieces_at(f_out))
+        return f_out, length - replaced, w
 
     def err(f_out: float) -> float:
-        pieces = pieces_at(f_out)
-        if pieces is None:
-            return math.nan
-        return pieces_length_m(pieces) - (f_in + skipped + f_out)
+        end = _pose(legs, leg_out, f_out)
+        length = (min(dubins_lengths(a, end, radius_m)) if word is None
+                  else dubins_word_length(a, end, radius_m, word))
+        return math.nan if length == inf else length - (f_in + skipped + f_out)
+
+    def better(best: tuple[float, float, int] | None, cand: tuple[float, float, int] | None
+               ) -> tuple[float, float, int] | None:  # as _better, on (foot, excess, word)
+        if cand is None:
+            return best
+        if best is None or abs(cand[1]) < abs(best[1]) - 1e-9:
+            return cand
+        return best
 
     feet = [f * limit_out for f in _BRIDGE_FRACTIONS]
     if grids is None:
-        grid = [make(f) for f in feet]
-    else:
-        if f_in not in grids:
-            grids[f_in] = [dubins_words(a, _pose(legs, leg_out, f), radius_m) for f in feet]
-        grid = [
-            manoeuvre(f, shortest(ws) if word is None else ws[word])
-            for f, ws in zip(feet, grids[f_in], strict=True)
+        grids = {}
+    if f_in not in grids:
+        grids[f_in] = [
+            (end, dubins_lengths(a, end, radius_m))
+            for end in (_pose(legs, leg_out, f) for f in feet)
         ]
-    best: _Manoeuvre | None = None
+    grid = [entry(f, *pick(ls)) for f, (_, ls) in zip(feet, grids[f_in], strict=True)]
+    best: tuple[float, float, int] | None = None
     for lo, hi in zip(grid, grid[1:], strict=False):
-        if lo is not None and hi is not None and lo.excess_m() * hi.excess_m() < 0.0:
+        if lo is not None and hi is not None and lo[1] * hi[1] < 0.0:
             try:
-                f_out = float(brentq(err, lo.foot_out_m, hi.foot_out_m, xtol=1e-9 * radius_m))
+                f_out = float(brentq(err, lo[0], hi[0], xtol=1e-9 * radius_m))
             except ValueError:  # the word vanished inside the bracket (NaN)
                 continue
-            best = _better(best, make(f_out))
+            end = _pose(legs, leg_out, f_out)
+            best = better(best, entry(f_out, *pick(dubins_lengths(a, end, radius_m))))
             break
     for mv in grid:
-        best = _better(best, mv)
-    return best
+        best = better(best, mv)
+    if best is None:
+        return None
+    f_out, _, w = best
+    pieces = dubins_word(a, _pose(legs, leg_out, f_out), radius_m, w)
+    assert pieces is not None
+    return _Manoeuvre(leg_in, leg_out, f_in, f_out, kind, pieces=pieces,
+                      replaced_m=f_in + skipped + f_out)
 
 
 def _closest_excess(fam: CornerFamily, ranges: list[tuple[float, float]], target_m: float) -> float:
@@ -703,6 +742,7 @@ def build_trajectories(
     initial_heading_rad: float | None = None,
     turn_radius_m: float | None = None,
     measure: bool = True,
+    cache: BuildCache | None = None,
 ) -> Iterator[Trajectory]:
     """:func:`build_trajectory` of each path in turn, lazily (take what you need).
 
@@ -720,13 +760,16 @@ def build_trajectories(
     measure : bool
         False leaves out what only reports use: each corner's ``max_deviation_m`` and
         ``waypoint_miss_m`` (of bridges) are NaN; lengths and primitives are unchanged.
+    cache : BuildCache, optional
+        The cache the builds share (default: a new one); pass one on to later builds of the
+        same paths (at other speeds, on the same ``turn_radius_m``) to reuse their plans.
 
     Yields
     ------
     Trajectory
         One per path, in order.
     """
-    memo = BuildCache()
+    memo = BuildCache() if cache is None else cache
     for w in paths_m:
         yield _build(
             w,
@@ -770,7 +813,10 @@ def _build(
     if not (math.isfinite(radius_m) and radius_m >= min_radius_m * (1.0 - 1e-12)):
         raise ValueError(f"turn_radius_m must be at least V / c = {min_radius_m:.6g} m, "
                          f"got {turn_radius_m!r}")
-    mans = _plan_best(legs, radius_m, mode_used, kappa, initial_heading_rad, memo)
+    if memo is None:
+        mans = _plan_best(legs, radius_m, mode_used, kappa, initial_heading_rad)
+    else:
+        mans = memo.plan(w, legs, radius_m, mode_used, kappa, initial_heading_rad)
     h_start = float(legs.heading_rad[0]) if initial_heading_rad is None else initial_heading_rad
     rate = min(turn_rate_rad_s, speed_mps / radius_m)  # |u1| of the path's arcs
     b = _Builder((float(w[0][0]), float(w[0][1]), h_start), speed_mps, rate)

@@ -26,8 +26,10 @@ import math
 __all__ = [
     "WORDS",
     "Piece",
+    "dubins_lengths",
     "dubins_pieces",
     "dubins_word",
+    "dubins_word_length",
     "dubins_words",
     "pieces_length_m",
     "shortest",
@@ -162,3 +164,81 @@ def dubins_words(start: tuple[float, float, float], end: tuple[float, float, flo
 def shortest(words: list[list[Piece] | None]) -> list[Piece]:
     """The shortest of the words that exist (the first of equals)."""
     return min((w for w in words if w is not None), key=pieces_length_m)
+
+
+def dubins_lengths(start: tuple[float, float, float], end: tuple[float, float, float],
+                   radius_m: float) -> list[float]:
+    """Every word's length (``inf`` where it does not exist), in the order of :data:`WORDS`.
+
+    Exactly ``pieces_length_m`` of :func:`dubins_words`' paths (the same operations in the
+    same order), without building them: the TG's bridge searches compare lengths many times
+    for each path they keep.
+    """
+    r = radius_m
+    se, sn, sh = start
+    ee, en, eh = end
+    rs0, rc0 = r * math.sin(sh), r * math.cos(sh)
+    rs1, rc1 = r * math.sin(eh), r * math.cos(eh)
+    # turn circles of sign +1 (left) and -1 (right) at each pose (as _centre computes them)
+    l0e, l0n, r0e, r0n = se - rs0, sn + rc0, se + rs0, sn - rc0
+    l1e, l1n, r1e, r1n = ee - rs1, en + rc1, ee + rs1, en - rc1
+    out = [
+        _csc_length(l0e, l0n, l1e, l1n, sh, eh, 1, 1, r),
+        _csc_length(r0e, r0n, r1e, r1n, sh, eh, -1, -1, r),
+        _csc_length(l0e, l0n, r1e, r1n, sh, eh, 1, -1, r),
+        _csc_length(r0e, r0n, l1e, l1n, sh, eh, -1, 1, r),
+    ]
+    out.extend(_ccc_lengths(l0e, l0n, l1e, l1n, sh, eh, 1, r))
+    out.extend(_ccc_lengths(r0e, r0n, r1e, r1n, sh, eh, -1, r))
+    return out
+
+
+def dubins_word_length(start: tuple[float, float, float], end: tuple[float, float, float],
+                       radius_m: float, word: int) -> float:
+    """The length of :func:`dubins_word` (``inf`` where the word does not exist)."""
+    kind, a, b = WORDS[word]
+    r = radius_m
+    c1 = _centre(*start, a, r)
+    if kind == "csc":
+        c2 = _centre(*end, b, r)
+        return _csc_length(c1[0], c1[1], c2[0], c2[1], start[2], end[2], a, b, r)
+    c3 = _centre(*end, a, r)
+    return _ccc_lengths(c1[0], c1[1], c3[0], c3[1], start[2], end[2], a, r)[b]
+
+
+def _csc_length(c1e: float, c1n: float, c2e: float, c2n: float, h0: float, h1: float,
+                s1: int, s2: int, r: float) -> float:
+    """:func:`_csc`'s length from its circles' centres (``inf``: no such word)."""
+    de, dn = c2e - c1e, c2n - c1n
+    dist = math.hypot(de, dn)
+    if s1 == s2:
+        straight = dist
+        psi = math.atan2(dn, de) if dist > 0.0 else h0
+    else:
+        if dist < 2.0 * r:
+            return math.inf
+        straight = math.sqrt(max(0.0, dist * dist - 4.0 * r * r))
+        psi = math.atan2(dn, de) + math.atan2(2.0 * s1 * r, straight)
+    return r * _ccw(s1 * (psi - h0)) + straight + r * _ccw(s2 * (h1 - psi))
+
+
+def _ccc_lengths(c1e: float, c1n: float, c3e: float, c3n: float, h0: float, h1: float,
+                 s: int, r: float) -> tuple[float, float]:
+    """:func:`_ccc`'s two lengths from the end circles' centres (``inf``: no such word)."""
+    de, dn = c3e - c1e, c3n - c1n
+    dist = math.hypot(de, dn)
+    if dist > 4.0 * r or dist == 0.0:
+        return math.inf, math.inf
+    half = math.sqrt(max(0.0, 4.0 * r * r - dist * dist / 4.0))
+    me, mn = (c1e + c3e) / 2.0, (c1n + c3n) / 2.0
+    ue, un = -dn / dist, de / dist
+    out = []
+    for side in (1.0, -1.0):
+        cme, cmn = me + side * half * ue, mn + side * half * un
+        t1e, t1n = (c1e + cme) / 2.0, (c1n + cmn) / 2.0
+        t2e, t2n = (cme + c3e) / 2.0, (cmn + c3n) / 2.0
+        psi1 = math.atan2((t1e - c1e) * s, -(t1n - c1n) * s)
+        psi2 = math.atan2((t2e - c3e) * s, -(t2n - c3n) * s)
+        out.append(r * _ccw(s * (psi1 - h0)) + r * _ccw(-s * (psi2 - psi1))
+                   + r * _ccw(s * (h1 - psi2)))
+    return out[0], out[1]
