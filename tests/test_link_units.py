@@ -243,6 +243,18 @@ def test_clock_follows_a_sitl_that_dropped_a_backlog_without_running_back() -> N
     assert clock.rate == pytest.approx(20.0, rel=1e-2)
 
 
+def test_clock_reading_is_the_largest_extrapolation_of_its_samples() -> None:
+    """The clock keeps the sample it extrapolates from instead of scanning its samples at
+    every reading: the reading is still the largest of the samples' extrapolations."""
+    host = FakeHost()
+    clock = MissionClock(host)
+    _feed(clock, host, speedup=10.0, seconds=3.0, jitter=[0.0, 0.004, 0.011, 0.002, 0.007])
+    for dt in (0.0, 0.01, 0.03):
+        host.t += dt
+        brute = max(b + clock.rate * (host.t - h) for h, b in clock._samples)
+        assert clock.boot_s() == pytest.approx(brute, abs=1e-9)
+
+
 def test_clock_extrapolates_between_messages_at_the_estimated_rate() -> None:
     host = FakeHost()
     clock = MissionClock(host)

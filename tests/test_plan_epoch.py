@@ -70,6 +70,30 @@ def _epoch(mission: Mission, starts: dict[str, VehicleStart] | None = None) -> E
 # -- A: the lazy member candidates are the reference's ------------------------------------
 
 
+@pytest.mark.parametrize("which", ["case", 3])
+def test_stage_5_on_the_builds_kept_from_stage_3_is_the_fresh_trajectory(case, which):
+    """The planner keeps stage 3's TG plans for stage 5: the trajectory it gives is, primitive
+    for primitive, the one built from nothing (vehicle_trajectory without a cache)."""
+    from companion.epoch.plan import vehicle_trajectory
+
+    mission = case if which == "case" else _random(which)
+    epoch = _epoch(mission)
+    threats = Threats(epoch.threats_m, epoch.lethal_radius_m)
+    planner = EpochPlanner(mission)
+    plan = plan_epoch(epoch, planner)
+    for uav, target in plan.assigned.items():
+        team = plan.teams.get(target) if target else None
+        if team is None or team.tot is None or uav not in team.tot.choices:
+            continue
+        out = planner.team_message(uav, epoch.starts[uav], target, threats)
+        assert out is not None
+        cands = out[1]
+        kept = planner.trajectory(uav, cands, team)
+        fresh = vehicle_trajectory(mission, uav, cands.start, cands.boundary, team)
+        assert kept.primitives == fresh.primitives
+        assert kept.length_m == fresh.length_m and kept.duration_s == fresh.duration_s
+
+
 @pytest.mark.parametrize("which", ["case_study", "random-3", "random-5"])
 def test_member_boundary_equals_the_eager_reference(case, which):
     """k_max paths, cut at the boundary, 2k built and checked (the reference) give exactly

@@ -10,7 +10,13 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from companion.trajectory import Trajectory, build_trajectory, corner_family
-from companion.trajectory.dubins import dubins_pieces
+from companion.trajectory.dubins import (
+    dubins_lengths,
+    dubins_pieces,
+    dubins_word_length,
+    dubins_words,
+    pieces_length_m,
+)
 from companion.trajectory.primitives import end_state, make_primitive
 
 SPEED = 50.0
@@ -316,6 +322,16 @@ def test_repeated_waypoints_are_ignored():
 
 
 poses = st.tuples(st.floats(-5 * R, 5 * R), st.floats(-5 * R, 5 * R), st.floats(-math.pi, math.pi))
+
+
+@PROPS
+@given(poses, poses, st.sampled_from([1.0, R, 795.7747154594767]))
+def test_dubins_lengths_are_exactly_the_lengths_of_the_dubins_words(a, b, radius):
+    """The bridge searches compare these lengths instead of the paths': bit for bit the
+    same numbers, so the same bridges are chosen."""
+    want = [pieces_length_m(w) if w is not None else math.inf for w in dubins_words(a, b, radius)]
+    assert dubins_lengths(a, b, radius) == want
+    assert [dubins_word_length(a, b, radius, w) for w in range(8)] == want
 
 
 @PROPS
