@@ -12,6 +12,11 @@ timed as the best of ``--reps`` runs, the two in turn on each repeat, in CPU tim
 (``time.process_time``: on a machine shared with other work, wall time mostly measures the
 others; ``--wall`` for ``time.perf_counter``).
 
+With ``--vehicles V --targets T`` the member stages are timed on a random mission of that
+size instead (``--seed``, 30 threats, the first epoch from the mission's starts), with a
+fourth stage: the assignment search every member runs on the whole team's tables (the same
+G* on every member). ``--vehicles 20 --targets 30`` is the team of issue 16.
+
 Then, on the case study and on ``--missions`` random missions (``tools/random_mission.py``,
 4-6 vehicles, 4-8 targets), it plans the whole epoch with both (``plan_epoch``) and
 compares the agreed results: G* and every team's TOT*.
@@ -20,6 +25,7 @@ Usage::
 
     python tools/bench_planning.py            # full run
     python tools/bench_planning.py --quick    # smoke run (3 repeats, 2 random missions)
+    python tools/bench_planning.py --vehicles 20 --targets 30 --missions 0
 """
 
 from __future__ import annotations
@@ -104,8 +110,12 @@ def current() -> Impl:
     return Impl("this tree", "companion")
 
 
+STAGES = ("table", "assignment", "team_message", "trajectory")
+
+
 def _stage_calls(impl: Impl, mission: Any) -> dict[str, dict[str, Callable[[], object]]]:
-    """Per member of the case study's first epoch: its three stages as calls."""
+    """Per member of the mission's first epoch: its stages as calls (a vehicle left
+    unassigned or abstaining has no team message or trajectory)."""
     P, pl = impl.pipeline, impl.plan
     starts = pl.initial_starts(mission)
     targets = [t.id for t in mission.targets]
@@ -115,29 +125,44 @@ def _stage_calls(impl: Impl, mission: Any) -> dict[str, dict[str, Callable[[], o
     )
     planner = P.EpochPlanner(mission)
     plan = P.plan_epoch(epoch, planner)  # also warms the graph cache
+    tables = {
+        u: planner.table(u, starts[u], targets, threats, t_propose_s=0.0, visited=[])
+        for u in starts
+    }
     calls: dict[str, dict[str, Callable[[], object]]] = {}
     for u in starts:
-        target = plan.assigned[u]
-        team = plan.teams[target]
-        cands = planner.team_message(u, starts[u], target, threats)[1]
         calls[u] = {
             "table": lambda u=u: planner.table(
                 u, starts[u], targets, threats, t_propose_s=0.0, visited=[]
             ),
-            "team_message": lambda u=u, target=target: planner.team_message(
-                u, starts[u], target, threats
-            ),
-            "trajectory": lambda u=u, cands=cands, team=team: planner.trajectory(u, cands, team),
+            "assignment": lambda: planner.assignment(tables),
         }
+        target = plan.assigned[u]
+        team = plan.teams.get(target) if target is not None else None
+        out = planner.team_message(u, starts[u], target, threats) if team else None
+        if out is None:
+            continue
+        calls[u]["team_message"] = lambda u=u, target=target: planner.team_message(
+            u, starts[u], target, threats
+        )
+        if team.tot is not None and u in team.tot.choices:
+            calls[u]["trajectory"] = lambda u=u, cands=out[1], team=team: planner.trajectory(
+                u, cands, team
+            )
     return calls
 
 
 def member_stages(
-    impls: list[Impl], reps: int, clock: Callable[[], float]
+    impls: list[Impl], reps: int, clock: Callable[[], float], text: str | None = None
 ) -> dict[str, dict[str, dict[str, float]]]:
     """ms per member and stage (the best of ``reps``), every implementation timed in turn
-    on each repeat, so that a machine whose load changes treats them alike."""
-    calls = {i.name: _stage_calls(i, i.mission.load_mission(CASE_STUDY)) for i in impls}
+    on each repeat, so that a machine whose load changes treats them alike; on the case
+    study, or on the mission ``text``."""
+    text = CASE_STUDY.read_text() if text is None else text
+    calls = {
+        i.name: _stage_calls(i, i.mission.mission_from_dict(_toml(text), source="bench"))
+        for i in impls
+    }
     first = calls[impls[0].name]
     best = {i.name: {u: dict.fromkeys(first[u], math.inf) for u in first} for i in impls}
     jobs = [(u, stage) for u in first for stage in first[u]]
@@ -190,21 +215,34 @@ def random_text(seed: int, *, name: str = "bench", draw_seed: int | None = None)
     )
 
 
-def main(reps: int, missions: int, baseline: str, wall: bool = False) -> None:
+def main(
+    reps: int,
+    missions: int,
+    baseline: str,
+    wall: bool = False,
+    vehicles: int | None = None,
+    targets: int | None = None,
+    seed: int = 0,
+) -> None:
     console = Console()
     base = load_baseline(baseline)
     new = current()
     clock = time.perf_counter if wall else time.process_time
-    figures = member_stages([base, new], reps, clock)
+    text, where = None, "the case study"
+    if vehicles is not None or targets is not None:
+        v, t = vehicles or 5, targets or 6
+        text = random_mission_toml(seed=seed, uavs=v, targets=t, threats=30, name=f"bench-{seed}")
+        where = f"a random mission of {v} vehicles and {t} targets (seed {seed})"
+    figures = member_stages([base, new], reps, clock, text)
     what = "wall" if wall else "CPU"
-    table = Table(title=f"one member's epoch on the case study ({what} ms, best of {reps})")
+    table = Table(title=f"one member's epoch on {where} ({what} ms, best of {reps})")
     for col in ("member", "stage", base.name, new.name, "ratio"):
         table.add_column(col, justify="right")
     totals = {base.name: [], new.name: []}
     for u in figures[new.name]:
         for impl in (base, new):
             totals[impl.name].append(sum(figures[impl.name][u].values()))
-        for stage in ("table", "team_message", "trajectory"):
+        for stage in (x for x in STAGES if x in figures[new.name][u]):
             b, n = figures[base.name][u][stage], figures[new.name][u][stage]
             table.add_row(u, stage, f"{b:.1f}", f"{n:.1f}", f"{b / n:.1f}x")
         b, n = totals[base.name][-1], totals[new.name][-1]
@@ -215,6 +253,13 @@ def main(reps: int, missions: int, baseline: str, wall: bool = False) -> None:
         f"member epoch, mean over members: {b_mean:.1f} ms -> {n_mean:.1f} ms "
         f"({b_mean / n_mean:.1f}x); slowest member {max(totals[new.name]):.1f} ms"
     )
+    for stage in STAGES:
+        per = {
+            i.name: [f[stage] for f in figures[i.name].values() if stage in f] for i in (base, new)
+        }
+        if per[new.name]:
+            b, n = statistics.mean(per[base.name]), statistics.mean(per[new.name])
+            console.print(f"  {stage:>12}: mean {b:.1f} ms -> {n:.1f} ms ({b / n:.1f}x)")
     texts = [("case_study", CASE_STUDY.read_text())]
     texts += [(f"random seed {s}", random_text(s)) for s in range(missions)]
     same = 0
@@ -246,7 +291,10 @@ if __name__ == "__main__":
     ap.add_argument("--baseline", default="54c4c38", help="git commit of the baseline")
     ap.add_argument("--wall", action="store_true", help="wall-clock time (default: CPU time)")
     ap.add_argument("--quick", action="store_true", help="smoke run: 3 repeats, 2 missions")
+    ap.add_argument("--vehicles", type=int, help="member stages on a random mission this big")
+    ap.add_argument("--targets", type=int, help="... with this many targets")
+    ap.add_argument("--seed", type=int, default=0, help="seed of that random mission")
     a = ap.parse_args()
     if a.quick:
         a.reps, a.missions = 3, 2
-    main(a.reps, a.missions, a.baseline, a.wall)
+    main(a.reps, a.missions, a.baseline, a.wall, a.vehicles, a.targets, a.seed)
