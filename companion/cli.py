@@ -31,6 +31,7 @@ _COMMANDS = {
     "fly": ("companion.vehicle.fly", "fly one vehicle: plan, agree with the team, stream"),
     "run": ("companion.run.runner", "fly a whole mission locally: SITL + a companion each"),
     "sensor": ("companion.run.sensor", "the simulated pop-up sensor (reports over Zenoh)"),
+    "router": ("companion.run.router", "the team's Zenoh router (ground station)"),
 }
 
 

@@ -2,7 +2,7 @@
 
 ``companion sitl --vehicles N [--mission M] [--speedup S] [--flavor ardupilot|px4]
 [--base-port P] [--tcp-base-port P | --no-tcp] [--sysid-base N | --sysids A,B,...]
-[--airborne] [--wind E,N] [--noise-m S] [--no-guided-lags]``
+[--airborne] [--wind E,N] [--noise-m S] [--no-guided-lags] [--netns NS,NS,...]``
 
 Prints one line per vehicle (sysid and endpoints), runs until SIGINT/SIGTERM (or
 ``--duration`` sim seconds) and shuts down cleanly (exit 0).  With ``--mission`` each
@@ -85,6 +85,14 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         help="TCP server port of vehicle 0; vehicle i uses base + 10*i (default 5760)",
     )
     p.add_argument("--no-tcp", action="store_true", help="no TCP servers")
+    p.add_argument(
+        "--netns",
+        type=lambda t: tuple(t.split(",")),
+        default=(),
+        metavar="NS,NS,...",
+        help="open vehicle i's ports in network namespace i (one per vehicle, made by "
+        "`ip netns add`; its companion runs there): separate hosts, one simulation",
+    )
     p.add_argument(
         "--sysid-base",
         "--base-sysid",
@@ -184,6 +192,12 @@ def _sysids(text: str) -> tuple[int, ...]:
     return ids
 
 
+def _checked_netns(names: tuple[str, ...], n: int) -> tuple[str, ...]:
+    if names and len(names) != n:
+        raise SitlUsageError(f"--netns names {len(names)} namespaces for {n} vehicles")
+    return names
+
+
 def specs_from_mission(mission: Any) -> tuple[VehicleSpec, ...]:
     """Vehicle specs from a loaded mission (``companion.mission.load_mission``)."""
     specs = []
@@ -258,6 +272,7 @@ def config_from_args(args: argparse.Namespace) -> SitlConfig:
         signing_key=key,
         guided_lags=args.guided_lags,
         clock_offsets_s=_checked_offsets(args.clock_offsets_s, n),
+        netns=_checked_netns(args.netns, n),
     )
 
 

@@ -73,6 +73,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim.autopilot import Autopilot, AutopilotOptions
+from sim.netns import in_netns
 from sim.vehicle import VehicleParams, VehicleState
 
 _LOG = logging.getLogger("sim.server")
@@ -147,6 +148,9 @@ class SitlConfig:
     # seconds added to vehicle i's SYSTEM_TIME Unix time (a team whose clocks disagree, as
     # separate autopilots' do); () = none
     clock_offsets_s: tuple[float, ...] = ()
+    # vehicle i's sockets are opened in network namespace netns[i] (its own host: its
+    # companion runs there); () = all here
+    netns: tuple[str, ...] = ()
     peer_timeout_wall_s: float = 30.0
     max_sim_time_s: float | None = None
     # one loop iteration computes at most the steps due in this much wall time; more lag
@@ -163,6 +167,8 @@ class SitlConfig:
         specs = self.specs or default_specs(self.vehicles)
         if len(specs) != self.vehicles:
             raise ValueError(f"{len(specs)} vehicle specs for {self.vehicles} vehicles")
+        if self.netns and len(self.netns) != self.vehicles:
+            raise ValueError(f"{len(self.netns)} namespaces for {self.vehicles} vehicles")
         return specs
 
 
@@ -360,6 +366,12 @@ class SitlServer:
         ap = Autopilot(options, params, spec.start)
         if c.signing_key is not None:
             ap.mav.signing.timestamp = _signing_timestamp()
+        with in_netns(c.netns[i] if c.netns else None):
+            udp, tcp = self._open_sockets(i)
+        return _Vehicle(ap, udp, tcp)
+
+    def _open_sockets(self, i: int) -> tuple[socket.socket, socket.socket | None]:
+        c = self.config
         udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         udp.setblocking(False)
         udp.bind((c.host, c.base_port + 10 * i if c.base_port else 0))
@@ -372,7 +384,7 @@ class SitlServer:
             tcp.bind((c.host, c.tcp_base_port + 10 * i if c.tcp_base_port else 0))
             tcp.listen(4)
             self._sel.register(tcp, selectors.EVENT_READ, ("listen", i))
-        return _Vehicle(ap, udp, tcp)
+        return udp, tcp
 
     # ------------------------------------------------------------------ public
     @property

@@ -19,6 +19,13 @@ the kernel closes the socket) or when no traffic arrives for the link *lease*. T
 here is ``lease_ms = 2000`` with 4 keep-alives per lease (Zenoh's own default is 10 s), so a
 frozen or unplugged vehicle leaves the team within about 2 s and a lost vehicle is out of the
 plan well within the 3 s the issue asks for (``tests/test_comms_membership.py`` measures it).
+
+Access control (:func:`team_acl`): the router of a team (``companion router --mission``)
+lets each vehicle publish (put, delete, reply, liveliness token) only on the keys that end in
+its own id (``coop/<mission>/**/<uav>``) and on ``threats/*``, and follow (subscribe, query,
+liveliness) the whole mission; non-vehicle sources (the pop-up sensor) only publish threat
+reports; anything else is denied. A client is named by its certificate's common name (mutual
+TLS) and/or its user name (``usrpwd``), both equal to its id.
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ __all__ = [
     "add_zenoh_arguments",
     "loopback_mesh",
     "peer_config",
+    "team_acl",
     "zenoh_config",
 ]
 
@@ -199,6 +207,65 @@ def loopback_mesh(index: int, count: int, base_port: int = 7450) -> tuple[list[s
         raise ValueError(f"index {index} outside 0..{count - 1}")
     ends = [f"tcp/127.0.0.1:{base_port + i}" for i in range(count)]
     return [ends[index]], [e for i, e in enumerate(ends) if i != index]
+
+
+_FOLLOW = [
+    "declare_subscriber",
+    "declare_queryable",
+    "query",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+]
+_SPEAK = ["put", "delete", "reply"]
+
+
+def team_acl(
+    mission: str,
+    uavs: Sequence[str],
+    sources: Sequence[str] = ("sensor",),
+    *,
+    by_cert: bool = True,
+    by_user: bool = True,
+) -> dict[str, Any]:
+    """The router's ``access_control`` for a team (module docstring), as a JSON-able dict.
+
+    ``by_cert`` / ``by_user``: name each client by its certificate's common name and/or its
+    user name (both: a client must present both, the same id).
+
+    Raises
+    ------
+    ValueError
+        Neither ``by_cert`` nor ``by_user`` (access control needs to know who is who).
+    """
+    if not (by_cert or by_user):
+        raise ValueError("access control needs client certificates or user names")
+    root = f"coop/{mission}"
+    rules: list[dict[str, Any]] = [
+        {"id": "hear", "permission": "allow", "flows": ["egress"],
+         "messages": [*_FOLLOW, *_SPEAK, "liveliness_token"], "key_exprs": [f"{root}/**"]},
+        {"id": "follow", "permission": "allow", "flows": ["ingress"],
+         "messages": _FOLLOW, "key_exprs": [f"{root}/**"]},
+        {"id": "report", "permission": "allow", "flows": ["ingress"],
+         "messages": _SPEAK, "key_exprs": [f"{root}/threats/*"]},
+    ]
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    for who in [*uavs, *sources]:
+        subject: dict[str, Any] = {"id": who}
+        if by_cert:
+            subject["cert_common_names"] = [who]
+        if by_user:
+            subject["usernames"] = [who]
+        subjects.append(subject)
+        granted = ["hear", "follow", "report"]
+        if who in uavs:
+            rules.append({"id": f"speak-{who}", "permission": "allow", "flows": ["ingress"],
+                          "messages": [*_SPEAK, "liveliness_token"],
+                          "key_exprs": [f"{root}/**/{who}"]})
+            granted.append(f"speak-{who}")
+        policies.append({"id": f"as-{who}", "rules": granted, "subjects": [who]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
 
 
 def _set_lease(conf: zenoh.Config, lease_ms: int) -> None:

@@ -103,7 +103,7 @@ from companion.files import write_json_atomic
 from companion.link import LinkError
 from companion.log import MissionLog, RecordingError, merge_recordings, rerun_cli, verify_recording
 from companion.mission import Mission, load_mission
-from companion.run import arduplane
+from companion.run import arduplane, netns
 from companion.run.report import build_report, print_tables, report_markdown
 from companion.run.team_clock import ClockWatch
 
@@ -147,6 +147,9 @@ class RunConfig:
     arduplane_defaults: tuple[Path, ...] = ()  # its --defaults files (checked)
     sitl_clock_offsets_s: tuple[float, ...] = ()  # bundled SITL: per-vehicle clock offsets
     clock_offsets_s: tuple[float, ...] = ()  # given to the flies (--clock-offset-s)
+    netns: bool = False  # every vehicle on its own host (namespace), through a router
+    netns_prefix: str | None = None  # the namespaces' names (default: from the process id)
+    zenoh_keys: Path | None = None  # with netns: TLS + passwords + ACL (tools/make_keys.py)
 
 
 # -- CLI -------------------------------------------------------------------------------------
@@ -194,6 +197,23 @@ def register(sub: Any) -> None:
         help="ArduPlane --defaults file (repeatable, later ones override; default: "
         "PATH/../../../Tools/autotest/models/plane.parm)",
     )
+    p.add_argument(
+        "--netns",
+        action="store_true",
+        help="every vehicle (companion + its SITL vehicle) on a host of its own: a network "
+        "namespace each, joined over a simulated radio to a ground-station namespace running "
+        "the Zenoh router (companion.run.netns); needs root",
+    )
+    p.add_argument(
+        "--zenoh-keys",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="with --netns: secure the team (mutual TLS, passwords, the router's access "
+        "control) with the keys in DIR (tools/make_keys.py MISSION --out DIR --router-ip "
+        f"{netns.Topology.router_ip})",
+    )
+    p.add_argument("--netns-prefix", default=None, help=argparse.SUPPRESS)
     p.add_argument("--sitl-clock-offsets-s", default=None, help=argparse.SUPPRESS)
     p.add_argument("--clock-offsets-s", default=None, help=argparse.SUPPRESS)
     p.add_argument("--fly-cmd", default=None, help=argparse.SUPPRESS)
@@ -229,6 +249,8 @@ def run(args: argparse.Namespace) -> int:
         if args.timeout_s is not None and not args.timeout_s > 0:
             raise ValueError(f"--timeout-s {args.timeout_s}: must be > 0")
         binary, defaults = check_arduplane_options(args.arduplane, args.arduplane_defaults)
+        keys = check_netns_options(args.netns, args.zenoh_keys, mission,
+                                   other=bool(binary is not None or connect))
         if binary is not None and connect:
             raise ValueError("--arduplane and --connect: give one or the other")
         n = len(mission.uavs)
@@ -256,6 +278,9 @@ def run(args: argparse.Namespace) -> int:
         arduplane_defaults=defaults,
         sitl_clock_offsets_s=sitl_offsets,
         clock_offsets_s=fly_offsets,
+        netns=bool(args.netns),
+        netns_prefix=args.netns_prefix,
+        zenoh_keys=keys,
     )
     return run_mission(config, mission)
 
@@ -278,6 +303,38 @@ def check_arduplane_options(
     given: Sequence[Path | None] = defaults or [None]
     checked = [arduplane.check_arduplane(binary, d) for d in given]
     return checked[0][0], tuple(d for _, d in checked)
+
+
+def check_netns_options(
+    enabled: bool, keys: Path | None, mission: Mission, *, other: bool
+) -> Path | None:
+    """``--netns`` / ``--zenoh-keys`` checked: the keys folder holds every file needed.
+
+    Raises
+    ------
+    ValueError
+        Naming the option and what is missing (``--zenoh-keys`` without ``--netns``;
+        ``--netns`` with ``--arduplane`` or ``--connect``; no namespaces here).
+    """
+    if not enabled:
+        if keys is not None:
+            raise ValueError(f"--zenoh-keys {keys}: needs --netns")
+        return None
+    if other:
+        raise ValueError("--netns: not with --arduplane or --connect (bundled SITL only)")
+    why = netns.namespaces_available()
+    if why is not None:
+        raise ValueError(f"--netns: cannot make network namespaces here: {why}")
+    if keys is None:
+        return None
+    ids = [u.id for u in mission.uavs] + (["sensor"] if mission.popup_threats else [])
+    wanted = ["ca.pem", "router.pem", "router.key", "users.txt"]
+    wanted += [f"{i}.{ext}" for i in ids for ext in ("pem", "key", "pw")]
+    missing = [w for w in wanted if not (keys / w).is_file()]
+    if missing:
+        raise ValueError(f"--zenoh-keys {keys}: missing {', '.join(missing[:4])}"
+                         f"{' ...' if len(missing) > 4 else ''} (tools/make_keys.py)")
+    return keys.resolve()
 
 
 def parse_offsets(text: str | None, n: int, option: str) -> tuple[float, ...]:
@@ -507,10 +564,13 @@ def fly_argv(
     *,
     sensor_port: int | None = None,
     extra: Sequence[str] = (),
+    zenoh: Sequence[str] | None = None,
 ) -> list[str]:
     """The command line of one vehicle's ``companion fly`` (``--solo`` when it has no peer).
 
     ``extra`` is appended (``--sysid N --clock-offset-s S`` for an ArduPlane instance).
+    ``zenoh`` replaces the loopback mesh's Zenoh options (``--netns``: a client of the
+    router; ``peer_ports`` then only says whether the vehicle has a team).
 
     With ``sensor_port`` it also connects to the pop-up sensor service there (a lone vehicle
     then flies ``--solo`` with Zenoh options: it plans alone and hears the reports).
@@ -519,7 +579,9 @@ def fly_argv(
     connect = [*peer_ports, *([] if sensor_port is None else [sensor_port])]
     if not peer_ports:
         argv.append("--solo")
-    if connect:
+    if zenoh is not None:
+        argv += list(zenoh)
+    elif connect:
         argv += ["--zenoh-listen", f"tcp/127.0.0.1:{listen_port}"]
         for port in connect:
             argv += ["--zenoh-connect", f"tcp/127.0.0.1:{port}"]
@@ -535,20 +597,65 @@ def fly_argv(
     return argv
 
 
-def sensor_argv(config: RunConfig, listen_port: int) -> list[str]:
-    """The command line of the pop-up sensor service (``companion sensor``)."""
+def sensor_argv(
+    config: RunConfig, listen_port: int, zenoh: Sequence[str] | None = None
+) -> list[str]:
+    """The command line of the pop-up sensor service (``companion sensor``); ``zenoh``
+    replaces its loopback listener (``--netns``: a client of the router)."""
     prefix = list(config.sensor_cmd) if config.sensor_cmd else [*_python_cli(config), "sensor"]
     return [
         *prefix,
         str(config.mission_path),
         "--out",
         str(config.out_dir),
-        "--zenoh-listen",
-        f"tcp/127.0.0.1:{listen_port}",
+        *(zenoh if zenoh is not None else ["--zenoh-listen", f"tcp/127.0.0.1:{listen_port}"]),
     ]
 
 
-def _sitl_argv(config: RunConfig, mission: Mission, base_port: int) -> list[str]:
+ROUTER_PORT = 7447
+
+
+def router_endpoint(config: RunConfig, host: str) -> str:
+    """The router's endpoint at ``host`` (``tls/`` with ``--zenoh-keys``)."""
+    return f"{'tls' if config.zenoh_keys is not None else 'tcp'}/{host}:{ROUTER_PORT}"
+
+
+def client_zenoh_args(config: RunConfig, client_id: str, router_ip: str) -> list[str]:
+    """Zenoh options of a client of the team's router (a vehicle, the sensor)."""
+    argv = ["--zenoh-mode", "client", "--zenoh-connect", router_endpoint(config, router_ip)]
+    keys = config.zenoh_keys
+    if keys is not None:
+        argv += [
+            "--zenoh-tls-root-ca", str(keys / "ca.pem"),
+            "--zenoh-tls-cert", str(keys / f"{client_id}.pem"),
+            "--zenoh-tls-key", str(keys / f"{client_id}.key"),
+            "--zenoh-tls-mtls",
+            "--zenoh-user", client_id,
+            "--zenoh-password-file", str(keys / f"{client_id}.pw"),
+        ]
+    return argv
+
+
+def router_argv(config: RunConfig) -> list[str]:
+    """The command line of the team's router (``companion router``), in the ground station."""
+    argv = [*_python_cli(config), "router", "--out", str(config.out_dir),
+            "--zenoh-listen", router_endpoint(config, "0.0.0.0")]
+    keys = config.zenoh_keys
+    if keys is not None:
+        argv += [
+            "--mission", str(config.mission_path),
+            "--zenoh-tls-root-ca", str(keys / "ca.pem"),
+            "--zenoh-tls-cert", str(keys / "router.pem"),
+            "--zenoh-tls-key", str(keys / "router.key"),
+            "--zenoh-tls-mtls",
+            "--zenoh-auth-dictionary", str(keys / "users.txt"),
+        ]
+    return argv
+
+
+def _sitl_argv(
+    config: RunConfig, mission: Mission, base_port: int, topology: netns.Topology | None = None
+) -> list[str]:
     prefix = list(config.sitl_cmd) if config.sitl_cmd else [*_python_cli(config), "sitl"]
     return [
         *prefix,
@@ -564,6 +671,8 @@ def _sitl_argv(config: RunConfig, mission: Mission, base_port: int) -> list[str]
         str(base_port),
         "--no-tcp",
         *(["--airborne"] if config.airborne else []),
+        *(["--netns", ",".join(topology.namespace(u.id) for u in mission.uavs)]
+          if topology is not None else []),
         *(
             ["--clock-offsets-s", ",".join(format(x, "g") for x in config.sitl_clock_offsets_s)]
             if config.sitl_clock_offsets_s
@@ -582,6 +691,7 @@ class _RunState:
     t0_wall_s: float | None = None  # host time it was seen
     clocks: ClockWatch = field(default_factory=ClockWatch)
     offsets_s: dict[str, float] | None = None  # given to the flies (--clock-offset-s)
+    topology: netns.Topology | None = None  # --netns: the hosts' namespaces
     time_base: str = "autopilot Unix time (GPS time on a real vehicle)"
 
     def effective_speedup(self) -> float | None:
@@ -630,7 +740,8 @@ def _start_sitl(
                 ready.set()
 
     base = free_udp_base_port(n)
-    child = sup.start("sitl", "sitl", _sitl_argv(config, mission, base), on_line=on_line)
+    argv = _sitl_argv(config, mission, base, state.topology)
+    child = sup.start("sitl", "sitl", argv, on_line=on_line)
     deadline = time.monotonic() + config.sitl_ready_timeout_s
     while not ready.wait(0.05):
         if child.proc.poll() is not None:
@@ -824,11 +935,18 @@ def _start_flies(
     state: _RunState,
 ) -> None:
     """Start the sensor service (a mission with pop-ups) and one fly per vehicle."""
+    topo = state.topology
     ports = free_tcp_ports(len(mission.uavs) + 1)
     sensor_port: int | None = None
     if mission.popup_threats:
         sensor_port = ports[-1]
-        sup.start("sensor", "sensor", sensor_argv(config, sensor_port))
+        if topo is None:
+            sup.start("sensor", "sensor", sensor_argv(config, sensor_port))
+        else:  # on the ground station, a client of its router
+            sensor_zenoh = client_zenoh_args(config, "sensor", topo.router_ip)
+            sup.start("sensor", "sensor", netns.exec_argv(
+                topo.ground, sensor_argv(config, sensor_port, sensor_zenoh)))
+            sensor_port = None  # the router brings the reports
         state.note("sensor", f"pop-up sensor: {len(mission.popup_threats)} pop-ups")
     prefix = list(config.fly_cmd) if config.fly_cmd else [*_python_cli(config), "fly"]
     for i, u in enumerate(mission.uavs):
@@ -841,8 +959,50 @@ def _start_flies(
         argv = fly_argv(
             prefix, config, u.id, urls[u.id], ports[i], peers, recording_id,
             sensor_port=sensor_port, extra=extra,
+            zenoh=None if topo is None else client_zenoh_args(config, u.id, topo.router_ip),
         )
+        if topo is not None:
+            argv = netns.exec_argv(topo.namespace(u.id), argv)
         sup.start(u.id, "fly", argv)
+
+
+def _start_network(
+    sup: Supervisor, config: RunConfig, mission: Mission, state: _RunState
+) -> None:
+    """``--netns``: the namespaces (``state.topology``) and the router, once it listens."""
+    prefix = config.netns_prefix or f"cr{os.getpid()}"
+    topo = netns.Topology.create(prefix, [u.id for u in mission.uavs])
+    state.topology = topo
+    ready = threading.Event()
+
+    def on_line(line: str) -> None:
+        if line.startswith("router listening"):
+            ready.set()
+
+    child = sup.start("router", "router", netns.exec_argv(topo.ground, router_argv(config)),
+                      on_line=on_line)
+    deadline = time.monotonic() + config.sitl_ready_timeout_s
+    while not ready.wait(0.05):
+        if child.proc.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"the Zenoh router did not start (log: {child.log_path})")
+    state.note("network", f"{len(mission.uavs)} hosts in namespaces {prefix}-*, router "
+               f"{router_endpoint(config, topo.router_ip)}"
+               f"{' (TLS, passwords, access control)' if config.zenoh_keys else ''}")
+
+
+def network_report(config: RunConfig, topo: netns.Topology) -> dict[str, Any]:
+    """The report's ``network`` section: hosts, router, what the router refused."""
+    router = _read_json(config.out_dir / "router.json") or {}
+    return {
+        "mode": "netns",
+        "router": router_endpoint(config, topo.router_ip),
+        "secured": config.zenoh_keys is not None,
+        "hosts": {u: {"namespace": topo.namespace(u), "address": topo.address(u)}
+                  for u in topo.uavs},
+        "accepted": router.get("accepted", []),
+        "refused": router.get("refused", []),
+        "refused_counts": router.get("refused_counts", {}),
+    }
 
 
 def _log_outcome(world: MissionLog, report: Mapping[str, Any], state: _RunState) -> None:
@@ -892,6 +1052,8 @@ def _finish(
     if sitl is not None:
         report["sitl"] = sitl
     report["clock"] = state.clocks.report(state.offsets_s, state.time_base)
+    if state.topology is not None:
+        report["network"] = network_report(config, state.topology)
     write_json_atomic(out / "report.json", report, indent=1, allow_nan=False)
     os.chmod(out / "report.json", 0o644)  # a report to share (mkstemp makes it 0600)
     print_tables(console, report)
@@ -901,6 +1063,11 @@ def _finish(
             f"longest setpoint gap {sitl['setpoint_gap_max_wall_s']:.3f} s wall "
             f"({sitl['setpoint_gap_max_sim_s']:.2f} s sim)"
         )
+    if "network" in report:
+        net = report["network"]
+        console.print(f"network: {len(net['hosts'])} hosts through {net['router']}"
+                      f"{' (secured)' if net['secured'] else ''}; router refused "
+                      f"{net['refused_counts'] or 'nothing'}", markup=False)
     worst = report["clock"]["max_disagreement_s"]
     if worst is not None:
         console.print(f"clocks: members disagreed by at most {worst:.3f} s "
@@ -984,6 +1151,8 @@ def run_mission(config: RunConfig, mission: Mission) -> int:
     with _sigterm_as_interrupt():
         try:
             urls = dict(config.connect)
+            if config.netns:
+                _start_network(sup, config, mission, state)
             if config.arduplane is not None:
                 urls = _start_arduplanes(sup, config, mission, state)
             elif any(u.id not in urls for u in mission.uavs):
@@ -1014,6 +1183,9 @@ def run_mission(config: RunConfig, mission: Mission) -> int:
                 sup.stop(["fly"], grace_s=config.grace_s)
                 sup.stop(["sensor"], grace_s=config.grace_s)
                 sup.stop(["sitl"], grace_s=config.grace_s)
+                sup.stop(["router"], grace_s=config.grace_s)
+                if state.topology is not None:
+                    state.topology.destroy()
     if state.reason is not None:
         err.print(f"companion run: {state.reason}", markup=False)
     with _no_interrupts():
