@@ -223,7 +223,7 @@ class Topology:
             proc.kill()
             out, _ = proc.communicate()
         k = self._index(uav)
-        if f"{self.prefix}-air" in self.created:
+        if (NETNS_DIR / self.air).exists():  # the run may have ended and removed it
             for dev in (f"a{k}", f"b{k}"):
                 _ip("-n", self.air, "link", "set", dev, "master", f"l{k}", check=False)
         return _counts(out)

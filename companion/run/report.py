@@ -30,6 +30,8 @@ Times ``*_s`` are mission time (the autopilot's clock, seconds) unless said othe
       "popups_known": {"P1": [east_m, north_m]},  # optional: pop-ups it knew of
       "replans": int, "epochs": int,
       "tracking": {"cross_track_max_m": float, "cross_track_rms_m": float}   # optional
+      "comms": {"drops": {REASON: int}, "traffic": {"msgs_out", "bytes_out", "msgs_in",
+                "bytes_in"}}      # optional: the Zenoh bus's counters
     }
 
 Only ``uav``, ``status`` and ``track`` are required; a missing key is an empty value. Floats

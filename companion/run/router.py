@@ -24,7 +24,8 @@ Prints ``router listening on [ENDPOINT, ...]`` once open; runs until SIGTERM / S
 (exit 0). Exit 2: bad input.
 
 What it refused: Zenoh reports refusals only in its log, so the router reads its own
-(``stderr`` goes through a pipe it reads; every line still reaches ``stderr``) and keeps, in
+(its stdout and stderr go through a pipe it reads; every line goes on to ``stderr``, stdout
+carries only the ready line and the last one) and keeps, in
 ``DIR/router.json`` (rewritten at each change)::
 
     {"listen": [...], "acl": bool,
@@ -137,30 +138,37 @@ class RefusalLog:
 
 
 @contextlib.contextmanager
-def _stderr_through(on_line: Any) -> Iterator[None]:
-    """Route file descriptor 2 (Zenoh's log, Python's) through a pipe this process reads."""
-    saved = os.dup(2)
+def _log_through(on_line: Any) -> Iterator[IO[bytes]]:
+    """Route file descriptors 1 and 2 (Zenoh logs to stdout, Python to stderr) through a
+    pipe this process reads; every line goes on to the original stderr. Yields the original
+    stdout (for the ready line, which must be the first thing on it)."""
+    saved_out, saved_err = os.dup(1), os.dup(2)
     read_fd, write_fd = os.pipe()
+    os.dup2(write_fd, 1)
     os.dup2(write_fd, 2)
     os.close(write_fd)
-    original: IO[bytes] = os.fdopen(saved, "wb", buffering=0)
+    err: IO[bytes] = os.fdopen(saved_err, "wb", buffering=0)
+    out: IO[bytes] = os.fdopen(saved_out, "wb", buffering=0)
 
     def pump() -> None:
         with os.fdopen(read_fd, "rb") as pipe:
             for raw in iter(pipe.readline, b""):
-                original.write(raw)
+                err.write(raw)
                 with contextlib.suppress(Exception):
                     on_line(raw.decode("utf-8", "replace"))
 
     t = threading.Thread(target=pump, name="router-log", daemon=True)
     t.start()
     try:
-        yield
+        yield out
     finally:
+        sys.stdout.flush()
         sys.stderr.flush()
-        os.dup2(saved, 2)  # closes the pipe's last writer: the pump ends
+        os.dup2(out.fileno(), 1)  # the pipe's last writers closed: the pump ends
+        os.dup2(err.fileno(), 2)
         t.join(timeout=2.0)
-        original.close()
+        out.close()
+        err.close()
 
 
 def register(sub: Any) -> None:
@@ -213,12 +221,12 @@ def run(args: argparse.Namespace) -> int:
 
     for s in (signal.SIGTERM, signal.SIGINT):
         signal.signal(s, handler)
-    with _stderr_through(refusals.line):
+    with _log_through(refusals.line) as stdout:
         zenoh.init_log_from_env_or(_LOG_FILTER + (_ACL_FILTER if acl else ""))
         session = zenoh.open(conf)
         try:
             refusals.write()
-            print(f"router listening on {listen or ['(zenoh default)']}", flush=True)
+            stdout.write(f"router listening on {listen or ['(zenoh default)']}\n".encode())
             while not stop.wait(0.5):
                 pass
         finally:

@@ -990,9 +990,13 @@ def _start_network(
                f"{' (TLS, passwords, access control)' if config.zenoh_keys else ''}")
 
 
-def network_report(config: RunConfig, topo: netns.Topology) -> dict[str, Any]:
-    """The report's ``network`` section: hosts, router, what the router refused."""
+def network_report(
+    config: RunConfig, topo: netns.Topology, vehicles: Mapping[str, Any]
+) -> dict[str, Any]:
+    """The report's ``network`` section: hosts, router, what the router refused and what
+    each vehicle's bus dropped (per reason: ``impersonation``, ``unknown_sender`` ...)."""
     router = _read_json(config.out_dir / "router.json") or {}
+    comms = {u: (v or {}).get("comms") or {} for u, v in vehicles.items()}
     return {
         "mode": "netns",
         "router": router_endpoint(config, topo.router_ip),
@@ -1002,6 +1006,8 @@ def network_report(config: RunConfig, topo: netns.Topology) -> dict[str, Any]:
         "accepted": router.get("accepted", []),
         "refused": router.get("refused", []),
         "refused_counts": router.get("refused_counts", {}),
+        "dropped": {u: c.get("drops", {}) for u, c in comms.items()},
+        "traffic": {u: c.get("traffic", {}) for u, c in comms.items()},
     }
 
 
@@ -1053,7 +1059,7 @@ def _finish(
         report["sitl"] = sitl
     report["clock"] = state.clocks.report(state.offsets_s, state.time_base)
     if state.topology is not None:
-        report["network"] = network_report(config, state.topology)
+        report["network"] = network_report(config, state.topology, vehicles)
     write_json_atomic(out / "report.json", report, indent=1, allow_nan=False)
     os.chmod(out / "report.json", 0o644)  # a report to share (mkstemp makes it 0600)
     print_tables(console, report)

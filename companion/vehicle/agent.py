@@ -842,6 +842,8 @@ class Agent:
             "planning_faults": self.faults,
             "epochs": self.epoch,
             "tracking": rec.tracking(),
+            # messages the team's bus dropped per reason and what it carried (Zenoh only)
+            "comms": self.channel.stats() if hasattr(self.channel, "stats") else {},
         }
 
     def _finish(self) -> None:

@@ -231,6 +231,10 @@ class ZenohChannel:
         except Exception:  # a monitor message is never worth a crash
             log.exception("%s: could not publish state", self.bus.uav)
 
+    def stats(self) -> dict[str, dict[str, int]]:
+        """What the bus dropped (per reason) and carried: the report's ``comms``."""
+        return {"drops": self.bus.drops, "traffic": self.bus.traffic}
+
     def close(self) -> None:
         self.bus.close()
 
