@@ -5,6 +5,7 @@
     companion run MISSION [--speedup S] [--flavor ardupilot|px4] [--out DIR] [--serve-web]
                           [--connect UAV=URL ...] [--timeout-s T] [--takeoff]
                           [--arduplane PATH [--arduplane-defaults FILE ...]]
+                          [--netns [--zenoh-keys DIR]]
 
 What it does, in order:
 
@@ -32,6 +33,16 @@ What it does, in order:
    ``--clock-offset-s``, the correction onto the first instance's clock: one time base for
    the team's TOT (separate SITLs start their clocks a moment apart). The fly connects to
    ``tcp:127.0.0.1:5760+10i``;
+   With ``--netns`` (root) every vehicle is a host of its own (:mod:`companion.run.netns`):
+   a network namespace per vehicle with its own address on a simulated radio network, a
+   ground-station namespace where ``companion router`` runs (``DIR/logs/router.log``,
+   ``DIR/router.json``), the SITL serving vehicle ``i``'s MAVLink socket on the loopback of
+   vehicle ``i``'s namespace (``companion sitl --netns``); every fly runs in its vehicle's
+   namespace as a Zenoh client of the router (``tcp/10.77.0.1:7447``), the sensor in the
+   ground station's. ``--zenoh-keys DIR`` (made by ``tools/make_keys.py``) secures it:
+   mutual TLS (``tls/10.77.0.1:7447``), a password per client and the team's access control
+   at the router. The namespaces are removed when the run ends; the report's ``network``
+   section says who connected, what the router refused and what each bus dropped;
 2. logs the world (region, threats, targets, Voronoi graph) to ``DIR/rrd/world.rrd``;
    when the mission has ``[[popup_threat]]`` s, starts the pop-up sensor service
    (``companion sensor MISSION --out DIR --zenoh-listen tcp/127.0.0.1:P_s``,

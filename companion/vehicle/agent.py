@@ -517,7 +517,9 @@ class Agent:
             self._event("target_visited", target=e.subject, t_s=e.t_s)
             return True
         if e.kind in ("joined", "lost"):
-            self._event(f"member_{e.kind}", uav=e.subject, t_s=e.t_s)
+            # a membership change has no mission time of its own (-inf): it is when heard
+            self._event(f"member_{e.kind}", uav=e.subject,
+                        t_s=e.t_s if math.isfinite(e.t_s) else None)
             was_in = e.subject in self.members_used
             return was_in != (e.kind == "joined")  # a change against the last epoch's team
         if e.kind == "epoch":  # the team moved on to a later epoch: join it

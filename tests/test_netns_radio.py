@@ -1,0 +1,105 @@
+"""The simulated radio between separate hosts: addresses, a cut, delay and loss (real TCP)."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+from typing import Any
+
+import pytest
+
+from tests.netns import (
+    make_topology,  # noqa: F401 -- a fixture
+    needs_netns,
+    python_in,
+)
+
+pytestmark = [needs_netns]
+
+_SERVER = """
+import socket, sys
+s = socket.socket(); s.bind(("0.0.0.0", 9000)); s.listen(); print("up", flush=True)
+c, _ = s.accept(); n = 0
+while (d := c.recv(65536)):
+    n += len(d)
+c.sendall(b"%d" % n); c.close()
+"""
+_CLIENT = """
+import socket, sys, time
+t = time.monotonic(); s = socket.create_connection((sys.argv[1], 9000), timeout=float(sys.argv[3]))
+rtt = time.monotonic() - t
+s.sendall(b"x" * int(sys.argv[2])); s.shutdown(socket.SHUT_WR)
+print(rtt, s.recv(64).decode(), time.monotonic() - t)
+"""
+
+
+def _transfer(topo: Any, server_ns: str, client_ns: str, ip: str, nbytes: int,
+              timeout_s: float = 5.0) -> tuple[float, int, float] | None:
+    """(connect time, bytes the server got, total time) from a client to a server, or None."""
+    server = subprocess.Popen(python_in(server_ns, "-c", _SERVER), stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        assert server.stdout is not None and server.stdout.readline().strip() == "up"
+        client = subprocess.run(python_in(client_ns, "-c", _CLIENT, ip, str(nbytes),
+                                          str(timeout_s)),
+                                capture_output=True, text=True, timeout=60)
+    finally:
+        server.kill()
+        server.wait()
+        assert server.stdout is not None
+        server.stdout.close()
+    if client.returncode != 0:
+        return None
+    rtt, got, total = client.stdout.split()
+    return float(rtt), int(got), float(total)
+
+
+def test_each_host_reaches_the_ground_station_and_the_others_at_its_own_address(
+    make_topology: Any,  # noqa: F811
+) -> None:
+    topo = make_topology(["uav1", "uav2"])
+    assert topo.address("uav1") != topo.address("uav2")
+    assert _transfer(topo, topo.ground, topo.namespace("uav1"), topo.router_ip, 200_000) is not None
+    done = _transfer(topo, topo.namespace("uav2"), topo.namespace("uav1"), topo.address("uav2"),
+                     1000)
+    assert done is not None and done[1] == 1000
+
+
+def test_a_cut_link_carries_nothing_until_it_is_restored(make_topology: Any) -> None:  # noqa: F811
+    topo = make_topology(["uav1"])
+    topo.cut("uav1")
+    assert _transfer(topo, topo.ground, topo.namespace("uav1"), topo.router_ip, 10,
+                     timeout_s=2.0) is None
+    topo.restore("uav1")
+    assert _transfer(topo, topo.ground, topo.namespace("uav1"), topo.router_ip, 10) is not None
+
+
+def test_an_impaired_link_delays_each_way_and_drops_its_share_of_frames(
+    make_topology: Any,  # noqa: F811
+) -> None:
+    topo = make_topology(["uav1"])
+    topo.impair("uav1", delay_s=0.2, loss=0.05, seed=1)
+    try:
+        t0 = time.monotonic()
+        done = _transfer(topo, topo.ground, topo.namespace("uav1"), topo.router_ip, 300_000,
+                         timeout_s=20.0)
+        assert time.monotonic() - t0 < 60
+    finally:
+        counts = topo.clear("uav1")
+    assert done is not None
+    connect_s, got, _ = done
+    assert got == 300_000  # TCP retransmitted every lost segment
+    assert connect_s >= 0.4  # SYN and SYN-ACK: 200 ms each way
+    sent = counts["frames_a1_to_b1"] + counts["frames_b1_to_a1"]
+    dropped = counts.get("dropped_a1_to_b1", 0) + counts.get("dropped_b1_to_a1", 0)
+    assert sent > 200 and 0.02 < dropped / (sent + dropped) < 0.09, counts
+    # the link is whole again
+    assert _transfer(topo, topo.ground, topo.namespace("uav1"), topo.router_ip, 10) is not None
+
+
+@pytest.mark.parametrize("prefix", ["", "a" * 25, "bad/name"])
+def test_a_topology_refuses_a_prefix_ip_could_not_use(prefix: str) -> None:
+    from companion.run.netns import Topology
+
+    with pytest.raises(ValueError, match="prefix"):
+        Topology.create(prefix, ["uav1"])
