@@ -140,7 +140,9 @@ def test_a_wrong_password_is_refused_even_with_a_valid_certificate(
     peers, router = secured["peers"], secured["router"]
     assert peers["bad_password"]["code"] == 3 and not peers["bad_password"]["opened"]
     refused = [r for r in router["refused"] if r["kind"] == "password"]
-    assert refused and refused[0]["common_name"] == "uav1", router
+    # attributed to the TLS link accepted last before it (Zenoh's line names none): among
+    # clients connecting at once, the bad password's is one of them
+    assert any(r["common_name"] == "uav1" for r in refused), router
 
 
 def test_no_message_of_a_refused_client_reaches_the_team(secured: dict[str, Any]) -> None:

@@ -35,7 +35,9 @@ carries only the ready line and the last one) and keeps, in
      "refused_counts": {"tls": n, "password": n, "acl": n}}
 
 ``kind`` is ``tls`` (a certificate the CA did not sign, or none), ``password`` (an unknown
-user or a wrong password; ``remote`` / ``common_name`` of the TLS link it came on) or
+user or a wrong password; ``remote`` / ``common_name`` of the TLS link accepted last before
+it: Zenoh's log line does not name the link, so with clients connecting at once this may
+name another one) or
 ``acl`` (a message denied: ``subject`` as Zenoh names the client, ``message`` e.g.
 ``Put (ingress)``, ``key``). The patterns are Zenoh 1.x's log lines
 (``tests/test_netns_security.py`` checks them against the Zenoh installed).
