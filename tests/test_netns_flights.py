@@ -29,7 +29,10 @@ pytestmark = [needs_netns, pytest.mark.slow, pytest.mark.xdist_group("flights")]
 
 MISSION = MISSIONS / "small_plane.toml"
 UAVS = [u.id for u in load_mission(MISSION).uavs]
-SPEEDUP = 4.0
+# the cut flight's speed-up; the lossy flight flies at 4 (a round trip of 400 ms is 3.2 s of
+# mission time at 8, beyond the epoch's negotiation deadline)
+SPEEDUP = 8.0
+LOSSY_SPEEDUP = 4.0
 CUT_S = 5.0  # wall seconds the link is down
 LEASE_S = 2.0  # companion.comms.config.DEFAULT_LEASE_MS
 
@@ -48,15 +51,15 @@ def _status(out: Path, uav: str) -> dict[str, Any]:
         return {}
 
 
-def _fly(out: Path, keys: Path, during: Callable[[Topology, Path], dict[str, Any]]
-         ) -> dict[str, Any]:
+def _fly(out: Path, keys: Path, during: Callable[[Topology, Path], dict[str, Any]],
+         speedup: float = SPEEDUP) -> dict[str, Any]:
     """Fly the mission with ``during(topology, out)`` run meanwhile; what both returned."""
     prefix = unique_prefix()
     topo = Topology(prefix, tuple(UAVS))  # the run's namespaces (it makes and removes them)
     with open(out.parent / f"{out.name}.log", "w") as log:
         proc = subprocess.Popen(
             [sys.executable, "-m", "companion.cli", "run", str(MISSION), "--netns",
-             "--netns-prefix", prefix, "--zenoh-keys", str(keys), "--speedup", str(SPEEDUP),
+             "--netns-prefix", prefix, "--zenoh-keys", str(keys), "--speedup", str(speedup),
              "--out", str(out), "--timeout-s", "400"],
             cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
         )
@@ -125,7 +128,7 @@ def test_the_cut_vehicle_is_lost_to_the_others_after_the_lease(cut_flight) -> No
     cut = cut_flight["faults"]["cut_t_s"]
     lost = _events(cut_flight["vehicles"]["uav1"], "member_lost", "uav2", cut)
     assert lost, cut_flight["vehicles"]["uav1"]["events"]
-    after_s = (lost[0] - cut) / SPEEDUP  # mission seconds -> wall (the SITL ran at 4x)
+    after_s = (lost[0] - cut) / SPEEDUP  # mission seconds -> wall (the SITL ran at SPEEDUP)
     print(f"uav2 lost to uav1 {after_s:.2f} s (wall) after the cut")
     assert 0.5 * LEASE_S < after_s < LEASE_S + 2.0
     # and planned without it
@@ -176,7 +179,7 @@ def lossy_flight(tmp_path_factory: pytest.TempPathFactory, keys: Path) -> dict[s
                                       for u in UAVS), 400.0, poll_s=0.2)
         return {u: topo.clear(u) for u in UAVS}
 
-    return _fly(tmp_path_factory.mktemp("lossy") / "run", keys, impair_all)
+    return _fly(tmp_path_factory.mktemp("lossy") / "run", keys, impair_all, LOSSY_SPEEDUP)
 
 
 def test_every_epoch_agrees_through_200_ms_delay_and_5_percent_loss(lossy_flight) -> None:
