@@ -13,8 +13,11 @@ from hypothesis import strategies as st
 from companion.link.clock import MissionClock
 from companion.link.flavour import MODES, Flavour, detect_flavour, heartbeat_custom_mode, mode_name
 from companion.link.guidance import (
+    GRAVITY_MPS2,
     CourseLagEstimator,
     GuidanceConfig,
+    WindEstimator,
+    bank_speed_command,
     course_speed_command,
     enu_heading_to_ned_yaw,
     local_ned_target,
@@ -164,6 +167,79 @@ def test_cross_track_integral_grows_against_a_steady_offset_and_is_clamped() -> 
 def test_course_compass_degrees_are_in_range(course: float) -> None:
     cmd = course_speed_command(Setpoint(0.0, 0.0, 0.0, course, 20.0, 0.0), 0.0, 0.0, CFG)
     assert 0.0 <= cmd.course_compass_deg < 360.0
+
+
+# -- ArduPlane bank / speed law ------------------------------------------------------------
+def test_on_a_turning_reference_the_bank_law_feeds_the_turns_bank_forward() -> None:
+    sp = Setpoint(0.0, 0.0, 0.0, 0.0, 25.0, math.radians(8.0))  # a left turn
+    cmd = bank_speed_command(sp, 0.0, 0.0, 0.0, 25.0, CFG)
+    bank = math.atan(25.0 * math.radians(8.0) / GRAVITY_MPS2)
+    assert cmd.roll_rad == pytest.approx(-bank)  # MAVLink roll: left turn = left wing down
+    assert cmd.speed_mps == pytest.approx(25.0)
+
+
+def test_the_bank_law_feeds_forward_the_turn_rate_of_its_preview() -> None:
+    sp = Setpoint(0.0, 0.0, 0.0, 0.0, 25.0, 0.0)
+    ahead = Setpoint(0.5, 12.5, 0.0, 0.0, 25.0, math.radians(-8.0))  # a right turn begins
+    assert bank_speed_command(sp, 0.0, 0.0, 0.0, 25.0, CFG, preview=ahead).roll_rad > 0.0
+
+
+@given(angles, st.floats(1.0, 2000.0))
+def test_left_of_the_reference_the_bank_law_banks_right(heading: float, offset: float) -> None:
+    sp = Setpoint(0.0, 0.0, 0.0, heading, 22.0, 0.0)
+    left = (-math.sin(heading) * offset, math.cos(heading) * offset)
+    cmd = bank_speed_command(sp, *left, heading, 22.0, CFG)
+    assert cmd.roll_rad > 0.0
+    assert -math.pi / 2 < wrap_pi(cmd.course_rad - heading) < 0.0
+
+
+@given(st.floats(-math.pi, math.pi), st.floats(-2000.0, 2000.0))
+def test_the_bank_law_stays_within_the_catch_up_bank(course: float, cross: float) -> None:
+    sp = Setpoint(0.0, 0.0, 0.0, 0.0, 22.0, math.radians(9.0))
+    cmd = bank_speed_command(sp, 0.0, cross, course, 22.0, CFG)
+    limit = math.atan(22.0 * math.radians(10.0) * CFG.turn_catchup / GRAVITY_MPS2)
+    assert abs(cmd.roll_rad) <= limit + 1e-12
+
+
+def test_a_headwind_asks_for_more_airspeed_and_a_tailwind_for_less() -> None:
+    sp = Setpoint(0.0, 0.0, 0.0, 0.0, 22.0, 0.0)  # eastbound
+    head = bank_speed_command(sp, 0.0, 0.0, 0.0, 22.0, CFG, wind_en=(-5.0, 0.0))
+    tail = bank_speed_command(sp, 0.0, 0.0, 0.0, 22.0, CFG, wind_en=(5.0, 0.0))
+    cross = bank_speed_command(sp, 0.0, 0.0, 0.0, 22.0, CFG, wind_en=(0.0, 5.0))
+    assert (head.speed_mps, tail.speed_mps) == (pytest.approx(27.0), pytest.approx(17.0 if
+                                                CFG.speed_min_mps <= 17.0 else 15.0))
+    assert cross.speed_mps == pytest.approx(math.hypot(22.0, 5.0))
+    dense = bank_speed_command(sp, 0.0, 0.0, 0.0, 22.0, CFG, wind_en=(0.0, 0.0),
+                               tas_per_eas=1.04)
+    assert dense.speed_mps == pytest.approx(22.0 / 1.04)
+
+
+@pytest.mark.parametrize("wind", [(3.0, -4.0), (0.0, 0.0), (-6.0, 2.0)])
+def test_the_wind_estimator_finds_wind_and_airspeed_ratio_over_a_turn(
+        wind: tuple[float, float]) -> None:
+    est = WindEstimator()
+    for i in range(700):  # 70 s at 10 Hz, a full turn and more
+        h, a = 0.01 * i, 22.0
+        est.update(1.04 * a * math.cos(h) + wind[0], 1.04 * a * math.sin(h) + wind[1], a, h, 0.1)
+    assert est.wind_en == (pytest.approx(wind[0], abs=0.3), pytest.approx(wind[1], abs=0.3))
+    assert est.tas_per_eas == pytest.approx(1.04, abs=0.01)
+
+
+def test_on_a_straight_leg_the_wind_estimate_predicts_the_ground_speed() -> None:
+    est = WindEstimator()
+    h = 0.3
+    for _ in range(300):
+        est.update(1.04 * 22.0 * math.cos(h) + 3.0, 1.04 * 22.0 * math.sin(h) - 4.0, 22.0, h, 0.1)
+    we, wn = est.wind_en
+    along = est.tas_per_eas * 22.0 + we * math.cos(h) + wn * math.sin(h)
+    assert along == pytest.approx(1.04 * 22.0 + 3.0 * math.cos(h) - 4.0 * math.sin(h), abs=0.3)
+
+
+def test_the_wind_estimator_skips_samples_without_an_airspeed() -> None:
+    est = WindEstimator()
+    est.update(20.0, 0.0, math.nan, 0.0, 0.1)
+    est.update(20.0, 0.0, 2.0, 0.0, 0.1)  # on the ground
+    assert (est.wind_en, est.tas_per_eas, est.weight_s) == ((0.0, 0.0), 1.0, 0.0)
 
 
 # -- mission clock --------------------------------------------------------------------------

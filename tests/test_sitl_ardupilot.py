@@ -17,6 +17,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega
 
 from sim.autopilot import ARDUPLANE_MODES
+from sim.autopilot.ardupilot import Guided
 from sim.client import MavClient
 from sim.server import SitlConfig, SitlServer, VehicleSpec
 from sim.vehicle import G_MPS2, VehicleParams, VehicleState
@@ -249,6 +250,57 @@ def test_heading_command_banks_in_over_the_roll_time_constant():
         # first order, tau 1 s: 1 - exp(-0.5) = 39 % of the limit at 0.5 s
         assert early and max(early) < 0.45 * demand_deg
         assert late and min(late) > 0.97 * limit_deg
+
+
+def _roll_target(c: MavClient, roll_deg: float, type_mask: int) -> None:
+    half = math.radians(roll_deg) / 2.0
+    c.send(c.mav.set_attitude_target_encode(0, 1, 1, type_mask,
+                                            [math.cos(half), math.sin(half), 0.0, 0.0],
+                                            0.0, 0.0, 0.0, 0.0))  # fmt: skip
+
+
+#: roll only, as ArduPlane reads it: roll rate "used", attitude, pitch/yaw rates, throttle not
+ROLL_ONLY = (M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+             | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+             | M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+             | M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)  # fmt: skip
+
+
+def test_attitude_target_roll_is_flown_in_guided_over_a_heading_command():
+    with sitl_client(airborne=True, guided_timeout_s=0.0) as (server, c):
+        _guided(c)
+        _heading(c, 0.0, 20.0)
+        t0 = server.sim_time_s
+        while server.sim_time_s < t0 + 6.0:  # streamed: a right bank of 20 degrees
+            _roll_target(c, 20.0, ROLL_ONLY)
+            _sim_until(server, c, server.sim_time_s + 0.2)
+        a = c.wait("ATTITUDE")
+        assert math.degrees(a.roll) == pytest.approx(20.0, abs=0.5)
+        assert a.yawspeed > 0.0  # clockwise: a right turn
+
+
+def test_attitude_target_roll_lapses_after_three_seconds_to_the_heading_command():
+    with sitl_client(airborne=True, guided_timeout_s=0.0) as (server, c):
+        _guided(c)
+        _heading(c, 180.0, 0.0)  # barely turns (param3 floored at 0.05 m/s^2)
+        _roll_target(c, -30.0, ROLL_ONLY)
+        t0 = server.sim_time_s
+        _sim_until(server, c, t0 + 2.5)
+        assert math.degrees(c.wait("ATTITUDE").roll) < -20.0
+        _sim_until(server, c, t0 + 9.0)
+        assert abs(math.degrees(c.wait("ATTITUDE").roll)) < 1.0
+
+
+def test_attitude_target_without_roll_bits_is_ignored():
+    # every attitude bit ignored and the roll rate too: ArduPlane forces nothing
+    with sitl_client(airborne=True, guided_timeout_s=0.0) as (server, c):
+        _guided(c)
+        _heading(c, 180.0, 0.0)
+        ap = server.autopilots[0]
+        before = ap.counters.setpoints_ignored
+        _roll_target(c, 30.0, ROLL_ONLY | M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE)
+        wait_until(lambda: ap.counters.setpoints_ignored > before, 5.0)
+        assert not isinstance(ap.mode, Guided) or ap.mode.forced_bank_rad(ap) is None
 
 
 def test_heading_command_without_an_acceleration_limit_barely_turns():

@@ -53,9 +53,18 @@ class LinkConfig:
         ArduPlane: a 43002 / 43000 is re-sent when it changed by more than these, and at
         least every ``refresh_s``.
     preview : bool
-        ArduPlane: also sample the source one course lag ahead (``t + tau``) to enter turns
-        on time. Needs a source that is a pure function of ``t`` (``Trajectory.sample``,
-        ``TrajectoryFollower.at``); set False for a stateful one.
+        ArduPlane: also sample the source one course lag ahead (``t + tau``; the bank law:
+        ``guidance.roll_lag_s`` ahead) to enter turns on time. Needs a source that is a pure
+        function of ``t`` (``Trajectory.sample``, ``TrajectoryFollower.at``); set False for a
+        stateful one.
+    ardupilot_lateral : str
+        ArduPlane's lateral handle: ``"roll"`` (default) streams SET_ATTITUDE_TARGET bank
+        angles from :func:`~companion.link.guidance.bank_speed_command` (with a 43002 course
+        every ``refresh_s`` as the fallback ArduPlane flies when the bank stream stops);
+        ``"course"`` streams 43002 courses alone (:func:`course_speed_command`).
+    wind_feedforward : bool
+        ArduPlane: turn the ground speed wanted into an airspeed with the in-flight wind
+        estimate (:class:`~companion.link.guidance.WindEstimator`).
     clock_offset_s : float
         Seconds added to the autopilot's Unix time to make the mission clock
         (:class:`~companion.link.clock.MissionClock`). 0 for a real autopilot (its GPS time
@@ -81,3 +90,5 @@ class LinkConfig:
     clock_offset_s: float = 0.0
     refresh_s: float = 1.0
     preview: bool = True
+    ardupilot_lateral: str = "roll"
+    wind_feedforward: bool = True

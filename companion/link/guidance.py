@@ -12,6 +12,40 @@ Input: a trajectory-generator setpoint at mission time t (any object with ``t_s`
 - :func:`course_speed_command` (ArduPlane GUIDED): the course over ground and airspeed to
   send as MAV_CMD_GUIDED_CHANGE_HEADING (43002, ``HEADING_TYPE_COURSE_OVER_GROUND``) and
   MAV_CMD_GUIDED_CHANGE_SPEED (43000).
+- :func:`bank_speed_command` (ArduPlane GUIDED, the default): the same cross-track field
+  closed by the companion itself into a bank angle, sent as SET_ATTITUDE_TARGET (roll
+  only), with the reference's curvature fed forward; the airspeed with the wind fed forward
+  (:class:`WindEstimator`).
+
+Why a bank angle (measured on ArduPlane 4.7-dev SITL, read in its ``mode_guided.cpp``)
+-----------------------------------------------------------------------------------------
+43002 is held by a proportional course loop, ``bank = GUIDED_P x course error`` (stock
+5000 cd/rad: 0.87 degree of bank per degree of error, no I, no feed-forward), within
+``atan(param3 / g)``. A turn of the TG's rate at 27 m/s needs 25 degrees of bank, so the
+plane turns only while it is 29 degrees off course: every turn is entered late, the
+course error is saturated against ``param3`` and the track swings 60-100 m (p95) around the
+reference. SET_ATTITUDE_TARGET in GUIDED sets the bank directly (``forced_rpy_cd.x``, held
+for 3 s, within ``ROLL_LIMIT_DEG``; type_mask with only the roll-rate bit clear forces the
+roll alone, so pitch and throttle stay with TECS and the commanded altitude and airspeed).
+The companion then feeds forward the bank of the reference's own turn,
+``phi_ff = atan(V_g omega_r(t + tau_roll) / g)`` (the turn rate ``roll_lag_s`` ahead, as the
+roll loop lags), and closes the field in course rate:
+``omega_cmd = omega_r + wrap(chi_d - chi) / course_time_s``, ``chi_d = psi_r -
+atan(e_cross / L) + I``, ``phi = atan(V_g omega_cmd / g)`` within ``bank_max_rad``. On a
+straight line this is ``e'' + e'/T + V e / (L T) = 0``: damping ``0.5 sqrt(L / (V T))``
+(1 at ``L = 4 V T``). The course command (43002) is still sent (every ``refresh_s``): it is
+what ArduPlane flies if the bank stream stops for 3 s.
+
+Wind (the speed law of both)
+----------------------------
+43000 sets the airspeed; the TG's speed is a ground speed. With a wind estimate ``w`` and
+the ratio ``k`` of true airspeed to the reported (equivalent) airspeed, the command for a
+ground speed ``V_g`` along the reference heading ``t`` is ``|V_g t - w| / k``: a headwind
+leg asks for more airspeed before the vehicle falls behind. :class:`WindEstimator` fits
+``v_ground = k a h + w`` (``a`` the reported airspeed, ``h`` the heading's unit vector) to
+telemetry by exponentially weighted least squares, with a weak prior on ``k`` (1) and
+``w`` (0) so a straight leg (heading constant: ``k`` and the wind along it not separable)
+keeps the estimate sane.
 
 Why heading + speed for ArduPlane, not DO_REPOSITION lead points
 -----------------------------------------------------------------
@@ -61,12 +95,17 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
+GRAVITY_MPS2 = 9.80665
+
 __all__ = [
+    "GRAVITY_MPS2",
     "CourseLagEstimator",
     "CourseSpeed",
     "GuidanceConfig",
     "LocalNedTarget",
     "SetpointLike",
+    "WindEstimator",
+    "bank_speed_command",
     "course_speed_command",
     "enu_heading_to_ned_yaw",
     "lead_point",
@@ -181,6 +220,17 @@ class GuidanceConfig:
         Integral time and clamp of the cross-track integral term.
     along_integral_s, along_integral_max_mps : float
         Integral time and clamp of the along-track integral term (0 s: off).
+    course_time_s : float
+        Bank law: time constant of the course-rate correction ``wrap(chi_d - chi) / T``.
+    roll_lag_s : float
+        Bank law: how far ahead the reference's turn rate is fed forward (the autopilot's
+        roll response, ArduPlane stock RLL2SRV_TCONST 0.25 s plus the link's latency).
+    bank_max_rad : float or None
+        Bank law: the largest bank commanded (the autopilot's roll limit, less a margin).
+        None: ``turn_catchup`` times the bank of the turn-rate limit at the ground speed.
+    turn_catchup : float
+        Bank law: a turn may be flown this many times the vehicle's turn-rate limit to
+        catch up with the reference (the TG turns at a margin below the limit).
     """
 
     speed_min_mps: float | None = None
@@ -196,6 +246,10 @@ class GuidanceConfig:
     integral_max_rad: float = math.radians(20.0)
     along_integral_s: float = 20.0
     along_integral_max_mps: float = 3.0
+    course_time_s: float = 1.0
+    roll_lag_s: float = 0.5
+    bank_max_rad: float | None = None
+    turn_catchup: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -209,6 +263,7 @@ class CourseSpeed:
     along_track_m: float  # + = vehicle ahead of the reference
     integral_rad: float = 0.0  # the cross-track integral after this step (feed it back)
     along_integral_mps: float = 0.0  # the along-track integral after this step (feed back)
+    roll_rad: float = math.nan  # bank law only: MAVLink roll, + = right wing down (clockwise)
 
     @property
     def course_compass_deg(self) -> float:
@@ -256,32 +311,14 @@ def course_speed_command(
         The vehicle's measured ground speed: the lateral-acceleration limit is the larger
         of it and the commanded airspeed times the turn-rate limit.
     """
-    c, s = math.cos(sp.heading_rad), math.sin(sp.heading_rad)
-    de, dn = east_m - sp.east_m, north_m - sp.north_m
-    along = de * c + dn * s
-    cross = -de * s + dn * c
-    v_ref = max(sp.speed_mps, 0.1)
-    lookahead = max(v_ref * config.lookahead_s, config.lookahead_min_m)
-    if abs(cross) < lookahead and dt_s > 0.0:
-        integral_rad -= cross / (lookahead * config.integral_s) * min(dt_s, 1.0)
-    lim = config.integral_max_rad
-    integral_rad = min(max(integral_rad, -lim), lim)
-    course = sp.heading_rad - math.atan(cross / lookahead) + integral_rad
+    along, cross, integral_rad, course = _field(sp, east_m, north_m, config, integral_rad, dt_s)
     lag = config.heading_lag_s if heading_lag_s is None else heading_lag_s
     if preview is not None and math.isfinite(preview.heading_rad):
         course += wrap_pi(preview.heading_rad - sp.heading_rad)
     else:
         course += sp.turn_rate_rad_s * lag
-    lo, hi = _speed_limits(v_ref, config)
-    wanted = v_ref - along / config.along_time_s - along_integral_mps
-    if config.along_integral_s > 0.0 and dt_s > 0.0 and abs(along) < v_ref * config.along_time_s:
-        step = along / (config.along_time_s * config.along_integral_s) * min(dt_s, 1.0)
-        # no wind-up further into a saturated command (ahead at the floor, behind at the top)
-        if not ((step > 0.0 and wanted <= lo) or (step < 0.0 and wanted >= hi)):
-            along_integral_mps += step
-    amax = config.along_integral_max_mps
-    along_integral_mps = min(max(along_integral_mps, -amax), amax)
-    speed = min(max(v_ref - along / config.along_time_s - along_integral_mps, lo), hi)
+    speed, along_integral_mps = _speed_command(sp, along, config, along_integral_mps, dt_s,
+                                               None, 1.0)
     turn_max = config.turn_rate_max_rad_s or config.fallback_turn_rate_rad_s
     v_turn = speed if ground_speed_mps is None else max(speed, ground_speed_mps)
     return CourseSpeed(
@@ -292,6 +329,114 @@ def course_speed_command(
         along_track_m=along,
         integral_rad=integral_rad,
         along_integral_mps=along_integral_mps,
+    )
+
+
+def _field(sp: SetpointLike, east_m: float, north_m: float, config: GuidanceConfig,
+           integral_rad: float, dt_s: float) -> tuple[float, float, float, float]:
+    """Along- and cross-track errors, the updated cross-track integral and the field's
+    course ``psi_r - atan(e_cross / L) + I`` (module docstring)."""
+    c, s = math.cos(sp.heading_rad), math.sin(sp.heading_rad)
+    de, dn = east_m - sp.east_m, north_m - sp.north_m
+    along = de * c + dn * s
+    cross = -de * s + dn * c
+    lookahead = max(max(sp.speed_mps, 0.1) * config.lookahead_s, config.lookahead_min_m)
+    if abs(cross) < lookahead and dt_s > 0.0:
+        integral_rad -= cross / (lookahead * config.integral_s) * min(dt_s, 1.0)
+    lim = config.integral_max_rad
+    integral_rad = min(max(integral_rad, -lim), lim)
+    return along, cross, integral_rad, sp.heading_rad - math.atan(cross / lookahead) + integral_rad
+
+
+def _speed_command(sp: SetpointLike, along: float, config: GuidanceConfig,
+                   along_integral_mps: float, dt_s: float,
+                   wind_en: tuple[float, float] | None, tas_per_eas: float) -> tuple[float, float]:
+    """The airspeed command and the updated along-track integral (module docstring).
+
+    The ground speed wanted along the reference, ``V_r - e_along / T - J``, becomes an
+    airspeed through the wind estimate (none: the same number)."""
+    v_ref = max(sp.speed_mps, 0.1)
+    lo, hi = _speed_limits(v_ref, config)
+
+    def airspeed(ground_mps: float) -> float:
+        if wind_en is None:
+            return ground_mps
+        c, s = math.cos(sp.heading_rad), math.sin(sp.heading_rad)
+        return math.hypot(ground_mps * c - wind_en[0], ground_mps * s - wind_en[1]) / tas_per_eas
+
+    wanted = airspeed(v_ref - along / config.along_time_s - along_integral_mps)
+    if config.along_integral_s > 0.0 and dt_s > 0.0 and abs(along) < v_ref * config.along_time_s:
+        step = along / (config.along_time_s * config.along_integral_s) * min(dt_s, 1.0)
+        # no wind-up further into a saturated command (ahead at the floor, behind at the top)
+        if not ((step > 0.0 and wanted <= lo) or (step < 0.0 and wanted >= hi)):
+            along_integral_mps += step
+    amax = config.along_integral_max_mps
+    along_integral_mps = min(max(along_integral_mps, -amax), amax)
+    wanted = airspeed(v_ref - along / config.along_time_s - along_integral_mps)
+    return min(max(wanted, lo), hi), along_integral_mps
+
+
+def bank_speed_command(
+    sp: SetpointLike,
+    east_m: float,
+    north_m: float,
+    course_rad: float,
+    ground_speed_mps: float,
+    config: GuidanceConfig,
+    *,
+    integral_rad: float = 0.0,
+    dt_s: float = 0.0,
+    preview: SetpointLike | None = None,
+    along_integral_mps: float = 0.0,
+    wind_en: tuple[float, float] | None = None,
+    tas_per_eas: float = 1.0,
+) -> CourseSpeed:
+    """Bank angle and airspeed that bring the vehicle onto the moving reference ``sp``.
+
+    Parameters
+    ----------
+    sp : SetpointLike
+        Reference at the current mission time.
+    east_m, north_m, course_rad, ground_speed_mps : float
+        The vehicle's ENU position, course over ground (ENU rad) and ground speed, at (about)
+        the same time.
+    config : GuidanceConfig
+        Gains and limits.
+    integral_rad, along_integral_mps, dt_s : float
+        The previous step's integrals and the autopilot seconds since it (0: no update).
+    preview : SetpointLike, optional
+        The reference ``config.roll_lag_s`` ahead: its turn rate is fed forward.
+    wind_en : tuple of float, optional
+        Wind (east, north, m/s) estimate; ``tas_per_eas`` the ratio of true airspeed to the
+        airspeed the autopilot holds (:class:`WindEstimator`).
+
+    Returns
+    -------
+    CourseSpeed
+        ``roll_rad`` (MAVLink sign: + = right wing down) and ``speed_mps`` to send;
+        ``course_rad`` is the field's course ``chi_d`` (the 43002 fallback); errors and
+        integrals as :func:`course_speed_command`'s.
+    """
+    along, cross, integral_rad, chi_d = _field(sp, east_m, north_m, config, integral_rad, dt_s)
+    ahead = preview if preview is not None and math.isfinite(preview.turn_rate_rad_s) else sp
+    omega = ahead.turn_rate_rad_s + wrap_pi(chi_d - course_rad) / config.course_time_s
+    v_g = max(ground_speed_mps, 1.0)
+    turn_max = config.turn_rate_max_rad_s or config.fallback_turn_rate_rad_s
+    bank_max = config.bank_max_rad
+    if bank_max is None:
+        bank_max = math.atan(v_g * turn_max * config.turn_catchup / GRAVITY_MPS2)
+    bank = min(max(math.atan(v_g * omega / GRAVITY_MPS2), -bank_max), bank_max)
+    speed, along_integral_mps = _speed_command(sp, along, config, along_integral_mps, dt_s,
+                                               wind_en, tas_per_eas)
+    return CourseSpeed(
+        course_rad=wrap_pi(chi_d),
+        speed_mps=speed,
+        accel_limit_mps2=max(speed, ground_speed_mps) * turn_max,
+        cross_track_m=cross,
+        along_track_m=along,
+        integral_rad=integral_rad,
+        along_integral_mps=along_integral_mps,
+        roll_rad=-bank,
     )
 
 
@@ -373,3 +518,107 @@ class CourseLagEstimator:
         self._swe += turn_rate_rad_s * err * dt
         self._weight += dt
         self._trusted = self._trusted or self._weight >= self._min_weight
+
+
+class WindEstimator:
+    """Online fit of ``v_ground = k a h + w`` (module docstring, "Wind").
+
+    ``a`` is the airspeed the autopilot reports (and holds: VFR_HUD), ``h`` the unit vector of
+    its heading (ENU), ``v_ground`` its ground velocity (ENU m/s); the unknowns are the
+    wind ``w`` (ENU m/s) and ``k``, true over reported airspeed (air density, the
+    autopilot's own bias). Exponentially weighted least squares over ``memory_s`` autopilot
+    seconds, regularised towards ``k = 1``, ``w = 0`` with the weight of ``prior_s`` seconds of
+    samples, so along a straight leg (``k`` and the wind along it confounded) the fit still
+    predicts the ground speed along that heading, which is what the speed law needs.
+
+    Parameters
+    ----------
+    memory_s : float
+        Autopilot seconds of exponential forgetting.
+    prior_s : float
+        Weight of the prior, in seconds of samples.
+    min_airspeed_mps : float
+        Samples with a lower (or unknown) airspeed are skipped (on the ground, sensor out).
+    """
+
+    def __init__(self, *, memory_s: float = 60.0, prior_s: float = 2.0,
+                 min_airspeed_mps: float = 5.0) -> None:
+        self._memory_s = memory_s
+        self._prior_s = prior_s
+        self._min_airspeed = min_airspeed_mps
+        self._ata = [[0.0] * 3 for _ in range(3)]
+        self._atb = [0.0] * 3
+        self._a_sq = 0.0  # weighted mean of a^2 (scales the prior on k)
+        self._weight = 0.0
+        self._k = 1.0
+        self._wind = (0.0, 0.0)
+
+    @property
+    def wind_en(self) -> tuple[float, float]:
+        """The wind estimate (east, north) in m/s."""
+        return self._wind
+
+    @property
+    def tas_per_eas(self) -> float:
+        """The estimate of ``k``."""
+        return self._k
+
+    @property
+    def weight_s(self) -> float:
+        """Seconds of samples behind the estimate (decayed)."""
+        return self._weight
+
+    def update(self, vel_east_mps: float, vel_north_mps: float, airspeed_mps: float,
+               heading_rad: float, dt_s: float) -> None:
+        """Add one sample taken ``dt_s`` autopilot seconds after the previous one."""
+        if not (dt_s > 0.0 and math.isfinite(airspeed_mps) and airspeed_mps >= self._min_airspeed
+                and math.isfinite(vel_east_mps) and math.isfinite(vel_north_mps)
+                and math.isfinite(heading_rad)):
+            return
+        dt = min(dt_s, 1.0)
+        decay = math.exp(-dt / self._memory_s)
+        for old in self._ata:
+            for j in range(3):
+                old[j] *= decay
+        self._atb = [b * decay for b in self._atb]
+        self._weight *= decay
+        self._a_sq *= decay
+        he, hn = airspeed_mps * math.cos(heading_rad), airspeed_mps * math.sin(heading_rad)
+        for x, y in (((he, 1.0, 0.0), vel_east_mps), ((hn, 0.0, 1.0), vel_north_mps)):
+            for i in range(3):
+                self._atb[i] += x[i] * y * dt
+                for j in range(3):
+                    self._ata[i][j] += x[i] * x[j] * dt
+        self._weight += dt
+        self._a_sq += airspeed_mps * airspeed_mps * dt
+        self._solve()
+
+    def _solve(self) -> None:
+        mean_a_sq = self._a_sq / self._weight if self._weight > 0.0 else 0.0
+        lam_k, lam_w = self._prior_s * mean_a_sq, self._prior_s
+        m = [row[:] for row in self._ata]
+        b = self._atb[:]
+        m[0][0] += lam_k
+        b[0] += lam_k * 1.0
+        m[1][1] += lam_w
+        m[2][2] += lam_w
+        x = _solve3(m, b)
+        if x is not None and 0.5 < x[0] < 2.0:
+            self._k, self._wind = x[0], (x[1], x[2])
+
+
+def _solve3(m: list[list[float]], b: list[float]) -> tuple[float, float, float] | None:
+    """``m x = b`` for a 3 x 3 system (Cramer's rule); None when singular."""
+    def det(a: list[list[float]]) -> float:
+        return (a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1])
+                - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
+                + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0]))
+
+    d = det(m)
+    if not abs(d) > 1e-12:
+        return None
+    out = []
+    for col in range(3):
+        mc = [[b[i] if j == col else m[i][j] for j in range(3)] for i in range(3)]
+        out.append(det(mc) / d)
+    return out[0], out[1], out[2]

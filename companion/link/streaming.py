@@ -7,11 +7,18 @@ Contract
 
 - PX4 / GENERIC: SET_POSITION_TARGET_LOCAL_NED (position, velocity, yaw, yaw rate; NED from
   the autopilot's local origin), stamped with the autopilot's boot time of the setpoint;
-- ARDUPILOT: COMMAND_INT 43002 (course over ground) + 43000 (airspeed) from
+- ARDUPILOT, ``ardupilot_lateral = "roll"`` (default): SET_ATTITUDE_TARGET every tick
+  (roll only: type_mask with the roll-rate bit clear, ArduPlane's "partial, including
+  roll"; pitch and throttle stay with TECS) from
+  :func:`~companion.link.guidance.bank_speed_command`, COMMAND_INT 43000 (airspeed, the wind
+  fed forward by :class:`~companion.link.guidance.WindEstimator`) re-sent when it changes by
+  more than a dead band or every ``refresh_s``, 43002 (the field's course, what ArduPlane
+  holds if the bank stream stops for 3 s) every ``refresh_s``;
+- ARDUPILOT, ``"course"``: COMMAND_INT 43002 (course over ground) + 43000 (airspeed) from
   :func:`~companion.link.guidance.course_speed_command`, re-sent when they change by more
   than a dead band or every ``refresh_s``, with the autopilot's course lag estimated in
-  flight (:class:`~companion.link.guidance.CourseLagEstimator`), and 43001 (altitude,
-  GLOBAL_RELATIVE_ALT_INT) every 5 ``refresh_s``.
+  flight (:class:`~companion.link.guidance.CourseLagEstimator`);
+- ARDUPILOT, both: 43001 (altitude, GLOBAL_RELATIVE_ALT_INT) every 5 ``refresh_s``.
 
 Only *fresh* setpoints are sent: one whose ``t_s`` is later than the last one sent. The
 owner's I/O thread calls :meth:`SetpointStreamer.check_stall` periodically; when no fresh
@@ -43,6 +50,8 @@ from companion.link.guidance import (
     CourseLagEstimator,
     CourseSpeed,
     SetpointLike,
+    WindEstimator,
+    bank_speed_command,
     course_speed_command,
     local_ned_target,
 )
@@ -73,6 +82,15 @@ _LOCAL_NED_MASK = (
     mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
     | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE
     | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+)
+#: SET_ATTITUDE_TARGET, roll only: ArduPlane forces the roll of ``q`` when the attitude or
+#: the roll-rate bit is clear, and the pitch too when the attitude bit is (so: roll rate
+#: clear, attitude ignored); throttle ignored
+_ROLL_ONLY_MASK = (
+    mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+    | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+    | mavlink2.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+    | mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 )
 
 
@@ -137,6 +155,8 @@ class SetpointStreamer:
         self._tracking: TrackingError | None = None
         self._course_lag = CourseLagEstimator(host.config.guidance.heading_lag_s)
         self._lag_sample_t_s = -math.inf
+        self._wind = WindEstimator()
+        self._wind_sample_t_s = -math.inf
         self.sent = 0
         self._thread = threading.Thread(target=self._loop, name=f"link-stream-{host.sysid}",
                                         daemon=True)
@@ -152,6 +172,11 @@ class SetpointStreamer:
     def tracking(self) -> TrackingError | None:
         """Vehicle vs reference at the last tick."""
         return self._tracking
+
+    @property
+    def wind_en(self) -> tuple[float, float]:
+        """ArduPilot: the wind (east, north, m/s) as estimated in flight."""
+        return self._wind.wind_en
 
     @property
     def course_lag_s(self) -> float:
@@ -245,7 +270,11 @@ class SetpointStreamer:
             st.last_fresh_t_s = clock.now()
             st.last_fresh_host_s = self._monotonic()
         if self._host.flavour is Flavour.ARDUPILOT:
-            self._send_ardupilot(st, sp, self._preview(st, sp))
+            if self._host.config.ardupilot_lateral == "roll":
+                self._send_ardupilot_bank(
+                    st, sp, self._preview(st, sp, self._host.config.guidance.roll_lag_s))
+            else:
+                self._send_ardupilot(st, sp, self._preview(st, sp, self._course_lag.lag_s))
         else:
             self._send_local_ned(st, sp)
         with self._lock:
@@ -269,14 +298,76 @@ class SetpointStreamer:
             0.0, 0.0, 0.0, tgt.yaw_rad, tgt.yaw_rate_rad_s))
         self._record_tracking(sp)
 
-    def _preview(self, st: _Stream, sp: SetpointLike) -> SetpointLike | None:
-        """The reference one course lag ahead (ArduPilot feed-forward), or None."""
+    def _preview(self, st: _Stream, sp: SetpointLike, ahead_s: float) -> SetpointLike | None:
+        """The reference ``ahead_s`` ahead (ArduPilot feed-forward), or None."""
         if not self._host.config.preview:
             return None
         try:
-            return st.source(sp.t_s + self._course_lag.lag_s)
+            return st.source(sp.t_s + ahead_s)
         except Exception:
             return None
+
+    def _send_ardupilot_bank(self, st: _Stream, sp: SetpointLike,
+                             preview: SetpointLike | None) -> None:
+        host, cfg = self._host, self._host.config
+        state = host.state
+        pos = self._predicted_position()
+        if pos is None or state is None:
+            return
+        self._observe_wind()
+        dt = min(max(host.clock.now() - state.t_s, 0.0), 1.0)
+        turn = state.turn_rate_rad_s if math.isfinite(state.turn_rate_rad_s) else 0.0
+        course = state.course_rad if state.ground_speed_mps > 1.0 else state.heading_rad
+        prev = st.guidance
+        wind = self._wind if cfg.wind_feedforward else None
+        cmd = bank_speed_command(
+            sp, pos[0], pos[1], course + turn * dt, state.ground_speed_mps, cfg.guidance,
+            integral_rad=prev.integral_rad if prev else 0.0,
+            along_integral_mps=prev.along_integral_mps if prev else 0.0,
+            dt_s=sp.t_s - st.guidance_t_s if prev else 0.0, preview=preview,
+            wind_en=wind.wind_en if wind is not None else None,
+            tas_per_eas=wind.tas_per_eas if wind is not None else 1.0)
+        st.guidance, st.guidance_t_s = cmd, sp.t_s
+        self._tracking = TrackingError(sp.t_s, cmd.cross_track_m, cmd.along_track_m)
+        boot_ms = int(max(host.clock.to_boot_s(host.clock.now()), 0.0) * 1000) & 0xFFFFFFFF
+        half = 0.5 * cmd.roll_rad
+        host.send(mavlink2.MAVLink_set_attitude_target_message(
+            boot_ms, host.sysid, cfg.autopilot_component, _ROLL_ONLY_MASK,
+            [math.cos(half), math.sin(half), 0.0, 0.0], 0.0, 0.0, 0.0, 0.0))
+        now = self._monotonic()
+        refresh = host.clock.host_seconds(cfg.refresh_s)
+        if st.last_course is None or now - st.last_course_host_s >= refresh:
+            host.send(_command_int(host, mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING,
+                                   mavlink2.HEADING_TYPE_COURSE_OVER_GROUND,
+                                   cmd.course_compass_deg, cmd.accel_limit_mps2))
+            st.last_course, st.last_course_host_s = cmd, now
+        self._send_speed_altitude(st, cmd, now, refresh)
+
+    def _send_speed_altitude(self, st: _Stream, cmd: CourseSpeed, now: float,
+                             refresh: float) -> None:
+        host, cfg = self._host, self._host.config
+        if (now - st.last_speed_host_s >= refresh
+                or not abs(cmd.speed_mps - st.last_speed_sent) <= cfg.speed_deadband_mps):
+            host.send(_command_int(host, mavlink2.MAV_CMD_GUIDED_CHANGE_SPEED,
+                                   mavlink2.SPEED_TYPE_AIRSPEED, cmd.speed_mps, 0.0))
+            st.last_speed_sent, st.last_speed_host_s = cmd.speed_mps, now
+        if now - st.last_alt_host_s >= _ALTITUDE_REFRESH * refresh:
+            # held by ArduPlane, but a GUIDED re-entry (after a failsafe) forgets it
+            host.send(_command_int(host, mavlink2.MAV_CMD_GUIDED_CHANGE_ALTITUDE, 0.0, 0.0, 0.0,
+                                   frame=mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                   z=st.altitude_m))
+            st.last_alt_host_s = now
+
+    def _observe_wind(self) -> None:
+        """Feed the wind estimator with each new telemetry sample in the control mode."""
+        state = self._host.state
+        if state is None or state.t_s <= self._wind_sample_t_s:
+            return
+        dt = state.t_s - self._wind_sample_t_s
+        self._wind_sample_t_s = state.t_s
+        if dt < 2.0 and self._host.in_control():
+            self._wind.update(state.vel_east_mps, state.vel_north_mps, state.airspeed_mps,
+                              state.heading_rad, dt)
 
     def _send_ardupilot(self, st: _Stream, sp: SetpointLike,
                         preview: SetpointLike | None) -> None:
@@ -306,17 +397,7 @@ class SetpointStreamer:
                                    mavlink2.HEADING_TYPE_COURSE_OVER_GROUND,
                                    cmd.course_compass_deg, cmd.accel_limit_mps2))
             st.last_course, st.last_course_host_s = cmd, now
-        if (now - st.last_speed_host_s >= refresh
-                or not abs(cmd.speed_mps - st.last_speed_sent) <= cfg.speed_deadband_mps):
-            host.send(_command_int(host, mavlink2.MAV_CMD_GUIDED_CHANGE_SPEED,
-                                   mavlink2.SPEED_TYPE_AIRSPEED, cmd.speed_mps, 0.0))
-            st.last_speed_sent, st.last_speed_host_s = cmd.speed_mps, now
-        if now - st.last_alt_host_s >= _ALTITUDE_REFRESH * refresh:
-            # held by ArduPlane, but a GUIDED re-entry (after a failsafe) forgets it
-            host.send(_command_int(host, mavlink2.MAV_CMD_GUIDED_CHANGE_ALTITUDE, 0.0, 0.0, 0.0,
-                                   frame=mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                                   z=st.altitude_m))
-            st.last_alt_host_s = now
+        self._send_speed_altitude(st, cmd, now, refresh)
 
     def _observe_course_lag(self, st: _Stream) -> None:
         """Feed the course-lag estimator with each new telemetry sample in GUIDED."""

@@ -29,6 +29,12 @@ A mode it does not have => FAILED.
   guided waypoint demands the bank of its turn rate within ``ROLL_LIMIT_DEG``.  The
   airspeed follows its target in GUIDED (43000's, else the cruise speed) first order with
   ``VehicleParams.speed_time_constant_s`` (4 s), within the vehicle's acceleration limit.
+- SET_ATTITUDE_TARGET in GUIDED only (else ignored), read as ArduPlane's
+  ``handle_set_attitude_target``: with the type_mask inverted, the roll of ``q`` is forced
+  when the attitude or the roll-rate bit is clear (pitch and yaw, which this SITL does not
+  model apart, when the attitude bit is); a forced roll is the bank demand for 3 s (sim
+  time) from its arrival, within ``ROLL_LIMIT_DEG``, and overrides a 43002 course and the
+  circling of the guided waypoint; then the plane falls back to them.  A new mode forgets it.
 - SITL safety feature (NOT ArduPlane behaviour: real position targets never time out):
   once guidance commands have flowed in GUIDED, a gap longer than ``SITL_GUID_TMO``
   (default ``guided_timeout_s``, 3 s sim time, 0 disables) switches to LOITER around
@@ -98,6 +104,8 @@ STOCK_TKOFF_ALT_M = 50.0
 GUIDED_HEADING_P = math.radians(50.0)
 #: ArduPlane floors 43002's lateral-acceleration limit (param3) at this (m/s^2)
 MIN_HEADING_ACCEL_MPS2 = 0.05
+#: ArduPlane holds a SET_ATTITUDE_TARGET roll this long (its mode_guided.cpp: 3000 ms)
+FORCED_ROLL_HOLD_S = 3.0
 
 
 class RollLoop:
@@ -150,6 +158,9 @@ class Guided(Mode):
         self.stream_started = False
         self.last_cmd_t_s = -math.inf
         self.roll: RollLoop | None = None
+        self.forced_roll_rad = 0.0  # SET_ATTITUDE_TARGET's, MAVLink sign (+ = right)
+        self.forced_roll_t_s = -math.inf
+        self.t_s = -math.inf  # of the last update
 
     def enter(self, ap: Autopilot, t_s: float) -> None:
         self.east_m, self.north_m = ap.state.east_m, ap.state.north_m
@@ -158,14 +169,25 @@ class Guided(Mode):
 
     def update(self, ap: Autopilot, t_s: float, dt_s: float) -> Command:
         st, p = ap.state, ap.params
+        self.t_s = t_s
         target = self.speed_mps if self.speed_mps is not None else ap.speed_cmd_mps
         speed = tecs_speed_mps(st, p, target, dt_s)
         if p.roll_time_constant_s <= 0.0 or self.roll is None:
             return speed, self._turn_rate_demand(ap), ap.target_up_m
         return speed, self.roll.turn_rate(st, p, self._bank_demand(ap), dt_s), ap.target_up_m
 
+    def forced_bank_rad(self, ap: Autopilot) -> float | None:
+        """The SET_ATTITUDE_TARGET bank in force (ENU: + = left), within the roll limit."""
+        if not self.t_s - self.forced_roll_t_s < FORCED_ROLL_HOLD_S:
+            return None
+        roll_limit = math.radians(ap.params_table.get("ROLL_LIMIT_DEG", 45.0))
+        return _clip(-self.forced_roll_rad, roll_limit)
+
     def _turn_rate_demand(self, ap: Autopilot) -> float:
         st, p = ap.state, ap.params
+        forced = self.forced_bank_rad(ap)
+        if forced is not None:
+            return G_MPS2 * math.tan(forced) / max(st.speed_mps, 1.0)
         if self.course_rad is not None:
             return course_control(st, self.course_rad, p)
         radius = self.radius_m or ap.loiter_radius_m()
@@ -173,6 +195,9 @@ class Guided(Mode):
 
     def _bank_demand(self, ap: Autopilot) -> float:
         """Bank (rad, ENU: positive = left turn) L1 asks for, within the limits."""
+        forced = self.forced_bank_rad(ap)
+        if forced is not None:
+            return forced
         roll_limit = math.radians(ap.params_table.get("ROLL_LIMIT_DEG", 45.0))
         if self.course_rad is None:
             v = max(ap.state.speed_mps, 1.0)
@@ -289,6 +314,25 @@ class ArduPlane(Flavour):
         if up is not None:
             ap.target_up_m = up
         ap.mode.received(t_s)
+
+
+    def on_attitude_target(self, ap: Autopilot, msg: Any, t_s: float) -> None:
+        g = ap.mode
+        if not isinstance(g, Guided):
+            ap.counters.setpoints_ignored += 1  # ArduPlane: GUIDED only
+            return
+        used = ~int(msg.type_mask) & 0xFF  # ArduPlane inverts the mask: set bits are used
+        attitude = used & 0b10000111
+        if attitude & 0b10000001 or attitude == 0b10000000:
+            q0, q1, q2, q3 = (float(x) for x in msg.q)
+            roll = math.atan2(2.0 * (q0 * q1 + q2 * q3), 1.0 - 2.0 * (q1 * q1 + q2 * q2))
+            if not math.isfinite(roll):
+                ap.counters.setpoints_malformed += 1
+                return
+            g.forced_roll_rad, g.forced_roll_t_s = roll, t_s
+            g.received(t_s)
+        else:
+            ap.counters.setpoints_ignored += 1
 
 
 # ---------------------------------------------------------------------- commands

@@ -189,5 +189,9 @@ class Flavour:
         """SET_POSITION_TARGET_GLOBAL_INT (already counted); default: ignored."""
         ap.counters.setpoints_ignored += 1
 
+    def on_attitude_target(self, ap: Autopilot, msg: Any, t_s: float) -> None:
+        """SET_ATTITUDE_TARGET (already counted); default: ignored."""
+        ap.counters.setpoints_ignored += 1
+
     def airborne_start(self, ap: Autopilot) -> None:
         """Hook once the vehicle was put in the air at boot (``options.airborne``)."""

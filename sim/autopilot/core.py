@@ -302,6 +302,8 @@ class Autopilot:
             return Autopilot._on_local_ned
         if msg_id == _M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT:
             return Autopilot._on_global_int
+        if msg_id == _M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
+            return Autopilot._on_attitude_target
         return _HANDLERS.get(msg_id)
 
     def _on_local_ned(self, msg: Any, t_s: float) -> None:
@@ -311,6 +313,10 @@ class Autopilot:
     def _on_global_int(self, msg: Any, t_s: float) -> None:
         self.counters.setpoints += 1
         self.flavour.on_global_int(self, msg, t_s)
+
+    def _on_attitude_target(self, msg: Any, t_s: float) -> None:
+        self.counters.setpoints += 1
+        self.flavour.on_attitude_target(self, msg, t_s)
 
     def _ack(self, msg: Any, command: int, result: int, at: int | None = None) -> None:
         """Queue COMMAND_ACK; ``at`` puts it before what the command itself queued."""
