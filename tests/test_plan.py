@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import msgspec
@@ -14,8 +15,11 @@ from companion.epoch.plan import (
     EpochInput,
     MissionPlan,
     VehicleStart,
+    initial_starts,
+    member_limits,
     tg_accel_mps2,
     tg_turn_radius_m,
+    wind_reserve_mps,
 )
 from companion.geometry import compass_deg_to_heading_rad, polyline_clearance
 from companion.mission import Mission, load_mission
@@ -265,3 +269,26 @@ def test_boundary_candidates_drop_a_grazing_entry_while_a_steeper_one_exists(cas
     alone = boundary_candidates(case, target.id, [grazing], threats)
     assert len(alone.waypoints) == 1
     assert alone.waypoints[0][-1][1] - c[1] == pytest.approx(0.98 * r)
+
+
+@pytest.mark.parametrize(("wind", "reserve"), [(0.0, 0.0), (0.9, 0.0), (1.0, 1.0), (4.2, 4.5),
+                                               (5.0, 5.0), (math.nan, 0.0)])
+def test_the_wind_reserve_rounds_the_wind_up_and_ignores_a_calm(wind, reserve):
+    assert wind_reserve_mps(wind) == reserve
+
+
+def test_a_wind_reserve_narrows_the_planned_speed_range_at_both_ends(case):
+    uav = case.uavs[0]
+    start = initial_starts(case)[uav.id]
+    calm = member_limits(case, uav.id, start, np.zeros((0, 2)))
+    windy = member_limits(case, uav.id, replace(start, wind_reserve_mps=5.0), np.zeros((0, 2)))
+    assert windy["speed_max_mps"] == pytest.approx(calm["speed_max_mps"] - 5.0)
+    assert windy["speed_min_mps"] == pytest.approx(calm["speed_min_mps"] + 5.0)
+
+
+def test_a_wind_reserve_beyond_the_range_leaves_a_tenth_of_it_to_plan_in(case):
+    uav = case.uavs[0]
+    start = replace(initial_starts(case)[uav.id], wind_reserve_mps=1e4)
+    lim = member_limits(case, uav.id, start, np.zeros((0, 2)))
+    span = uav.speed_max_mps - uav.speed_min_mps
+    assert lim["speed_max_mps"] - lim["speed_min_mps"] == pytest.approx(0.1 * span)

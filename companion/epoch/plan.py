@@ -88,11 +88,13 @@ __all__ = [
 class VehicleStart:
     """Where a vehicle plans from: ENU position (m), ENU heading (rad) and, when known, the
     speed it flies there (m/s; its trajectory then starts at that speed and ramps to the
-    agreed one at the acceleration of :func:`tg_accel_mps2`)."""
+    agreed one at the acceleration of :func:`tg_accel_mps2`), and the speed (m/s) kept in
+    reserve at each end of its range for the wind it measured (:func:`wind_reserve_mps`)."""
 
     position_m: tuple[float, float]
     heading_rad: float
     speed_mps: float | None = None
+    wind_reserve_mps: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -711,6 +713,23 @@ def tg_turn_radius_m(mission: Mission, uav: Uav) -> float:
     return uav.speed_max_mps / _tg_turn_rate_rad_s(mission, uav)
 
 
+def wind_reserve_mps(wind_speed_mps: float, *, floor_mps: float = 1.0,
+                     step_mps: float = 0.5) -> float:
+    """The speed a vehicle keeps in reserve at each end of its range for a wind of
+    ``wind_speed_mps``: the TG's speeds are ground speeds and the autopilot holds an
+    airspeed, so a headwind leg needs ``|w|`` more airspeed than the ground speed planned
+    and a tailwind leg ``|w|`` less. Rounded up to ``step_mps`` (a plan does not change with
+    the estimate's noise); 0 below ``floor_mps`` (calm: what the speed margin absorbs).
+
+    >>> wind_reserve_mps(4.2), wind_reserve_mps(0.6)
+    (4.5, 0.0)
+    """
+    w = float(wind_speed_mps)
+    if not (math.isfinite(w) and w >= floor_mps):
+        return 0.0
+    return math.ceil(w / step_mps - 1e-9) * step_mps
+
+
 def member_limits(
     mission: Mission,
     uav_id: str,
@@ -722,8 +741,9 @@ def member_limits(
 ) -> dict[str, float]:
     """A member's envelope for its coordination function: its speed range less the reserve
     ``intercept.speed_margin`` at each end (kept for :func:`vehicle_trajectory`'s speed
-    re-solve), the orbit time ``2 pi / c`` of the TG's turn rate, and the threat cost per metre
-    of a loiter orbit at its start.
+    re-solve) and less the start's ``wind_reserve_mps`` (kept for the autopilot to hold the
+    planned ground speeds into the wind), the orbit time ``2 pi / c`` of the TG's turn rate,
+    and the threat cost per metre of a loiter orbit at its start.
 
     With the start's speed known and the candidates' ``lengths_m``, the speed range is the one
     the constant-speed model of the coordination functions (``TOT = L / V``) can promise: a
@@ -738,6 +758,8 @@ def member_limits(
     p = np.asarray(start.position_m, dtype=float)
     probe = np.array([[0.0, 0.0], [1.0, 0.0]]) + p  # 1 m: threat cost per metre there
     reserve = mission.intercept.speed_margin * (u.speed_max_mps - u.speed_min_mps)
+    # the wind's reserve, but never more than leaves a tenth of the range to plan in
+    reserve += min(start.wind_reserve_mps, 0.45 * (u.speed_max_mps - u.speed_min_mps) - reserve)
     lo, hi = u.speed_min_mps + reserve, u.speed_max_mps - reserve
     if start.speed_mps is not None and lengths_m is not None and len(lengths_m):
         a, v0 = tg_accel_mps2(mission, u), float(start.speed_mps)

@@ -527,28 +527,30 @@ class WindEstimator:
     its heading (ENU), ``v_ground`` its ground velocity (ENU m/s); the unknowns are the
     wind ``w`` (ENU m/s) and ``k``, true over reported airspeed (air density, the
     autopilot's own bias). Exponentially weighted least squares over ``memory_s`` autopilot
-    seconds, regularised towards ``k = 1``, ``w = 0`` with the weight of ``prior_s`` seconds of
-    samples, so along a straight leg (``k`` and the wind along it confounded) the fit still
-    predicts the ground speed along that heading, which is what the speed law needs.
+    seconds, regularised towards ``k = 1`` with the weight of ``prior_k_s`` seconds of samples
+    and towards ``w = 0`` with ``prior_wind_s``: along a straight leg (``k`` and the wind
+    along it confounded, as in a take-off) the difference goes mostly to the wind, so the
+    wind the planner reserves speed for is not underestimated, and the fit still predicts the
+    ground speed along that heading, which is what the speed law needs.
 
     Parameters
     ----------
     memory_s : float
         Autopilot seconds of exponential forgetting.
-    prior_s : float
-        Weight of the prior, in seconds of samples.
+    prior_k_s, prior_wind_s : float
+        Weights of the priors on ``k`` and on the wind, in seconds of samples.
     min_airspeed_mps : float
         Samples with a lower (or unknown) airspeed are skipped (on the ground, sensor out).
     """
 
-    def __init__(self, *, memory_s: float = 60.0, prior_s: float = 2.0,
-                 min_airspeed_mps: float = 5.0) -> None:
+    def __init__(self, *, memory_s: float = 60.0, prior_k_s: float = 10.0,
+                 prior_wind_s: float = 0.5, min_airspeed_mps: float = 5.0) -> None:
         self._memory_s = memory_s
-        self._prior_s = prior_s
+        self._prior_k_s, self._prior_wind_s = prior_k_s, prior_wind_s
         self._min_airspeed = min_airspeed_mps
         self._ata = [[0.0] * 3 for _ in range(3)]
         self._atb = [0.0] * 3
-        self._a_sq = 0.0  # weighted mean of a^2 (scales the prior on k)
+        self._a_sq = 0.0  # weighted sum of a^2 (scales the prior on k)
         self._weight = 0.0
         self._k = 1.0
         self._wind = (0.0, 0.0)
@@ -595,7 +597,7 @@ class WindEstimator:
 
     def _solve(self) -> None:
         mean_a_sq = self._a_sq / self._weight if self._weight > 0.0 else 0.0
-        lam_k, lam_w = self._prior_s * mean_a_sq, self._prior_s
+        lam_k, lam_w = self._prior_k_s * mean_a_sq, self._prior_wind_s
         m = [row[:] for row in self._ata]
         b = self._atb[:]
         m[0][0] += lam_k

@@ -103,7 +103,7 @@ from companion.link.flavour import (
     mode_by_name,
     mode_name,
 )
-from companion.link.guidance import ned_yaw_to_enu_heading
+from companion.link.guidance import WindEstimator, ned_yaw_to_enu_heading
 from companion.link.identity import Identity
 from companion.link.signing import enable_signing
 from companion.link.streaming import (
@@ -202,6 +202,7 @@ class Link:
         self._state: VehicleState | None = None
         self._recent: deque[VehicleState] = deque(maxlen=_RECENT_STATES)
         self._airspeed_mps = math.nan
+        self._wind = WindEstimator()
         self._turn_rate_rad_s = math.nan
         self._heading_att_rad: float | None = None
         self._local_origin_en: tuple[float, float] | None = None
@@ -343,6 +344,12 @@ class Link:
     def tracking(self) -> TrackingError | None:
         """Cross/along-track error of the vehicle against the reference at the last tick."""
         return self._streamer.tracking
+
+    @property
+    def wind(self) -> WindEstimator:
+        """The wind (and true over reported airspeed) fitted to telemetry in flight (every
+        mode: GLOBAL_POSITION_INT's velocity, its heading, VFR_HUD's airspeed)."""
+        return self._wind
 
     @property
     def course_lag_s(self) -> float:
@@ -857,9 +864,12 @@ class Link:
         state = msgspec.structs.replace(state, airspeed_mps=self._airspeed_mps,
                                         turn_rate_rad_s=self._turn_rate_rad_s)
         with self._lock:
-            self._state = state
+            prev, self._state = self._state, state
             self._recent.append(state)
             self._ack_cond.notify_all()
+        if prev is not None and 0.0 < state.t_s - prev.t_s < 2.0:
+            self._wind.update(state.vel_east_mps, state.vel_north_mps, state.airspeed_mps,
+                              state.heading_rad, state.t_s - prev.t_s)
 
     def _on_local_position(self, msg: Any, host_s: float) -> None:
         state = self._state

@@ -108,6 +108,8 @@ class StreamHost(Protocol):
     def flavour(self) -> Flavour | None: ...
     @property
     def local_origin_en(self) -> tuple[float, float] | None: ...
+    @property
+    def wind(self) -> WindEstimator: ...
     def send(self, msg: Any) -> None: ...
     def in_control(self) -> bool: ...
 
@@ -155,8 +157,6 @@ class SetpointStreamer:
         self._tracking: TrackingError | None = None
         self._course_lag = CourseLagEstimator(host.config.guidance.heading_lag_s)
         self._lag_sample_t_s = -math.inf
-        self._wind = WindEstimator()
-        self._wind_sample_t_s = -math.inf
         self.sent = 0
         self._thread = threading.Thread(target=self._loop, name=f"link-stream-{host.sysid}",
                                         daemon=True)
@@ -172,11 +172,6 @@ class SetpointStreamer:
     def tracking(self) -> TrackingError | None:
         """Vehicle vs reference at the last tick."""
         return self._tracking
-
-    @property
-    def wind_en(self) -> tuple[float, float]:
-        """ArduPilot: the wind (east, north, m/s) as estimated in flight."""
-        return self._wind.wind_en
 
     @property
     def course_lag_s(self) -> float:
@@ -314,12 +309,11 @@ class SetpointStreamer:
         pos = self._predicted_position()
         if pos is None or state is None:
             return
-        self._observe_wind()
         dt = min(max(host.clock.now() - state.t_s, 0.0), 1.0)
         turn = state.turn_rate_rad_s if math.isfinite(state.turn_rate_rad_s) else 0.0
         course = state.course_rad if state.ground_speed_mps > 1.0 else state.heading_rad
         prev = st.guidance
-        wind = self._wind if cfg.wind_feedforward else None
+        wind = host.wind if cfg.wind_feedforward else None
         cmd = bank_speed_command(
             sp, pos[0], pos[1], course + turn * dt, state.ground_speed_mps, cfg.guidance,
             integral_rad=prev.integral_rad if prev else 0.0,
@@ -357,17 +351,6 @@ class SetpointStreamer:
                                    frame=mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                                    z=st.altitude_m))
             st.last_alt_host_s = now
-
-    def _observe_wind(self) -> None:
-        """Feed the wind estimator with each new telemetry sample in the control mode."""
-        state = self._host.state
-        if state is None or state.t_s <= self._wind_sample_t_s:
-            return
-        dt = state.t_s - self._wind_sample_t_s
-        self._wind_sample_t_s = state.t_s
-        if dt < 2.0 and self._host.in_control():
-            self._wind.update(state.vel_east_mps, state.vel_north_mps, state.airspeed_mps,
-                              state.heading_rad, dt)
 
     def _send_ardupilot(self, st: _Stream, sp: SetpointLike,
                         preview: SetpointLike | None) -> None:

@@ -114,15 +114,18 @@ def load_starts(path: Path, mission: Mission) -> dict[str, VehicleStart]:
             e, n = (float(x) for x in st["position_m"])
             hdg = float(st["heading_deg"])
             speed = None if st.get("speed_mps") is None else float(st["speed_mps"])
+            wind = float(st.get("wind_reserve_mps") or 0.0)
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise MissionError(
                 source, uav, st, f"needs position_m [e, n] and heading_deg ({exc})"
             ) from None
-        if not all(math.isfinite(x) for x in (e, n, hdg, 1.0 if speed is None else speed)):
+        if not all(math.isfinite(x) for x in (e, n, hdg, wind, 1.0 if speed is None else speed)):
             raise MissionError(source, uav, st, "values must be finite")
         if speed is not None and speed <= 0.0:
             raise MissionError(source, f"{uav}.speed_mps", speed, "must be > 0")
-        starts[uav] = VehicleStart((e, n), compass_deg_to_heading_rad(hdg), speed)
+        if wind < 0.0:
+            raise MissionError(source, f"{uav}.wind_reserve_mps", wind, "must be >= 0")
+        starts[uav] = VehicleStart((e, n), compass_deg_to_heading_rad(hdg), speed, wind)
     return starts
 
 

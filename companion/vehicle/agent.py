@@ -62,7 +62,7 @@ from typing import Any
 import numpy as np
 
 from companion.epoch.pipeline import CostTable, EpochPlanner, Threats, unreachable_targets
-from companion.epoch.plan import VehicleStart
+from companion.epoch.plan import VehicleStart, wind_reserve_mps
 from companion.files import write_json_atomic
 from companion.geometry import heading_rad_to_compass_deg
 from companion.mission import Mission
@@ -147,6 +147,7 @@ class Agent:
         self.visited: dict[str, float] = {}
         self.arrivals: dict[str, float] = {}
         self.epoch = 0
+        self._wind_reserve_mps = 0.0  # this epoch's (_measure_wind)
         self.reference: Reference | None = None
         self._legs: list[tuple[float, str | None, float | None]] = []  # (t_start, target, tot)
         self.team_members: tuple[str, ...] = ()
@@ -357,7 +358,15 @@ class Agent:
     def _start_at(self, t_s: float) -> VehicleStart:
         assert self.reference is not None
         sp = self.reference.at(t_s)
-        return VehicleStart((sp.east_m, sp.north_m), sp.heading_rad, sp.speed_mps)
+        return VehicleStart((sp.east_m, sp.north_m), sp.heading_rad, sp.speed_mps,
+                            self._wind_reserve_mps)
+
+    def _measure_wind(self) -> None:
+        """The epoch's wind reserve, from the link's in-flight wind estimate (fixed for the
+        epoch: every stage plans with the same envelope)."""
+        wind = getattr(self.link, "wind", None)
+        speed = math.hypot(*wind.wind_en) if wind is not None and wind.weight_s > 5.0 else 0.0
+        self._wind_reserve_mps = wind_reserve_mps(speed)
 
     def _rejoin_reference_if_lost(self) -> None:
         """Plan from the vehicle, not from a reference it no longer follows.
@@ -583,6 +592,7 @@ class Agent:
         t_wall = time.perf_counter()
         now = self.link.clock.now()
         self._rejoin_reference_if_lost()
+        self._measure_wind()
         proposal = propose(trigger, now, self.cfg.lead_s, self._planning_s(), self._committed)
         known = Threats.of(self.threats)
         excluded, self._exclude = self._exclude, set()
@@ -636,6 +646,7 @@ class Agent:
                     "position_m": [sp.east_m, sp.north_m],
                     "heading_deg": heading_rad_to_compass_deg(sp.heading_rad),
                     "speed_mps": sp.speed_mps,
+                    "wind_reserve_mps": self._wind_reserve_mps,
                 },
                 "visited": sorted(self.visited),
                 "threats": sorted(self.threats),
