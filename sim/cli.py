@@ -113,15 +113,15 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         dest="guided_lags",
         action="store_true",
         help="ArduPilot flavour: fly GUIDED with ArduPlane's roll (1 s) and TECS speed (4 s) "
-        "lags, as real ArduPlane responds (the companion's course law does not lead them "
-        "yet: off by default)",
+        "lags, as real ArduPlane responds (the default)",
     )
     lags.add_argument(
         "--no-guided-lags",
         dest="guided_lags",
         action="store_false",
-        help="fly GUIDED turn-rate and speed commands at once (the default)",
+        help="fly GUIDED turn-rate and speed commands at once (an idealised autopilot)",
     )
+    p.set_defaults(guided_lags=True)
     p.add_argument("--duration", type=float, default=None, help="stop after this many sim seconds")
     p.add_argument("--noise-m", type=float, default=0.0, help="reported-position noise std (m)")
     p.add_argument("--seed", type=int, default=0, help="noise seed")

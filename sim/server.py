@@ -153,8 +153,9 @@ class SitlConfig:
     # is dropped (the SITL runs slower, it never flies a backlog in a burst)
     max_burst_wall_s: float = 0.05
     # the ArduPilot flavour's GUIDED roll and TECS speed lags (VehicleParams time
-    # constants); False flies every vehicle with them at 0 (turn rate and speed at once)
-    guided_lags: bool = False
+    # constants), as real ArduPlane responds; False flies every vehicle with them at 0
+    # (turn rate and speed at once)
+    guided_lags: bool = True
     speedup_window_wall_s: float = 5.0  # the window of SitlStats.window_speedup
     progress_interval_wall_s: float = 30.0  # a progress line in the log (0: none)
 

@@ -163,7 +163,7 @@ def test_sysids_for_another_number_of_vehicles_is_a_usage_error():
         config_from_args(_args("--vehicles", "3", "--sysids", "4,9"))
 
 
-def test_guided_lags_are_off_unless_asked_for():
+def test_guided_lags_are_on_unless_turned_off():
     assert not config_from_args(_args("--vehicles", "2", "--no-guided-lags")).guided_lags
-    assert not config_from_args(_args("--vehicles", "2")).guided_lags
+    assert config_from_args(_args("--vehicles", "2")).guided_lags
     assert config_from_args(_args("--vehicles", "2", "--guided-lags")).guided_lags

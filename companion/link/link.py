@@ -44,9 +44,11 @@ Out
     most ``max_host_rate_hz`` per host second):
 
     - PX4 / GENERIC: SET_POSITION_TARGET_LOCAL_NED with position, velocity, yaw, yaw rate;
-    - ARDUPILOT (GUIDED 15): COMMAND_INT MAV_CMD_GUIDED_CHANGE_HEADING (43002, course over
-      ground) + MAV_CMD_GUIDED_CHANGE_SPEED (43000) from a cross-track / along-track law
-      (:mod:`companion.link.guidance` says why this and not DO_REPOSITION lead points).
+    - ARDUPILOT (GUIDED 15): SET_ATTITUDE_TARGET (roll only: a bank angle) +
+      MAV_CMD_GUIDED_CHANGE_SPEED (43000) from a cross-track / along-track law, with
+      MAV_CMD_GUIDED_CHANGE_HEADING (43002, course over ground) as the fallback ArduPlane
+      holds when the bank stream stops (:mod:`companion.link.guidance` says why a bank and
+      not a course alone, nor DO_REPOSITION lead points).
 
 Watchdogs (not blind re-sending)
     - The stream sends only *fresh* setpoints. When the source raises, returns None or
