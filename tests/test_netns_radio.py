@@ -18,7 +18,8 @@ pytestmark = [needs_netns]
 
 _SERVER = """
 import socket, sys
-s = socket.socket(); s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1); s.bind(("0.0.0.0", 9000)); s.listen(); print("up", flush=True)
+s = socket.socket(); s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+s.bind(("0.0.0.0", 9000)); s.listen(); print("up", flush=True)
 c, _ = s.accept(); n = 0
 while (d := c.recv(65536)):
     n += len(d)
