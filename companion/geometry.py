@@ -18,6 +18,7 @@ import numpy as np
 import pymap3d
 
 __all__ = [
+    "circle_entry_time",
     "compass_deg_to_heading_rad",
     "enu_to_geodetic",
     "geodetic_to_enu",
@@ -148,3 +149,63 @@ def geodetic_to_enu(
     """``(lat_deg, lon_deg, alt_m)`` to ENU metres ``(east, north, up)`` from ``home``."""
     e, n, u = pymap3d.geodetic2enu(lat_deg, lon_deg, alt_m, *home)
     return float(e), float(n), float(u)
+
+
+def circle_entry_time(
+    t0_s: float,
+    p0_m: tuple[float, float],
+    v0_mps: tuple[float, float],
+    t1_s: float,
+    p1_m: tuple[float, float],
+    v1_mps: tuple[float, float],
+    centre_m: tuple[float, float],
+    radius_m: float,
+) -> float:
+    """When a vehicle sampled outside a circle at ``t0_s`` and inside at ``t1_s`` entered it.
+
+    The path between the two samples is the cubic Hermite curve through both positions with
+    both velocities (ENU metres, m/s), so the crossing stays exact for a straight, constant
+    speed flight however far apart the samples are, and within milliseconds on a turn at a
+    few samples per second; the entry is found by bisection on that curve.
+
+    Parameters
+    ----------
+    t0_s, p0_m, v0_mps : float, (2,), (2,)
+        The sample before the crossing (outside the circle or on it).
+    t1_s, p1_m, v1_mps : float, (2,), (2,)
+        The sample after it (inside or on it); ``t1_s >= t0_s``.
+    centre_m, radius_m : (2,), float
+        The circle.
+
+    Returns
+    -------
+    float
+        The entry time in ``[t0_s, t1_s]`` (``t1_s`` when the first sample is inside).
+
+    Examples
+    --------
+    >>> circle_entry_time(0.0, (-300.0, 0.0), (100.0, 0.0), 2.0, (-100.0, 0.0), (100.0, 0.0),
+    ...                   (0.0, 0.0), 150.0)
+    1.5
+    """
+    h = t1_s - t0_s
+    cx, cy = centre_m
+    r2 = radius_m * radius_m
+
+    def outside(tau: float) -> bool:
+        a, b = tau * tau * (2.0 * tau - 3.0) + 1.0, tau * (tau - 1.0) ** 2 * h
+        c, d = tau * tau * (3.0 - 2.0 * tau), tau * tau * (tau - 1.0) * h
+        x = a * p0_m[0] + b * v0_mps[0] + c * p1_m[0] + d * v1_mps[0] - cx
+        y = a * p0_m[1] + b * v0_mps[1] + c * p1_m[1] + d * v1_mps[1] - cy
+        return x * x + y * y > r2
+
+    if not outside(0.0) or h <= 0.0:
+        return t1_s
+    lo, hi = 0.0, 1.0
+    for _ in range(60):  # 2^-60 of the interval: exact in double precision
+        mid = 0.5 * (lo + hi)
+        if outside(mid):
+            lo = mid
+        else:
+            hi = mid
+    return t0_s + hi * h

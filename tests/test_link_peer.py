@@ -649,3 +649,28 @@ def test_serial_device_with_a_baud_rate_reaches_the_autopilot() -> None:
         feeder.join(timeout=2.0)
         os.close(master)
         os.close(slave)
+
+
+def test_a_sped_up_autopilot_is_asked_for_its_pose_at_a_bounded_host_rate() -> None:
+    with PeerAutopilot(speedup=8.0) as peer, open_link(
+            peer, config=LinkConfig(telemetry_max_host_hz=20.0)) as link:
+        link.wait_ready(5.0)
+
+        def pose_interval_s() -> float:
+            asked = [m for _, m in peer.commands(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL)
+                     if int(m.param1) == mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT]
+            return asked[-1].param2 * 1e-6 if asked else 0.0
+
+        # 10 Hz of autopilot time would be 80 per host second: 2.5 Hz of its time is 20
+        assert wait(lambda: pose_interval_s() == pytest.approx(0.4, rel=0.2), 5.0), (
+            pose_interval_s())
+
+
+def test_packets_of_types_the_link_does_not_use_are_dropped_before_decoding() -> None:
+    with PeerAutopilot() as peer, open_link(peer) as link:
+        link.wait_ready(5.0)
+        unused = peer.tx.gps_raw_int_encode(0, 3, 1, 2, 3, 4, 5, 6, 7, 8)
+        for _ in range(5):
+            peer.send(unused)
+        assert wait(lambda: link.counters.rx_filtered >= 5, 3.0)
+        assert link.counters.rx_corrupt == 0

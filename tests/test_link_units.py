@@ -5,11 +5,16 @@ from __future__ import annotations
 
 import hashlib
 import math
+import random
+from collections import deque
 
+import pymap3d
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from companion.link import Link, LinkConfig, telemetry_intervals_s
 from companion.link.clock import MissionClock
 from companion.link.flavour import MODES, Flavour, detect_flavour, heartbeat_custom_mode, mode_name
 from companion.link.guidance import (
@@ -22,7 +27,9 @@ from companion.link.guidance import (
     wrap_pi,
 )
 from companion.link.signing import SigningKeyError, load_signing_key, signing_timestamp
+from companion.link.telemetry import Geodetic, vehicle_state_from_global_position
 from companion.trajectory import Setpoint
+from tests.conftest import wait_until
 
 angles = st.floats(-10.0, 10.0, allow_nan=False)
 speeds = st.floats(0.0, 60.0, allow_nan=False)
@@ -459,3 +466,117 @@ def test_a_flight_critical_thread_asks_for_a_higher_priority_where_allowed() -> 
     else:  # no privilege: it keeps the process's own
         assert got["nice"] == os.getpriority(os.PRIO_PROCESS, 0)
     assert os.getpriority(os.PRIO_PROCESS, 0) != FLIGHT_CRITICAL_NICE  # the caller's unchanged
+
+
+# -- telemetry intervals and the receive path -------------------------------------------
+@pytest.mark.parametrize("rate", [0.5, 1.0, 2.5, 10.0, 20.0])
+def test_pose_telemetry_runs_at_its_rate_of_autopilot_time_bounded_in_host_time(
+    rate: float,
+) -> None:
+    cfg = LinkConfig(telemetry_hz=10.0, telemetry_max_host_hz=25.0)
+    for flavour in (Flavour.PX4, Flavour.ARDUPILOT):
+        ivs = telemetry_intervals_s(cfg, flavour, rate)
+        for msg_id in (mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                       mavlink2.MAVLINK_MSG_ID_ATTITUDE):
+            assert rate / ivs[msg_id] == pytest.approx(min(10.0 * rate, 25.0))
+        slow = [iv for mid, iv in ivs.items() if mid not in (
+            mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink2.MAVLINK_MSG_ID_ATTITUDE)]
+        assert all(rate / iv <= 2.0 + 1e-9 for iv in slow)
+
+
+def test_unbounded_telemetry_asks_for_the_autopilot_rates_at_any_speed_up() -> None:
+    cfg = LinkConfig(telemetry_hz=10.0, telemetry_max_host_hz=math.inf)
+    ivs = telemetry_intervals_s(cfg, Flavour.PX4, 20.0)
+    assert ivs[mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] == pytest.approx(0.1)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-500.0, 3000.0))
+def test_state_position_is_pymap3d_geodetic2enu(dlat: float, dlon: float, dalt: float) -> None:
+    home = Geodetic(40.2338, -111.6585, 1400.0)
+    lat_e7, lon_e7 = int((home.lat_deg + dlat) * 1e7), int((home.lon_deg + dlon) * 1e7)
+    alt_mm = int((home.alt_m + dalt) * 1000)
+    state = vehicle_state_from_global_position(
+        t_s=0.0, lat_e7=lat_e7, lon_e7=lon_e7, alt_mm=alt_mm, relative_alt_mm=0, vx_cms=0,
+        vy_cms=0, vz_cms=0, hdg_cdeg=0, home=home)
+    want = pymap3d.geodetic2enu(lat_e7 * 1e-7, lon_e7 * 1e-7, alt_mm * 1e-3, home.lat_deg,
+                                home.lon_deg, home.alt_m)
+    assert (state.east_m, state.north_m, state.up_m) == pytest.approx(want, abs=1e-6)
+
+
+class _ByteStream:
+    """A stream :class:`~companion.link.transport.Transport` (TCP-like) fed by the test."""
+
+    datagram = False
+
+    def __init__(self) -> None:
+        self.chunks: deque[bytes] = deque()
+
+    def fileno(self) -> int | None:
+        return None
+
+    def recv(self) -> bytes:
+        try:
+            return self.chunks.popleft()
+        except IndexError:
+            return b""
+
+    def write(self, data: bytes) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _packets(rng: random.Random, n: int) -> tuple[bytes, int, int]:
+    """``n`` packets of system 1 (the link's types and others), their bytes and counts."""
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    out, used, other = bytearray(), 0, 0
+    for i in range(n):
+        if rng.random() < 0.5:
+            msg = mav.global_position_int_encode(i, 402338000 + i, -1116585000, 1500000,
+                                                 100000, 100, -50, 0, 9000)
+            used += 1
+        else:
+            msg = mav.gps_raw_int_encode(i, 3, 402338000, -1116585000, 1500000, 100, 100, 0,
+                                         0, 10)
+            other += 1
+        out += msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+    return bytes(out), used, other
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_packets_split_anywhere_on_a_stream_are_each_decoded_or_filtered_once(seed: int) -> None:
+    rng = random.Random(seed)
+    data, used, other = _packets(rng, 60)
+    transport = _ByteStream()
+    cuts = sorted(rng.sample(range(1, len(data)), 25))
+    transport.chunks.extend(data[a:b] for a, b in zip([0, *cuts], [*cuts, len(data)],
+                                                      strict=True))
+    link = Link(transport, 1, home=Geodetic(40.2338, -111.6585, 1400.0))
+    try:
+        assert wait_until(lambda: link.counters.rx_messages + link.counters.rx_filtered
+                          >= used + other, 5.0)
+        counters = link.counters
+        assert (counters.rx_messages, counters.rx_filtered) == (used, other)
+        assert counters.rx_corrupt == counters.rx_unknown == 0
+        assert link.state is not None
+    finally:
+        link.close(hand_back=False)
+
+
+def test_a_corrupt_packet_of_an_unused_type_is_counted_corrupt_not_filtered() -> None:
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    bad = bytearray(mav.gps_raw_int_encode(0, 3, 1, 2, 3, 4, 5, 6, 7, 8).pack(mav))
+    bad[-3] ^= 0xFF
+    good = mav.gps_raw_int_encode(0, 3, 1, 2, 3, 4, 5, 6, 7, 8).pack(mav)
+    transport = _ByteStream()
+    transport.chunks.append(bytes(bad) + bytes(good))
+    link = Link(transport, 1, home=Geodetic(40.2338, -111.6585, 1400.0))
+    try:
+        assert wait_until(lambda: link.counters.rx_filtered >= 1, 5.0)
+        assert link.counters.rx_corrupt == 1
+    finally:
+        link.close(hand_back=False)

@@ -48,7 +48,14 @@ from companion.link.guidance import (
     course_speed_command,
     local_ned_target,
 )
-from companion.link.link import Link, LinkConfig, LinkError, SetpointSource, TrackingError
+from companion.link.link import (
+    Link,
+    LinkConfig,
+    LinkError,
+    SetpointSource,
+    TrackingError,
+    telemetry_intervals_s,
+)
 from companion.link.params import (
     AutopilotLimits,
     LimitsError,
@@ -105,4 +112,5 @@ __all__ = [
     "read_limits",
     "read_params",
     "start",
+    "telemetry_intervals_s",
 ]

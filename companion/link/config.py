@@ -31,6 +31,10 @@ class LinkConfig:
         Companion HEARTBEATs per second (of the faster of host and autopilot time).
     telemetry_hz : float
         Rate requested (MAV_CMD_SET_MESSAGE_INTERVAL) for position and attitude.
+    telemetry_max_host_hz : float
+        ... but at most this many per host second (a SITL at speed-up S runs every stream S
+        times faster in host time; ``inf``: no bound). The arrival on a radar boundary is
+        interpolated between the samples, so fewer cost no accuracy there.
     link_timeout_s : float
         Host seconds without an autopilot HEARTBEAT before LINK_LOST.
     stall_timeout_s, stall_min_host_s : float
@@ -67,6 +71,7 @@ class LinkConfig:
     max_host_rate_hz: float = 200.0
     heartbeat_hz: float = 1.0
     telemetry_hz: float = 10.0
+    telemetry_max_host_hz: float = 25.0
     link_timeout_s: float = 3.0
     stall_timeout_s: float = 1.0
     stall_min_host_s: float = 0.5

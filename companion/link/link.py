@@ -38,7 +38,19 @@ In
     origin), ATTITUDE, VFR_HUD, HOME_POSITION, COMMAND_ACK, STATUSTEXT, PARAM_VALUE. Only
     packets of system ``sysid``, component ``autopilot_component`` are accepted; anything
     else -- other systems, bad CRC, random bytes, unknown ids, unsigned packets while
-    signing is on -- is dropped and counted (:attr:`Link.counters`), never raised.
+    signing is on -- is dropped and counted (:attr:`Link.counters`), never raised. A
+    well-formed MAVLink 2 packet of any other type is dropped from its header and CRC
+    alone, before pymavlink decodes it (``rx_filtered``; with signing on every packet is
+    decoded, so that an unsigned one is counted as refused).
+
+    The streams are asked for with MAV_CMD_SET_MESSAGE_INTERVAL
+    (:func:`telemetry_intervals_s`): the pose (GLOBAL_POSITION_INT, ATTITUDE) at
+    ``telemetry_hz`` of autopilot time but at most ``telemetry_max_host_hz`` of host time
+    (a SITL at speed-up S would otherwise send ``S * telemetry_hz`` per host second), the
+    slow ones (SYSTEM_TIME, SYS_STATUS, VFR_HUD, LOCAL_POSITION_NED: clock offset, pre-arm,
+    airspeed, the constant local origin) at most ``_SLOW_MAX_HOST_HZ``. They are asked for
+    again when the clock's rate has moved by more than ``_RATE_REQUEST_FACTOR`` from the
+    one they were computed for, and after a link loss.
 Out
     Setpoints from ``source(t_s)`` at ``rate_hz`` per autopilot second (default 20 Hz, at
     most ``max_host_rate_hz`` per host second):
@@ -90,6 +102,7 @@ from typing import Any, Self
 
 import msgspec
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from pymavlink.generator.mavcrc import x25crc
 
 from companion.link.clock import MissionClock
 from companion.link.config import LinkConfig, LinkError
@@ -123,7 +136,8 @@ from companion.link.telemetry import (
 )
 from companion.link.transport import Transport, open_transport
 
-__all__ = ["Link", "LinkConfig", "LinkError", "SetpointSource", "TrackingError"]
+__all__ = ["Link", "LinkConfig", "LinkError", "SetpointSource", "TrackingError",
+           "telemetry_intervals_s"]
 
 log = logging.getLogger(__name__)
 
@@ -146,6 +160,49 @@ _RECENT_STATES = 2048  # states kept for states_since (minutes of telemetry at 1
 _MODE_GIVE_UP_S = 15.0
 #: Host seconds between two set_mode attempts the autopilot answered TEMPORARILY_REJECTED.
 _MODE_REJECTED_RETRY_S = 0.2
+#: Host rate cap of the slow telemetry streams (clock offset, pre-arm, airspeed, origin).
+_SLOW_MAX_HOST_HZ = 2.0
+#: The streams are asked for again when the clock's rate moved by more than this factor.
+_RATE_REQUEST_FACTOR = 1.5
+_V2_MARKER = mavlink2.PROTOCOL_MARKER_V2
+_V2_MIN_LEN = mavlink2.HEADER_LEN_V2 + 2  # header and CRC, empty payload
+_SIGNED = mavlink2.MAVLINK_IFLAG_SIGNED
+
+
+def telemetry_intervals_s(config: LinkConfig, flavour: Flavour,
+                          rate: float) -> dict[int, float]:
+    """Message id -> the interval (autopilot seconds) the link asks for, at clock ``rate``.
+
+    Each stream runs at its rate of autopilot time, bounded in host time: at ``rate``
+    autopilot seconds per host second, an interval is at least ``rate / cap`` (cap
+    ``config.telemetry_max_host_hz`` for the pose, ``_SLOW_MAX_HOST_HZ`` for the others).
+
+    Examples
+    --------
+    >>> cfg = LinkConfig(telemetry_hz=10.0, telemetry_max_host_hz=25.0)
+    >>> ivs = telemetry_intervals_s(cfg, Flavour.PX4, 10.0)
+    >>> ivs[mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT]  # 2.5 Hz of a speed-up-10 SITL
+    0.4
+    >>> telemetry_intervals_s(cfg, Flavour.PX4, 1.0)[mavlink2.MAVLINK_MSG_ID_ATTITUDE]
+    0.1
+    """
+    rate = max(rate, 1e-3)
+
+    def interval(hz: float, cap_host_hz: float) -> float:
+        return max(1.0 / hz, rate / cap_host_hz)
+
+    pose = interval(config.telemetry_hz, config.telemetry_max_host_hz)
+    return {
+        mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: pose,
+        mavlink2.MAVLINK_MSG_ID_ATTITUDE: pose,  # turn rate and yaw for the next position
+        mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME: interval(1.0, _SLOW_MAX_HOST_HZ),
+        mavlink2.MAVLINK_MSG_ID_SYS_STATUS: interval(1.0, _SLOW_MAX_HOST_HZ),
+        mavlink2.MAVLINK_MSG_ID_VFR_HUD: interval(2.0, _SLOW_MAX_HOST_HZ),
+        # PX4: the local origin (constant, smoothed over samples); ArduPilot: not used, and
+        # asked for slowly so that it is not streamed at its default rate
+        mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: interval(
+            1.0 if flavour is not Flavour.ARDUPILOT else 0.2, _SLOW_MAX_HOST_HZ),
+    }
 
 
 @dataclass
@@ -207,6 +264,7 @@ class Link:
         self._local_origin_en: tuple[float, float] | None = None
         self._last_hb_host_s: float | None = None
         self._lost = False
+        self._telemetry_rate: float | None = None  # the clock rate the streams were asked for
         self._mode_request: _ModeRequest | None = None
         self._closing = threading.Event()
         self._handlers: dict[int, Callable[[Any, float], None]] = {
@@ -222,6 +280,7 @@ class Link:
             mavlink2.MAVLINK_MSG_ID_STATUSTEXT: self._on_statustext,
             mavlink2.MAVLINK_MSG_ID_PARAM_VALUE: self._on_param_value,
         }
+        self._frame_ids = frozenset(self._handlers)  # decoded; other types are filtered
         self._io_thread = threading.Thread(target=self._io_loop, name=f"link-io-{url or sysid}",
                                            daemon=True)
         self._streamer = SetpointStreamer(self, monotonic=monotonic)
@@ -636,23 +695,26 @@ class Link:
             mavlink2.MAV_STATE_ACTIVE))
 
     def _request_telemetry(self) -> None:
-        hz = self.config.telemetry_hz
-        wanted = {
-            mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: hz,
-            mavlink2.MAVLINK_MSG_ID_ATTITUDE: hz,
-            mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME: 2.0,
-            mavlink2.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-            mavlink2.MAVLINK_MSG_ID_VFR_HUD: 2.0,
-        }
-        if self._flavour_or_generic() is not Flavour.ARDUPILOT:
-            wanted[mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED] = hz
-        for msg_id, rate in wanted.items():
+        rate = self.clock.rate if self.clock.rate_known else 1.0
+        self._telemetry_rate = rate
+        intervals = telemetry_intervals_s(self.config, self._flavour_or_generic(), rate)
+        for msg_id, interval_s in intervals.items():
             self.send(self._tx.command_long_encode(
                 self.sysid, self.config.autopilot_component,
-                mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 1e6 / rate, 0, 0, 0, 0, 0))
+                mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, interval_s * 1e6, 0, 0, 0, 0,
+                0))
         self.send(self._tx.command_long_encode(
             self.sysid, self.config.autopilot_component, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
             mavlink2.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0))
+
+    def _check_telemetry_rate(self) -> None:
+        """Ask for the streams again when the clock's rate left the band they were set for."""
+        asked = self._telemetry_rate
+        if asked is None or self._lost or not self.clock.rate_known:
+            return
+        ratio = max(self.clock.rate, 1e-3) / asked
+        if not 1.0 / _RATE_REQUEST_FACTOR <= ratio <= _RATE_REQUEST_FACTOR:
+            self._request_telemetry()
 
     # ==================================================================================
     # I/O thread
@@ -693,6 +755,10 @@ class Link:
             self._parse(data, self._monotonic())
 
     def _parse(self, data: bytes, host_s: float) -> None:
+        if self._rx.buf_len() == 0:
+            data = self._take_frames(data, host_s)
+            if not data:
+                return
         try:
             msgs = self._rx.parse_buffer(data) or []
         except Exception:  # robust parsing should not raise; count it if it does
@@ -704,6 +770,46 @@ class Link:
             self._drop_partial()
         for msg in msgs:
             self._accept(msg, host_s)
+
+    def _take_frames(self, data: bytes, host_s: float) -> bytes:
+        """Handle the whole MAVLink 2 packets at the start of ``data``; the rest is returned.
+
+        A packet of a type the link uses is decoded directly (pymavlink's ``decode``: CRC,
+        signature, fields), one of another type with a valid CRC is dropped undecoded
+        (``rx_filtered``). At the first byte that does not start a whole, well-flagged
+        packet of a known type the rest is left to pymavlink's parser (it resynchronises
+        and counts what is wrong), as it is when signing is on.
+        """
+        i, n = 0, len(data)
+        wanted, decode_all = self._frame_ids, self.signing
+        filtered = 0
+        while n - i >= _V2_MIN_LEN and data[i] == _V2_MARKER:
+            flags = data[i + 2]
+            if flags & ~_SIGNED:
+                break
+            end = i + _V2_MIN_LEN + data[i + 1] + (
+                mavlink2.MAVLINK_SIGNATURE_BLOCK_LEN if flags & _SIGNED else 0)
+            if end > n:
+                break
+            msg_id = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+            if msg_id in wanted or decode_all:
+                try:
+                    msg = self._rx.decode(bytearray(data[i:end]))
+                except mavlink2.MAVError as exc:
+                    msg = mavlink2.MAVLink_bad_data(bytearray(data[i:end]), exc.message)
+                self._accept(msg, host_s)
+            else:
+                cls = mavlink2.mavlink_map.get(msg_id)
+                crc_at = i + mavlink2.HEADER_LEN_V2 + data[i + 1]
+                if cls is None or (data[crc_at] | data[crc_at + 1] << 8) != x25crc(
+                        data[i + 1:crc_at] + bytes((cls.crc_extra,))).crc:
+                    break  # unknown or corrupt: pymavlink's parser counts it
+                filtered += 1
+            i = end
+        if filtered:
+            with self._lock:
+                self._counters.rx_filtered += filtered
+        return data[i:]
 
     def _drop_partial(self) -> None:
         self._rx.buf = bytearray()
@@ -723,6 +829,9 @@ class Link:
                 return
             if msg_id == mavlink2.MAVLINK_MSG_ID_UNKNOWN:
                 self._counters.rx_unknown += 1
+                return
+            if msg_id not in self._frame_ids:  # decoded by pymavlink's parser after all
+                self._counters.rx_filtered += 1
                 return
             if (msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT
                     and msg.get_srcComponent() == self.config.autopilot_component
@@ -755,6 +864,7 @@ class Link:
                         sysid, flavour.title)
 
     def _periodic(self, host_s: float) -> None:
+        self._check_telemetry_rate()
         self._check_link(host_s)
         self._check_stream()
         self._service_mode_request(host_s)
@@ -851,11 +961,9 @@ class Link:
         state = vehicle_state_from_global_position(
             t_s=self.clock.to_unix_s(msg.time_boot_ms), lat_e7=msg.lat, lon_e7=msg.lon,
             alt_mm=msg.alt, relative_alt_mm=msg.relative_alt, vx_cms=msg.vx, vy_cms=msg.vy,
-            vz_cms=msg.vz, hdg_cdeg=msg.hdg, home=self._home)
-        if msg.hdg == 65535 and self._heading_att_rad is not None:
-            state = msgspec.structs.replace(state, heading_rad=self._heading_att_rad)
-        state = msgspec.structs.replace(state, airspeed_mps=self._airspeed_mps,
-                                        turn_rate_rad_s=self._turn_rate_rad_s)
+            vz_cms=msg.vz, hdg_cdeg=msg.hdg, home=self._home,
+            heading_fallback_rad=self._heading_att_rad, airspeed_mps=self._airspeed_mps,
+            turn_rate_rad_s=self._turn_rate_rad_s)
         with self._lock:
             self._state = state
             self._recent.append(state)

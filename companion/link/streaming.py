@@ -330,12 +330,18 @@ class SetpointStreamer:
                                     state.turn_rate_rad_s, dt)
 
     def _predicted_position(self) -> tuple[float, float] | None:
-        """The vehicle's ENU position now, dead-reckoned from its last state (<= 1 s)."""
+        """The vehicle's ENU position now, dead-reckoned from its last state (<= 1 s) along
+        the arc of its turn rate (the telemetry may be a few samples per autopilot second)."""
         state = self._host.state
         if state is None:
             return None
         dt = min(max(self._host.clock.now() - state.t_s, 0.0), 1.0)
-        return (state.east_m + state.vel_east_mps * dt, state.north_m + state.vel_north_mps * dt)
+        ve, vn, w = state.vel_east_mps, state.vel_north_mps, state.turn_rate_rad_s
+        if math.isfinite(w) and abs(w * dt) > 1e-6:
+            along, side = math.sin(w * dt) / w, (1.0 - math.cos(w * dt)) / w
+        else:
+            along, side = dt, 0.0
+        return (state.east_m + ve * along - vn * side, state.north_m + vn * along + ve * side)
 
     def _record_tracking(self, sp: SetpointLike) -> None:
         pos = self._predicted_position()

@@ -4,10 +4,10 @@ Contract
 --------
 Everything the link reads from the autopilot lands in one of these frozen msgspec Structs:
 
-- :class:`VehicleState` -- pose and velocity, ENU metres from the *mission* home (pymap3d,
-  WGS-84), ENU headings in radians (0 = east, counter-clockwise), speeds in m/s, stamped
-  ``t_s`` on the :class:`~companion.link.clock.MissionClock` timescale (the autopilot's Unix
-  time) from the message's own ``time_boot_ms``;
+- :class:`VehicleState` -- pose and velocity, ENU metres from the *mission* home (WGS-84,
+  :mod:`companion.geodesy`), ENU headings in radians (0 = east, counter-clockwise), speeds
+  in m/s, stamped ``t_s`` on the :class:`~companion.link.clock.MissionClock` timescale (the
+  autopilot's Unix time) from the message's own ``time_boot_ms``;
 - :class:`AutopilotStatus` -- flavour, armed, mode (number and name), pre-arm health;
 - :class:`ParamValue` -- one PARAM_VALUE: the parameter's name (param_id without its NUL
   padding), its value decoded for the flavour's encoding, type, index and arrival (host s);
@@ -19,10 +19,11 @@ The conversion functions are pure: a decoded pymavlink message's fields in, a St
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import msgspec
-import pymap3d
 
+from companion.geodesy import LocalFrame
 from companion.link.flavour import Flavour, decode_param_value
 from companion.link.guidance import ned_yaw_to_enu_heading
 
@@ -101,6 +102,8 @@ class LinkCounters(msgspec.Struct):
     rx_corrupt: int = 0  # bad CRC, bad prefix, bad length, undecodable: dropped
     rx_unsigned_refused: int = 0  # unsigned or badly signed while signing is on: dropped
     rx_unknown: int = 0  # valid framing, message id not in the dialect: dropped
+    rx_filtered: int = 0  # valid packet (any system) of a type the link does not use:
+    # dropped before decoding (only its header and CRC are read)
     tx_messages: int = 0
     tx_setpoints: int = 0
     acks_refused: int = 0  # COMMAND_ACK with a result other than ACCEPTED / IN_PROGRESS
@@ -118,22 +121,32 @@ def vehicle_state_from_global_position(
     vz_cms: int,
     hdg_cdeg: int,
     home: Geodetic,
+    heading_fallback_rad: float | None = None,
+    airspeed_mps: float = math.nan,
+    turn_rate_rad_s: float = math.nan,
 ) -> VehicleState:
-    """A :class:`VehicleState` from GLOBAL_POSITION_INT fields (NED velocities, cm/s)."""
+    """A :class:`VehicleState` from GLOBAL_POSITION_INT fields (NED velocities, cm/s).
+
+    Without a heading (``hdg`` 65535) the state's heading is ``heading_fallback_rad`` (the
+    ATTITUDE yaw), else its course. ``airspeed_mps`` (VFR_HUD) and ``turn_rate_rad_s``
+    (ATTITUDE) are carried as given. The ENU position is that of pymap3d's
+    ``geodetic2enu`` (to well below a millimetre), computed in plain ``math`` about a frame
+    kept per home: this runs for every position message.
+    """
     lat, lon, alt = lat_e7 * 1e-7, lon_e7 * 1e-7, alt_mm * 1e-3
-    east, north, up = pymap3d.geodetic2enu(lat, lon, alt, home.lat_deg, home.lon_deg, home.alt_m)
+    east, north, up = _frame(home).geodetic_to_enu(lat, lon, alt)
     v_north, v_east, v_up = vx_cms * 0.01, vy_cms * 0.01, -vz_cms * 0.01
     ground_speed = math.hypot(v_east, v_north)
     course = math.atan2(v_north, v_east)
     if hdg_cdeg == _UINT16_MAX:
-        heading = course
+        heading = course if heading_fallback_rad is None else heading_fallback_rad
     else:
         heading = ned_yaw_to_enu_heading(math.radians(hdg_cdeg * 0.01))
     return VehicleState(
         t_s=t_s,
-        east_m=float(east),
-        north_m=float(north),
-        up_m=float(up),
+        east_m=east,
+        north_m=north,
+        up_m=up,
         altitude_rel_m=relative_alt_mm * 1e-3,
         heading_rad=heading,
         course_rad=course,
@@ -144,7 +157,14 @@ def vehicle_state_from_global_position(
         lat_deg=lat,
         lon_deg=lon,
         alt_msl_m=alt,
+        airspeed_mps=airspeed_mps,
+        turn_rate_rad_s=turn_rate_rad_s,
     )
+
+
+@lru_cache(maxsize=8)
+def _frame(home: Geodetic) -> LocalFrame:
+    return LocalFrame(home.lat_deg, home.lon_deg, home.alt_m)
 
 
 def param_value_from_message(*, param_id: str | bytes, param_value: float, param_type: int,

@@ -53,7 +53,7 @@ import logging
 import math
 import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,7 +64,7 @@ import numpy as np
 from companion.epoch.pipeline import CostTable, EpochPlanner, Threats, unreachable_targets
 from companion.epoch.plan import VehicleStart
 from companion.files import write_json_atomic
-from companion.geometry import heading_rad_to_compass_deg
+from companion.geometry import circle_entry_time, heading_rad_to_compass_deg
 from companion.mission import Mission
 from companion.trajectory import Setpoint
 from companion.vehicle.channel import Channel
@@ -165,7 +165,7 @@ class Agent:
         self._exclude: set[str] = set()  # targets left out of the next table (failed teams)
         self._pose: dict[str, float] = {}
         self._last_status_wall = 0.0
-        self._prev_pos: tuple[float, float, float] | None = None
+        self._prev_state: Any = None  # the telemetry state before the current one
         self._last_state_t = -math.inf
         self._stop_reason: str | None = None
         self._control_lost: str | None = None  # the autopilot took control back: why
@@ -453,20 +453,20 @@ class Agent:
         return False
 
     def _check_arrival(self, state: Any) -> None:
-        """Detect the crossing of the radar boundary of the target flown to right now."""
-        prev = self._prev_pos
-        self._prev_pos = (state.t_s, state.east_m, state.north_m)
+        """Detect the crossing of the radar boundary of the target flown to right now: its
+        time interpolated between the states before and after it (with their velocities)."""
+        prev, self._prev_state = self._prev_state, state
         target, tot = self._leg_at(state.t_s)
         if target is None or target in self.arrivals or prev is None:
             return
         tgt = next(t for t in self.mission.targets if t.id == target)
-        c = np.asarray(tgt.position_m, dtype=float)
-        r = tgt.radar_radius_m
-        if math.hypot(state.east_m - c[0], state.north_m - c[1]) > r:
+        c = (float(tgt.position_m[0]), float(tgt.position_m[1]))
+        if math.hypot(state.east_m - c[0], state.north_m - c[1]) > tgt.radar_radius_m:
             return
-        d0 = math.hypot(prev[1] - c[0], prev[2] - c[1])
-        s = 1.0 if d0 <= r else _crossing_fraction(prev[1:], (state.east_m, state.north_m), c, r)
-        t_arr = prev[0] + s * (state.t_s - prev[0])
+        t_arr = circle_entry_time(
+            prev.t_s, (prev.east_m, prev.north_m), _velocity(prev),
+            state.t_s, (state.east_m, state.north_m), _velocity(state),
+            c, tgt.radar_radius_m)
         self.arrivals[target] = t_arr
         track = self.record.track
         if not track.t_s or track.t_s[-1] < state.t_s:
@@ -859,12 +859,5 @@ class Agent:
             write_json_atomic(self.cfg.out_dir / "vehicles" / f"{self.me}.json", self.report())
 
 
-def _crossing_fraction(p0: Sequence[float], p1: Sequence[float], c: np.ndarray, r: float) -> float:
-    """Fraction along p0 -> p1 where the segment enters the circle (p0 outside, p1 inside)."""
-    d = np.asarray(p1, dtype=float) - np.asarray(p0, dtype=float)
-    f = np.asarray(p0, dtype=float) - c
-    a, b, cc = float(d @ d), 2.0 * float(f @ d), float(f @ f) - r * r
-    if a == 0.0:
-        return 1.0
-    disc = max(b * b - 4.0 * a * cc, 0.0)
-    return float(np.clip((-b - math.sqrt(disc)) / (2.0 * a), 0.0, 1.0))
+def _velocity(state: Any) -> tuple[float, float]:
+    return float(state.vel_east_mps), float(state.vel_north_mps)

@@ -17,6 +17,9 @@ Options (units in names)::
     --threat-source ID       a non-vehicle sender whose threat reports are accepted
                              (repeatable; default "sensor", the ``companion sensor`` service)
     --state-period-s S       mission seconds between state samples on Zenoh (default 1)
+    --telemetry-max-host-hz H  position and attitude at 10 Hz of autopilot time but at most
+                             H per host second (default 25; 0: unbounded): a SITL at
+                             speed-up S would send 10 S per second
     --signing-key FILE       MAVLink 2 signing (unsigned packets are then refused)
     --out DIR                DIR/vehicles/ID.json (report), ID.status.json, DIR/rrd/ID.rrd
     --recording-id RID       rerun recording id shared by every process of one mission
@@ -106,6 +109,13 @@ def register(sub: Any) -> None:
         "then competes with the setpoint stream)",
     )
     p.add_argument(
+        "--telemetry-max-host-hz",
+        type=float,
+        default=LinkConfig.telemetry_max_host_hz,
+        metavar="H",
+        help="most position/attitude messages per host second (0: unbounded)",
+    )
+    p.add_argument(
         "--clock-offset-s",
         type=float,
         default=0.0,
@@ -120,6 +130,14 @@ def _finite_offset(offset_s: float) -> float:
     if not math.isfinite(offset_s):
         raise MissionError("(command line)", "--clock-offset-s", offset_s, "must be finite")
     return float(offset_s)
+
+
+def _host_rate_cap(hz: float) -> float:
+    if hz == 0.0:
+        return math.inf
+    if not hz > 0.0:
+        raise MissionError("(command line)", "--telemetry-max-host-hz", hz, "must be >= 0")
+    return float(hz)
 
 
 def _sysid(text: str) -> int:
@@ -230,6 +248,9 @@ def run(args: argparse.Namespace) -> int:
     home = Geodetic(
         mission.mission.home.lat_deg, mission.mission.home.lon_deg, mission.mission.home.alt_m
     )
+    if args.out is not None:
+        # rerun's import holds the GIL for seconds: done before the link's threads run
+        import companion.log  # noqa: F401
     link = FlightLink.open(
         args.mavlink,
         args.sysid,
@@ -238,6 +259,7 @@ def run(args: argparse.Namespace) -> int:
         signing_key=key,
         config=LinkConfig(
             rate_hz=mission.link.setpoint_rate_hz,
+            telemetry_max_host_hz=_host_rate_cap(args.telemetry_max_host_hz),
             clock_offset_s=_finite_offset(args.clock_offset_s),
             guidance=GuidanceConfig(
                 speed_min_mps=uav.speed_min_mps,

@@ -1,0 +1,264 @@
+"""CPU cost of the companion per vehicle while flying, and of its per-message telemetry path.
+
+1. ``flight``: flies ``MISSION`` once with ``companion run --speedup S --flavor F`` and samples
+   ``/proc/<pid>/stat`` (utime + stime) of every process of the run: each ``companion fly``
+   (its own CPU, not its planning worker's, which is listed apart), the SITL and the sensor.
+   Prints CPU % of one core over each process's life, and the flight figures of the report
+   (per-target spread and TOT error, cross-track max, the SITL's setpoint gap and effective
+   speed-up).
+2. ``parse``: the link's receive path on a recorded telemetry byte stream (every message type
+   the bundled SITL sends, at the SITL's default rates), messages per second handled by
+   ``Link._parse`` with the message-id pre-filter (the companion's path) and without it
+   (every packet decoded by pymavlink first: the old path), in the same process.
+
+Usage::
+
+    python tools/bench_companion.py flight [--mission missions/case_study.toml]
+        [--speedup 10] [--flavor px4|ardupilot] [--out DIR] [--fly-arg=--legacy-telemetry]
+    python tools/bench_companion.py parse [--seconds 5] [--speedup 10] [--repeat 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+_TICK = os.sysconf("SC_CLK_TCK")
+
+
+@dataclass
+class _Proc:
+    pid: int
+    role: str
+    first_host_s: float
+    last_host_s: float
+    cpu_s: float = 0.0
+    first_cpu_s: float = 0.0
+    children: set[int] = field(default_factory=set)
+
+
+def _stat(pid: int) -> tuple[int, float] | None:
+    """(parent pid, utime + stime in s) of ``pid``, or None when it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(")") + 2:].split()
+    return int(fields[1]), (int(fields[11]) + int(fields[12])) / _TICK
+
+
+def _cmdline(pid: int) -> list[str]:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace").split("\0")
+    except OSError:
+        return []
+
+
+def _role(argv: list[str], parent_role: str | None) -> str | None:
+    if parent_role is not None and parent_role.startswith("fly "):
+        return f"worker {parent_role[4:]}"
+    for sub in ("fly", "sitl", "sensor"):
+        if sub in argv:
+            if sub == "fly" and "--uav" in argv:
+                return f"fly {argv[argv.index('--uav') + 1]}"
+            return sub
+    return None
+
+
+def _sample(root: int, procs: dict[int, _Proc]) -> None:
+    now = time.monotonic()
+    parents: dict[int, int] = {}
+    cpus: dict[int, float] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            st = _stat(int(entry))
+            if st is not None:
+                parents[int(entry)], cpus[int(entry)] = st
+    # descendants of the runner, parents first
+    todo, seen = [root], {root}
+    while todo:
+        pid = todo.pop()
+        for child, parent in parents.items():
+            if parent == pid and child not in seen:
+                seen.add(child)
+                todo.append(child)
+                known = procs.get(child)
+                if known is None:
+                    parent_proc = procs.get(pid)
+                    role = _role(_cmdline(child), parent_proc.role if parent_proc else None)
+                    if role is None:
+                        continue
+                    procs[child] = _Proc(child, role, now, now, cpus[child], cpus[child])
+                else:
+                    known.last_host_s, known.cpu_s = now, cpus[child]
+
+
+def flight(args: argparse.Namespace) -> int:
+    out = args.out or Path(tempfile.mkdtemp(prefix="bench_companion_"))
+    cmd = [sys.executable, "-m", "companion.cli", "run", str(args.mission), "--speedup",
+           str(args.speedup), "--flavor", args.flavor, "--out", str(out)]
+    if args.fly_arg:
+        cmd += ["--fly-cmd", " ".join([sys.executable, "-m", "companion.cli", "fly",
+                                        *args.fly_arg])]
+    print(" ".join(cmd), flush=True)
+    procs: dict[int, _Proc] = {}
+    t0 = time.monotonic()
+    with subprocess.Popen(cmd, stdout=subprocess.DEVNULL if args.quiet else None) as run:
+        while run.poll() is None:
+            _sample(run.pid, procs)
+            time.sleep(0.25)
+    wall = time.monotonic() - t0
+    print(f"\nexit {run.returncode}, {wall:.1f} s wall")
+    _print_cpu(procs)
+    report = out / "report.json"
+    if report.exists():
+        _print_flight(json.loads(report.read_text()))
+    return run.returncode
+
+
+def _print_cpu(procs: dict[int, _Proc]) -> None:
+    print(f"{'process':<14}{'life s':>8}{'cpu s':>8}{'% core':>8}")
+    fly = []
+    for p in sorted(procs.values(), key=lambda p: p.role):
+        life = max(p.last_host_s - p.first_host_s, 1e-9)
+        pct = 100.0 * (p.cpu_s - p.first_cpu_s) / life
+        if p.role.startswith("fly "):
+            fly.append(pct)
+        print(f"{p.role:<14}{life:8.1f}{p.cpu_s:8.2f}{pct:8.1f}")
+    if fly:
+        print(f"fly mean: {sum(fly) / len(fly):.1f} % of a core per vehicle")
+
+
+def _print_flight(rep: dict[str, Any]) -> None:
+    print(f"status {rep.get('status')}")
+    for tid, t in sorted((rep.get("targets") or {}).items()):
+        err = t.get("tot_error_s") or {}
+        worst = max((abs(v) for v in err.values()), default=float("nan"))
+        spread = t.get("spread_s")
+        print(f"  {tid}: spread_s {spread if spread is None else round(spread, 3)}"
+              f"  max|tot_error_s| {worst:.3f}")
+    for uid, v in sorted((rep.get("vehicles") or {}).items()):
+        print(f"  {uid}: cross_track_max_m {v.get('cross_track_max_m')}")
+    print(f"  sitl: {json.dumps(rep.get('sitl'))}")
+
+
+class _Silent:
+    """A transport with nothing to read: the benchmark feeds the link's parser itself."""
+
+    datagram = True
+
+    def fileno(self) -> int | None:
+        return None
+
+    def recv(self) -> bytes:
+        return b""
+
+    def write(self, data: bytes) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def record_stream(seconds: float, speedup: float) -> list[bytes]:
+    """The datagrams one vehicle of the bundled SITL (PX4, airborne) sends in ``seconds``
+    (host) to a client that asked for nothing: every stream at its default rate."""
+    import socket
+
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    from sim.server import SitlConfig, SitlServer
+
+    cfg = SitlConfig(vehicles=1, flavor="px4", base_port=0, tcp_base_port=None,
+                     speedup=speedup, airborne=True)
+    out: list[bytes] = []
+    with SitlServer(cfg).running() as srv:
+        ep = srv.endpoints[0]
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.settimeout(0.05)
+        mav = mavlink2.MAVLink(None, srcSystem=ep.sysid, srcComponent=191)
+        hb = bytes(mav.heartbeat_encode(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+                                        mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(mav))
+        end, next_hb = time.monotonic() + seconds, 0.0
+        while time.monotonic() < end:
+            if time.monotonic() >= next_hb:
+                sock.sendto(hb, (ep.host, ep.udp_port))
+                next_hb = time.monotonic() + 0.5
+            try:
+                out.append(sock.recv(65536))
+            except TimeoutError:
+                continue
+        sock.close()
+    return out
+
+
+def parse(args: argparse.Namespace) -> int:
+    """Messages per second through the link's receive path, new (pre-filter) and old."""
+    from companion.link import Geodetic, Link
+
+    data = record_stream(args.seconds, args.speedup)
+    n_bytes = sum(len(d) for d in data)
+    home = Geodetic(40.2338, -111.6585, 1400.0)
+
+    def old(link: Link, d: bytes, host_s: float) -> None:
+        for msg in link._rx.parse_buffer(d) or []:  # noqa: SLF001 -- the path replaced
+            link._accept(msg, host_s)  # noqa: SLF001
+
+    def new(link: Link, d: bytes, host_s: float) -> None:
+        link._parse(d, host_s)  # noqa: SLF001
+
+    results = {}
+    for name, path in (("old: pymavlink decodes every packet", old),
+                       ("new: filtered by id, decoded directly", new)):
+        best = float("inf")
+        for _ in range(args.repeat):
+            link = Link(_Silent(), 1, home=home)
+            try:
+                t0 = time.perf_counter()
+                for d in data:
+                    path(link, d, time.monotonic())
+                best = min(best, time.perf_counter() - t0)
+                counters = link.counters
+            finally:
+                link.close(hand_back=False)
+        total = counters.rx_messages + counters.rx_filtered
+        results[name] = total / best
+        print(f"{name:<40} {total} messages ({counters.rx_filtered} of unused types) "
+              f"in {best * 1e3:.1f} ms: {total / best:,.0f} messages/s")
+    old_rate, new_rate = results.values()
+    print(f"stream: {len(data)} datagrams, {n_bytes} bytes ({args.seconds} s host of one "
+          f"vehicle at speed-up {args.speedup:g}); new/old {new_rate / old_rate:.2f}x")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    sub = p.add_subparsers(dest="what", required=True)
+    f = sub.add_parser("flight")
+    f.add_argument("--mission", type=Path, default=Path("missions/case_study.toml"))
+    f.add_argument("--speedup", type=float, default=10.0)
+    f.add_argument("--flavor", choices=("px4", "ardupilot"), default="px4")
+    f.add_argument("--out", type=Path, default=None)
+    f.add_argument("--fly-arg", action="append", default=[],
+                   help="extra argument of every companion fly (repeatable)")
+    f.add_argument("--quiet", action="store_true", help="hide the run's own output")
+    f.set_defaults(func=flight)
+    q = sub.add_parser("parse")
+    q.add_argument("--seconds", type=float, default=5.0, help="host seconds recorded")
+    q.add_argument("--speedup", type=float, default=10.0)
+    q.add_argument("--repeat", type=int, default=5)
+    q.set_defaults(func=parse)
+    args = p.parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
