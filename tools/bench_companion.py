@@ -1,11 +1,13 @@
 """CPU cost of the companion per vehicle while flying, and of its per-message telemetry path.
 
-1. ``flight``: flies ``MISSION`` once with ``companion run --speedup S --flavor F`` and samples
+1. ``flight``: flies ``MISSION`` with ``companion run --speedup S --flavor F`` and samples
    ``/proc/<pid>/stat`` (utime + stime) of every process of the run: each ``companion fly``
    (its own CPU, not its planning worker's, which is listed apart), the SITL and the sensor.
-   Prints CPU % of one core over each process's life, and the flight figures of the report
-   (per-target spread and TOT error, cross-track max, the SITL's setpoint gap and effective
-   speed-up).
+   Prints CPU % of one core over each process's life and over its steady middle (30-80 %
+   of its life: flying), and the flight figures of the report (per-target spread and TOT
+   error, cross-track max, the SITL's setpoint gap and effective speed-up). With
+   ``--baseline-tree DIR`` the code in DIR (an export of the base branch) flies the same
+   mission first, one flight after the other, and the two steady figures are compared.
 2. ``parse``: the link's receive path on a recorded telemetry byte stream (every message type
    the bundled SITL sends, at the SITL's default rates), messages per second handled by
    ``Link._parse`` with the message-id pre-filter (the companion's path) and without it
@@ -14,7 +16,8 @@
 Usage::
 
     python tools/bench_companion.py flight [--mission missions/case_study.toml]
-        [--speedup 10] [--flavor px4|ardupilot] [--out DIR] [--fly-arg=--legacy-telemetry]
+        [--speedup 10] [--flavor px4|ardupilot] [--out DIR] [--baseline-tree DIR]
+        [--fly-arg=--telemetry-max-host-hz=0]
     python tools/bench_companion.py parse [--seconds 5] [--speedup 10] [--repeat 5]
 """
 
@@ -38,11 +41,15 @@ _TICK = os.sysconf("SC_CLK_TCK")
 class _Proc:
     pid: int
     role: str
-    first_host_s: float
-    last_host_s: float
-    cpu_s: float = 0.0
-    first_cpu_s: float = 0.0
-    children: set[int] = field(default_factory=set)
+    series: list[tuple[float, float]] = field(default_factory=list)  # (host s, cpu s)
+
+    def cpu_pct(self, lo: float = 0.0, hi: float = 1.0) -> tuple[float, float, float]:
+        """(life s, cpu s, % of a core) between fractions ``lo`` and ``hi`` of its life."""
+        (h0, _), (h1, _) = self.series[0], self.series[-1]
+        a = next(x for x in self.series if x[0] >= h0 + lo * (h1 - h0))
+        b = next(x for x in reversed(self.series) if x[0] <= h0 + hi * (h1 - h0))
+        span = max(b[0] - a[0], 1e-9)
+        return h1 - h0, b[1] - a[1], 100.0 * (b[1] - a[1]) / span
 
 
 def _stat(pid: int) -> tuple[int, float] | None:
@@ -82,59 +89,80 @@ def _sample(root: int, procs: dict[int, _Proc]) -> None:
             st = _stat(int(entry))
             if st is not None:
                 parents[int(entry)], cpus[int(entry)] = st
-    # descendants of the runner, parents first
-    todo, seen = [root], {root}
+    todo, seen = [root], {root}  # the runner's descendants, parents first
     while todo:
         pid = todo.pop()
         for child, parent in parents.items():
             if parent == pid and child not in seen:
                 seen.add(child)
                 todo.append(child)
-                known = procs.get(child)
-                if known is None:
+                if child not in procs:
                     parent_proc = procs.get(pid)
                     role = _role(_cmdline(child), parent_proc.role if parent_proc else None)
                     if role is None:
                         continue
-                    procs[child] = _Proc(child, role, now, now, cpus[child], cpus[child])
-                else:
-                    known.last_host_s, known.cpu_s = now, cpus[child]
+                    procs[child] = _Proc(child, role)
+                procs[child].series.append((now, cpus[child]))
+
+
+def fly_once(args: argparse.Namespace, tree: Path | None, out: Path) -> dict[str, Any]:
+    """One ``companion run`` of the code in ``tree`` (None: this one); prints and returns
+    the per-process CPU figures and the report."""
+    env = dict(os.environ)
+    if tree is not None:
+        env["PYTHONPATH"] = str(tree) + os.pathsep + env.get("PYTHONPATH", "")
+    cmd = [sys.executable, "-m", "companion.cli", "run", str(args.mission.resolve()),
+           "--speedup", str(args.speedup), "--flavor", args.flavor, "--out", str(out)]
+    if args.fly_arg:
+        cmd += ["--fly-cmd", " ".join([sys.executable, "-m", "companion.cli", "fly",
+                                        *args.fly_arg])]
+    print(f"== {tree or 'this tree'}: {' '.join(cmd)}", flush=True)
+    procs: dict[int, _Proc] = {}
+    t0 = time.monotonic()
+    with subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                          cwd=tree, env=env) as run:
+        while run.poll() is None:
+            _sample(run.pid, procs)
+            time.sleep(0.25)
+    print(f"exit {run.returncode}, {time.monotonic() - t0:.1f} s wall")
+    report = out / "report.json"
+    rep = json.loads(report.read_text()) if report.exists() else {}
+    fly = _print_cpu(procs)
+    if rep:
+        _print_flight(rep)
+    return {"fly_pct": fly, "report": rep}
 
 
 def flight(args: argparse.Namespace) -> int:
     out = args.out or Path(tempfile.mkdtemp(prefix="bench_companion_"))
-    cmd = [sys.executable, "-m", "companion.cli", "run", str(args.mission), "--speedup",
-           str(args.speedup), "--flavor", args.flavor, "--out", str(out)]
-    if args.fly_arg:
-        cmd += ["--fly-cmd", " ".join([sys.executable, "-m", "companion.cli", "fly",
-                                        *args.fly_arg])]
-    print(" ".join(cmd), flush=True)
-    procs: dict[int, _Proc] = {}
-    t0 = time.monotonic()
-    with subprocess.Popen(cmd, stdout=subprocess.DEVNULL if args.quiet else None) as run:
-        while run.poll() is None:
-            _sample(run.pid, procs)
-            time.sleep(0.25)
-    wall = time.monotonic() - t0
-    print(f"\nexit {run.returncode}, {wall:.1f} s wall")
-    _print_cpu(procs)
-    report = out / "report.json"
-    if report.exists():
-        _print_flight(json.loads(report.read_text()))
-    return run.returncode
+    runs = []
+    if args.baseline_tree is not None:
+        runs.append(("baseline", fly_once(args, args.baseline_tree.resolve(), out / "baseline")))
+    runs.append(("this tree", fly_once(args, None, out / "this")))
+    if len(runs) == 2:
+        (_, a), (_, b) = runs
+        print(f"fly steady % of a core per vehicle: baseline {a['fly_pct']:.1f}, this tree "
+              f"{b['fly_pct']:.1f} ({a['fly_pct'] / max(b['fly_pct'], 1e-9):.2f}x less)")
+    return 0 if all(r["report"].get("status") == "complete" for _, r in runs) else 1
 
 
-def _print_cpu(procs: dict[int, _Proc]) -> None:
-    print(f"{'process':<14}{'life s':>8}{'cpu s':>8}{'% core':>8}")
-    fly = []
+def _print_cpu(procs: dict[int, _Proc]) -> float:
+    """Prints CPU % of a core per process over its life and in its steady middle (30 % to
+    80 % of its life: flying, not starting or finishing); the fly processes' mean of the
+    latter is returned."""
+    print(f"{'process':<14}{'life s':>8}{'cpu s':>8}{'% life':>8}{'% steady':>10}")
+    steady = []
     for p in sorted(procs.values(), key=lambda p: p.role):
-        life = max(p.last_host_s - p.first_host_s, 1e-9)
-        pct = 100.0 * (p.cpu_s - p.first_cpu_s) / life
+        if len(p.series) < 4:
+            continue
+        life, cpu, pct = p.cpu_pct()
+        mid = p.cpu_pct(0.3, 0.8)[2]
         if p.role.startswith("fly "):
-            fly.append(pct)
-        print(f"{p.role:<14}{life:8.1f}{p.cpu_s:8.2f}{pct:8.1f}")
-    if fly:
-        print(f"fly mean: {sum(fly) / len(fly):.1f} % of a core per vehicle")
+            steady.append(mid)
+        print(f"{p.role:<14}{life:8.1f}{cpu:8.2f}{pct:8.1f}{mid:10.1f}")
+    mean = sum(steady) / len(steady) if steady else float("nan")
+    print(f"fly mean (steady): {mean:.1f} % of a core per vehicle")
+    return mean
 
 
 def _print_flight(rep: dict[str, Any]) -> None:
@@ -249,7 +277,8 @@ def main(argv: list[str] | None = None) -> int:
     f.add_argument("--out", type=Path, default=None)
     f.add_argument("--fly-arg", action="append", default=[],
                    help="extra argument of every companion fly (repeatable)")
-    f.add_argument("--quiet", action="store_true", help="hide the run's own output")
+    f.add_argument("--baseline-tree", type=Path, default=None, metavar="DIR",
+                   help="first fly the code of DIR (e.g. `git archive lead | tar -x -C DIR`)")
     f.set_defaults(func=flight)
     q = sub.add_parser("parse")
     q.add_argument("--seconds", type=float, default=5.0, help="host seconds recorded")

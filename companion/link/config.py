@@ -26,7 +26,14 @@ class LinkConfig:
     rate_hz : float
         Setpoints per autopilot second (the stream follows a SITL's speed-up).
     max_host_rate_hz : float
-        Cap on setpoints per host second.
+        Cap on setpoints per host second (ArduPilot: its course law runs at each setpoint).
+    stamped_max_host_hz, stamped_min_hz : float
+        PX4 / GENERIC: cap on setpoints per host second, but never fewer than
+        ``stamped_min_hz`` per autopilot second (PX4's offboard mode wants more than 2 Hz).
+        Their setpoints carry position, velocity and yaw rate stamped with the autopilot's
+        time (the bundled SITL propagates each along its arc to its own time), so a
+        sped-up SITL needs fewer per second of its time: 50 per host second is 5 Hz of a
+        speed-up-10 SITL's; at real time the stream keeps ``rate_hz``.
     heartbeat_hz : float
         Companion HEARTBEATs per second (of the faster of host and autopilot time).
     telemetry_hz : float
@@ -69,6 +76,8 @@ class LinkConfig:
 
     rate_hz: float = 20.0
     max_host_rate_hz: float = 200.0
+    stamped_max_host_hz: float = 50.0
+    stamped_min_hz: float = 5.0
     heartbeat_hz: float = 1.0
     telemetry_hz: float = 10.0
     telemetry_max_host_hz: float = 25.0

@@ -53,7 +53,8 @@ In
     one they were computed for, and after a link loss.
 Out
     Setpoints from ``source(t_s)`` at ``rate_hz`` per autopilot second (default 20 Hz, at
-    most ``max_host_rate_hz`` per host second):
+    most ``max_host_rate_hz`` per host second; PX4's stamped ones at most
+    ``stamped_max_host_hz``: :func:`~companion.link.streaming.stream_period_s`):
 
     - PX4 / GENERIC: SET_POSITION_TARGET_LOCAL_NED with position, velocity, yaw, yaw rate;
     - ARDUPILOT (GUIDED 15): COMMAND_INT MAV_CMD_GUIDED_CHANGE_HEADING (43002, course over

@@ -3,7 +3,8 @@
 Contract
 --------
 :class:`SetpointStreamer` calls ``source(t_s)`` (``t_s = clock.now() - time_origin_s``) at
-``rate_hz`` per autopilot second (at most ``max_host_rate_hz`` per host second) and sends
+``rate_hz`` per autopilot second (at most ``max_host_rate_hz`` per host second, fewer for
+the stamped setpoints of PX4: :func:`stream_period_s`) and sends
 
 - PX4 / GENERIC: SET_POSITION_TARGET_LOCAL_NED (position, velocity, yaw, yaw rate; NED from
   the autopilot's local origin), stamped with the autopilot's boot time of the setpoint;
@@ -55,6 +56,7 @@ __all__ = [
     "StreamHost",
     "TrackingError",
     "prioritise_this_thread",
+    "stream_period_s",
 ]
 
 log = logging.getLogger(__name__)
@@ -218,7 +220,7 @@ class SetpointStreamer:
                 next_tick = self._monotonic()
                 continue
             self._tick(st)
-            period = 1.0 / min(cfg.rate_hz * max(clock.rate, 1e-3), cfg.max_host_rate_hz)
+            period = stream_period_s(cfg, self._host.flavour, clock.rate)
             next_tick += period
             host = self._monotonic()
             if next_tick < host + _LATE_TOLERANCE * period:
@@ -242,19 +244,19 @@ class SetpointStreamer:
             if not sp.t_s > st.last_sp_t_s:
                 return  # not fresh: never re-send a stale setpoint
             st.last_sp_t_s = sp.t_s
-            st.last_fresh_t_s = clock.now()
+            st.last_fresh_t_s = now = clock.now()
             st.last_fresh_host_s = self._monotonic()
         if self._host.flavour is Flavour.ARDUPILOT:
-            self._send_ardupilot(st, sp, self._preview(st, sp))
+            self._send_ardupilot(st, sp, self._preview(st, sp), now)
         else:
-            self._send_local_ned(st, sp)
+            self._send_local_ned(st, sp, now)
         with self._lock:
             st.sent += 1
             self.sent += 1
             if st.first_sent_t_s is None:
-                st.first_sent_t_s = clock.now()
+                st.first_sent_t_s = now
 
-    def _send_local_ned(self, st: _Stream, sp: SetpointLike) -> None:
+    def _send_local_ned(self, st: _Stream, sp: SetpointLike, now: float) -> None:
         host = self._host
         origin = host.local_origin_en or (0.0, 0.0)
         tgt = local_ned_target(sp, altitude_m=st.altitude_m, origin_east_m=origin[0],
@@ -267,7 +269,7 @@ class SetpointStreamer:
             boot_ms, host.sysid, host.config.autopilot_component, mavlink2.MAV_FRAME_LOCAL_NED,
             _LOCAL_NED_MASK, tgt.x_m, tgt.y_m, tgt.z_m, tgt.vx_mps, tgt.vy_mps, tgt.vz_mps,
             0.0, 0.0, 0.0, tgt.yaw_rad, tgt.yaw_rate_rad_s))
-        self._record_tracking(sp)
+        self._record_tracking(sp, now)
 
     def _preview(self, st: _Stream, sp: SetpointLike) -> SetpointLike | None:
         """The reference one course lag ahead (ArduPilot feed-forward), or None."""
@@ -278,10 +280,10 @@ class SetpointStreamer:
         except Exception:
             return None
 
-    def _send_ardupilot(self, st: _Stream, sp: SetpointLike,
-                        preview: SetpointLike | None) -> None:
+    def _send_ardupilot(self, st: _Stream, sp: SetpointLike, preview: SetpointLike | None,
+                        now_s: float) -> None:
         host, cfg = self._host, self._host.config
-        pos = self._predicted_position()
+        pos = self._predicted_position(now_s)
         if pos is None:
             return
         self._observe_course_lag(st)
@@ -329,13 +331,14 @@ class SetpointStreamer:
             self._course_lag.update(st.last_course.course_rad, state.course_rad,
                                     state.turn_rate_rad_s, dt)
 
-    def _predicted_position(self) -> tuple[float, float] | None:
-        """The vehicle's ENU position now, dead-reckoned from its last state (<= 1 s) along
-        the arc of its turn rate (the telemetry may be a few samples per autopilot second)."""
+    def _predicted_position(self, now_s: float) -> tuple[float, float] | None:
+        """The vehicle's ENU position at mission time ``now_s``, dead-reckoned from its last
+        state (<= 1 s) along the arc of its turn rate (the telemetry may be a few samples
+        per autopilot second)."""
         state = self._host.state
         if state is None:
             return None
-        dt = min(max(self._host.clock.now() - state.t_s, 0.0), 1.0)
+        dt = min(max(now_s - state.t_s, 0.0), 1.0)
         ve, vn, w = state.vel_east_mps, state.vel_north_mps, state.turn_rate_rad_s
         if math.isfinite(w) and abs(w * dt) > 1e-6:
             along, side = math.sin(w * dt) / w, (1.0 - math.cos(w * dt)) / w
@@ -343,13 +346,38 @@ class SetpointStreamer:
             along, side = dt, 0.0
         return (state.east_m + ve * along - vn * side, state.north_m + vn * along + ve * side)
 
-    def _record_tracking(self, sp: SetpointLike) -> None:
-        pos = self._predicted_position()
+    def _record_tracking(self, sp: SetpointLike, now_s: float) -> None:
+        pos = self._predicted_position(now_s)
         if pos is None:
             return
         c, s = math.cos(sp.heading_rad), math.sin(sp.heading_rad)
         de, dn = pos[0] - sp.east_m, pos[1] - sp.north_m
         self._tracking = TrackingError(sp.t_s, -de * s + dn * c, de * c + dn * s)
+
+
+def stream_period_s(config: LinkConfig, flavour: Flavour | None, rate: float) -> float:
+    """Host seconds between two setpoints at clock ``rate`` (autopilot s per host s).
+
+    ``rate_hz`` per autopilot second, at most ``max_host_rate_hz`` per host second for
+    ArduPilot (its course law), ``stamped_max_host_hz`` for the stamped setpoints of PX4 /
+    GENERIC but never fewer than ``stamped_min_hz`` per autopilot second.
+
+    Examples
+    --------
+    >>> cfg = LinkConfig(rate_hz=20.0)
+    >>> round(1.0 / stream_period_s(cfg, Flavour.ARDUPILOT, 10.0))  # 20 Hz of its time
+    200
+    >>> round(1.0 / stream_period_s(cfg, Flavour.PX4, 10.0))  # 5 Hz of its time
+    50
+    >>> round(1.0 / stream_period_s(cfg, Flavour.PX4, 1.0))
+    20
+    """
+    rate = max(rate, 1e-3)
+    hz = config.rate_hz * rate
+    if flavour is Flavour.ARDUPILOT:
+        return 1.0 / min(hz, config.max_host_rate_hz)
+    floor = min(config.stamped_min_hz, config.rate_hz) * rate
+    return 1.0 / max(min(hz, config.stamped_max_host_hz), floor)
 
 
 def _command_int(host: StreamHost, command: int, p1: float, p2: float, p3: float, *,
