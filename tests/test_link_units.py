@@ -27,6 +27,7 @@ from companion.link.guidance import (
     wrap_pi,
 )
 from companion.link.signing import SigningKeyError, load_signing_key, signing_timestamp
+from companion.link.streaming import stream_period_s
 from companion.link.telemetry import Geodetic, vehicle_state_from_global_position
 from companion.trajectory import Setpoint
 from tests.conftest import wait_until
@@ -580,3 +581,19 @@ def test_a_corrupt_packet_of_an_unused_type_is_counted_corrupt_not_filtered() ->
         assert link.counters.rx_corrupt == 1
     finally:
         link.close(hand_back=False)
+
+
+@pytest.mark.parametrize("rate", [0.5, 1.0, 4.0, 10.0, 40.0])
+def test_stamped_setpoints_are_bounded_in_host_time_but_never_below_their_floor(
+    rate: float,
+) -> None:
+    cfg = LinkConfig(rate_hz=20.0, stamped_max_host_hz=50.0, stamped_min_hz=5.0)
+    per_autopilot_s = 1.0 / (stream_period_s(cfg, Flavour.PX4, rate) * rate)
+    assert 5.0 - 1e-9 <= per_autopilot_s <= 20.0 + 1e-9
+    assert per_autopilot_s * rate <= max(50.0, 5.0 * rate) + 1e-9
+
+
+def test_the_ardupilot_course_law_keeps_its_rate_up_to_the_host_cap() -> None:
+    cfg = LinkConfig(rate_hz=20.0, max_host_rate_hz=200.0)
+    assert 1.0 / stream_period_s(cfg, Flavour.ARDUPILOT, 10.0) == pytest.approx(200.0)
+    assert 1.0 / stream_period_s(cfg, Flavour.ARDUPILOT, 1.0) == pytest.approx(20.0)
