@@ -243,24 +243,28 @@ def parse(args: argparse.Namespace) -> int:
     def new(link: Link, d: bytes, host_s: float) -> None:
         link._parse(d, host_s)  # noqa: SLF001
 
-    results = {}
-    for name, path in (("old: pymavlink decodes every packet", old),
-                       ("new: filtered by id, decoded directly", new)):
-        best = float("inf")
-        for _ in range(args.repeat):
+    paths = {"old: pymavlink decodes every packet": old,
+             "new: filtered by id, decoded directly": new}
+    best = dict.fromkeys(paths, float("inf"))
+    totals: dict[str, tuple[int, int]] = {}
+    for _ in range(args.repeat):  # interleaved; CPU time of this thread, best of the repeats
+        for name, path in paths.items():
             link = Link(_Silent(), 1, home=home)
             try:
-                t0 = time.perf_counter()
+                t0 = time.thread_time()
                 for d in data:
                     path(link, d, time.monotonic())
-                best = min(best, time.perf_counter() - t0)
+                best[name] = min(best[name], time.thread_time() - t0)
                 counters = link.counters
             finally:
                 link.close(hand_back=False)
-        total = counters.rx_messages + counters.rx_filtered
-        results[name] = total / best
-        print(f"{name:<40} {total} messages ({counters.rx_filtered} of unused types) "
-              f"in {best * 1e3:.1f} ms: {total / best:,.0f} messages/s")
+            totals[name] = (counters.rx_messages + counters.rx_filtered, counters.rx_filtered)
+    results = {}
+    for name in paths:
+        total, filtered = totals[name]
+        results[name] = total / best[name]
+        print(f"{name:<40} {total} messages ({filtered} of unused types) in "
+              f"{best[name] * 1e3:.1f} ms CPU: {total / best[name]:,.0f} messages/s")
     old_rate, new_rate = results.values()
     print(f"stream: {len(data)} datagrams, {n_bytes} bytes ({args.seconds} s host of one "
           f"vehicle at speed-up {args.speedup:g}); new/old {new_rate / old_rate:.2f}x")
@@ -283,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
     q = sub.add_parser("parse")
     q.add_argument("--seconds", type=float, default=5.0, help="host seconds recorded")
     q.add_argument("--speedup", type=float, default=10.0)
-    q.add_argument("--repeat", type=int, default=5)
+    q.add_argument("--repeat", type=int, default=20)
     q.set_defaults(func=parse)
     args = p.parse_args(argv)
     return int(args.func(args))
