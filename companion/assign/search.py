@@ -227,40 +227,109 @@ def _size_limits(parts: list[tuple[int, ...]]) -> tuple[int, int, int]:
     return (min(p[-1] for p in parts), max(p[0] for p in parts), max(len(p) for p in parts))
 
 
-def _teams_completable(counts: list[int], sizes: tuple[int, int, int],
-                       left: list[tuple[int, ...]]) -> bool:
-    """Can the vehicles ``left`` (their targets) bring every started team to ``s_min``,
-    with no team above ``s_max``, at most ``k_max`` teams, and a place for each of them?
-    (Necessary for a solution.)"""
-    s_min, s_max, k_max = sizes
-    started = [(j, c) for j, c in enumerate(counts) if c]
-    if len(started) > k_max or any(c > s_max for _, c in started):
-        return False
-    may_start = len(started) < k_max
-    if sum(s_max - c for _, c in started) + (k_max - len(started)) * s_max < len(left):
-        return False  # not enough places
-    if any(not any(counts[t] < s_max and (counts[t] or may_start) for t in o) for o in left):
-        return False  # a vehicle with every target closed
-    need = [(j, s_min - c) for j, c in started if c < s_min]
-    if sum(d for _, d in need) > len(left):
-        return False
-    owners: dict[int, list[int]] = {j: [] for j, _ in need}
-    for v, o in enumerate(left):
-        for t in o:
-            if t in owners:
-                owners[t].append(v)
-    match: dict[int, int] = {}  # vehicle -> target whose missing place it fills
+def _open_targets(counts: list[int], s_max: int, k_max: int) -> int:
+    """Bit mask of the targets a vehicle may still join: a started team below ``s_max``,
+    or any untouched target while fewer than ``k_max`` teams are started."""
+    open_mask = 0
+    untouched = 0
+    n_started = 0
+    bit = 1
+    for c in counts:
+        if c:
+            n_started += 1
+            if c < s_max:
+                open_mask |= bit
+        else:
+            untouched |= bit
+        bit <<= 1
+    return open_mask | untouched if n_started < k_max else open_mask
 
-    def augment(j: int, seen: set[int]) -> bool:
-        for v in owners[j]:
+
+def _teams_completable(counts: list[int], sizes: tuple[int, int, int],
+                       left: list[int]) -> bool:
+    """Can the vehicles ``left`` (bit masks of their targets) bring every started team to
+    ``s_min``, with no team above ``s_max``, at most ``k_max`` teams, and a place for each
+    of them? (Necessary for a solution.)
+
+    The missing places are matched to distinct vehicles by Hall's condition: every set of
+    started teams below ``s_min`` has among its targets' owners at least as many vehicles as
+    it misses places (``2^r`` sets of ``r <= 10`` such teams; beyond, augmenting paths).
+    """
+    s_min, s_max, k_max = sizes
+    n_started = 0
+    places = 0
+    need: list[tuple[int, int]] = []
+    for j, c in enumerate(counts):
+        if c:
+            if c > s_max:
+                return False
+            n_started += 1
+            places += s_max - c
+            if c < s_min:
+                need.append((j, s_min - c))
+    if n_started > k_max:
+        return False
+    n_left = len(left)
+    if places + (k_max - n_started) * s_max < n_left:
+        return False  # not enough places
+    open_mask = _open_targets(counts, s_max, k_max)
+    for o in left:
+        if not o & open_mask:
+            return False  # a vehicle with every target closed
+    missing = 0
+    for _, d in need:
+        missing += d
+    if missing > n_left:
+        return False
+    if not need:
+        return True
+    owners = [0] * len(need)
+    for v, o in enumerate(left):
+        for i, (j, _) in enumerate(need):
+            if o >> j & 1:
+                owners[i] |= 1 << v
+    if len(need) > 10:
+        return _places_matched(owners, [d for _, d in need])
+    union = [0] * (1 << len(need))
+    demand = [0] * (1 << len(need))
+    for subset in range(1, 1 << len(need)):
+        low = subset & -subset
+        i = low.bit_length() - 1
+        u = union[subset ^ low] | owners[i]
+        dd = demand[subset ^ low] + need[i][1]
+        if u.bit_count() < dd:
+            return False
+        union[subset] = u
+        demand[subset] = dd
+    return True
+
+
+def _places_matched(owners: list[int], demand: list[int]) -> bool:
+    """Whether ``demand[i]`` places of each team ``i`` can go to distinct vehicles among
+    its ``owners[i]`` (bit masks): augmenting paths."""
+    match: dict[int, int] = {}  # vehicle -> team whose missing place it fills
+
+    def augment(i: int, seen: set[int]) -> bool:
+        rest = owners[i]
+        while rest:
+            low = rest & -rest
+            rest ^= low
+            v = low.bit_length() - 1
             if v not in seen:
                 seen.add(v)
                 if v not in match or augment(match[v], seen):
-                    match[v] = j
+                    match[v] = i
                     return True
         return False
 
-    return all(augment(j, set()) for j, d in need for _ in range(d))
+    return all(augment(i, set()) for i, d in enumerate(demand) for _ in range(d))
+
+
+def _target_mask(targets: tuple[int, ...]) -> int:
+    mask = 0
+    for t in targets:
+        mask |= 1 << t
+    return mask
 
 
 Segment = tuple[float, float, float, list[int], float]
@@ -560,6 +629,7 @@ class _Decomposed:
         refuted: set[tuple[int, ...]] = set()
         rows = self.rows
         used = [False] * len(opts)
+        masks = [_target_mask(o) for o in opts]
 
         def evaluate(depth: int) -> float:
             self.nodes += 1
@@ -568,7 +638,7 @@ class _Decomposed:
                                 self.weights, self.utilities)
             bound = self._vprime_bound(counts, avail, k_all - depth - 1)
             if sizes is not None and bound >= floor and not _teams_completable(
-                    counts, sizes, [opts[v] for v in remaining if not used[v]]):
+                    counts, sizes, [masks[v] for v in remaining if not used[v]]):
                 return -math.inf
             return bound
 
@@ -578,10 +648,8 @@ class _Decomposed:
             free = [v for v in remaining if not used[v]]
             if sizes is None:
                 return free[0]
-            s_max, k_max = sizes[1], sizes[2]
-            may_start = sum(1 for c in counts if c) < k_max
-            return min(free, key=lambda v: (sum(1 for t in opts[v] if counts[t] < s_max and (
-                counts[t] or may_start)), len(opts[v]), v))
+            open_mask = _open_targets(counts, sizes[1], sizes[2])
+            return min(free, key=lambda v: ((masks[v] & open_mask).bit_count(), len(opts[v]), v))
 
         def dfs(depth: int, mask: int) -> bool:
             """True when the search is over (``first`` and a leaf found)."""
@@ -729,47 +797,72 @@ class _Decomposed:
 
         ``remaining`` vehicles are still to place; target ``j`` can end with at most
         ``counts[j] + avail[j]`` vehicles.
+
+        Notes
+        -----
+        ``mult[m]``, the number of unit gains ``gain[m]`` open at level ``m``, is built from
+        a difference array (started targets) plus ``min(k, G[m])`` for the ``k`` largest new
+        caps, ``G[m]`` the number of new caps above ``m``: ``O(N + M)`` per bound and the
+        greedy sum per ``k`` stops where the vehicles run out. The sums are added in the
+        order of the plain relaxation (targets ascending, levels ascending; zero terms
+        skipped), so the bound is bit for bit the same float (``tests/test_assign_bound.py``).
         """
         log_u, gain, weights = self.log_u, self.gain, self.weights
         base = 0.0
         w_c = 0.0
-        mult = [0] * (self.n_vehicles + 1)
+        top = self.n_vehicles
+        mult = [0] * (top + 2)  # first a difference array: +1 at c, -1 at c + a
         new_caps: list[int] = []
         new_w: list[float] = []
-        for j in range(self.n_targets):
-            c = counts[j]
-            a = avail[j]
+        j = -1
+        for c, a in zip(counts, avail, strict=True):
+            j += 1
             if c:
                 base += log_u[c]
                 w_c += weights[j]
-                for m in range(c, c + a):
-                    mult[m] += 1
+                if a:
+                    mult[c] += 1
+                    mult[c + a] -= 1
             elif a:
                 new_caps.append(a)
                 new_w.append(weights[j])
         if remaining == 0:
             return _v_prime({j: c for j, c in enumerate(counts) if c},
                             weights, self.utilities) if w_c else -math.inf
-        new_caps.sort(reverse=True)
+        n_new = len(new_caps)
+        above = [0] * (top + 2)  # above[m] = number of new caps > m
+        for a in new_caps:
+            above[a - 1] += 1
+        run_m = 0
+        run_a = 0
+        for m in range(top, 0, -1):
+            run_a += above[m]
+            above[m] = run_a
+        for m in range(1, top + 1):
+            run_m += mult[m]
+            mult[m] = run_m
         new_w.sort(reverse=True)
         best = -math.inf
         w_k = w_c
-        for k in range(min(remaining, len(new_caps)) + 1):
+        log_u1 = log_u[1]
+        for k in range(min(remaining, n_new) + 1):
             if k:
                 w_k += new_w[k - 1]
-                for m in range(1, new_caps[k - 1]):
-                    mult[m] += 1
             need = remaining - k
             s = 0.0
             m = 1
-            while need > 0 and m < len(mult):
-                take = mult[m] if mult[m] < need else need
-                s += take * gain[m]
-                need -= take
+            while need > 0 and m <= top:
+                g = above[m]
+                take = mult[m] + (g if g < k else k)
+                if take:
+                    if take > need:
+                        take = need
+                    s += take * gain[m]
+                    need -= take
                 m += 1
             if need > 0 or w_k == 0.0:
                 continue
-            value = w_k * math.exp(base + k * log_u[1] + s)
+            value = w_k * math.exp(base + k * log_u1 + s)
             if value > best:
                 best = value
         if best == -math.inf:
