@@ -20,8 +20,9 @@ from companion.assign.value import _v_prime, priority_weights
 
 
 def reference_bound(dec: search._Decomposed, counts: list[int], avail: list[int],
-                    remaining: int) -> float:
-    """The relaxation of the module docstring as first written: unit gains level by level."""
+                    remaining: int, stop: float = math.inf) -> float:
+    """The relaxation of the module docstring as first written: unit gains level by level
+    (always in full: ``stop`` is ignored)."""
     log_u, gain, weights = dec.log_u, dec.gain, dec.weights
     base = 0.0
     w_c = 0.0
@@ -134,6 +135,18 @@ def test_bound_is_bit_for_bit_the_reference_relaxation(
     fast = dec._vprime_bound(list(counts), list(avail), remaining)
     ref = reference_bound(dec, counts, avail, remaining)
     assert fast == ref or (math.isnan(fast) and math.isnan(ref))
+
+
+@settings(max_examples=400, deadline=None)
+@given(bound_states(), st.floats(0.0, 40.0))
+def test_bound_stopped_early_compares_with_the_stop_as_the_full_bound(
+    state: tuple[search._Decomposed, list[int], list[int], int], stop: float
+) -> None:
+    dec, counts, avail, remaining = state
+    early = dec._vprime_bound(list(counts), list(avail), remaining, stop)
+    ref = reference_bound(dec, counts, avail, remaining)
+    assert (early >= stop) == (ref >= stop)
+    assert early <= ref
 
 
 @st.composite

@@ -353,6 +353,7 @@ class _Decomposed:
         # gain[m] = log U(m+1) - log U(m), decreasing in m (log-sigmoid is concave)
         self.gain = [0.0] + [self.log_u[k + 1] - self.log_u[k] for k in range(1, m)] + [0.0]
         self.rows = [self.margin[i] for i in self.active]
+        self.uniform = all(w == 1.0 for w in weights)
         self.levels = self._levels()
         self.nodes = 0
 
@@ -636,7 +637,9 @@ class _Decomposed:
             if depth == k_all - 1:
                 return _v_prime({j: c for j, c in enumerate(counts) if c},
                                 self.weights, self.utilities)
-            bound = self._vprime_bound(counts, avail, k_all - depth - 1)
+            # an existence check only compares the bound with the floor
+            bound = self._vprime_bound(counts, avail, k_all - depth - 1,
+                                       floor if first else math.inf)
             if sizes is not None and bound >= floor and not _teams_completable(
                     counts, sizes, [masks[v] for v in remaining if not used[v]]):
                 return -math.inf
@@ -792,11 +795,14 @@ class _Decomposed:
         return dfs(0, math.inf)
 
     # -- the bound -------------------------------------------------------------------------
-    def _vprime_bound(self, counts: list[int], avail: list[int], remaining: int) -> float:
+    def _vprime_bound(self, counts: list[int], avail: list[int], remaining: int,
+                      stop: float = math.inf) -> float:
         """Safe upper bound on V' = W * prod U(m) with the caps ``counts + avail``.
 
         ``remaining`` vehicles are still to place; target ``j`` can end with at most
-        ``counts[j] + avail[j]`` vehicles.
+        ``counts[j] + avail[j]`` vehicles. ``stop``: return as soon as the bound is known to
+        be ``>= stop`` (a value between ``stop`` and the bound), for callers that only
+        compare it with ``stop``.
 
         Notes
         -----
@@ -812,30 +818,38 @@ class _Decomposed:
         w_c = 0.0
         top = self.n_vehicles
         mult = [0] * (top + 2)  # first a difference array: +1 at c, -1 at c + a
-        new_caps: list[int] = []
-        new_w: list[float] = []
-        j = -1
-        for c, a in zip(counts, avail, strict=True):
-            j += 1
-            if c:
-                base += log_u[c]
-                w_c += weights[j]
-                if a:
-                    mult[c] += 1
-                    mult[c + a] -= 1
-            elif a:
-                new_caps.append(a)
-                new_w.append(weights[j])
+        above = [0] * (top + 2)  # first the count of new caps a at a - 1
+        new_w: list[float] = []  # weights of the untouched targets (empty: all weights 1)
+        n_new = 0
+        if self.uniform:  # every weight 1.0: the sums of weights are counts, exactly
+            for c, a in zip(counts, avail, strict=True):
+                if c:
+                    base += log_u[c]
+                    w_c += 1.0
+                    if a:
+                        mult[c] += 1
+                        mult[c + a] -= 1
+                elif a:
+                    above[a - 1] += 1
+                    n_new += 1
+        else:
+            for c, a, w in zip(counts, avail, weights, strict=True):
+                if c:
+                    base += log_u[c]
+                    w_c += w
+                    if a:
+                        mult[c] += 1
+                        mult[c + a] -= 1
+                elif a:
+                    above[a - 1] += 1
+                    new_w.append(w)
+            n_new = len(new_w)
         if remaining == 0:
             return _v_prime({j: c for j, c in enumerate(counts) if c},
                             weights, self.utilities) if w_c else -math.inf
-        n_new = len(new_caps)
-        above = [0] * (top + 2)  # above[m] = number of new caps > m
-        for a in new_caps:
-            above[a - 1] += 1
         run_m = 0
         run_a = 0
-        for m in range(top, 0, -1):
+        for m in range(top, 0, -1):  # above[m] = number of new caps > m
             run_a += above[m]
             above[m] = run_a
         for m in range(1, top + 1):
@@ -847,7 +861,7 @@ class _Decomposed:
         log_u1 = log_u[1]
         for k in range(min(remaining, n_new) + 1):
             if k:
-                w_k += new_w[k - 1]
+                w_k += new_w[k - 1] if new_w else 1.0
             need = remaining - k
             s = 0.0
             m = 1
@@ -865,6 +879,8 @@ class _Decomposed:
             value = w_k * math.exp(base + k * log_u1 + s)
             if value > best:
                 best = value
+                if best * (1.0 + _BOUND_RTOL) + 1e-13 >= stop:
+                    break
         if best == -math.inf:
             return -math.inf
         return best * (1.0 + _BOUND_RTOL) + 1e-13
