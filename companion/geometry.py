@@ -13,6 +13,7 @@ longitude and altitude only appear at the MAVLink edge (``companion/link``, ``si
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import pymap3d
@@ -25,6 +26,7 @@ __all__ = [
     "point_polyline_distance",
     "polyline_clearance",
     "polyline_length",
+    "truncate_all_at_circle",
     "truncate_at_circle",
     "wrap_pi",
 ]
@@ -101,6 +103,70 @@ def truncate_at_circle(
         if 0.0 <= s <= 1.0:
             return np.vstack([pts[: i + 1], [ae + s * de, an + s * dn]])
     return pts.copy()
+
+
+def truncate_all_at_circle(
+    polylines: Sequence[np.ndarray], center_m: np.ndarray, radius_m: float
+) -> list[np.ndarray]:
+    """:func:`truncate_at_circle` of every polyline, their legs intersected at once.
+
+    The same arrays, bit for bit, as ``[truncate_at_circle(w, center_m, radius_m) for w in
+    polylines]`` (the same operations in the same order, elementwise); one pass over the
+    legs of all polylines instead of one per polyline (a target's 15 to 60 candidates).
+    """
+    pts = [np.asarray(w, dtype=float) for w in polylines]
+    c = np.asarray(center_m, dtype=float)
+    if radius_m <= 0.0 or not pts:
+        return [w.copy() for w in pts]
+    out: list[np.ndarray | None] = [None] * len(pts)
+    legs: list[int] = []  # polylines that start outside the circle and have legs
+    some = [i for i, w in enumerate(pts) if len(w)]
+    first_pts = np.array([pts[i][0] for i in some]).reshape(-1, 2) - c
+    starts_in = (np.hypot(first_pts[:, 0], first_pts[:, 1]) <= radius_m).tolist()
+    for i, w in enumerate(pts):
+        if not len(w):
+            out[i] = w.copy()
+    for i, start_in in zip(some, starts_in, strict=True):
+        w = pts[i]
+        if start_in:
+            out[i] = w[:1].copy()
+        elif len(w) == 1:
+            out[i] = w.copy()
+        else:
+            legs.append(i)
+    if legs:
+        allp = np.vstack([pts[i] for i in legs])
+        ends = np.cumsum([len(pts[i]) for i in legs])
+        a, b = allp[:-1], allp[1:]
+        inside = np.ones(len(a), dtype=bool)  # pairs of points of one polyline
+        inside[ends[:-1] - 1] = False
+        ce, cn = float(c[0]), float(c[1])
+        r2 = float(radius_m) * float(radius_m)
+        de, dn = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+        fe, fn = a[:, 0] - ce, a[:, 1] - cn
+        qa = de * de + dn * dn
+        qb = 2.0 * (fe * de + fn * dn)
+        disc = qb * qb - 4.0 * qa * (fe * fe + fn * fn - r2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s = (-qb - np.sqrt(disc)) / (2.0 * qa)
+        hit = np.flatnonzero(inside & (qa != 0.0) & (disc >= 0.0) & (s >= 0.0) & (s <= 1.0))
+        owner = np.searchsorted(ends - 1, hit, side="right")  # polyline of each hit leg
+        first = np.ones(len(hit), dtype=bool)
+        first[1:] = owner[1:] != owner[:-1]
+        hit, owner = hit[first], owner[first]
+        cut_e = (a[hit, 0] + s[hit] * de[hit]).tolist()
+        cut_n = (a[hit, 1] + s[hit] * dn[hit]).tolist()
+        starts = [0, *ends[:-1].tolist()]
+        for i in legs:
+            out[i] = pts[i].copy()
+        for g, k, pe, pn in zip(hit.tolist(), owner.tolist(), cut_e, cut_n, strict=True):
+            keep = g - starts[k] + 1
+            w = np.empty((keep + 1, 2))
+            w[:keep] = pts[legs[k]][:keep]
+            w[keep] = (pe, pn)
+            out[legs[k]] = w
+    assert all(w is not None for w in out)
+    return [w for w in out if w is not None]
 
 
 def point_polyline_distance(point_m: np.ndarray, waypoints_m: np.ndarray) -> float:

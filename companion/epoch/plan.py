@@ -38,7 +38,10 @@ from companion.assign import (
     satisficing,
     solve_assignment,
 )
-from companion.geometry import compass_deg_to_heading_rad, truncate_at_circle
+from companion.geometry import (
+    compass_deg_to_heading_rad,
+    truncate_all_at_circle,
+)
 from companion.intercept import CoordinationFunction, NoCommonTOT, TeamTOT, plan_team
 from companion.mission import Mission, Target, Uav
 from companion.planner import (
@@ -351,7 +354,7 @@ def _clear_paths(
     if not paths:
         return [], None
     exempt = 0 if esc is None else len(esc.circles)
-    cuts = [truncate_at_circle(p.waypoints_m, goal, target.radar_radius_m) for p in paths]
+    cuts = truncate_all_at_circle([p.waypoints_m for p in paths], goal, target.radar_radius_m)
     # every cut path's legs at once: (legs of all paths, threats)
     a = np.vstack([w[:-1] if len(w) > 1 else w for w in cuts])
     b = np.vstack([w[1:] if len(w) > 1 else w for w in cuts])
@@ -433,7 +436,9 @@ def boundary_candidates(
     steeper one remains."""
     target = _target(mission, target_id)
     centre = np.asarray(target.position_m, dtype=float)
-    cut = tuple(truncate_at_circle(p.waypoints_m, centre, target.radar_radius_m) for p in paths)
+    cut = tuple(
+        truncate_all_at_circle([p.waypoints_m for p in paths], centre, target.radar_radius_m)
+    )
     steep = [_entry_incidence(w, centre) >= _MIN_ENTRY_SIN for w in cut]
     if any(steep):  # a grazing entry leaves no margin for tracking: the vehicle may miss it
         cut = tuple(w for w, ok in zip(cut, steep, strict=True) if ok)
