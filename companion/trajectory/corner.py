@@ -93,16 +93,17 @@ class CornerFamily:
         """Distance from the waypoint at which the manoeuvre leaves (and joins) the legs."""
         if math.isinf(d_m):
             return math.inf
-        return d_m * math.sin(self.theta_rad / 2.0) + 2.0 * self.radius_m * math.sin(
-            self.beta_rad(d_m)
-        )
+        return self._footprint(d_m, self.beta_rad(d_m))
+
+    def _footprint(self, d_m: float, beta: float) -> float:
+        return d_m * math.sin(self.theta_rad / 2.0) + 2.0 * self.radius_m * math.sin(beta)
 
     def excess_m(self, d_m: float) -> float:
         """Manoeuvre length minus the length of the two leg pieces it replaces, m."""
         if math.isinf(d_m):
             return -math.inf
-        beta = self.beta_rad(d_m)
-        return self.radius_m * (self.theta_rad + 4.0 * beta) - 2.0 * self.footprint_m(d_m)
+        beta = self.beta_rad(d_m)  # once: the footprint's arcs are the same
+        return self.radius_m * (self.theta_rad + 4.0 * beta) - 2.0 * self._footprint(d_m, beta)
 
     def kappa(self, d_m: float) -> float:
         """The paper's kappa = d / d1 of the centre distance ``d_m`` (0 for a reversal)."""
