@@ -259,20 +259,29 @@ def _teams_completable(counts: list[int], sizes: tuple[int, int, int],
     n_started = 0
     places = 0
     need: list[tuple[int, int]] = []
+    open_mask = 0  # started teams below s_max (untouched targets added below)
+    untouched = 0
+    bit = 1
     for j, c in enumerate(counts):
         if c:
             if c > s_max:
                 return False
             n_started += 1
             places += s_max - c
+            if c < s_max:
+                open_mask |= bit
             if c < s_min:
                 need.append((j, s_min - c))
+        else:
+            untouched |= bit
+        bit <<= 1
     if n_started > k_max:
         return False
     n_left = len(left)
     if places + (k_max - n_started) * s_max < n_left:
         return False  # not enough places
-    open_mask = _open_targets(counts, s_max, k_max)
+    if n_started < k_max:
+        open_mask |= untouched
     for o in left:
         if not o & open_mask:
             return False  # a vehicle with every target closed
@@ -632,7 +641,8 @@ class _Decomposed:
         used = [False] * len(opts)
         masks = [_target_mask(o) for o in opts]
 
-        def evaluate(depth: int) -> float:
+        def evaluate(depth: int, left: list[int]) -> float:
+            """A child's bound (``left``: the target masks of the vehicles still free)."""
             self.nodes += 1
             if depth == k_all - 1:
                 return _v_prime({j: c for j, c in enumerate(counts) if c},
@@ -641,7 +651,7 @@ class _Decomposed:
             bound = self._vprime_bound(counts, avail, k_all - depth - 1,
                                        floor if first else math.inf)
             if sizes is not None and bound >= floor and not _teams_completable(
-                    counts, sizes, [masks[v] for v in remaining if not used[v]]):
+                    counts, sizes, left):
                 return -math.inf
             return bound
 
@@ -659,6 +669,7 @@ class _Decomposed:
             k = pick()
             used[k] = True
             mask |= 1 << k
+            left = [masks[v] for v in remaining if not used[v]] if sizes is not None else []
             row = rows[k]
             for t in opts[k]:
                 avail[t] -= 1
@@ -672,7 +683,7 @@ class _Decomposed:
                     counts[t] += 1
                     key = None if leaf else (mask, *counts)
                     if key is None or key not in refuted:
-                        children.append((evaluate(depth), t, key))
+                        children.append((evaluate(depth, left), t, key))
                     counts[t] -= 1
                 children.sort(key=lambda c: (-c[0], c[1]))
             done = False
@@ -685,7 +696,7 @@ class _Decomposed:
                 if first:
                     key = None if leaf else (mask, *counts)
                     if key is None or key not in refuted:
-                        value = evaluate(depth)
+                        value = evaluate(depth, left)
                         if value < floor:
                             key = None
                     else:
