@@ -12,6 +12,7 @@ import pytest
 import zenoh
 
 from companion.comms import (
+    WIRE_VERSION,
     AssignmentDigest,
     CoopBus,
     CostsMsg,
@@ -21,7 +22,7 @@ from companion.comms import (
     StateMsg,
     TeamKeys,
     ThreatReport,
-    encode,
+    WireCodec,
     peer_config,
 )
 from companion.comms.local import free_ports, loopback_endpoints, open_loopback_bus
@@ -147,6 +148,22 @@ def test_five_vehicles_agree_on_one_assignment_and_one_tot_per_team(team_factory
         assert r.tot_phase.members == tuple(team)
 
 
+def test_a_regular_epoch_costs_a_vehicle_three_messages_and_a_team_of_one_two(team_factory):
+    buses = open_all(team_factory(3))
+
+    def two_and_one(tables: dict[str, Table]) -> dict[str, str | None]:
+        return {"u0": "T0", "u1": "T0", "u2": "T1"}
+
+    results = run_all(buses, 0, assign=two_and_one)
+    assert all(r.agreed and r.assignment_phase.rounds == 1 for r in results.values())
+    assert results["u2"].tot is not None and results["u0"].tot_phase.members == ("u0", "u1")
+    sent = {b.uav: {k: c["msgs"] for k, c in b.traffic_by_kind.items()} for b in buses}
+    # its table, its function carrying its assignment digest, its TOT digest; no finals
+    assert sent["u0"] == sent["u1"] == {"costs": 1, "cf": 1, "tot": 1}
+    # alone on T1: nobody waits for its function or its TOT digest (only retained)
+    assert sent["u2"] == {"costs": 1, "assignment": 1}
+
+
 def test_a_vehicle_closed_during_negotiation_is_left_out_by_the_rest(team_factory):
     team = team_factory(5)
     buses = open_all(team)
@@ -186,19 +203,23 @@ def test_messages_of_another_mission_and_random_bytes_are_dropped_logged_and_cou
 ):
     team = team_factory(2)
     buses = open_all(team)
-    keys = TeamKeys(MISSION)
-    head = {"version": 1, "mission": MISSION, "uav": "u1"}
+    keys, other = TeamKeys(MISSION), TeamKeys("other")
+    head = {"version": WIRE_VERSION, "mission": MISSION, "uav": "u1"}
+    wire = WireCodec(MISSION, [*team.uavs, "u9"])
+    state = StateMsg(**head, t_s=0.0, epoch=0)
     junk = [
-        (keys.state("u1"), encode(StateMsg(**{**head, "mission": "other"}, t_s=0.0, epoch=0))),
+        # a body of another mission under this mission's key
+        (keys.state("u1"), WireCodec("other", team.uavs).encode(other.state("u1"), state)),
         (keys.costs(0, "u1"), b"\x93\x01random bytes"),
-        (keys.state("u9"), encode(StateMsg(**{**head, "uav": "u9"}, t_s=0.0, epoch=0))),
-        (keys.state("u1"), msgspec.msgpack.encode({**head, "version": 7, "type": "state"})),
-        (keys.state("u0"), encode(StateMsg(**{**head, "uav": "u0"}, t_s=0.0, epoch=0))),
-        (keys.costs(0, "u1"), encode(StateMsg(**head, t_s=0.0, epoch=0))),
+        (keys.state("u9"), wire.encode(keys.state("u9"), state)),
+        # the first wire format (a map with field names)
+        (keys.state("u1"), msgspec.msgpack.encode({**head, "version": 1, "type": "state"})),
+        (keys.state("u0"), wire.encode(keys.state("u0"), state)),
+        (keys.costs(0, "u1"), wire.encode(keys.state("u1"), state)),
         (f"coop/{MISSION}/nonsense", b"x"),
     ]
-    expected = {"other_mission": 1, "malformed": 1, "unknown_sender": 1, "bad_version": 1,
-                "impersonation": 1, "key_mismatch": 1, "unknown_key": 1}
+    expected = {"malformed": 1, "unknown_sender": 1, "bad_version": 1,
+                "impersonation": 1, "key_mismatch": 2, "unknown_key": 1}
     conf = peer_config([team.endpoints[-1]], team.endpoints[:2])
     caplog.set_level(logging.WARNING, logger="companion.comms.bus")
     with zenoh.open(conf) as intruder:
@@ -218,9 +239,10 @@ def test_stale_epoch_messages_are_dropped(team_factory):
     buses = open_all(team_factory(2))
     run_all(buses, 0)
     run_all(buses, 1)
-    stale = CostsMsg(version=1, mission=MISSION, uav="u1", epoch=0, sent_t_s=0.0,
+    stale = CostsMsg(version=WIRE_VERSION, mission=MISSION, uav="u1", epoch=0,
                      table=msgspec.Raw(msgspec.msgpack.encode(table_of(1, "u1"))))
-    assert buses[0].ingest(TeamKeys(MISSION).costs(0, "u1"), encode(stale)) is None
+    key = TeamKeys(MISSION).costs(0, "u1")
+    assert buses[0].ingest(key, buses[1].wire.encode(key, stale)) is None
     assert buses[0].drops.get("stale_epoch", 0) >= 1
 
 

@@ -16,15 +16,23 @@ from companion.comms import (
     KeyKind,
     StateMsg,
     TeamKeys,
+    WireCodec,
     add_zenoh_arguments,
-    decode,
-    encode,
     parse_key,
     zenoh_config,
 )
-from companion.comms.messages import DecodeError, digest_of
+from companion.comms.messages import (
+    CoordinationMsg,
+    DecodeError,
+    ThreatReport,
+    TotDigest,
+    digest_of,
+    key_check,
+)
 
 HEAD = {"version": WIRE_VERSION, "mission": "m1", "uav": "u1"}
+WIRE = WireCodec("m1", ["u0", "u1", "u2"])
+KEYS = TeamKeys("m1")
 
 
 def _conf_json(conf, key):
@@ -74,35 +82,80 @@ def test_ids_that_are_not_one_key_chunk_are_refused(bad):
         TeamKeys("m1").alive(bad)
 
 
-def test_messages_round_trip_with_their_tag():
-    msg = AssignmentDigest(
-        **HEAD, epoch=2, round=0, final=False, members=["u1", "u2"], digest="ab",
-        assignment={"u1": "T1", "u2": None},
-    )
-    assert decode(encode(msg), "m1") == msg
-    raw = msgspec.msgpack.encode({"x": [1.5, 2.5]})
-    costs = decode(encode(CostsMsg(**HEAD, epoch=1, sent_t_s=0.5, table=msgspec.Raw(raw))), "m1")
-    assert isinstance(costs, CostsMsg) and msgspec.msgpack.decode(costs.table) == {"x": [1.5, 2.5]}
+DIGEST = digest_of("x")
+RAW = msgspec.Raw(msgspec.msgpack.encode({"x": [1.5, 2.5]}))
+MESSAGES = [
+    (KEYS.costs(1, "u1"), CostsMsg(**HEAD, epoch=1, table=RAW)),
+    (KEYS.assignment(2, "u1"), AssignmentDigest(
+        **HEAD, epoch=2, round=1, final=True, members=["u1", "u2"], digest=DIGEST)),
+    (KEYS.cf(2, "T1", "u1"), CoordinationMsg(
+        **HEAD, epoch=2, target="T1", round=0, final=False, members=["u0", "u1"],
+        digest=DIGEST, cf=RAW)),
+    (KEYS.cf(2, "T1", "u1"), CoordinationMsg(
+        **HEAD, epoch=2, target="T1", round=0, final=True, members=["u1"], digest=DIGEST,
+        cf=None)),
+    (KEYS.tot(3, "T2", "u1"), TotDigest(
+        **HEAD, epoch=3, target="T2", round=0, final=False, members=["u1"], digest=DIGEST)),
+    (KEYS.threat("p1"), ThreatReport(
+        **{**HEAD, "uav": "sensor"}, report_id="p1", east_m=1.0, north_m=-2.0,
+        lethal_radius_m=500.0, detect_radius_m=2000.0, t_s=3.5)),
+    (KEYS.state("u1"), StateMsg(**HEAD, t_s=1.0, epoch=4, phase="flying", east_m=1.5,
+                                visited={"T1": 2.0})),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("key", "msg"), MESSAGES)
+def test_messages_round_trip_taking_their_identity_from_the_key(key, msg):
+    assert WIRE.decode(key, WIRE.encode(key, msg)) == msg
+
+
+def test_a_message_body_names_neither_mission_nor_sender_nor_epoch():
+    key, msg = MESSAGES[1]
+    data = WIRE.encode(key, msg)
+    assert b"m1" not in data and b"u1" not in data and len(data) < 25
 
 
 @pytest.mark.parametrize(
-    ("data", "reason"),
+    ("key", "data", "reason"),
     [
-        (b"\x00\xff garbage", DropReason.MALFORMED),
-        (msgspec.msgpack.encode({**HEAD, "version": 99, "type": "state"}), DropReason.BAD_VERSION),
-        (encode(StateMsg(**{**HEAD, "mission": "m2"}, t_s=0.0, epoch=0)),
-         DropReason.OTHER_MISSION),
-        (msgspec.msgpack.encode({**HEAD, "type": "state", "t_s": 0.0, "epoch": 0, "evil": 1}),
+        (KEYS.state("u1"), b"\x00\xff garbage", DropReason.MALFORMED),
+        # the first wire format (maps with field names), and a future one
+        (KEYS.state("u1"), msgspec.msgpack.encode({**{**HEAD, "version": 1}, "type": "state",
+                                                   "t_s": 0.0, "epoch": 0}),
+         DropReason.BAD_VERSION),
+        (KEYS.state("u1"), msgspec.msgpack.encode([6, 99, 0]), DropReason.BAD_VERSION),
+        # a body published under another mission's, vehicle's, epoch's or target's key
+        (KEYS.state("u1"), WIRE.encode(TeamKeys("m2").state("u1"), MESSAGES[-1][1]),
+         DropReason.KEY_MISMATCH),
+        (KEYS.state("u2"), WIRE.encode(KEYS.state("u1"), MESSAGES[-1][1]),
+         DropReason.KEY_MISMATCH),
+        (KEYS.assignment(3, "u1"), WIRE.encode(*MESSAGES[1]), DropReason.KEY_MISMATCH),
+        (KEYS.cf(2, "T9", "u1"), WIRE.encode(*MESSAGES[2]), DropReason.KEY_MISMATCH),
+        (KEYS.costs(1, "u1"), WIRE.encode(*MESSAGES[1]), DropReason.KEY_MISMATCH),
+        # wrong arity, types, digest length, a member beyond the roster, an unknown kind
+        (KEYS.state("u1"), WIRE.encode(*MESSAGES[-1])[:-1], DropReason.MALFORMED),
+        (KEYS.state("u1"), WIRE.encode(*MESSAGES[-1]) + b"\x01", DropReason.MALFORMED),
+        (KEYS.assignment(2, "u1"),
+         msgspec.msgpack.encode([2, WIRE_VERSION, 0, 0, False, 1, b"\x00" * 7]),
          DropReason.MALFORMED),
-        (msgspec.msgpack.encode({**HEAD, "type": "nope"}), DropReason.MALFORMED),
-        (msgspec.msgpack.encode({**HEAD, "type": "state", "t_s": "x", "epoch": 0}),
+        (KEYS.assignment(2, "u1"),
+         msgspec.msgpack.encode([2, WIRE_VERSION, key_check(KEYS.assignment(2, "u1")), 0,
+                                 False, 8, b"\x00" * 8]),
+         DropReason.MALFORMED),
+        (KEYS.state("u1"), msgspec.msgpack.encode([9, WIRE_VERSION, 0]), DropReason.MALFORMED),
+        (KEYS.state("u1"), msgspec.msgpack.encode([6, WIRE_VERSION, 0, "x", 0, "", None, None,
+                                                   None, None, None, None, {}]),
          DropReason.MALFORMED),
     ],
-)
-def test_decode_classifies_what_it_rejects(data, reason):
+)  # fmt: skip
+def test_decode_classifies_what_it_rejects(key, data, reason):
     with pytest.raises(DecodeError) as info:
-        decode(data, "m1")
+        WIRE.decode(key, data)
     assert info.value.reason is reason
+
+
+def test_digests_are_64_bits():
+    assert len(bytes.fromhex(digest_of("assignment", 1, {}))) == 8
 
 
 def test_digest_does_not_depend_on_map_order():

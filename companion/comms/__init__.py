@@ -5,7 +5,7 @@ Contract
 - ``config``: ``--zenoh-*`` options and :func:`zenoh_config` (peer mode on loopback by default,
   multicast scouting off, explicit endpoints, router / TLS / user-password pass-through).
 - ``keys``: the key space ``coop/<mission>/...`` (built and parsed in one place).
-- ``messages``: versioned, tagged msgspec wire messages; strict decoding with drop reasons.
+- ``messages``: versioned, compact msgspec wire messages; strict decoding with drop reasons.
 - ``bus``: :class:`CoopBus`, one vehicle's session: liveliness membership, validated inbox,
   threat reports, state, retained copies served to late vehicles.
 - ``negotiate``: :class:`Negotiator`, one epoch (tables -> agreed G* -> per team agreed TOT*).
@@ -32,8 +32,7 @@ from companion.comms.messages import (
     StateMsg,
     ThreatReport,
     TotDigest,
-    decode,
-    encode,
+    WireCodec,
 )
 from companion.comms.negotiate import EpochResult, Negotiator, PhaseResult
 
@@ -58,9 +57,8 @@ __all__ = [
     "TeamKeys",
     "ThreatReport",
     "TotDigest",
+    "WireCodec",
     "add_zenoh_arguments",
-    "decode",
-    "encode",
     "loopback_mesh",
     "parse_key",
     "peer_config",

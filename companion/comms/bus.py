@@ -10,15 +10,21 @@ Contract
   vehicle always in it); :meth:`on_membership` registers callbacks, :meth:`drain_events`
   returns the changes (and new threat reports, new peer states) in arrival order.
 - *inbox*: a subscriber on ``coop/<mission>/**`` (remote publications only) decodes every
-  sample strictly (``companion.comms.messages.decode``) and checks it against its key, the
-  mission's vehicle ids and the epoch window. A rejected sample is dropped, counted per
-  :class:`~companion.comms.messages.DropReason` (:attr:`drops`) and logged (the first few of
-  each reason at WARNING, then every 100th), never raised. Accepted negotiation messages are
-  stored per epoch under a condition variable; :meth:`wait` blocks until a predicate over the
-  store holds or a deadline of the bus's clock passes (no sleeps as synchronisation).
+  sample strictly (``companion.comms.messages.WireCodec``: the body must match its key) and
+  checks it against the mission's vehicle ids and the epoch window. A rejected sample is
+  dropped, counted per :class:`~companion.comms.messages.DropReason` (:attr:`drops`) and
+  logged (the first few of each reason at WARNING, then every 100th), never raised. Accepted
+  negotiation messages are stored per epoch under a condition variable; :meth:`wait` blocks
+  until a predicate over the store holds or a deadline of the bus's clock passes (no sleeps
+  as synchronisation). A coordination function's assignment digest is filed with the
+  assignment digests too.
 - *retention*: what the bus publishes is kept (threat reports, its latest state, the
   negotiation messages of the current and previous epoch) and served by a queryable, so a
-  vehicle that connected late or missed a message fetches it (:meth:`fetch`).
+  vehicle that connected late or missed a message fetches it (:meth:`fetch`). A message
+  nobody is known to wait for can be retained without being sent (``publish(push=False)``).
+- *traffic*: messages, payload bytes and key bytes published, in all (:attr:`traffic`) and
+  per kind of key (:attr:`traffic_by_kind`): what the team's radio carries, less Zenoh's own
+  framing (about 10 bytes a message, ``tools/bench_comms.py`` measures it).
 - *threats*: reports on ``threats/<report-id>`` merged by report id (the earliest ``t_s``
   wins, ties by reporter id, so every vehicle keeps the same one). A report is accepted from
   a vehicle of the mission or one of ``extra_sources`` (a pop-up sensor, a ground station);
@@ -56,8 +62,7 @@ from companion.comms.messages import (
     StateMsg,
     ThreatReport,
     TotDigest,
-    decode,
-    encode,
+    WireCodec,
 )
 
 __all__ = [
@@ -154,6 +159,7 @@ class CoopBus:
         if not member and uav in self.uavs:
             raise ValueError(f"monitor {uav!r} would impersonate a vehicle of the mission")
         self.sources = self.uavs | frozenset(extra_sources)
+        self.wire = WireCodec(mission, self.uavs)
         self.clock = clock
         self.session = session
         self._own_session = own_session
@@ -173,9 +179,11 @@ class CoopBus:
         self._retained: dict[str, bytes] = {}
         self._last_state: StateMsg | None = None
         self._bytes_out = 0
+        self._key_bytes_out = 0
         self._bytes_in = 0
         self._msgs_out = 0
         self._msgs_in = 0
+        self._out_by_kind: dict[str, list[int]] = {}  # kind -> [messages, key bytes, payload]
         self._sub = session.declare_subscriber(
             self.keys.everything, self._on_sample, allowed_origin=zenoh.Locality.REMOTE
         )
@@ -290,13 +298,25 @@ class CoopBus:
 
     @property
     def traffic(self) -> dict[str, int]:
-        """Messages and payload bytes published and accepted by this bus."""
+        """Messages and payload bytes published and accepted by this bus (``key_bytes_out``:
+        the keys they were published under, which travel with each of them)."""
         with self._lock:
             return {
                 "msgs_out": self._msgs_out,
                 "bytes_out": self._bytes_out,
+                "key_bytes_out": self._key_bytes_out,
                 "msgs_in": self._msgs_in,
                 "bytes_in": self._bytes_in,
+            }
+
+    @property
+    def traffic_by_kind(self) -> dict[str, dict[str, int]]:
+        """Per kind of key (``costs``, ``cf``, ...): ``msgs``, ``key_bytes`` and
+        ``payload_bytes`` published by this bus so far (retained-only copies not counted)."""
+        with self._lock:
+            return {
+                kind: {"msgs": n, "key_bytes": k, "payload_bytes": p}
+                for kind, (n, k, p) in sorted(self._out_by_kind.items())
             }
 
     def count_drop(self, reason: DropReason, key: str, detail: str) -> None:
@@ -332,7 +352,7 @@ class CoopBus:
             self.count_drop(DropReason.OTHER_MISSION, key, "key of another mission")
             return None
         try:
-            msg = decode(data, self.mission)
+            msg = self.wire.decode(key, data)
         except DecodeError as exc:
             self.count_drop(exc.reason, key, exc.detail)
             return None
@@ -344,6 +364,8 @@ class CoopBus:
         return msg
 
     def _check(self, parsed: ParsedKey, msg: Message) -> DropReason | None:
+        # the body's kind and its key check were verified by the decoder; its identity
+        # (sender, epoch, target) is the key's, and these checks are on it
         if not isinstance(msg, _KIND_TYPES[parsed.kind]):
             return DropReason.KEY_MISMATCH
         allowed = self.sources if isinstance(msg, ThreatReport) else self.uavs
@@ -351,14 +373,8 @@ class CoopBus:
             return DropReason.UNKNOWN_SENDER
         if msg.uav == self.uav:
             return DropReason.IMPERSONATION
-        if isinstance(msg, ThreatReport):
-            return None if msg.report_id == parsed.report_id else DropReason.KEY_MISMATCH
-        if msg.uav != parsed.uav:
-            return DropReason.KEY_MISMATCH
-        if isinstance(msg, StateMsg):
+        if isinstance(msg, ThreatReport | StateMsg):
             return None
-        if msg.epoch != parsed.epoch or getattr(msg, "target", None) != parsed.target:
-            return DropReason.KEY_MISMATCH
         with self._lock:
             if msg.epoch < self._floor:
                 return DropReason.STALE_EPOCH
@@ -378,12 +394,24 @@ class CoopBus:
                 self._note_epoch(msg.uav, msg.epoch)
                 event = msg
             else:
-                kind, epoch, target, uav, rnd = _store_key(msg)
-                self._store.setdefault((kind, epoch, target), {})[(uav, rnd)] = msg
+                self._file(msg)
+                if isinstance(msg, CoordinationMsg):
+                    # the assignment digest it was computed under counts as one the sender
+                    # published (a vehicle on a team sends that one message, not two)
+                    self._file(msg.as_assignment_digest())
                 self._note_epoch(msg.uav, msg.epoch)
             if event is not None:
                 self._events.append(event)
             self._cond.notify_all()
+
+    def _file(self, msg: Message) -> None:
+        """Store a negotiation message (of a round's digests a final one is kept)."""
+        kind, epoch, target, uav, rnd = _store_key(msg)
+        slot = self._store.setdefault((kind, epoch, target), {})
+        old = slot.get((uav, rnd))
+        if old is not None and getattr(old, "final", False) and not getattr(msg, "final", False):
+            return
+        slot[(uav, rnd)] = msg
 
     def _note_epoch(self, uav: str, epoch: int) -> None:
         if epoch > self._epoch_seen.get(uav, -1):
@@ -431,7 +459,8 @@ class CoopBus:
             last = self._last_state or StateMsg(**self.header(), t_s=self.clock.now(), epoch=0)
             state = msgspec.structs.replace(last, epoch=self._floor, phase=phase)
             self._last_state = state
-            self._retained[self.keys.state(self.uav)] = encode(state)
+            key = self.keys.state(self.uav)
+            self._retained[key] = self.wire.encode(key, state)
 
     def received(self, kind: type, epoch: int, target: str | None = None) -> dict[str, Any]:
         """Latest message of ``kind`` per sender for an epoch (and target), this one excluded.
@@ -458,21 +487,34 @@ class CoopBus:
             return max(self._epoch_seen.values(), default=-1)
 
     # -- publishing ---------------------------------------------------------------------------
-    def publish(self, key: str, msg: Message, *, droppable: bool = False) -> int:
+    def publish(
+        self, key: str, msg: Message, *, droppable: bool = False, push: bool = True
+    ) -> int:
         """Publish (reliably, without batching delay) and retain; returns the bytes sent.
 
         ``droppable`` (a state sample for monitors and the sensor, superseded by the next):
         dropped when the transport is congested rather than blocking the publishing thread
-        (a blocked put stalled a companion's threads, its setpoint stream included)."""
-        data = encode(msg)
+        (a blocked put stalled a companion's threads, its setpoint stream included).
+        ``push=False``: only retain it (served to whoever asks, :meth:`fetch`), for a message
+        nobody is known to wait for; nothing is sent and 0 returned."""
+        data = self.wire.encode(key, msg)
         with self._lock:
             if self._closed:
                 return 0
             self._retained[key] = data
-            self._msgs_out += 1
-            self._bytes_out += len(data)
             if isinstance(msg, ThreatReport):
                 self._merge_threat(msg)
+            if not push:
+                return 0
+            key_bytes = len(key.encode())
+            self._msgs_out += 1
+            self._bytes_out += len(data)
+            self._key_bytes_out += key_bytes
+            kind = parsed.kind.value if (parsed := parse_key(key)) is not None else "other"
+            tally = self._out_by_kind.setdefault(kind, [0, 0, 0])
+            tally[0] += 1
+            tally[1] += key_bytes
+            tally[2] += len(data)
         congestion = zenoh.CongestionControl.DROP if droppable else zenoh.CongestionControl.BLOCK
         self.session.put(key, data, congestion_control=congestion, express=True)
         return len(data)
@@ -619,5 +661,6 @@ class CoopBus:
 
 def _store_key(msg: Message) -> tuple[Any, ...]:
     target = getattr(msg, "target", None)
-    rnd = getattr(msg, "round", 0)
+    # digests are kept per round; of a coordination function only the latest counts
+    rnd = getattr(msg, "round", 0) if isinstance(msg, AssignmentDigest | TotDigest) else 0
     return (type(msg), getattr(msg, "epoch", -1), target, msg.uav, rnd)

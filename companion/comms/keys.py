@@ -117,7 +117,7 @@ class TeamKeys:
         return f"{self._epoch(epoch)}/assignment/{_chunk_or_star(uav, 'uav id')}"
 
     def cf(self, epoch: int, target: str, uav: str = "*") -> str:
-        t = check_id(target, "target id")
+        t = _chunk_or_star(target, "target id")  # "*": every target's
         return f"{self._epoch(epoch)}/cf/{t}/{_chunk_or_star(uav, 'uav id')}"
 
     def tot(self, epoch: int, target: str, uav: str = "*") -> str:

@@ -15,11 +15,18 @@ Protocol of epoch ``n`` (keys in ``companion.comms.keys``):
    not already in a later epoch, or until ``deadline_s`` passes: the missing are left out
    (:attr:`EpochResult.left_out`). Tables of vehicles that are no longer live are not used.
 2. *Assignment agreement* (rounds ``r = 0, 1, ...``). Compute ``compute_assignment(tables)``
-   and publish :class:`AssignmentDigest` (round ``r``, the table senders used, SHA-256 of
-   ``(epoch, members, assignment)``). Wait for the round-``r`` digest of every live
-   participant (anyone whose table or digest was seen, or who is named in a digest).
+   and publish its digest (round ``r``, the table senders used, 64 bits of SHA-256 of
+   ``(epoch, members, assignment)``): a vehicle that the round's assignment puts on a target
+   with team mates computes its coordination function at once (``make_my_cf``) and
+   publishes it with the digest in one :class:`CoordinationMsg` on ``epoch/n/cf/T/<uav>``
+   (the digest counts as its round-``r`` assignment digest), the others an
+   :class:`AssignmentDigest`. Wait for the
+   round-``r`` digest of every live participant (anyone whose table or digest was seen, or
+   who is named in a digest).
 
-   - All equal to the own digest: agreed. Publish it again with ``final = True``.
+   - All equal to the own digest: agreed. The ``final`` digest is published (pushed) only
+     if some vehicle expected to take part (a live vehicle of the roster, a participant) has
+     not shown the same digest; otherwise it is only retained, for whoever asks.
    - Some differ: *resolution*. Next round from the union of the member sets named in the
      round's digests (and the own tables), restricted to live vehicles; missing tables are
      fetched from their senders' retained copies; every vehicle re-derives G* from that union.
@@ -32,14 +39,24 @@ Protocol of epoch ``n`` (keys in ``companion.comms.keys``):
      (:attr:`EpochResult.agreed` False, the differing members named); the caller must not fly
      it (hold and start another epoch).
 
-3. *Coordination functions.* A vehicle assigned to target ``T`` publishes ``make_my_cf`` on
-   ``epoch/n/cf/T/<uav>`` (``None`` = it abstains, e.g. committed), waits for its live team
-   mates' functions (or the deadline), computes ``compute_tot(T, cfs)`` and agrees on its
-   digest (``epoch/n/tot/T/<uav>``) exactly as in step 2.
+3. *Coordination functions.* A vehicle assigned to target ``T`` by the agreed assignment has
+   published its function with that assignment's digest already (step 2), unless the
+   agreement came in a later round or by adoption: then it publishes ``make_my_cf`` now, on
+   the same key, marked final (it doubles as the final assignment digest). ``None`` = it
+   abstains (e.g. committed). Only functions carrying the agreed digest are used. It waits
+   for its live team mates' functions (or the deadline), computes ``compute_tot(T, cfs)`` and
+   agrees on its digest (``epoch/n/tot/T/<uav>``) exactly as in step 2. A team of one sends
+   neither: its function and digests are only retained (nobody waits for them).
 
    A live participant that stays silent until the deadline does not block the others: they
    agree among themselves and name it in :attr:`PhaseResult.silent` (it adopts their final
    digest when it catches up).
+
+The cost table and the coordination function travel in the form their codecs give them
+(``table_codec``, ``cf_codec``: a msgspec type, sent as its msgpack, or a
+:class:`PayloadCodec`, e.g. ``companion.epoch.wire``'s compact forms). Every vehicle computes
+from the *decoded* inputs, its own included, so a lossy codec changes nothing about the
+agreement: all compute on the same numbers.
 
 Epoch numbers are the caller's: the same ``n`` on every vehicle (:meth:`Negotiator.next_epoch`
 after an event, :meth:`CoopBus.join_epoch` for a vehicle joining a running team). Deadlines
@@ -58,7 +75,7 @@ import functools
 import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, Protocol, TypeVar
 
 import msgspec
 
@@ -72,16 +89,47 @@ from companion.comms.messages import (
     digest_of,
 )
 
-__all__ = ["EpochResult", "Negotiator", "PhaseResult"]
+__all__ = ["EpochResult", "MsgpackCodec", "Negotiator", "PayloadCodec", "PhaseResult"]
 
 log = logging.getLogger(__name__)
 
 T = TypeVar("T")
 C = TypeVar("C")
+V = TypeVar("V")
 
 Assignment = dict[str, str | None]
-_NIL = msgspec.msgpack.encode(None)
 _REFETCH_S = 0.3  # ask the team for retained copies when a wait lasts this long
+
+
+class PayloadCodec(Protocol[V]):
+    """How a planning payload (a cost table, a coordination function) crosses the wire.
+
+    ``decode`` gets the sender and, for a coordination function, the target (the key names
+    them, so the payload need not) and raises ``ValueError`` or a msgspec error on anything
+    malformed (counted as :attr:`DropReason.BAD_PAYLOAD`). ``encode`` must give msgpack.
+    """
+
+    def encode(self, value: V) -> bytes: ...
+
+    def decode(self, data: bytes, sender: str, target: str | None) -> V: ...
+
+
+class MsgpackCodec(Generic[V]):
+    """A msgspec type as its plain msgpack (lossless; the default codec)."""
+
+    def __init__(self, typ: type[V]) -> None:
+        self.typ = typ
+        self._decoder = msgspec.msgpack.Decoder(typ)
+
+    def encode(self, value: V) -> bytes:
+        return msgspec.msgpack.encode(value)
+
+    def decode(self, data: bytes, sender: str, target: str | None) -> V:
+        return self._decoder.decode(data)
+
+
+def _codec(spec: type[V] | PayloadCodec[V]) -> PayloadCodec[V]:
+    return MsgpackCodec(spec) if isinstance(spec, type) else spec
 
 
 @dataclass(frozen=True)
@@ -148,6 +196,9 @@ class _Phase:
     inputs: Callable[[], dict[str, Any]]  # live senders' decoded inputs (own included)
     selector: str  # where the inputs can be fetched from
     compute: Callable[[dict[str, Any]], tuple[str, dict[str, Any]]]  # -> digest, msg fields
+    expected: Callable[[], set[str]]  # vehicles expected to take part (besides those seen)
+    # publishes a round's digest inside another message (True) instead of a digest message
+    announce: Callable[[int, dict[str, Any], dict[str, Any]], bool] | None = None
     results: dict[str, Any] = field(default_factory=dict)  # digest -> computed result
 
 
@@ -158,19 +209,26 @@ class Negotiator(Generic[T, C]):
     ----------
     bus : CoopBus
         The vehicle's bus (membership, inbox, clock).
-    table_type, cf_type : type
-        msgspec-decodable types of the cost table and of the coordination function
-        (for example ``companion.epoch.pipeline.CostTable`` and ``...TeamMessage``).
+    table_codec, cf_codec : type or PayloadCodec
+        The cost table's and the coordination function's codecs, or msgspec types sent as
+        their msgpack (for example ``companion.epoch.pipeline.CostTable`` and
+        ``...TeamMessage``, or ``companion.epoch.wire.TableCodec(mission)`` and
+        ``...TeamMessageCodec(mission)``).
     max_rounds : int
         Agreement rounds before giving up on a disagreement.
     """
 
     def __init__(
-        self, bus: CoopBus, table_type: type[T], cf_type: type[C], *, max_rounds: int = 4
+        self,
+        bus: CoopBus,
+        table_codec: type[T] | PayloadCodec[T],
+        cf_codec: type[C] | PayloadCodec[C],
+        *,
+        max_rounds: int = 4,
     ) -> None:
         self.bus = bus
-        self.table_type = table_type
-        self.cf_type = cf_type
+        self.table_codec: PayloadCodec[T] = _codec(table_codec)
+        self.cf_codec: PayloadCodec[C] = _codec(cf_codec)
         self.max_rounds = max_rounds
         self._decoded: dict[tuple[Any, ...], Any] = {}
 
@@ -210,12 +268,13 @@ class Negotiator(Generic[T, C]):
         self._decoded = {k: v for k, v in self._decoded.items() if k[1] >= epoch}
         roster = bus.members()
         me = bus.uav
-        table_raw = msgspec.msgpack.encode(my_table)
+        table_raw = self.table_codec.encode(my_table)
         bus.publish(
             bus.keys.costs(epoch, me),
-            CostsMsg(**bus.header(), epoch=epoch, sent_t_s=t0, table=msgspec.Raw(table_raw)),
+            CostsMsg(**bus.header(), epoch=epoch, table=msgspec.Raw(table_raw)),
         )
-        mine = msgspec.msgpack.decode(table_raw, type=self.table_type)
+        # what every other vehicle decodes of this table is what this one computes with
+        mine = self.table_codec.decode(table_raw, me, None)
 
         def tables() -> dict[str, T]:
             got = self._tables(epoch)
@@ -241,9 +300,25 @@ class Negotiator(Generic[T, C]):
             members = sorted(inputs)
             d = digest_of("assignment", epoch, members, result)
             ph_a.results[d] = result
-            return d, {"members": members, "digest": d, "assignment": result}
+            return d, {"members": members, "digest": d}
 
-        ph_a = _Phase(AssignmentDigest, epoch, None, tables, bus.keys.costs(epoch), assign)
+        sent = _SentCf()
+
+        def announce(rnd: int, fields: dict[str, Any], inputs: dict[str, Any]) -> bool:
+            """A vehicle this round's assignment puts on a target sends its function now,
+            with the round's digest (one message instead of a digest, then a function)."""
+            result = ph_a.results[fields["digest"]]
+            target = result.get(me)
+            if target is None or _alone(result, me):  # nobody would read it
+                return False
+            cf = make_my_cf(dict(result), dict(inputs))
+            self._publish_cf(epoch, target, rnd, False, fields, cf, sent)
+            return True
+
+        ph_a = _Phase(
+            AssignmentDigest, epoch, None, tables, bus.keys.costs(epoch), assign,
+            expected_tables, announce,
+        )  # fmt: skip
         a_phase, used = self._agree(ph_a, deadline_s)
         assignment: Assignment = ph_a.results.get(a_phase.digest, {})
         used_tables = {u: used[u] for u in sorted(used)}
@@ -259,13 +334,18 @@ class Negotiator(Generic[T, C]):
         if not a_phase.agreed or target is None:
             return _done(bus, _finish(result, clock.now() - t0, t_tables - t0,
                                       t_assign - t_tables))
+        if sent.digest != a_phase.digest or sent.target != target:
+            # agreed in a later round, adopted, or a team of one: the function goes out now,
+            # marked final (a team of one only retains it: nobody needs it)
+            cf = make_my_cf(dict(assignment), used_tables)
+            fields = {"members": list(a_phase.members), "digest": a_phase.digest}
+            self._publish_cf(epoch, target, a_phase.rounds - 1, True, fields, cf, sent,
+                             push=not _alone(assignment, me))  # fmt: skip
         return _done(
             bus,
-            self._team_phase(
-                result, target, make_my_cf(dict(assignment), used_tables), compute_tot,
-                deadline_s, t0, t_tables, t_assign,
-            ),
-        )
+            self._team_phase(result, target, sent, compute_tot, deadline_s, t0, t_tables,
+                             t_assign),
+        )  # fmt: skip
 
     def next_epoch(self, at_least: int = 0) -> int:
         """An epoch number to start next: above every epoch the team has been seen in.
@@ -275,12 +355,37 @@ class Negotiator(Generic[T, C]):
         """
         return max(at_least, self.bus.highest_epoch() + 1)
 
+    def _publish_cf(
+        self,
+        epoch: int,
+        target: str,
+        rnd: int,
+        final: bool,
+        fields: dict[str, Any],
+        cf: C | None,
+        sent: _SentCf,
+        *,
+        push: bool = True,
+    ) -> None:
+        bus = self.bus
+        raw = None if cf is None else self.cf_codec.encode(cf)
+        bus.publish(
+            bus.keys.cf(epoch, target, bus.uav),
+            CoordinationMsg(
+                **bus.header(), epoch=epoch, target=target, round=rnd, final=final,
+                members=list(fields["members"]), digest=fields["digest"],
+                cf=None if raw is None else msgspec.Raw(raw),
+            ),
+            push=push,
+        )  # fmt: skip
+        sent.digest, sent.target, sent.raw = fields["digest"], target, raw
+
     # -- the team's TOT* -------------------------------------------------------------------------
     def _team_phase(
         self,
         result: EpochResult[T, C],
         target: str,
-        my_cf: C | None,
+        sent: _SentCf,
         compute_tot: Callable[[str, Mapping[str, C]], Any],
         deadline_s: float,
         t0: float,
@@ -289,24 +394,14 @@ class Negotiator(Generic[T, C]):
     ) -> EpochResult[T, C]:
         bus, me, epoch = self.bus, self.bus.uav, result.epoch
         clock = bus.clock
-        raw = None if my_cf is None else msgspec.msgpack.encode(my_cf)
-        bus.publish(
-            bus.keys.cf(epoch, target, me),
-            CoordinationMsg(
-                **bus.header(),
-                epoch=epoch,
-                target=target,
-                cf=msgspec.Raw(_NIL if raw is None else raw),
-                abstain=raw is None,
-            ),
-        )
-        if raw is None:
+        agreed = result.assignment_phase.digest
+        if sent.raw is None:
             return _finish(result, clock.now() - t0, t_tables - t0, t_assign - t_tables)
-        mine = msgspec.msgpack.decode(raw, type=self.cf_type)
+        mine = self.cf_codec.decode(sent.raw, me, target)
         team = {u for u, t in result.assignment.items() if t == target}
 
         def cfs() -> dict[str, C]:
-            got = self._cfs(epoch, target)
+            got = self._cfs(epoch, target, agreed)
             got[me] = mine
             live = bus.members()
             return {u: c for u, c in sorted(got.items()) if u in live and c is not None}
@@ -314,8 +409,12 @@ class Negotiator(Generic[T, C]):
         def expected() -> set[str]:
             return {u for u in team & bus.members() if bus.epoch_seen(u) <= epoch}
 
+        def takes_part() -> set[str]:  # the team less those that abstained
+            abstained = {u for u, c in self._cfs(epoch, target, agreed).items() if c is None}
+            return expected() - abstained
+
         self._wait_fetching(
-            lambda: expected() <= set(self._cfs(epoch, target)) | {me},
+            lambda: expected() <= set(self._cfs(epoch, target, agreed)) | {me},
             clock.now() + deadline_s,
             bus.keys.cf(epoch, target),
         )
@@ -333,18 +432,9 @@ class Negotiator(Generic[T, C]):
             d = digest_of("tot", epoch, target, members, value, failure)
             ph_t.results[d] = value
             failures[d] = failure
-            tot_s = getattr(value, "tot_s", None)
-            if tot_s is None and isinstance(value, Mapping):
-                tot_s = value.get("tot_s")
-            return d, {
-                "target": target,
-                "members": members,
-                "digest": d,
-                "tot_s": None if tot_s is None else float(tot_s),
-                "failure": failure,
-            }
+            return d, {"target": target, "members": members, "digest": d}
 
-        ph_t = _Phase(TotDigest, epoch, target, cfs, bus.keys.cf(epoch, target), tot)
+        ph_t = _Phase(TotDigest, epoch, target, cfs, bus.keys.cf(epoch, target), tot, takes_part)
         t_phase, used = self._agree(ph_t, deadline_s)
         out = EpochResult[T, C](
             epoch=epoch,
@@ -374,12 +464,14 @@ class Negotiator(Generic[T, C]):
         rnd = 0
         while True:
             digest, fields = ph.compute(inputs)
-            self._publish_digest(ph, rnd, False, fields)
+            if ph.announce is None or not ph.announce(rnd, fields, inputs):
+                push = bool(self._audience(ph, rnd, inputs))  # a team of one: nobody waits
+                self._publish_digest(ph, rnd, False, fields, push)
             deadline = bus.clock.now() + deadline_s
             self._wait_fetching(
                 functools.partial(self._round_done, ph, rnd, inputs),
                 deadline,
-                self._digest_selector(ph),
+                *self._digest_selectors(ph),
             )
             final = self._final(ph)
             if final is not None:
@@ -389,7 +481,7 @@ class Negotiator(Generic[T, C]):
             silent = tuple(sorted(self._participants(ph, rnd, inputs) - set(got)))
             differing = tuple(sorted(u for u, m in got.items() if m.digest != digest))
             if not differing:
-                self._publish_digest(ph, rnd, True, fields)
+                self._publish_final(ph, rnd, fields, inputs)
                 if silent:
                     log.warning("%s: %s agreed without digests of %s", me, _name(ph), silent)
                 return PhaseResult(
@@ -450,10 +542,23 @@ class Negotiator(Generic[T, C]):
             return PhaseResult(
                 False, digest, tuple(sorted(inputs)), rnd + 1, disagreeing=(final.uav,)
             ), inputs
-        self._publish_digest(ph, final.round, True, fields)
+        self._publish_final(ph, final.round, fields, inputs)
         return PhaseResult(
             True, digest, tuple(sorted(inputs)), rnd + 1, adopted_from=final.uav
         ), inputs
+
+    def _publish_final(
+        self, ph: _Phase, rnd: int, fields: dict[str, Any], inputs: dict[str, Any]
+    ) -> None:
+        """The final digest: pushed if a vehicle expected to take part has not shown this
+        digest (it may be late, and adopts it), else only retained (whoever asks gets it)."""
+        shown = {
+            u
+            for u, rounds in self.bus.received(ph.kind, ph.epoch, ph.target).items()
+            if any(m.digest == fields["digest"] for m in rounds.values())
+        }
+        push = bool(self._audience(ph, rnd, inputs) - shown)
+        self._publish_digest(ph, rnd, True, fields, push)
 
     def _gather(self, ph: _Phase, members: set[str], deadline: float) -> dict[str, Any]:
         """Inputs of ``members`` (fetching missing ones) by the deadline; those found."""
@@ -472,6 +577,11 @@ class Negotiator(Generic[T, C]):
         live = self.bus.members()
         return {u for u in named & live if self.bus.epoch_seen(u) <= ph.epoch} - {self.bus.uav}
 
+    def _audience(self, ph: _Phase, rnd: int, inputs: dict[str, Any]) -> set[str]:
+        """Live vehicles that take part in this phase, seen or only expected (not this one)."""
+        live = self.bus.members()
+        return (self._participants(ph, rnd, inputs) | (ph.expected() & live)) - {self.bus.uav}
+
     def _digests(self, ph: _Phase, rnd: int) -> dict[str, Any]:
         got = self.bus.received(ph.kind, ph.epoch, ph.target)
         return {u: rounds[rnd] for u, rounds in got.items() if rnd in rounds}
@@ -488,62 +598,94 @@ class Negotiator(Generic[T, C]):
             return None
         return min(finals, key=lambda m: (-len(m.members), m.digest))
 
-    def _publish_digest(self, ph: _Phase, rnd: int, final: bool, fields: dict[str, Any]) -> None:
+    def _publish_digest(
+        self, ph: _Phase, rnd: int, final: bool, fields: dict[str, Any], push: bool = True
+    ) -> None:
         bus = self.bus
         if ph.kind is AssignmentDigest:
             key = bus.keys.assignment(ph.epoch, bus.uav)
         else:
             assert ph.target is not None
             key = bus.keys.tot(ph.epoch, ph.target, bus.uav)
-        bus.publish(key, ph.kind(**bus.header(), epoch=ph.epoch, round=rnd, final=final, **fields))
+        msg = ph.kind(**bus.header(), epoch=ph.epoch, round=rnd, final=final, **fields)
+        bus.publish(key, msg, push=push)
 
-    def _digest_selector(self, ph: _Phase) -> str:
-        if ph.kind is AssignmentDigest:
-            return self.bus.keys.assignment(ph.epoch)
+    def _digest_selectors(self, ph: _Phase) -> tuple[str, ...]:
+        if ph.kind is AssignmentDigest:  # the functions carry assignment digests too
+            return self.bus.keys.assignment(ph.epoch), self.bus.keys.cf(ph.epoch, "*")
         assert ph.target is not None
-        return self.bus.keys.tot(ph.epoch, ph.target)
+        return (self.bus.keys.tot(ph.epoch, ph.target),)
 
-    def _wait_fetching(self, predicate: Callable[[], bool], deadline: float, selector: str) -> bool:
+    def _wait_fetching(
+        self, predicate: Callable[[], bool], deadline: float, *selectors: str
+    ) -> bool:
         """Wait; if it lasts, ask the team once for retained copies (a missed message)."""
         bus = self.bus
         if bus.wait(predicate, min(deadline, bus.clock.now() + _REFETCH_S)):
             return True
-        bus.fetch(selector)
+        for selector in selectors:
+            bus.fetch(selector)
         return bus.wait(predicate, deadline)
 
     # -- decoded inputs ----------------------------------------------------------------------
     def _tables(self, epoch: int) -> dict[str, T]:
         out: dict[str, T] = {}
         for u, msg in self.bus.received(CostsMsg, epoch).items():
-            value = self._decode(("costs", epoch, u), msg.table, self.table_type)
+            value = self._decode(("costs", epoch, u), msg.table, self.table_codec, u, None)
             if value is not None:
                 out[u] = value
         return out
 
-    def _cfs(self, epoch: int, target: str) -> dict[str, C | None]:
+    def _cfs(self, epoch: int, target: str, digest: str) -> dict[str, C | None]:
+        """Functions (None: abstained) sent for ``target`` under the assignment ``digest``."""
         out: dict[str, C | None] = {}
         for u, msg in self.bus.received(CoordinationMsg, epoch, target).items():
-            if msg.abstain:
+            if msg.digest != digest:
+                continue  # computed for an assignment that was not agreed
+            if msg.cf is None:
                 out[u] = None
                 continue
-            value = self._decode(("cf", epoch, target, u), msg.cf, self.cf_type)
+            value = self._decode(("cf", epoch, target, u), msg.cf, self.cf_codec, u, target)
             if value is not None:
                 out[u] = value
         return out
 
-    def _decode(self, key: tuple[Any, ...], raw: msgspec.Raw, typ: type) -> Any:
+    def _decode(
+        self,
+        key: tuple[Any, ...],
+        raw: msgspec.Raw,
+        codec: PayloadCodec[Any],
+        sender: str,
+        target: str | None,
+    ) -> Any:
         """Decode an embedded payload once per received message (a bad one counts a drop)."""
         cached = self._decoded.get(key)
         if cached is not None and cached[0] is raw:
             return cached[1]
         value: Any
         try:
-            value = msgspec.msgpack.decode(raw, type=typ)
+            value = codec.decode(bytes(raw), sender, target)
         except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as exc:
             self.bus.count_drop(DropReason.BAD_PAYLOAD, "/".join(map(str, key)), str(exc))
             value = None
         self._decoded[key] = (raw, value)
         return value
+
+
+@dataclass
+class _SentCf:
+    """The coordination function this vehicle last computed and sent, and under which
+    assignment digest (its planner keeps the candidates of that last computation)."""
+
+    digest: str | None = None
+    target: str | None = None
+    raw: bytes | None = None
+
+
+def _alone(assignment: Mapping[str, str | None], me: str) -> bool:
+    """Whether ``me`` is the only vehicle ``assignment`` puts on its target."""
+    mine = assignment.get(me)
+    return sum(t == mine for t in assignment.values()) == 1
 
 
 def _name(ph: _Phase) -> str:

@@ -62,6 +62,7 @@ __all__ = [
     "Escape",
     "MissionPlan",
     "TeamResult",
+    "UNREACHABLE_REASONS",
     "Unreachable",
     "escape_from",
     "flies_clear",
@@ -70,6 +71,7 @@ __all__ = [
     "member_limits",
     "VehicleStart",
     "tg_accel_mps2",
+    "tg_orbit_time_s",
     "tg_turn_radius_m",
     "assign_targets",
     "boundary_candidates",
@@ -177,6 +179,18 @@ def _target(mission: Mission, target_id: str) -> Target:
         if t.id == target_id:
             return t
     raise KeyError(target_id)
+
+
+#: The sentences an :class:`Unreachable` gives (``str.format`` fields; numbers as the
+#: producer wrote them). ``companion.epoch.wire`` sends only the fields of a sentence made
+#: from one of these.
+UNREACHABLE_REASONS = (
+    "starts {gap_m} m from {target}, within its radar radius ({radius_m} m) plus two turn "
+    "diameters ({clearance_m} m)",
+    "every path searched ({paths}) crosses the keep-out of threat {threat} (lethal radius "
+    "{lethal_m} m + margin {margin_m} m) before {target}'s radar boundary",
+    "no path to {target} in the threat graph",
+)
 
 
 class Unreachable(msgspec.Struct, frozen=True, kw_only=True):
@@ -308,9 +322,11 @@ def vehicle_candidates(
         if gap <= t.radar_radius_m + clearance:
             out[tid] = []
             why[tid] = Unreachable(
-                reason=f"starts {gap:.0f} m from {tid}, within its radar radius "
-                f"({t.radar_radius_m:.0f} m) plus two turn diameters ({clearance:.0f} m)"
-            )
+                reason=UNREACHABLE_REASONS[0].format(
+                    gap_m=f"{gap:.0f}", target=tid, radius_m=f"{t.radar_radius_m:.0f}",
+                    clearance_m=f"{clearance:.0f}",
+                )
+            )  # fmt: skip
             continue
         if keep_out is None:
             out[tid] = k_best_paths(graph, start_m, goal, k)
@@ -321,13 +337,14 @@ def vehicle_candidates(
             if not out[tid] and blocked is not None:
                 (j, n), margin = blocked, mission.planner.lethal_margin_m
                 why[tid] = Unreachable(
-                    reason=f"every path searched ({n}) crosses the keep-out of threat {j} "
-                    f"(lethal radius {keep_out[j] - margin:.0f} m + margin {margin:.0f} m) "
-                    f"before {tid}'s radar boundary",
+                    reason=UNREACHABLE_REASONS[1].format(
+                        paths=n, threat=j, lethal_m=f"{keep_out[j] - margin:.0f}",
+                        margin_m=f"{margin:.0f}", target=tid,
+                    ),
                     threat_index=j,
-                )
+                )  # fmt: skip
         if not out[tid] and tid not in why:
-            why[tid] = Unreachable(reason=f"no path to {tid} in the threat graph")
+            why[tid] = Unreachable(reason=UNREACHABLE_REASONS[2].format(target=tid))
     return out
 
 
@@ -705,6 +722,11 @@ def tg_accel_mps2(mission: Mission, uav: Uav) -> float:
     return mission.trajectory.accel_margin * uav.accel_max_mps2
 
 
+def tg_orbit_time_s(mission: Mission, uav: Uav) -> float:
+    """Duration of one loiter circle at the TG's turn rate, ``2 pi / c`` (any speed)."""
+    return 2.0 * math.pi / _tg_turn_rate_rad_s(mission, uav)
+
+
 def tg_turn_radius_m(mission: Mission, uav: Uav) -> float:
     """The turn radius of every planned trajectory of ``uav``: that of its top speed at the
     TG's turn rate. Slower speeds fly the same geometry below the turn-rate bound."""
@@ -753,7 +775,7 @@ def member_limits(
         "speed_min_mps": lo,
         "speed_max_mps": hi,
         "speed_nom_mps": u.speed_nom_mps,
-        "orbit_time_s": 2.0 * math.pi / _tg_turn_rate_rad_s(mission, u),
+        "orbit_time_s": tg_orbit_time_s(mission, u),
         "orbit_threat_per_m": polyline_threat_cost(probe, threats_m, mission.planner.alpha),
     }
     if _escape_circles(mission, start, np.asarray(threats_m), lethal_radius_m, uav_id):

@@ -201,6 +201,7 @@ def open_team_channel(
         deadline_s=args.negotiation_deadline_s,
         popup_detect_radius_m=detect,
         state_period_s=args.state_period_s,
+        mission=mission,
     )
 
 

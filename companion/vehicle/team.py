@@ -34,8 +34,10 @@ from typing import Any
 
 from companion.comms.bus import CoopBus, MembershipChange
 from companion.comms.messages import StateMsg, ThreatReport
-from companion.comms.negotiate import Negotiator
+from companion.comms.negotiate import Negotiator, PayloadCodec
 from companion.epoch.pipeline import CostTable, TeamMessage
+from companion.epoch.wire import TableCodec, TeamMessageCodec
+from companion.mission import Mission
 from companion.vehicle.channel import (
     AssignmentFn,
     EpochOutcome,
@@ -66,6 +68,9 @@ class ZenohChannel:
     max_state_rate_hz : float
         Average cap on state samples per host second (bus clock); bursts up to one second's
         worth pass.
+    mission : Mission, optional
+        The mission: tables and team messages then travel in their compact radio form
+        (``companion.epoch.wire``); without it as their plain msgpack.
     """
 
     def __init__(
@@ -77,6 +82,7 @@ class ZenohChannel:
         popup_detect_radius_m: dict[str, float] | None = None,
         state_period_s: float = 1.0,
         max_state_rate_hz: float = 20.0,
+        mission: Mission | None = None,
     ) -> None:
         if not state_period_s > 0 or not max_state_rate_hz > 0:
             raise ValueError("state_period_s and max_state_rate_hz must be > 0")
@@ -90,9 +96,11 @@ class ZenohChannel:
         # vehicles come up seconds apart: the first epoch waits longer for stragglers (a dead
         # member leaves the roster at once, so this costs nothing when everyone is there)
         self._next_deadline_s = first_deadline_s
-        self.negotiator: Negotiator[CostTable, TeamMessage] = Negotiator(
-            bus, CostTable, TeamMessage
-        )
+        tables: type[CostTable] | PayloadCodec[CostTable] = CostTable
+        messages: type[TeamMessage] | PayloadCodec[TeamMessage] = TeamMessage
+        if mission is not None:
+            tables, messages = TableCodec(mission), TeamMessageCodec(mission)
+        self.negotiator: Negotiator[CostTable, TeamMessage] = Negotiator(bus, tables, messages)
         self._detect = dict(popup_detect_radius_m or {})
         self._visited: dict[str, float] = {}
         self._epoch_reported = -1
