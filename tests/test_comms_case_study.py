@@ -1,5 +1,6 @@
 """Negotiation with the real blocks: five vehicles of the case study, each on its own Zenoh
-peer (loopback), agree on the plan ``companion plan`` computes in one process."""
+peer (loopback), agree on the plan ``companion plan`` computes in one process (both on the
+tables and team messages as the radio carries them, ``companion.epoch.wire``)."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from companion.comms.local import open_loopback_team
 from companion.epoch import pipeline
 from companion.epoch.pipeline import plan_epoch
 from companion.epoch.plan import EpochInput, cost_row, initial_starts, member_limits
+from companion.epoch.wire import RadioForms, TableCodec, TeamMessageCodec
 from companion.intercept import coordination_function
 from companion.mission import load_mission
 
@@ -33,7 +35,9 @@ class CaseStudy:
         self.starts = initial_starts(m)
         self.targets = [t.id for t in m.targets]
         self.uavs = [u.id for u in m.uavs]
-        self.plan = plan_epoch(EpochInput(m, self.threats, self.starts, tuple(self.targets)))
+        self.plan = plan_epoch(
+            EpochInput(m, self.threats, self.starts, tuple(self.targets)), radio=RadioForms(m)
+        )
 
     def table(self, uav: str) -> pipeline.CostTable:
         ml, mt = cost_row(self.plan.candidates[uav], self.targets)
@@ -87,7 +91,8 @@ def negotiate_all(case: CaseStudy, buses: list[CoopBus]) -> dict[str, Any]:
 
     def run(bus: CoopBus) -> None:
         try:
-            neg = Negotiator(bus, pipeline.CostTable, pipeline.TeamMessage)
+            m = case.mission
+            neg = Negotiator(bus, TableCodec(m), TeamMessageCodec(m))
             out[bus.uav] = neg.run_epoch(
                 0, case.table(bus.uav), case.compute_assignment,
                 lambda a, tables, u=bus.uav: case.team_message(u, a), case.compute_tot, 5.0,
@@ -115,5 +120,5 @@ def test_five_vehicles_agree_on_the_assignment_and_tots_companion_plan_computes(
         assert mine == plan.assigned[u] and mine is not None
         assert set(r.cfs) == {v for v, t in plan.assigned.items() if t == mine}
         assert plan.teams[mine].tot is not None
-        assert r.tot.tot_s == pytest.approx(plan.teams[mine].tot.tot_s, rel=1e-9)
+        assert r.tot == plan.teams[mine].tot  # the same numbers off the radio: exactly
     assert len({r.assignment_phase.digest for r in out.values()}) == 1

@@ -32,7 +32,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import msgspec
 import numpy as np
@@ -65,6 +65,7 @@ __all__ = [
     "CostTable",
     "EpochPlanner",
     "MemberCandidates",
+    "Radio",
     "TeamMessage",
     "Threats",
     "compute_assignment",
@@ -102,6 +103,15 @@ class TeamMessage(msgspec.Struct, frozen=True, kw_only=True):
     cf: CoordinationFunction
     boundary_lengths_m: list[float]  # k_max candidates to the radar boundary (adaptive k)
     boundary_threats: list[float]
+
+
+class Radio(Protocol):
+    """What crossing the team's radio does to the payloads (``companion.epoch.wire``'s
+    compact forms round it): every member computes on what it decodes, its own included."""
+
+    def table(self, table: CostTable) -> CostTable: ...
+
+    def message(self, message: TeamMessage) -> TeamMessage: ...
 
 
 # -- the epoch's inputs and intermediate results ---------------------------------------------
@@ -479,9 +489,16 @@ def _table(
     )
 
 
-def plan_epoch(epoch: EpochInput, planner: EpochPlanner | None = None) -> MissionPlan:
+def plan_epoch(
+    epoch: EpochInput, planner: EpochPlanner | None = None, *, radio: Radio | None = None
+) -> MissionPlan:
     """Plan every vehicle at once: the five stages as each vehicle runs them for its part,
-    with every table and message in hand (what ``companion plan`` reports)."""
+    with every table and message in hand (what ``companion plan`` reports).
+
+    With ``radio`` (``companion.epoch.wire.RadioForms``), stages 2 and 4 compute on the
+    tables and team messages as they come off the team's radio, as the vehicles do (so a
+    team's negotiated plan equals this one exactly); without it, on the full-precision
+    ones."""
     mission = epoch.mission
     planner = planner or EpochPlanner(mission)
     lethal = epoch.lethal_radius_m
@@ -503,6 +520,8 @@ def plan_epoch(epoch: EpochInput, planner: EpochPlanner | None = None) -> Missio
     tables = {
         u: _table(u, targets, candidates[u], epoch.t0_s, [], None, found[u][1]) for u in uav_ids
     }
+    if radio is not None:
+        tables = {u: radio.table(t) for u, t in tables.items()}
     timings["k_best_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -516,7 +535,7 @@ def plan_epoch(epoch: EpochInput, planner: EpochPlanner | None = None) -> Missio
     failed: dict[str, TeamResult] = {}
     excluded: dict[str, tuple[str, ...]] = {}
     for _ in range(len(uav_ids) * max(len(targets), 1) + 1):
-        teams, kept = _teams(planner, epoch, threats, uav_ids, targets, agreed, cache)
+        teams, kept = _teams(planner, epoch, threats, uav_ids, targets, agreed, cache, radio)
         broken = {tid: team for tid, team in teams.items() if team.tot is None}
         if not broken:
             break
@@ -561,6 +580,7 @@ def _teams(
     targets: list[str],
     agreed: Assignment,
     cache: dict[tuple[str, str], tuple[TeamMessage, MemberCandidates] | None],
+    radio: Radio | None = None,
 ) -> tuple[dict[str, TeamResult], dict[str, MemberCandidates]]:
     """Stages 3 and 4 of every team of ``agreed`` (messages cached per vehicle and target)."""
     teams: dict[str, TeamResult] = {}
@@ -570,7 +590,10 @@ def _teams(
         messages: dict[str, TeamMessage] = {}
         for u in members:
             if (u, tid) not in cache:
-                cache[u, tid] = planner.team_message(u, epoch.starts[u], tid, threats)
+                out = planner.team_message(u, epoch.starts[u], tid, threats)
+                if out is not None and radio is not None:
+                    out = (radio.message(out[0]), out[1])
+                cache[u, tid] = out
             out = cache[u, tid]
             if out is not None:
                 messages[u], kept[u] = out

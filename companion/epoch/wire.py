@@ -56,7 +56,7 @@ from companion.epoch.plan import UNREACHABLE_REASONS, Unreachable, tg_orbit_time
 from companion.intercept import coordination_function
 from companion.mission import Mission
 
-__all__ = ["CF_THREAT_BITS", "TABLE_BITS", "TableCodec", "TeamMessageCodec"]
+__all__ = ["CF_THREAT_BITS", "TABLE_BITS", "RadioForms", "TableCodec", "TeamMessageCodec"]
 
 #: Bits per median length and per median threat of a table. On 40 random missions of 20
 #: vehicles and 30 targets, G* from the codes differed from full precision in 9 at 7 bits,
@@ -246,6 +246,22 @@ class TeamMessageCodec:
             boundary_lengths_m=lengths,
             boundary_threats=threats,
         )
+
+
+class RadioForms:
+    """A table and a team message as every vehicle decodes them from the radio: the
+    :class:`~companion.epoch.pipeline.Radio` of ``plan_epoch`` (``companion plan``)."""
+
+    def __init__(self, mission: Mission) -> None:
+        self.tables = TableCodec(mission)
+        self.messages = TeamMessageCodec(mission)
+
+    def table(self, table: CostTable) -> CostTable:
+        return self.tables.decode(self.tables.encode(table), table.uav)
+
+    def message(self, message: TeamMessage) -> TeamMessage:
+        data = self.messages.encode(message)
+        return self.messages.decode(data, message.uav, message.target)
 
 
 # -- why a target is unreachable, by the fields of its sentence ------------------------------

@@ -22,6 +22,10 @@ the id of the threat whose keep-out blocks it (null when none does); ``failed_te
 teams that found no common TOT within ``intercept.max_delay_s`` (or had no flyable
 candidate) and were re-assigned without the members ``left_out``.
 
+Stages 2 and 4 (G*, TOT*) compute on the tables and team messages as the team's radio carries
+them (``companion.epoch.wire``), as the vehicles do, so a team's negotiated plan equals this
+one (the full-precision numbers give TOT*s within a millisecond of these).
+
 Candidates run from the vehicle's start to the target's centre; TOTs, team lengths and
 trajectories are measured to the target's radar boundary. The file is written atomically
 (temporary file, then rename): a failed plan leaves no file behind.
@@ -42,6 +46,7 @@ from rich.table import Table
 
 from companion.epoch.pipeline import plan_epoch
 from companion.epoch.plan import EpochInput, MissionPlan, VehicleStart, initial_starts
+from companion.epoch.wire import RadioForms
 from companion.files import write_json_atomic
 from companion.geometry import compass_deg_to_heading_rad
 from companion.mission import Mission, MissionError, load_mission
@@ -86,7 +91,8 @@ def run(args: argparse.Namespace) -> int:
             tuple(t.id for t in mission.targets),
             lethal_radius_m=mission.lethal_radii_m(),
             threat_ids=tuple(mission.threat_ids()),
-        )
+        ),
+        radio=RadioForms(mission),  # what a team computes from what its radio carries
     )
     elapsed = time.perf_counter() - t
     doc = plan_to_json(mission, plan, elapsed_s=elapsed, samples_dt_s=args.samples)
