@@ -13,6 +13,7 @@ import msgspec
 import numpy as np
 import pytest
 
+from companion.assign import assignment_value, priority_weights, team_utility
 from companion.epoch.pipeline import compute_assignment, compute_team
 from companion.epoch.plan import Unreachable
 from companion.epoch.wire import CF_THREAT_BITS, TABLE_BITS, TableCodec, TeamMessageCodec
@@ -192,3 +193,32 @@ def test_the_compact_tables_are_what_the_assignment_is_computed_from(epoch_20x30
     codec = TableCodec(m)
     decoded = {u: codec.decode(codec.encode(t), u) for u, t in epoch_20x30.tables.items()}
     assert compute_assignment(m, decoded).assigned == epoch_20x30.assigned
+
+
+def _full_precision_value(mission, full, assigned):
+    """V(G) of ``assigned`` on the full-precision satisficing sets and margins of ``full``."""
+    sat, targets = full.satisficing, full.open_targets
+    order = list(full.assigned)
+    for i, u in enumerate(order):  # every choice must be satisficing at full precision too
+        assert assigned[u] is None or targets.index(assigned[u]) in sat.sets[i], u
+    picks = [None if assigned[u] is None else targets.index(assigned[u]) for u in order]
+    n = len(order)
+    utilities = [0.0] + [team_utility(k) for k in range(1, n + 1)]
+    weights = priority_weights(np.ones(len(targets)), len(targets))
+    return assignment_value(picks, sat.margin, weights, mission.assignment.epsilon, utilities)
+
+
+def test_where_the_rounding_breaks_a_tie_every_vehicle_agrees_on_an_equally_good_g(bench):
+    # Seed 27 (when written): two assignments tie exactly at full precision (uav5 and uav8
+    # swap T2 and T26: the same teams, the same least margin); the search picks one at full
+    # precision and the other on the compact tables. Whatever the case, every vehicle agrees
+    # on the G* of the compact tables, and that G* is as good as the full-precision one.
+    epoch = bench.real_epoch(bench.random_mission_toml(seed=27, uavs=20, targets=30))
+    m = epoch.mission
+    codec = TableCodec(m)
+    decoded = {u: codec.decode(codec.encode(t), u) for u, t in epoch.tables.items()}
+    central = compute_assignment(m, decoded).assigned
+    full = compute_assignment(m, epoch.tables)
+    assert _full_precision_value(m, full, central) == pytest.approx(full.value, rel=1e-12)
+    count = bench.count_epoch(epoch, bench.current_impl(epoch))
+    assert all(r.agreed and r.assignment == central for r in count.results.values())

@@ -279,16 +279,8 @@ def count_epoch(
     m = epoch.mission
     uavs = [u.id for u in m.uavs]
     clock = MonotonicClock()
-    endpoints = loopback_endpoints(free_ports(len(uavs)))
-    buses: list[Any] = []
+    buses = _open_team(impl, m.name, uavs, clock)
     try:
-        for i, u in enumerate(uavs):
-            buses.append(impl.open_bus(m.name, u, uavs, i, endpoints, clock))
-        for b in buses:
-            if not b.wait_for_members(uavs, 60.0):
-                missing = sorted(set(uavs) - b.members())
-                peers = len(b.session.info.peers_zid())
-                raise TimeoutError(f"{b.uav} does not see {missing} ({peers} Zenoh peers)")
         negs = {b.uav: impl.negotiator(b) for b in buses}
         walls: list[float] = []
         log: list[tuple[str, bytes]] = []
@@ -323,6 +315,33 @@ def count_epoch(
     finally:
         for b in buses:
             b.close()
+
+
+def _open_team(impl: Impl, mission: str, uavs: list[str], clock: MonotonicClock) -> list[Any]:
+    """A full loopback mesh of ``impl``'s buses, every member seeing every other. On a host
+    shared with other loopback tests a mesh has (rarely) not formed in a minute: a second
+    one is tried on fresh ports before giving up, and each failure is described."""
+    failures = []
+    for _ in range(2):
+        endpoints = loopback_endpoints(free_ports(len(uavs)))
+        buses: list[Any] = []
+        try:
+            for i, u in enumerate(uavs):
+                buses.append(impl.open_bus(mission, u, uavs, i, endpoints, clock))
+            lagging = [b for b in buses if not b.wait_for_members(uavs, 60.0)]
+        except BaseException:
+            for b in buses:
+                b.close()
+            raise
+        if not lagging:
+            return buses
+        b = lagging[0]
+        failures.append(f"{b.uav} did not see {sorted(set(uavs) - b.members())} "
+                        f"({len(b.session.info.peers_zid())} Zenoh peers)")  # fmt: skip
+        print(f"loopback team did not form: {failures[-1]}", file=sys.stderr)
+        for b in buses:
+            b.close()
+    raise TimeoutError("; ".join(failures))
 
 
 def _minus(

@@ -59,8 +59,10 @@ from companion.mission import Mission
 __all__ = ["CF_THREAT_BITS", "TABLE_BITS", "RadioForms", "TableCodec", "TeamMessageCodec"]
 
 #: Bits per median length and per median threat of a table. On 40 random missions of 20
-#: vehicles and 30 targets, G* from the codes differed from full precision in 9 at 7 bits,
-#: 3 at 8, 4 at 9, 1 at 10, none at 11 and 12.
+#: vehicles and 30 targets (float32 ranges), G* from the codes differed from full precision in
+#: 9 at 7 bits, 3 at 8, 4 at 9, 1 at 10, none at 11 and 12. With these codes (bfloat16
+#: ranges), 59 of 60 (seeds 1-40, 100-119) give the full-precision G*; the 60th an
+#: assignment that ties with it exactly at full precision (two vehicles swap targets).
 TABLE_BITS = 12
 #: Bits per boundary threat cost of a team message (they only pick among candidates: at 10
 #: bits one team of 100 moved its TOT*, a near tie; at 12 and more none moved by 1 ms).
