@@ -407,25 +407,43 @@ def wire_bytes(mission_id: str, puts: list[tuple[str, bytes]]) -> dict[str, int]
     relay = _Relay(port)
     confs[1].insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{relay.port}"]')
     b = zenoh.open(confs[1])
-    got = threading.Semaphore(0)
-    sub = a.declare_subscriber(f"coop/{mission_id}/**", lambda s: got.release())
+    received: list[str] = []
+    arrived = threading.Condition()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        with arrived:
+            received.append(str(sample.key_expr))
+            arrived.notify_all()
+
+    def wait_for(n: int, timeout_s: float) -> bool:
+        with arrived:
+            return arrived.wait_for(lambda: len(received) >= n, timeout_s)
+
+    sub = a.declare_subscriber(f"coop/{mission_id}/**", on_sample)
     block = zenoh.CongestionControl.BLOCK
     out: dict[str, int] = {}
     try:
-        deadline = time.monotonic() + 10.0
-        while not b.info.peers_zid() and time.monotonic() < deadline:
-            time.sleep(0.01)
-        b.put(f"coop/{mission_id}/warm-up", b"x", express=True, congestion_control=block)
-        if not got.acquire(timeout=10.0):  # the session's declarations have gone by
+        # until the subscription has reached the sender, its puts go nowhere: one warm-up
+        # put at a time until one arrives, then one more, after which nothing is in flight
+        for i in range(100):
+            b.put(f"coop/{mission_id}/warm-up/{i}", b"x", express=True, congestion_control=block)
+            if wait_for(1, 0.1):
+                break
+        else:
             raise TimeoutError("no link through the relay")
+        sync = f"coop/{mission_id}/warm-up/sync"
+        b.put(sync, b"x", express=True, congestion_control=block)
+        with arrived:
+            if not arrived.wait_for(lambda: sync in received, 10.0):
+                raise TimeoutError("no link through the relay")
         for kind in KINDS:
             before = relay.forwarded
             mine = [(k, d) for k, d in puts if kind_of(k) == kind]
+            start = len(received)
             for key, data in mine:
                 b.put(key, data, express=True, congestion_control=block)
-            for _ in mine:
-                if not got.acquire(timeout=10.0):
-                    raise TimeoutError("a put was lost on loopback")
+            if not wait_for(start + len(mine), 10.0):
+                raise TimeoutError("a put was lost on loopback")
             out[kind] = relay.forwarded - before
         return out
     finally:
