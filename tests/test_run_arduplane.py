@@ -191,9 +191,12 @@ def test_the_mission_clock_adds_its_offset_to_the_unix_time_only() -> None:
 
 # -- one time base, flown on the bundled SITL -------------------------------------------------
 def _fly_bundled(tmp_path: Path, *extra: str) -> dict[str, Any]:
-    """missions/small_plane.toml on the bundled SITL (PX4 flavour, airborne, speed-up 10)."""
+    """missions/small_plane.toml on the bundled SITL (PX4 flavour, airborne, speed-up 10),
+    unpaced: the disagreement is measured by interpolating each member's clock between
+    readings about a second apart, and a paced SITL's holds (sim time still for a moment)
+    bend that line by a few tenths of a second at speed-up 10."""
     out = tmp_path / "out"
-    done = companion("run", str(ROOT / "missions" / "small_plane.toml"),
+    done = companion("run", str(ROOT / "missions" / "small_plane.toml"), "--pace-wall-s", "0",
                      "--speedup", "10", "--out", str(out), "--timeout-s", "240", *extra)
     report: dict[str, Any] = json.loads((out / "report.json").read_text())
     assert done.returncode == 0, (report.get("reason"), done.stderr[-2000:])

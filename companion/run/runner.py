@@ -157,6 +157,7 @@ class RunConfig:
     arduplane: Path | None = None  # an ArduPlane SITL binary: one instance per vehicle
     arduplane_defaults: tuple[Path, ...] = ()  # its --defaults files (checked)
     sitl_clock_offsets_s: tuple[float, ...] = ()  # bundled SITL: per-vehicle clock offsets
+    sitl_pace_wall_s: float | None = None  # bundled SITL: --pace-wall-s (None: its default)
     clock_offsets_s: tuple[float, ...] = ()  # given to the flies (--clock-offset-s)
     netns: bool = False  # every vehicle on its own host (namespace), through a router
     netns_prefix: str | None = None  # the namespaces' names (default: from the process id)
@@ -225,6 +226,14 @@ def register(sub: Any) -> None:
         f"{netns.Topology.router_ip})",
     )
     p.add_argument("--netns-prefix", default=None, help=argparse.SUPPRESS)
+    p.add_argument(
+        "--pace-wall-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="bundled SITL: sim time waits up to S wall seconds for a companion's overdue "
+        "setpoint (default 1; 0 = off; see companion sitl --help)",
+    )
     p.add_argument("--sitl-clock-offsets-s", default=None, help=argparse.SUPPRESS)
     p.add_argument("--clock-offsets-s", default=None, help=argparse.SUPPRESS)
     p.add_argument("--fly-cmd", default=None, help=argparse.SUPPRESS)
@@ -288,6 +297,7 @@ def run(args: argparse.Namespace) -> int:
         arduplane=binary,
         arduplane_defaults=defaults,
         sitl_clock_offsets_s=sitl_offsets,
+        sitl_pace_wall_s=args.pace_wall_s,
         clock_offsets_s=fly_offsets,
         netns=bool(args.netns),
         netns_prefix=args.netns_prefix,
@@ -682,6 +692,8 @@ def _sitl_argv(
         str(base_port),
         "--no-tcp",
         *(["--airborne"] if config.airborne else []),
+        *(["--pace-wall-s", format(config.sitl_pace_wall_s, "g")]
+          if config.sitl_pace_wall_s is not None else []),
         *(["--netns", ",".join(topology.namespace(u.id) for u in mission.uavs)]
           if topology is not None else []),
         *(

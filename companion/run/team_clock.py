@@ -12,6 +12,9 @@ host instant), about once a second. :class:`ClockWatch` keeps those readings per
 one member, the others' clocks are interpolated linearly between their readings around it
 (never extrapolated); the disagreement at that instant is the largest minus the smallest
 reading, and the result is the largest over the run. Pure: no I/O, no clock of its own.
+Interpolation assumes each clock ran at a steady rate between two readings; a bundled SITL
+pacing on its companions (sim time held still for a moment) breaks that by up to the
+hold times the speed-up, so its figure then resolves a few tenths of a second at best.
 """
 
 from __future__ import annotations
