@@ -120,8 +120,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         "--guided-lags",
         dest="guided_lags",
         action="store_true",
-        help="ArduPilot flavour: fly GUIDED with ArduPlane's roll (1 s) and TECS speed (4 s) "
-        "lags, as real ArduPlane responds (the default)",
+        help="ArduPilot flavour: fly GUIDED with ArduPlane's roll (0.5 s, its RLL2SRV_TCONST) "
+        "and TECS speed (4 s) lags, as real ArduPlane responds (the default)",
     )
     lags.add_argument(
         "--no-guided-lags",

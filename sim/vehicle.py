@@ -60,7 +60,8 @@ class VehicleParams:
         Constant wind, added to the ground velocity.
     roll_time_constant_s : float
         First-order time constant of the bank angle following its demand in the ArduPilot
-        flavour's GUIDED (ArduPlane's roll loop, about 1 s); 0 turns the roll model off
+        flavour's GUIDED (ArduPlane's roll loop: its ``RLL2SRV_TCONST``, 0.5 s by default);
+        0 turns the roll model off
         (the turn-rate command is flown at once, as the PX4 flavour does).
     speed_time_constant_s : float
         First-order time constant of the airspeed following a GUIDED_CHANGE_SPEED in the
@@ -75,7 +76,7 @@ class VehicleParams:
     altitude_m: float = 100.0
     wind_east_mps: float = 0.0
     wind_north_mps: float = 0.0
-    roll_time_constant_s: float = 1.0
+    roll_time_constant_s: float = 0.5
     speed_time_constant_s: float = 4.0
 
     @property

@@ -245,9 +245,10 @@ def test_heading_command_banks_in_over_the_roll_time_constant():
         _heading(c, 240.0, 20.0)
         t0 = server.sim_time_s
         samples = _attitudes(c, t0, t0 + 5.0)
-        early = [abs(math.degrees(a.roll)) for t, a in samples if 0.2 <= t <= 0.5]
-        late = [abs(math.degrees(a.roll)) for t, a in samples if t >= 4.0]
-        # first order, tau 1 s: 1 - exp(-0.5) = 39 % of the limit at 0.5 s
+        tau = p.roll_time_constant_s  # 0.5 s, ArduPlane's RLL2SRV_TCONST
+        early = [abs(math.degrees(a.roll)) for t, a in samples if 0.05 <= t <= 0.5 * tau]
+        late = [abs(math.degrees(a.roll)) for t, a in samples if t >= 8.0 * tau]
+        # first order: 1 - exp(-0.5) = 39 % of the limit at half the time constant
         assert early and max(early) < 0.45 * demand_deg
         assert late and min(late) > 0.97 * limit_deg
 

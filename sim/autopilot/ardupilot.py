@@ -21,7 +21,8 @@ A mode it does not have => FAILED.
   ``AIRSPEED_MIN``..``AIRSPEED_MAX`` => FAILED.
 - GUIDED flies like ArduPlane's L1/TECS (:class:`RollLoop`, :func:`tecs_speed_mps`), unless
   the vehicle's time constants are 0: the bank angle follows its demand with
-  ``VehicleParams.roll_time_constant_s`` (1 s) and the turn rate is the coordinated turn
+  ``VehicleParams.roll_time_constant_s`` (0.5 s, ArduPlane's ``RLL2SRV_TCONST``) and the
+  turn rate is the coordinated turn
   ``g tan(bank) / V``; a heading command (43002) demands ``bank = 0.87 rad/rad x heading
   error`` (ArduPlane's guidedHeading P of 5000 cd/rad) within ``ROLL_LIMIT_DEG`` and within
   ``atan(param3 / g)``, param3 (lateral acceleration limit, m/s^2) floored at 0.05 as
