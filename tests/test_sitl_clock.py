@@ -72,6 +72,8 @@ def test_sim_time_follows_the_wall_clock_at_the_speedup_when_the_host_keeps_up()
         _advance(server, clock, 1.0)
         assert server.sim_time_s == _approx(SPEEDUP * 1.0)
         assert server.stats.lag_events == 0
+        # the window closes in the loop iteration after the last step (a race to read it)
+        assert _wait_for(lambda: server.stats.window_speedup is not None)
         assert server.stats.window_speedup == _approx(SPEEDUP)
 
 
