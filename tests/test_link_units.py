@@ -274,6 +274,17 @@ def _feed(clock: MissionClock, host: FakeHost, *, speedup: float, seconds: float
         i += 1
 
 
+def _feed_speedup_20(clock: MissionClock, host: FakeHost) -> float:
+    """2 host s of a speed-up-20 SITL's telemetry, every 10 ms from boot time 5 s; the boot
+    time its next message would carry."""
+    boot = 5.0
+    for _ in range(200):
+        clock.observe_boot(int(boot * 1000), host.t)
+        host.t += 0.01
+        boot += 0.2
+    return boot
+
+
 def test_clock_estimates_the_sitl_speedup() -> None:
     host = FakeHost()
     clock = MissionClock(host)
@@ -301,11 +312,7 @@ def test_clock_follows_a_sitl_that_dropped_a_backlog_without_running_back() -> N
     # (4 sim s) and drops the rest: its time is then 6 s behind the extrapolation
     host = FakeHost()
     clock = MissionClock(host)
-    boot = 5.0
-    for _ in range(200):  # 2 host s of telemetry every 10 ms
-        clock.observe_boot(int(boot * 1000), host.t)
-        host.t += 0.01
-        boot += 0.2
+    boot = _feed_speedup_20(clock, host)
     assert clock.rate == pytest.approx(20.0, rel=1e-3)
     readings = []
     for _ in range(50):  # the stall: the companion's stream keeps reading the clock
@@ -355,11 +362,7 @@ def test_clock_of_an_autopilot_gone_quiet_runs_on_at_real_time() -> None:
     # reached); it runs on at real time instead
     host = FakeHost()
     clock = MissionClock(host)
-    boot = 5.0
-    for _ in range(200):  # 2 host s of telemetry every 10 ms
-        clock.observe_boot(int(boot * 1000), host.t)
-        host.t += 0.01
-        boot += 0.2
+    boot = _feed_speedup_20(clock, host)
     last = boot - 0.2
     readings = []
     for _ in range(50):
