@@ -2,7 +2,8 @@
 
 Flies, ``--runs`` times each, the case study, the pop-up mission and random missions with
 pop-ups (``tools/random_mission.py``: 4-6 vehicles, 4-8 targets), each with
-``companion run MISSION --speedup S --out DIR`` exactly as a user runs it, while
+``companion run MISSION --speedup S --out DIR`` exactly as a user runs it (``--netns``: each
+vehicle a host of its own through the Zenoh router, as root), while
 ``--busy-cores C`` bounded busy-loop processes keep C cores busy beside it (each stops by
 itself after ``--busy-limit-s``, and is stopped at the end). Per mission kind it prints:
 
@@ -10,7 +11,11 @@ itself after ``--busy-limit-s``, and is stopped at the end). Per mission kind it
 - the arrival spread of every team, p50 / p99 / max (s), and ``|arrival - TOT*|`` p99 / max;
 - every flight miss (a spread or arrival error of 1 s or more, a member missing or dropped);
 - the largest setpoint gap the autopilots saw (wall and sim seconds), the SITL's effective
-  speed-up (lowest), and the wall time of a run.
+  speed-up (lowest), and the wall time of a run;
+- the wall time each member took to agree an epoch, planning included (p50 / p90).
+
+``--kinds team20`` (not in the default kinds) is issue 16's team: random missions of 20
+vehicles, 30 targets, 30 threats and 2 pop-ups (seeds 2000 + i).
 
 The baseline, measured in the same process, is one run of each kind on the quiet host
 before the busy loops start (with ``--busy-cores 0`` it is the first run itself): the
@@ -19,6 +24,7 @@ goes beside the JSON summary.
 
     .venv/bin/python tools/bench_missions.py --runs 20 [--busy-cores 1] [--out out/bench]
     .venv/bin/python tools/bench_missions.py --quick        # one run of each kind
+    sudo .venv/bin/python tools/bench_missions.py --kinds team20 --runs 5 --speedup 4 --netns
 """
 
 from __future__ import annotations
@@ -60,6 +66,7 @@ class Outcome:
     gap_wall_s: float | None = None
     gap_sim_s: float | None = None
     speedup_min: float | None = None
+    epoch_walls_s: list[float] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -74,34 +81,37 @@ def _busy(limit_s: float) -> None:  # a bounded busy loop: stops by itself
         x = (x * 1103515245 + 12345) % 2147483648
 
 
-def _missions(runs: int, out: Path) -> list[tuple[str, Path]]:
+def _random(out: Path, name: str, seed: int, uavs: int, targets: int) -> Path:
+    path = out / "missions" / f"{name}.toml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(random_mission_toml(seed=seed, uavs=uavs, targets=targets, threats=30,
+                                        popups=2, name=name))  # fmt: skip
+    return path
+
+
+def _missions(runs: int, out: Path, kinds: list[str]) -> list[tuple[str, Path]]:
     out.mkdir(parents=True, exist_ok=True)
     jobs: list[tuple[str, Path]] = []
     for i in range(runs):
         jobs.append(("case_study", ROOT / "missions" / "case_study.toml"))
         jobs.append(("popup", ROOT / "missions" / "popup.toml"))
-        rng = np.random.default_rng(1000 + i)
-        path = out / "missions" / f"random_{i}.toml"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(
-            random_mission_toml(
-                seed=1000 + i,
-                uavs=int(rng.integers(4, 7)),
-                targets=int(rng.integers(4, 9)),
-                threats=30,
-                popups=2,
-                name=f"random_{i}",
-            )
-        )
-        jobs.append(("random", path))
-    return jobs
+        if "random" in kinds:
+            rng = np.random.default_rng(1000 + i)
+            uavs, targets = int(rng.integers(4, 7)), int(rng.integers(4, 9))
+            jobs.append(("random", _random(out, f"random_{i}", 1000 + i, uavs, targets)))
+        if "team20" in kinds:
+            jobs.append(("team20", _random(out, f"team20_{i}", 2000 + i, 20, 30)))
+    return [j for j in jobs if j[0] in kinds]
 
 
-def run_once(kind: str, mission: Path, out: Path, speedup: float, timeout_s: float) -> Outcome:
-    """One ``companion run``; its report read into an :class:`Outcome`."""
+def run_once(kind: str, mission: Path, out: Path, speedup: float, timeout_s: float,
+             extra: tuple[str, ...] = ()) -> Outcome:
+    """One ``companion run`` (``extra``: more of its options); its report read into an
+    :class:`Outcome`."""
     t0 = time.monotonic()
     argv = [sys.executable, "-m", "companion.cli", "run", str(mission), "--out", str(out),
-            "--speedup", format(speedup, "g"), "--timeout-s", format(timeout_s, "g")]  # fmt: skip
+            "--speedup", format(speedup, "g"), "--timeout-s", format(timeout_s, "g"),
+            *extra]  # fmt: skip
     try:
         proc = subprocess.run(
             argv, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s + 120
@@ -125,6 +135,8 @@ def run_once(kind: str, mission: Path, out: Path, speedup: float, timeout_s: flo
         if (t.get("spread_s") or 0.0) >= 1.0:
             o.misses.append((tid, "spread_s", t["spread_s"]))
         o.misses += [(tid, "tot_error_s", u, e) for u, e in t["tot_error_s"].items() if abs(e) >= 1]
+    o.epoch_walls_s = [float(e["wall_s"]) for e in report.get("events") or []
+                       if e.get("kind") == "plan" and e.get("agreed") and "wall_s" in e]
     sitl = report.get("sitl") or {}
     o.gap_wall_s = sitl.get("setpoint_gap_max_wall_s")
     o.gap_sim_s = sitl.get("setpoint_gap_max_sim_s")
@@ -146,6 +158,7 @@ def summarise(outcomes: list[Outcome], baseline: dict[str, float]) -> dict[str, 
         gaps_w = [o.gap_wall_s for o in os_ if o.gap_wall_s is not None]
         gaps_s = [o.gap_sim_s for o in os_ if o.gap_sim_s is not None]
         speed = [o.speedup_min for o in os_ if o.speedup_min is not None]
+        walls = [w for o in os_ for w in o.epoch_walls_s]
         wall = float(np.median([o.wall_s for o in os_]))
         out[kind] = {
             "runs": len(os_),
@@ -158,6 +171,8 @@ def summarise(outcomes: list[Outcome], baseline: dict[str, float]) -> dict[str, 
             "setpoint_gap_max_wall_s": max(gaps_w, default=None),
             "setpoint_gap_max_sim_s": max(gaps_s, default=None),
             "effective_speedup_min": min(speed, default=None),
+            "epoch_wall_p50_s": _pct(walls, 50),
+            "epoch_wall_p90_s": _pct(walls, 90),
             "wall_median_s": wall,
             "wall_ratio_to_baseline": wall / baseline[kind] if baseline.get(kind) else None,
             "failures": [
@@ -176,7 +191,8 @@ def _fmt(x: Any, spec: str = ".2f") -> str:
 def _table(summary: dict[str, Any], title: str) -> Table:
     t = Table(title=title)
     for col in ("mission", "ok", "spread p50/p99/max s", "|arr-TOT*| p99/max s",
-                "gap wall/sim s", "speed-up min", "wall s (x base)"):  # fmt: skip
+                "gap wall/sim s", "speed-up min", "epoch wall p50/p90 s",
+                "wall s (x base)"):  # fmt: skip
         t.add_column(col)
     for kind, s in summary.items():
         t.add_row(
@@ -186,6 +202,7 @@ def _table(summary: dict[str, Any], title: str) -> Table:
             f"{_fmt(s['tot_error_p99_s'])}/{_fmt(s['tot_error_max_s'])}",
             f"{_fmt(s['setpoint_gap_max_wall_s'], '.3f')}/{_fmt(s['setpoint_gap_max_sim_s'])}",
             _fmt(s["effective_speedup_min"], ".1f"),
+            f"{_fmt(s['epoch_wall_p50_s'])}/{_fmt(s['epoch_wall_p90_s'])}",
             f"{s['wall_median_s']:.0f} ({_fmt(s['wall_ratio_to_baseline'])})",
         )
     return t
@@ -221,11 +238,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--kinds", nargs="+", default=["case_study", "popup", "random"])
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_missions")
     ap.add_argument("--quick", action="store_true", help="one run of each kind, quiet host")
+    ap.add_argument("--netns", action="store_true",
+                    help="companion run --netns: a host per vehicle, through the router (root)")
     args = ap.parse_args(argv)
     if args.quick:
         args.runs, args.busy_cores = 1, 0
     console = Console()
-    jobs = [j for j in _missions(args.runs, args.out) if j[0] in args.kinds]
+    jobs = _missions(args.runs, args.out, args.kinds)
+    extra = ("--netns",) if args.netns else ()
     outcomes: list[Outcome] = []
     baseline: dict[str, float] = {}
     busy: list[mp.Process] = []
@@ -236,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
                 for kind in args.kinds:
                     mission = next(p for k, p in jobs if k == kind)
                     o = run_once(kind, mission, args.out / f"base_{kind}", args.speedup,
-                                 args.timeout_s)  # fmt: skip
+                                 args.timeout_s, extra)  # fmt: skip
                     baseline[kind] = o.wall_s
                     progress.advance(task)
                 busy = [mp.Process(target=_busy, args=(args.busy_limit_s,), daemon=True)
@@ -247,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
                 progress.advance(task, len(args.kinds))
             for i, (kind, mission) in enumerate(jobs):
                 o = run_once(kind, mission, args.out / f"run_{i:03d}_{kind}", args.speedup,
-                             args.timeout_s)  # fmt: skip
+                             args.timeout_s, extra)  # fmt: skip
                 outcomes.append(o)
                 baseline.setdefault(kind, o.wall_s)
                 bad = f"[red]{o.code} {o.reason[:60]} {o.misses[:2]}[/]"
@@ -259,7 +279,8 @@ def main(argv: list[str] | None = None) -> int:
             b.terminate()
             b.join(timeout=5)
     summary = summarise(outcomes, baseline)
-    title = f"{args.runs} runs each, speed-up {args.speedup:g}, {args.busy_cores} busy cores"
+    title = (f"{args.runs} runs each, speed-up {args.speedup:g}, {args.busy_cores} busy cores"
+             + (", a host per vehicle (--netns)" if args.netns else ""))
     console.print(_table(summary, title))
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "summary.json").write_text(json.dumps({"title": title, "kinds": summary}, indent=1))
