@@ -20,6 +20,7 @@ from companion.link.guidance import (
     bank_speed_command,
     course_speed_command,
     enu_heading_to_ned_yaw,
+    isa_tas_per_eas,
     local_ned_target,
     ned_yaw_to_enu_heading,
     wrap_pi,
@@ -233,6 +234,30 @@ def test_on_a_straight_leg_the_wind_estimate_predicts_the_ground_speed() -> None
     we, wn = est.wind_en
     along = est.tas_per_eas * 22.0 + we * math.cos(h) + wn * math.sin(h)
     assert along == pytest.approx(1.04 * 22.0 + 3.0 * math.cos(h) - 4.0 * math.sin(h), abs=0.3)
+
+
+def test_off_the_references_speed_the_bank_law_flies_its_curvature() -> None:
+    sp = Setpoint(0.0, 0.0, 0.0, 0.0, 22.0, math.radians(8.0))  # radius 22 / omega
+    fast = bank_speed_command(sp, 0.0, 0.0, 0.0, 27.0, CFG)  # a tailwind it cannot slow in
+    omega = math.radians(8.0) * 27.0 / 22.0  # the reference's radius at 27 m/s
+    assert fast.roll_rad == pytest.approx(-math.atan(27.0 * omega / GRAVITY_MPS2))
+
+
+def test_in_a_crosswind_the_bank_law_turns_the_air_velocity() -> None:
+    sp = Setpoint(0.0, 0.0, 0.0, 0.0, 22.0, math.radians(8.0))
+    calm = bank_speed_command(sp, 0.0, 0.0, 0.0, 22.0, CFG)
+    crab = bank_speed_command(sp, 0.0, 0.0, 0.0, 22.0, CFG, wind_en=(0.0, 5.0))
+    cos = 22.0 / math.hypot(22.0, 5.0)
+    assert math.tan(crab.roll_rad) == pytest.approx(math.tan(calm.roll_rad) / cos)
+
+
+def test_on_a_straight_take_off_the_wind_estimate_takes_k_from_its_prior() -> None:
+    est = WindEstimator()
+    k = isa_tas_per_eas(684.0)
+    for _ in range(400):  # 40 s straight, calm: only the air's density makes ground != air
+        est.update(k * 22.0, 0.0, 22.0, 0.0, 0.1, prior_k=k)
+    assert math.hypot(*est.wind_en) < 0.1
+    assert est.tas_per_eas == pytest.approx(k, abs=1e-3)
 
 
 def test_the_wind_estimator_skips_samples_without_an_airspeed() -> None:

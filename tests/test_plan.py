@@ -286,6 +286,27 @@ def test_a_wind_reserve_narrows_the_planned_speed_range_at_both_ends(case):
     assert windy["speed_min_mps"] == pytest.approx(calm["speed_min_mps"] + 5.0)
 
 
+def test_a_tailwind_towards_the_target_keeps_its_reserve_at_the_low_end(case):
+    uav = case.uavs[0]
+    start = initial_starts(case)[uav.id]
+    target = (start.position_m[0] + 3000.0, start.position_m[1])  # east of the start
+    calm = member_limits(case, uav.id, start, np.zeros((0, 2)), target_m=target)
+    tail = replace(start, wind_reserve_mps=2.0, wind_en=(2.0, 0.0))
+    lim = member_limits(case, uav.id, tail, np.zeros((0, 2)), target_m=target)
+    assert lim["speed_min_mps"] == pytest.approx(calm["speed_min_mps"] + 2.0)
+    assert lim["speed_max_mps"] == pytest.approx(calm["speed_max_mps"] - 0.6)
+
+
+def test_in_a_wind_the_range_planned_is_of_true_airspeeds(case):
+    uav = case.uavs[0]
+    start = replace(initial_starts(case)[uav.id], wind_reserve_mps=1.0, tas_per_eas=1.05)
+    lim = member_limits(case, uav.id, start, np.zeros((0, 2)))
+    v_min, v_max = 1.05 * uav.speed_min_mps, 1.05 * uav.speed_max_mps
+    margin = case.intercept.speed_margin * (v_max - v_min)
+    assert (lim["speed_min_mps"], lim["speed_max_mps"]) == (
+        pytest.approx(v_min + margin + 1.0), pytest.approx(v_max - margin - 1.0))
+
+
 def test_a_wind_reserve_beyond_the_range_leaves_a_tenth_of_it_to_plan_in(case):
     uav = case.uavs[0]
     start = replace(initial_starts(case)[uav.id], wind_reserve_mps=1e4)

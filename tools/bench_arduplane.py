@@ -8,7 +8,8 @@ Each run is one ``companion run MISSION --arduplane PATH --speedup S`` (one at a
 SITLs of a team need the host's cores). ``--mission small_plane`` flies
 ``missions/small_plane_home.toml`` (its first ``--uavs`` vehicles); ``--mission random``
 writes a random small world per run (seed = run index + ``--seed``): home at CMAC, one
-target 2.8-3.5 km east, six threats between, ``--uavs`` planes taking off at home.
+target 2.8-3.5 km east, six threats between (each at least 680 m from the target,
+so its radar boundary lies clear of their keep-outs), ``--uavs`` planes taking off at home.
 ``--wind-mps W`` adds a defaults overlay (``SIM_WIND_SPD W``, ``SIM_WIND_DIR`` 180 + 40 per
 run) after the stock ``plane.parm``. The binary is only a path: nothing here builds it.
 
@@ -45,7 +46,8 @@ def random_small_mission(seed: int, uavs: int) -> str:
     threats: list[np.ndarray] = []
     while len(threats) < 6:
         p = np.array([rng.uniform(700.0, 3000.0), rng.uniform(-1600.0, 1600.0)])
-        far = np.hypot(*p) > 600.0 and np.hypot(*(p - target)) > 500.0
+        # the radar boundary (250 m) clear of every keep-out (80 m lethal + 300 m margin)
+        far = np.hypot(*p) > 600.0 and np.hypot(*(p - target)) > 680.0
         if far and all(np.hypot(*(p - q)) > 300.0 for q in threats):
             threats.append(p)
     raw = tomllib.loads(SMALL.read_text())

@@ -403,6 +403,9 @@ class EpochPlanner:
             threats.positions_m,
             bc.lengths_m[:k],
             lethal_radius_m=threats.lethal_radius_m,
+            target_m=next(((t.position_m[0], t.position_m[1]) for t in m.targets
+                           if t.id == cands.target),
+                          None),
         )
         cf = coordination_function(
             bc.lengths_m[:k],

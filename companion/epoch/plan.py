@@ -89,12 +89,17 @@ class VehicleStart:
     """Where a vehicle plans from: ENU position (m), ENU heading (rad) and, when known, the
     speed it flies there (m/s; its trajectory then starts at that speed and ramps to the
     agreed one at the acceleration of :func:`tg_accel_mps2`), and the speed (m/s) kept in
-    reserve at each end of its range for the wind it measured (:func:`wind_reserve_mps`)."""
+    reserve at each end of its range for the wind it measured (:func:`wind_reserve_mps`),
+    with its true over held airspeed ``tas_per_eas`` (the range is one of held airspeeds; in
+    a wind the planned ground speeds are kept within the true airspeeds it gives) and the
+    wind itself (ENU m/s: which end of the range a leg towards a target needs)."""
 
     position_m: tuple[float, float]
     heading_rad: float
     speed_mps: float | None = None
     wind_reserve_mps: float = 0.0
+    tas_per_eas: float = 1.0
+    wind_en: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -742,6 +747,24 @@ def wind_reserve_mps(wind_speed_mps: float, *, floor_mps: float = 1.0,
     return math.ceil(w / step_mps - 1e-9) * step_mps
 
 
+def _wind_split(start: VehicleStart, position_m: np.ndarray,
+                target_m: tuple[float, float] | None) -> tuple[float, float]:
+    """The wind reserve at the low and the high end of the range: a tailwind towards the
+    target (cosine ``u`` of the wind and the start-to-target line) needs the low end
+    (the vehicle cannot slow down enough: it arrives early), a headwind the high end; each
+    end keeps at least 0.3 of it for the legs that turn away (an escape, a detour)."""
+    r = start.wind_reserve_mps
+    w = math.hypot(*start.wind_en)
+    if r <= 0.0 or target_m is None or not w > 0.0:
+        return r, r
+    d = np.asarray(target_m, dtype=float) - position_m
+    dist = float(np.hypot(*d))
+    if not dist > 0.0:
+        return r, r
+    u = float(np.dot(d, start.wind_en)) / (dist * w)
+    return r * max(0.3, 0.5 * (1.0 + u)), r * max(0.3, 0.5 * (1.0 - u))
+
+
 def member_limits(
     mission: Mission,
     uav_id: str,
@@ -750,6 +773,7 @@ def member_limits(
     lengths_m: np.ndarray | None = None,
     *,
     lethal_radius_m: np.ndarray | None = None,
+    target_m: tuple[float, float] | None = None,
 ) -> dict[str, float]:
     """A member's envelope for its coordination function: its speed range less the reserve
     ``intercept.speed_margin`` at each end (kept for :func:`vehicle_trajectory`'s speed
@@ -769,10 +793,16 @@ def member_limits(
     u = mission.uav(uav_id)
     p = np.asarray(start.position_m, dtype=float)
     probe = np.array([[0.0, 0.0], [1.0, 0.0]]) + p  # 1 m: threat cost per metre there
-    reserve = mission.intercept.speed_margin * (u.speed_max_mps - u.speed_min_mps)
+    # in a wind, the true airspeeds of the held range (calm: the range as it is)
+    k = min(max(start.tas_per_eas, 1.0), 1.2) if start.wind_reserve_mps > 0.0 else 1.0
+    v_min, v_max = k * u.speed_min_mps, k * u.speed_max_mps
+    reserve = mission.intercept.speed_margin * (v_max - v_min)
+    lo_w, hi_w = _wind_split(start, p, target_m)
     # the wind's reserve, but never more than leaves a tenth of the range to plan in
-    reserve += min(start.wind_reserve_mps, 0.45 * (u.speed_max_mps - u.speed_min_mps) - reserve)
-    lo, hi = u.speed_min_mps + reserve, u.speed_max_mps - reserve
+    room = max(0.9 * (v_max - v_min) - 2.0 * reserve, 0.0)
+    if lo_w + hi_w > room:
+        lo_w, hi_w = (room * lo_w / (lo_w + hi_w), room * hi_w / (lo_w + hi_w))
+    lo, hi = v_min + reserve + lo_w, v_max - reserve - hi_w
     if start.speed_mps is not None and lengths_m is not None and len(lengths_m):
         a, v0 = tg_accel_mps2(mission, u), float(start.speed_mps)
 

@@ -28,9 +28,12 @@ reference. SET_ATTITUDE_TARGET in GUIDED sets the bank directly (``forced_rpy_cd
 for 3 s, within ``ROLL_LIMIT_DEG``; type_mask with only the roll-rate bit clear forces the
 roll alone, so pitch and throttle stay with TECS and the commanded altitude and airspeed).
 The companion then feeds forward the bank of the reference's own turn,
-``phi_ff = atan(V_g omega_r(t + tau_roll) / g)`` (the turn rate ``roll_lag_s`` ahead, as the
-roll loop lags), and closes the field in course rate:
-``omega_cmd = omega_r + wrap(chi_d - chi) / course_time_s``, ``chi_d = psi_r -
+``phi_ff = atan(V_g omega_ff / g)`` with ``omega_ff = kappa_r V_g / cos(crab)``: the
+reference's curvature ``kappa_r = omega_r / V_r`` (taken ``roll_lag_s`` ahead, as the roll loop
+lags) at the vehicle's ground speed, so a vehicle off the reference's speed in a wind still
+flies its radius, and the crab angle of the wind estimate (the bank turns the air velocity:
+``V_a psi' = V_g chi' / cos(crab)``); it closes the field in course rate:
+``omega_cmd = omega_ff + wrap(chi_d - chi) / course_time_s``, ``chi_d = psi_r -
 atan(e_cross / L) + I``, ``phi = atan(V_g omega_cmd / g)`` within ``bank_max_rad``. On a
 straight line this is ``e'' + e'/T + V e / (L T) = 0``: damping ``0.5 sqrt(L / (V T))``
 (1 at ``L = 4 V T``). The course command (43002) is still sent (every ``refresh_s``): it is
@@ -43,7 +46,9 @@ the ratio ``k`` of true airspeed to the reported (equivalent) airspeed, the comm
 ground speed ``V_g`` along the reference heading ``t`` is ``|V_g t - w| / k``: a headwind
 leg asks for more airspeed before the vehicle falls behind. :class:`WindEstimator` fits
 ``v_ground = k a h + w`` (``a`` the reported airspeed, ``h`` the heading's unit vector) to
-telemetry by exponentially weighted least squares, with a weak prior on ``k`` (1) and
+telemetry by exponentially weighted least squares, with a weak prior on ``k`` (the standard
+atmosphere's at the vehicle's altitude, :func:`isa_tas_per_eas`: real ArduPlane's true airspeed
+is 5 % above the one it holds at 684 m AMSL, which a prior of 1 reads as 1.3 m/s of wind) and
 ``w`` (0) so a straight leg (heading constant: ``k`` and the wind along it not separable)
 keeps the estimate sane.
 
@@ -108,6 +113,7 @@ __all__ = [
     "bank_speed_command",
     "course_speed_command",
     "enu_heading_to_ned_yaw",
+    "isa_tas_per_eas",
     "lead_point",
     "local_ned_target",
     "ned_yaw_to_enu_heading",
@@ -419,8 +425,12 @@ def bank_speed_command(
     """
     along, cross, integral_rad, chi_d = _field(sp, east_m, north_m, config, integral_rad, dt_s)
     ahead = preview if preview is not None and math.isfinite(preview.turn_rate_rad_s) else sp
-    omega = ahead.turn_rate_rad_s + wrap_pi(chi_d - course_rad) / config.course_time_s
     v_g = max(ground_speed_mps, 1.0)
+    # the path's curvature at the vehicle's ground speed: off the reference's speed (a wind
+    # the speed law cannot absorb) the reference's turn rate would fly another radius
+    curvature = ahead.turn_rate_rad_s / max(ahead.speed_mps, 1.0)
+    omega = (curvature * v_g / _cos_crab(course_rad, v_g, wind_en)
+             + wrap_pi(chi_d - course_rad) / config.course_time_s)
     turn_max = config.turn_rate_max_rad_s or config.fallback_turn_rate_rad_s
     bank_max = config.bank_max_rad
     if bank_max is None:
@@ -438,6 +448,21 @@ def bank_speed_command(
         along_integral_mps=along_integral_mps,
         roll_rad=-bank,
     )
+
+
+def _cos_crab(course_rad: float, ground_speed_mps: float,
+              wind_en: tuple[float, float] | None) -> float:
+    """Cosine of the angle between the air and the ground velocity (1 without a wind):
+    a ground-track turn ``V_g chi'`` needs the lateral acceleration ``V_g chi' / cos`` of
+    the air velocity, ``V_a psi'``, which the bank sets (``tan phi = V_a psi' / g``)."""
+    if wind_en is None:
+        return 1.0
+    ge, gn = ground_speed_mps * math.cos(course_rad), ground_speed_mps * math.sin(course_rad)
+    ae, an = ge - wind_en[0], gn - wind_en[1]
+    air = math.hypot(ae, an)
+    if not air > 1.0:
+        return 1.0
+    return max((ae * ge + an * gn) / (air * ground_speed_mps), 0.5)
 
 
 def _speed_limits(v_ref: float, config: GuidanceConfig) -> tuple[float, float]:
@@ -553,6 +578,7 @@ class WindEstimator:
         self._a_sq = 0.0  # weighted sum of a^2 (scales the prior on k)
         self._weight = 0.0
         self._k = 1.0
+        self._prior_k = 1.0
         self._wind = (0.0, 0.0)
 
     @property
@@ -571,8 +597,10 @@ class WindEstimator:
         return self._weight
 
     def update(self, vel_east_mps: float, vel_north_mps: float, airspeed_mps: float,
-               heading_rad: float, dt_s: float) -> None:
-        """Add one sample taken ``dt_s`` autopilot seconds after the previous one."""
+               heading_rad: float, dt_s: float, *, prior_k: float = 1.0) -> None:
+        """Add one sample taken ``dt_s`` autopilot seconds after the previous one;
+        ``prior_k`` the value ``k`` is regularised towards (:func:`isa_tas_per_eas` at the
+        vehicle's altitude: most of ``k`` is air density, known before any turn)."""
         if not (dt_s > 0.0 and math.isfinite(airspeed_mps) and airspeed_mps >= self._min_airspeed
                 and math.isfinite(vel_east_mps) and math.isfinite(vel_north_mps)
                 and math.isfinite(heading_rad)):
@@ -593,6 +621,8 @@ class WindEstimator:
                     self._ata[i][j] += x[i] * x[j] * dt
         self._weight += dt
         self._a_sq += airspeed_mps * airspeed_mps * dt
+        if math.isfinite(prior_k) and 0.5 < prior_k < 2.0:
+            self._prior_k = prior_k
         self._solve()
 
     def _solve(self) -> None:
@@ -601,12 +631,25 @@ class WindEstimator:
         m = [row[:] for row in self._ata]
         b = self._atb[:]
         m[0][0] += lam_k
-        b[0] += lam_k * 1.0
+        b[0] += lam_k * self._prior_k
         m[1][1] += lam_w
         m[2][2] += lam_w
         x = _solve3(m, b)
         if x is not None and 0.5 < x[0] < 2.0:
             self._k, self._wind = x[0], (x[1], x[2])
+
+
+def isa_tas_per_eas(altitude_msl_m: float) -> float:
+    """True over equivalent airspeed in the standard atmosphere at ``altitude_msl_m``
+    (troposphere, ``sqrt(rho_0 / rho)``; 1.03 at 600 m).
+
+    >>> round(isa_tas_per_eas(0.0), 3), round(isa_tas_per_eas(684.0), 3)
+    (1.0, 1.034)
+    """
+    if not math.isfinite(altitude_msl_m):
+        return 1.0
+    h = min(max(altitude_msl_m, -500.0), 11000.0)
+    return float((1.0 - 2.25577e-5 * h) ** (-4.2559 / 2.0))
 
 
 def _solve3(m: list[list[float]], b: list[float]) -> tuple[float, float, float] | None:

@@ -105,7 +105,7 @@ from companion.link.flavour import (
     mode_by_name,
     mode_name,
 )
-from companion.link.guidance import WindEstimator, ned_yaw_to_enu_heading
+from companion.link.guidance import WindEstimator, isa_tas_per_eas, ned_yaw_to_enu_heading
 from companion.link.identity import Identity
 from companion.link.signing import enable_signing
 from companion.link.streaming import (
@@ -871,7 +871,8 @@ class Link:
             self._ack_cond.notify_all()
         if prev is not None and 0.0 < state.t_s - prev.t_s < 2.0:
             self._wind.update(state.vel_east_mps, state.vel_north_mps, state.airspeed_mps,
-                              state.heading_rad, state.t_s - prev.t_s)
+                              state.heading_rad, state.t_s - prev.t_s,
+                              prior_k=isa_tas_per_eas(state.alt_msl_m))
 
     def _on_local_position(self, msg: Any, host_s: float) -> None:
         state = self._state

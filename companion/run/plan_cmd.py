@@ -115,17 +115,23 @@ def load_starts(path: Path, mission: Mission) -> dict[str, VehicleStart]:
             hdg = float(st["heading_deg"])
             speed = None if st.get("speed_mps") is None else float(st["speed_mps"])
             wind = float(st.get("wind_reserve_mps") or 0.0)
+            k = float(st.get("tas_per_eas") or 1.0)
+            we, wn = (float(x) for x in (st.get("wind_en_mps") or (0.0, 0.0)))
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise MissionError(
                 source, uav, st, f"needs position_m [e, n] and heading_deg ({exc})"
             ) from None
-        if not all(math.isfinite(x) for x in (e, n, hdg, wind, 1.0 if speed is None else speed)):
+        if not all(math.isfinite(x)
+                   for x in (e, n, hdg, wind, k, we, wn, 1.0 if speed is None else speed)):
             raise MissionError(source, uav, st, "values must be finite")
         if speed is not None and speed <= 0.0:
             raise MissionError(source, f"{uav}.speed_mps", speed, "must be > 0")
         if wind < 0.0:
             raise MissionError(source, f"{uav}.wind_reserve_mps", wind, "must be >= 0")
-        starts[uav] = VehicleStart((e, n), compass_deg_to_heading_rad(hdg), speed, wind)
+        if k <= 0.0:
+            raise MissionError(source, f"{uav}.tas_per_eas", k, "must be > 0")
+        starts[uav] = VehicleStart((e, n), compass_deg_to_heading_rad(hdg), speed, wind, k,
+                                    (we, wn))
     return starts
 
 

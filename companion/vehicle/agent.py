@@ -148,6 +148,8 @@ class Agent:
         self.arrivals: dict[str, float] = {}
         self.epoch = 0
         self._wind_reserve_mps = 0.0  # this epoch's (_measure_wind)
+        self._tas_per_eas = 1.0  # this epoch's, in a wind (_measure_wind)
+        self._wind_en = (0.0, 0.0)  # this epoch's, in a wind (_measure_wind)
         self.reference: Reference | None = None
         self._legs: list[tuple[float, str | None, float | None]] = []  # (t_start, target, tot)
         self.team_members: tuple[str, ...] = ()
@@ -359,7 +361,7 @@ class Agent:
         assert self.reference is not None
         sp = self.reference.at(t_s)
         return VehicleStart((sp.east_m, sp.north_m), sp.heading_rad, sp.speed_mps,
-                            self._wind_reserve_mps)
+                            self._wind_reserve_mps, self._tas_per_eas, self._wind_en)
 
     def _measure_wind(self) -> None:
         """The epoch's wind reserve, from the link's in-flight wind estimate (fixed for the
@@ -367,6 +369,10 @@ class Agent:
         wind = getattr(self.link, "wind", None)
         speed = math.hypot(*wind.wind_en) if wind is not None and wind.weight_s > 5.0 else 0.0
         self._wind_reserve_mps = wind_reserve_mps(speed)
+        k = wind.tas_per_eas if wind is not None and self._wind_reserve_mps > 0.0 else 1.0
+        self._tas_per_eas = round(k, 3)  # a plan does not change with the estimate's noise
+        w = wind.wind_en if wind is not None and self._wind_reserve_mps > 0.0 else (0.0, 0.0)
+        self._wind_en = (round(w[0], 1), round(w[1], 1))
 
     def _rejoin_reference_if_lost(self) -> None:
         """Plan from the vehicle, not from a reference it no longer follows.
@@ -649,6 +655,8 @@ class Agent:
                     "heading_deg": heading_rad_to_compass_deg(sp.heading_rad),
                     "speed_mps": sp.speed_mps,
                     "wind_reserve_mps": self._wind_reserve_mps,
+                    "tas_per_eas": self._tas_per_eas,
+                    "wind_en_mps": list(self._wind_en),
                 },
                 "visited": sorted(self.visited),
                 "threats": sorted(self.threats),
