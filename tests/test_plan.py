@@ -271,8 +271,8 @@ def test_boundary_candidates_drop_a_grazing_entry_while_a_steeper_one_exists(cas
     assert alone.waypoints[0][-1][1] - c[1] == pytest.approx(0.98 * r)
 
 
-@pytest.mark.parametrize(("wind", "reserve"), [(0.0, 0.0), (0.9, 0.0), (1.0, 1.0), (4.2, 4.5),
-                                               (5.0, 5.0), (math.nan, 0.0)])
+@pytest.mark.parametrize(("wind", "reserve"), [(0.0, 0.0), (0.9, 0.0), (1.0, 2.0), (3.1, 4.5),
+                                               (5.0, 6.5), (math.nan, 0.0)])
 def test_the_wind_reserve_rounds_the_wind_up_and_ignores_a_calm(wind, reserve):
     assert wind_reserve_mps(wind) == reserve
 
@@ -294,7 +294,7 @@ def test_a_tailwind_towards_the_target_keeps_its_reserve_at_the_low_end(case):
     tail = replace(start, wind_reserve_mps=2.0, wind_en=(2.0, 0.0))
     lim = member_limits(case, uav.id, tail, np.zeros((0, 2)), target_m=target)
     assert lim["speed_min_mps"] == pytest.approx(calm["speed_min_mps"] + 2.0)
-    assert lim["speed_max_mps"] == pytest.approx(calm["speed_max_mps"] - 0.6)
+    assert lim["speed_max_mps"] == pytest.approx(calm["speed_max_mps"] - 1.0)
 
 
 def test_in_a_wind_the_range_planned_is_of_true_airspeeds(case):

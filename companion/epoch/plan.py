@@ -731,19 +731,23 @@ def tg_turn_radius_m(mission: Mission, uav: Uav) -> float:
 
 
 def wind_reserve_mps(wind_speed_mps: float, *, floor_mps: float = 1.0,
-                     step_mps: float = 0.5) -> float:
+                     step_mps: float = 0.5, gain: float = 1.2, extra_mps: float = 0.5) -> float:
     """The speed a vehicle keeps in reserve at each end of its range for a wind of
     ``wind_speed_mps``: the TG's speeds are ground speeds and the autopilot holds an
     airspeed, so a headwind leg needs ``|w|`` more airspeed than the ground speed planned
-    and a tailwind leg ``|w|`` less. Rounded up to ``step_mps`` (a plan does not change with
-    the estimate's noise); 0 below ``floor_mps`` (calm: what the speed margin absorbs).
+    and a tailwind leg ``|w|`` less; ``gain |w| + extra_mps`` of it, as the estimate may be
+    short. Rounded up to ``step_mps`` (a plan does not change with the estimate's noise); 0
+    below ``floor_mps`` (calm: what the speed margin absorbs).
 
-    >>> wind_reserve_mps(4.2), wind_reserve_mps(0.6)
+    >>> wind_reserve_mps(3.1), wind_reserve_mps(0.6)
     (4.5, 0.0)
     """
     w = float(wind_speed_mps)
     if not (math.isfinite(w) and w >= floor_mps):
         return 0.0
+    # the estimate after a straight take-off is short of the wind (along the take-off,
+    # the wind and the true airspeed's ratio are not apart): 3-3.5 m/s for 5 blowing
+    w = gain * w + extra_mps
     return math.ceil(w / step_mps - 1e-9) * step_mps
 
 
@@ -752,7 +756,8 @@ def _wind_split(start: VehicleStart, position_m: np.ndarray,
     """The wind reserve at the low and the high end of the range: a tailwind towards the
     target (cosine ``u`` of the wind and the start-to-target line) needs the low end
     (the vehicle cannot slow down enough: it arrives early), a headwind the high end; each
-    end keeps at least 0.3 of it for the legs that turn away (an escape, a detour)."""
+    end keeps at least half of it for the legs that turn away (an escape, a detour, the
+    approach to the radar boundary)."""
     r = start.wind_reserve_mps
     w = math.hypot(*start.wind_en)
     if r <= 0.0 or target_m is None or not w > 0.0:
@@ -762,7 +767,7 @@ def _wind_split(start: VehicleStart, position_m: np.ndarray,
     if not dist > 0.0:
         return r, r
     u = float(np.dot(d, start.wind_en)) / (dist * w)
-    return r * max(0.3, 0.5 * (1.0 + u)), r * max(0.3, 0.5 * (1.0 - u))
+    return r * max(0.5, 0.5 * (1.0 + u)), r * max(0.5, 0.5 * (1.0 - u))
 
 
 def member_limits(

@@ -76,6 +76,7 @@ SetpointSource = Callable[[float], SetpointLike | None]
 FLIGHT_CRITICAL_NICE = -5
 
 _LATE_TOLERANCE = 0.5  # a tick later than half a period re-anchors the schedule
+_BANK_SHIFT_MAX_S = 10.0  # the bank law follows the path turns at most this far off its time
 _ALTITUDE_REFRESH = 5  # ArduPlane: 43001 every 5 refresh periods
 # position + velocity + yaw + yaw rate; accelerations ignored
 _LOCAL_NED_MASK = (
@@ -266,8 +267,7 @@ class SetpointStreamer:
             st.last_fresh_host_s = self._monotonic()
         if self._host.flavour is Flavour.ARDUPILOT:
             if self._host.config.ardupilot_lateral == "roll":
-                self._send_ardupilot_bank(
-                    st, sp, self._preview(st, sp, self._host.config.guidance.roll_lag_s))
+                self._send_ardupilot_bank(st, sp, self._preview(st, sp, self._bank_ahead_s(st, sp)))
             else:
                 self._send_ardupilot(st, sp, self._preview(st, sp, self._course_lag.lag_s))
         else:
@@ -301,6 +301,17 @@ class SetpointStreamer:
             return st.source(sp.t_s + ahead_s)
         except Exception:
             return None
+
+    def _bank_ahead_s(self, st: _Stream, sp: SetpointLike) -> float:
+        """How far ahead of ``sp`` the bank law's turn is taken: the roll lag, from where
+        the vehicle is along the path rather than from where the reference is (a vehicle
+        behind it, in a wind it cannot make good, turns where the path turns, not where
+        the reference does), within ``_BANK_SHIFT_MAX_S``."""
+        lag = self._host.config.guidance.roll_lag_s
+        if st.guidance is None or not math.isfinite(st.guidance.along_track_m):
+            return lag
+        shift = st.guidance.along_track_m / max(sp.speed_mps, 1.0)
+        return lag + min(max(shift, -_BANK_SHIFT_MAX_S), _BANK_SHIFT_MAX_S)
 
     def _send_ardupilot_bank(self, st: _Stream, sp: SetpointLike,
                              preview: SetpointLike | None) -> None:
