@@ -37,6 +37,7 @@ from companion.link import (
     LinkEvent,
     start,
 )
+from companion.link.guidance import tas_per_eas_from_pressure
 from companion.link.sequences import wait_takeoff
 from companion.link.transport import open_transport
 from companion.trajectory import Setpoint
@@ -59,8 +60,10 @@ class PeerAutopilot:
                  send_to: tuple[str, int] | None = None,
                  position_en: tuple[float, float] = (0.0, 0.0),
                  local_origin_en: tuple[float, float] | None = None,
-                 params: dict[str, float] | None = None, up_m: float | None = None) -> None:
+                 params: dict[str, float] | None = None, up_m: float | None = None,
+                 air_data: tuple[float, float | None] | None = None) -> None:
         self.autopilot, self.sysid, self.speedup = autopilot, sysid, speedup
+        self.air_data = air_data  # (VFR_HUD airspeed m/s, SCALED_PRESSURE hPa) if sent
         self.params = dict(params or {})
         self.armed, self.custom_mode, self.prearm_after_s = armed, custom_mode, prearm_after_s
         self.east_m, self.north_m = position_en
@@ -192,6 +195,11 @@ class PeerAutopilot:
         self.send(self.tx.global_position_int_encode(
             boot_ms, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), int(self.up_m * 1000),
             2000, 0, 0, 0))  # 20 m/s north, heading north
+        if self.air_data is not None:
+            airspeed, press_hpa = self.air_data
+            self.send(self.tx.vfr_hud_encode(airspeed, 20.0, 0, 50, 0.0, 0.0))
+            if press_hpa is not None:
+                self.send(self.tx.scaled_pressure_encode(boot_ms, press_hpa, 0.0, 1500))
         if self.local_origin_en is not None:
             oe, on = self.local_origin_en
             self.send(self.tx.local_position_ned_encode(
@@ -301,6 +309,30 @@ def test_link_requests_its_telemetry_with_message_intervals() -> None:
                     for _, m in peer.commands(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL)}
 
         assert wait(lambda: wanted <= asked(), 3.0), asked()  # the peer records on its thread
+
+
+def test_the_wind_estimate_takes_the_air_density_from_the_reported_static_pressure() -> None:
+    # 684 m AMSL: true airspeed 3.4 % above the reported one, flown straight north in calm
+    # air; read as a density (SCALED_PRESSURE), not as 0.7 m/s of tailwind
+    k = tas_per_eas_from_pressure(933.7)
+    with PeerAutopilot(air_data=(20.0 / k, 933.7)) as peer, open_link(peer) as link:
+        link.wait_ready(5.0)
+        assert wait(lambda: link.wind.weight_s > 3.0, 10.0)
+        assert link.wind.tas_per_eas == pytest.approx(k, abs=2e-3)
+        assert math.hypot(*link.wind.wind_en) < 0.1
+        asked = {int(m.param1) for _, m in peer.commands(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL)}
+        assert mavlink2.MAVLINK_MSG_ID_SCALED_PRESSURE in asked
+
+
+def test_without_a_static_pressure_the_wind_estimate_keeps_its_prior_of_one() -> None:
+    # the same flight without SCALED_PRESSURE (the bundled SITL's air has no density): the
+    # straight leg cannot tell k from a wind along it, and the prior k = 1 puts the gap in w
+    k = tas_per_eas_from_pressure(933.7)
+    with PeerAutopilot(air_data=(20.0 / k, None)) as peer, open_link(peer) as link:
+        link.wait_ready(5.0)
+        assert wait(lambda: link.wind.weight_s > 3.0, 10.0)
+        assert link.wind.tas_per_eas == pytest.approx(1.0, abs=0.01)
+        assert link.wind.wind_en[1] > 0.3  # a tailwind along the leg
 
 
 def test_px4_offboard_requested_only_after_more_than_1_s_of_setpoints_above_2_hz() -> None:

@@ -25,9 +25,9 @@ from companion.link.guidance import (
     bank_speed_command,
     course_speed_command,
     enu_heading_to_ned_yaw,
-    isa_tas_per_eas,
     local_ned_target,
     ned_yaw_to_enu_heading,
+    tas_per_eas_from_pressure,
     wrap_pi,
 )
 from companion.link.signing import SigningKeyError, load_signing_key, signing_timestamp
@@ -261,7 +261,7 @@ def test_in_a_crosswind_the_bank_law_turns_the_air_velocity() -> None:
 
 def test_on_a_straight_take_off_the_wind_estimate_takes_k_from_its_prior() -> None:
     est = WindEstimator()
-    k = isa_tas_per_eas(684.0)
+    k = tas_per_eas_from_pressure(933.7)  # 684 m AMSL
     for _ in range(400):  # 40 s straight, calm: only the air's density makes ground != air
         est.update(k * 22.0, 0.0, 22.0, 0.0, 0.1, prior_k=k)
     assert math.hypot(*est.wind_en) < 0.1

@@ -47,8 +47,9 @@ ground speed ``V_g`` along the reference heading ``t`` is ``|V_g t - w| / k``: a
 leg asks for more airspeed before the vehicle falls behind. :class:`WindEstimator` fits
 ``v_ground = k a h + w`` (``a`` the reported airspeed, ``h`` the heading's unit vector) to
 telemetry by exponentially weighted least squares, with a weak prior on ``k`` (the standard
-atmosphere's at the vehicle's altitude, :func:`isa_tas_per_eas`: real ArduPlane's true airspeed
-is 5 % above the one it holds at 684 m AMSL, which a prior of 1 reads as 1.3 m/s of wind) and
+atmosphere's at the static pressure the autopilot reports, :func:`tas_per_eas_from_pressure`:
+real ArduPlane's true airspeed is 5 % above the one it holds at 684 m AMSL, which a prior of 1
+reads as 1.3 m/s of wind; 1 when no pressure is reported) and
 ``w`` (0) so a straight leg (heading constant: ``k`` and the wind along it not separable)
 keeps the estimate sane.
 
@@ -113,10 +114,10 @@ __all__ = [
     "bank_speed_command",
     "course_speed_command",
     "enu_heading_to_ned_yaw",
-    "isa_tas_per_eas",
     "lead_point",
     "local_ned_target",
     "ned_yaw_to_enu_heading",
+    "tas_per_eas_from_pressure",
     "wrap_pi",
 ]
 
@@ -599,7 +600,7 @@ class WindEstimator:
     def update(self, vel_east_mps: float, vel_north_mps: float, airspeed_mps: float,
                heading_rad: float, dt_s: float, *, prior_k: float = 1.0) -> None:
         """Add one sample taken ``dt_s`` autopilot seconds after the previous one;
-        ``prior_k`` the value ``k`` is regularised towards (:func:`isa_tas_per_eas` at the
+        ``prior_k`` the value ``k`` is regularised towards (:func:`tas_per_eas_from_pressure` at the
         vehicle's altitude: most of ``k`` is air density, known before any turn)."""
         if not (dt_s > 0.0 and math.isfinite(airspeed_mps) and airspeed_mps >= self._min_airspeed
                 and math.isfinite(vel_east_mps) and math.isfinite(vel_north_mps)
@@ -639,17 +640,19 @@ class WindEstimator:
             self._k, self._wind = x[0], (x[1], x[2])
 
 
-def isa_tas_per_eas(altitude_msl_m: float) -> float:
-    """True over equivalent airspeed in the standard atmosphere at ``altitude_msl_m``
-    (troposphere, ``sqrt(rho_0 / rho)``; 1.03 at 600 m).
+def tas_per_eas_from_pressure(press_abs_hpa: float) -> float:
+    """True over equivalent airspeed at the static pressure ``press_abs_hpa`` (SCALED_PRESSURE),
+    the air's density from the standard atmosphere's troposphere (``sqrt(rho_0 / rho)``,
+    ``rho / rho_0 = (p / p_0) ** 0.80974``): what ArduPilot's EAS2TAS gives without a
+    measured outside temperature. 1 for a pressure that is not a flight's (100-1100 hPa).
 
-    >>> round(isa_tas_per_eas(0.0), 3), round(isa_tas_per_eas(684.0), 3)
+    >>> round(tas_per_eas_from_pressure(1013.25), 3), round(tas_per_eas_from_pressure(933.7), 3)
     (1.0, 1.034)
     """
-    if not math.isfinite(altitude_msl_m):
+    p = float(press_abs_hpa)
+    if not (math.isfinite(p) and 100.0 <= p <= 1100.0):
         return 1.0
-    h = min(max(altitude_msl_m, -500.0), 11000.0)
-    return float((1.0 - 2.25577e-5 * h) ** (-4.2559 / 2.0))
+    return float((1013.25 / p) ** (0.809738 / 2.0))
 
 
 def _solve3(m: list[list[float]], b: list[float]) -> tuple[float, float, float] | None:

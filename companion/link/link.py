@@ -35,22 +35,24 @@ Identity
 In
     Autopilot telemetry: HEARTBEAT (flavour, armed, mode), SYS_STATUS (pre-arm health),
     SYSTEM_TIME (mission clock), GLOBAL_POSITION_INT (pose), LOCAL_POSITION_NED (PX4 local
-    origin), ATTITUDE, VFR_HUD, HOME_POSITION, COMMAND_ACK, STATUSTEXT, PARAM_VALUE. Only
-    packets of system ``sysid``, component ``autopilot_component`` are accepted; anything
-    else -- other systems, bad CRC, random bytes, unknown ids, unsigned packets while
-    signing is on -- is dropped and counted (:attr:`Link.counters`), never raised. A
-    well-formed MAVLink 2 packet of any other type is dropped from its header and CRC
-    alone, before pymavlink decodes it (``rx_filtered``; with signing on every packet is
-    decoded, so that an unsigned one is counted as refused).
+    origin), ATTITUDE, VFR_HUD, SCALED_PRESSURE (the air's density: true over equivalent
+    airspeed), HOME_POSITION, COMMAND_ACK, STATUSTEXT, PARAM_VALUE. Only packets of system
+    ``sysid``, component ``autopilot_component`` are accepted; anything else -- other
+    systems, bad CRC, random bytes, unknown ids, unsigned packets while signing is on -- is
+    dropped and counted (:attr:`Link.counters`), never raised. A well-formed MAVLink 2
+    packet of any other type is dropped from its header and CRC alone, before pymavlink
+    decodes it (``rx_filtered``; with signing on every packet is decoded, so that an
+    unsigned one is counted as refused).
 
     The streams are asked for with MAV_CMD_SET_MESSAGE_INTERVAL
     (:func:`telemetry_intervals_s`): the pose (GLOBAL_POSITION_INT, ATTITUDE) at
-    ``telemetry_hz`` of autopilot time but at most ``telemetry_max_host_hz`` of host time
-    (a SITL at speed-up S would otherwise send ``S * telemetry_hz`` per host second), the
-    slow ones (SYSTEM_TIME, SYS_STATUS, VFR_HUD, LOCAL_POSITION_NED: clock offset, pre-arm,
-    airspeed, the constant local origin) at most ``_SLOW_MAX_HOST_HZ``. They are asked for
-    again when the clock's rate has moved by more than ``_RATE_REQUEST_FACTOR`` from the
-    one they were computed for, and after a link loss.
+    ``telemetry_hz`` of autopilot time but at most ``telemetry_max_host_hz`` of host time (a
+    SITL at speed-up S would otherwise send ``S * telemetry_hz`` per host second), the slow
+    ones (SYSTEM_TIME, SYS_STATUS, VFR_HUD, SCALED_PRESSURE, LOCAL_POSITION_NED: clock
+    offset, pre-arm, airspeed, density, the constant local origin) at most
+    ``_SLOW_MAX_HOST_HZ``. They are asked for again when the clock's rate has moved by more
+    than ``_RATE_REQUEST_FACTOR`` from the one they were computed for, and after a link
+    loss.
 Out
     Setpoints from ``source(t_s)`` at ``rate_hz`` per autopilot second (default 20 Hz, at
     most ``max_host_rate_hz`` per host second; PX4's stamped ones at most
@@ -119,7 +121,11 @@ from companion.link.flavour import (
     mode_by_name,
     mode_name,
 )
-from companion.link.guidance import WindEstimator, isa_tas_per_eas, ned_yaw_to_enu_heading
+from companion.link.guidance import (
+    WindEstimator,
+    ned_yaw_to_enu_heading,
+    tas_per_eas_from_pressure,
+)
 from companion.link.identity import Identity
 from companion.link.signing import enable_signing
 from companion.link.streaming import (
@@ -201,6 +207,8 @@ def telemetry_intervals_s(config: LinkConfig, flavour: Flavour,
         mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME: interval(1.0, _SLOW_MAX_HOST_HZ),
         mavlink2.MAVLINK_MSG_ID_SYS_STATUS: interval(1.0, _SLOW_MAX_HOST_HZ),
         mavlink2.MAVLINK_MSG_ID_VFR_HUD: interval(2.0, _SLOW_MAX_HOST_HZ),
+        # the static pressure: the air's density for the wind estimate's prior on TAS / EAS
+        mavlink2.MAVLINK_MSG_ID_SCALED_PRESSURE: interval(1.0, _SLOW_MAX_HOST_HZ),
         # PX4: the local origin (constant, smoothed over samples); ArduPilot: not used, and
         # asked for slowly so that it is not streamed at its default rate
         mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: interval(
@@ -262,6 +270,7 @@ class Link:
         self._state: VehicleState | None = None
         self._recent: deque[VehicleState] = deque(maxlen=_RECENT_STATES)
         self._airspeed_mps = math.nan
+        self._tas_per_eas_prior = 1.0  # from SCALED_PRESSURE; 1 until (or unless) reported
         self._wind = WindEstimator()
         self._turn_rate_rad_s = math.nan
         self._heading_att_rad: float | None = None
@@ -279,6 +288,7 @@ class Link:
             mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._on_local_position,
             mavlink2.MAVLINK_MSG_ID_ATTITUDE: self._on_attitude,
             mavlink2.MAVLINK_MSG_ID_VFR_HUD: self._on_vfr_hud,
+            mavlink2.MAVLINK_MSG_ID_SCALED_PRESSURE: self._on_scaled_pressure,
             mavlink2.MAVLINK_MSG_ID_HOME_POSITION: self._on_home_position,
             mavlink2.MAVLINK_MSG_ID_COMMAND_ACK: self._on_command_ack,
             mavlink2.MAVLINK_MSG_ID_STATUSTEXT: self._on_statustext,
@@ -981,7 +991,7 @@ class Link:
         if prev is not None and 0.0 < state.t_s - prev.t_s < 2.0:
             self._wind.update(state.vel_east_mps, state.vel_north_mps, state.airspeed_mps,
                               state.heading_rad, state.t_s - prev.t_s,
-                              prior_k=isa_tas_per_eas(state.alt_msl_m))
+                              prior_k=self._tas_per_eas_prior)
 
     def _on_local_position(self, msg: Any, host_s: float) -> None:
         state = self._state
@@ -1005,6 +1015,9 @@ class Link:
 
     def _on_vfr_hud(self, msg: Any, host_s: float) -> None:
         self._airspeed_mps = float(msg.airspeed)
+
+    def _on_scaled_pressure(self, msg: Any, host_s: float) -> None:
+        self._tas_per_eas_prior = tas_per_eas_from_pressure(msg.press_abs)
 
     def _on_home_position(self, msg: Any, host_s: float) -> None:
         if self._home_from_autopilot:
