@@ -325,8 +325,8 @@ def test_the_wind_estimate_takes_the_air_density_from_the_reported_static_pressu
 
 
 def test_without_a_static_pressure_the_wind_estimate_keeps_its_prior_of_one() -> None:
-    # the same flight without SCALED_PRESSURE (the bundled SITL's air has no density): the
-    # straight leg cannot tell k from a wind along it, and the prior k = 1 puts the gap in w
+    # the same flight from an autopilot that sends no SCALED_PRESSURE: the straight leg
+    # cannot tell k from a wind along it, and the prior k = 1 puts the gap in w
     k = tas_per_eas_from_pressure(933.7)
     with PeerAutopilot(air_data=(20.0 / k, None)) as peer, open_link(peer) as link:
         link.wait_ready(5.0)

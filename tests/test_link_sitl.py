@@ -126,7 +126,11 @@ def fly_and_measure(link: Link, ref: LegTurnLeg, origin_s: float,
 def test_link_takes_off_hands_over_and_tracks_a_turning_reference_in_the_sitl(
     flavor: str,
 ) -> None:
-    with sitl(flavor) as (_srv, link):
+    # paced, as `companion sitl` and `companion run` fly by default: a companion descheduled
+    # by a busy host holds the sim clock instead of leaving the vehicle 10 s of flight a
+    # wall second on a stale setpoint (unpaced, a parallel test's flight beside it put the
+    # px4 flavour 38 m off in the turn)
+    with sitl(flavor, pace_max_wait_wall_s=1.0) as (_srv, link):
         assert link.wait_ready(10.0) is Flavour(flavor)
         ref = LegTurnLeg(link)
         origin = link.clock.now()

@@ -177,6 +177,14 @@ def _encode_vfr_hud(ap: Autopilot, t_s: float) -> Any:
     )
 
 
+def _encode_scaled_pressure(ap: Autopilot, t_s: float) -> Any:
+    """The static pressure of the simulated air, which is sea-level standard air at every
+    altitude (the airspeed VFR_HUD reports is the true airspeed: the air does not thin with
+    height): 1013.25 hPa and 15 degC, so a companion taking the density from it finds a true
+    over equivalent airspeed of 1, as it is here."""
+    return ap.mav.scaled_pressure_encode(int(t_s * 1000.0), 1013.25, 0.0, 1500)
+
+
 def _encode_extended_sys_state(ap: Autopilot, t_s: float) -> Any:
     landed = _M.MAV_LANDED_STATE_ON_GROUND if ap.on_ground else _M.MAV_LANDED_STATE_IN_AIR
     return ap.mav.extended_sys_state_encode(_M.MAV_VTOL_STATE_FW, landed)
@@ -218,6 +226,7 @@ ENCODERS: dict[int, Callable[[Autopilot, float], Any]] = {
     _M.MAVLINK_MSG_ID_GPS_RAW_INT: _encode_gps_raw,
     _M.MAVLINK_MSG_ID_ATTITUDE: _encode_attitude,
     _M.MAVLINK_MSG_ID_VFR_HUD: _encode_vfr_hud,
+    _M.MAVLINK_MSG_ID_SCALED_PRESSURE: _encode_scaled_pressure,
     _M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _encode_extended_sys_state,
     _M.MAVLINK_MSG_ID_HOME_POSITION: encode_home,
     _M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: encode_autopilot_version,
