@@ -22,6 +22,7 @@ import pytest
 
 from companion.mission import load_mission
 from companion.run.netns import NETNS_DIR, Topology
+from companion.run.runner import RADIO_LEASE_MS
 from tests.conftest import MISSIONS, ROOT, flight_misses, load_tool, wait_until
 from tests.netns import needs_netns, unique_prefix
 
@@ -34,7 +35,7 @@ UAVS = [u.id for u in load_mission(MISSION).uavs]
 SPEEDUP = 8.0
 LOSSY_SPEEDUP = 4.0
 CUT_S = 5.0  # wall seconds the link is down
-LEASE_S = 2.0  # companion.comms.config.DEFAULT_LEASE_MS
+LEASE_S = RADIO_LEASE_MS / 1000.0  # the radio's lease (the loopback default is 2 s)
 
 
 @pytest.fixture(scope="module")
@@ -141,7 +142,11 @@ def test_the_cut_vehicle_flies_on_and_rejoins_at_the_next_epoch(cut_flight) -> N
     cut, restored = faults["cut_t_s"], faults["restored_t_s"]
     joined = _events(v1, "member_joined", "uav2", cut)
     assert joined, v1["events"]
-    later = [e for e in v1["epoch_log"] if e["t_start_s"] > joined[0]]
+    # the next epoch is the one proposed after the join (an epoch proposed alone before it
+    # may still start after it: the lead time)
+    nxt = [e["epoch"] for e in v1["events"] if e["kind"] == "epoch" and e["t_s"] >= joined[0]]
+    assert nxt, v1["events"]
+    later = [e for e in v1["epoch_log"] if e["epoch"] == nxt[0]]
     assert later and later[0]["agreed"] and later[0]["members"] == UAVS, later
     theirs = {e["epoch"]: e for e in v2["epoch_log"]}
     assert theirs[later[0]["epoch"]]["assignment"] == later[0]["assignment"]

@@ -634,6 +634,12 @@ def sensor_argv(
 
 
 ROUTER_PORT = 7447
+# The Zenoh link lease over the radio (``--netns``): it must outlast TCP's retransmission
+# back-off on a lossy link. At 200 ms one way, a segment lost twice in a row stalls the link
+# for about 0.6 + 1.2 + 0.4 s (RTO, doubled, then the round trip): over the 2 s loopback
+# default, and measured doing so (both members lost each other for an epoch); three losses
+# in a row (0.05 ** 3 at 5 % loss) are what 4 s no longer rides out.
+RADIO_LEASE_MS = 4000
 
 
 def router_endpoint(config: RunConfig, host: str) -> str:
@@ -643,7 +649,8 @@ def router_endpoint(config: RunConfig, host: str) -> str:
 
 def client_zenoh_args(config: RunConfig, client_id: str, router_ip: str) -> list[str]:
     """Zenoh options of a client of the team's router (a vehicle, the sensor)."""
-    argv = ["--zenoh-mode", "client", "--zenoh-connect", router_endpoint(config, router_ip)]
+    argv = ["--zenoh-mode", "client", "--zenoh-connect", router_endpoint(config, router_ip),
+            "--zenoh-lease-ms", str(RADIO_LEASE_MS)]
     keys = config.zenoh_keys
     if keys is not None:
         argv += [
@@ -660,7 +667,8 @@ def client_zenoh_args(config: RunConfig, client_id: str, router_ip: str) -> list
 def router_argv(config: RunConfig) -> list[str]:
     """The command line of the team's router (``companion router``), in the ground station."""
     argv = [*_python_cli(config), "router", "--out", str(config.out_dir),
-            "--zenoh-listen", router_endpoint(config, "0.0.0.0")]
+            "--zenoh-listen", router_endpoint(config, "0.0.0.0"),
+            "--zenoh-lease-ms", str(RADIO_LEASE_MS)]
     keys = config.zenoh_keys
     if keys is not None:
         argv += [
