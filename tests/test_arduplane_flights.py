@@ -14,9 +14,10 @@ companion never commanded a turn rate above the vehicle's limit.
 
 The one claim of ``flight_misses`` not asserted here is its flown turn rate (heading
 differences over >= 0.2 s): ArduPlane reports its EKF yaw, which swings about the course
-at its roll/yaw controllers' frequency, and over its 0.6 s track samples that read 10.4-13.7
-deg/s on flights whose 1 s and 2 s windows stay at 8-10.3 and 7.4-8.1 deg/s (limit 10). It
-is printed with the test's output, not excused silently.
+at its roll/yaw controllers' frequency, and over its 0.6 s track samples that read 10.4-16.9
+deg/s (12.6-16.9 on the bank law's flights) on flights whose 1 s and 2 s windows stayed at
+8-10.3 and 7.4-8.1 deg/s (limit 10). It is printed with the test's output, not excused
+silently; a flown turn rate from the course over ground would be the better measure.
 
 One flight at a time (``xdist_group``): a host of two cores cannot fly several teams of
 SITLs at speed-up 4 at once.
