@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import types
 from pathlib import Path
 from typing import Any
 
@@ -12,7 +13,7 @@ from companion.epoch.pipeline import EpochPlanner
 from companion.link import FlightLink, GuidanceConfig, LinkConfig
 from companion.link.telemetry import Geodetic
 from companion.mission import load_mission
-from companion.vehicle.agent import TRANSITIONS, Agent, AgentConfig, Phase
+from companion.vehicle.agent import CROSSING_WAIT_S, TRANSITIONS, Agent, AgentConfig, Phase
 from companion.vehicle.channel import SoloChannel
 from tests.conftest import MISSIONS, sitl_for_mission, write_mission_variant
 
@@ -77,3 +78,19 @@ def test_a_planning_fault_holds_the_vehicle_and_it_plans_again(tmp_path: Path) -
     assert kinds[kinds.index("planning_fault") + 1] == "hold"
     assert report["planning_faults"] == 1
     assert set(report["arrivals_s"]) == {t.id for t in mission.targets}
+
+
+def test_a_crossing_a_fraction_late_for_the_next_epoch_still_counts_for_its_target() -> None:
+    # CI's case study: T3's TOT 224.64, uav2 still short of T3's boundary when the epoch
+    # planned at T6's visit took over at 225.0 (to T4); the crossing on the new leg is T3's
+    legs = [(180.0, "T3", 224.64), (225.0, "T4", 449.25)]
+    agent = types.SimpleNamespace(_legs=legs, arrivals={})
+    assert Agent._legs_due(agent, 224.9) == [("T3", 224.64)]
+    assert Agent._legs_due(agent, 225.3) == [("T4", 449.25), ("T3", 224.64)]
+    assert Agent._legs_due(agent, 224.64 + CROSSING_WAIT_S + 1.0) == [("T4", 449.25)]
+    agent.arrivals["T3"] = 225.2
+    assert Agent._legs_due(agent, 225.3) == [("T4", 449.25)]
+    # a plan that took the vehicle off a target before its TOT: that target is not looked for
+    early = types.SimpleNamespace(_legs=[(180.0, "T3", 300.0), (225.0, "T4", 449.25)],
+                                  arrivals={})
+    assert Agent._legs_due(early, 230.0) == [("T4", 449.25)]

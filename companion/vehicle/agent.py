@@ -89,6 +89,10 @@ __all__ = ["TRANSITIONS", "Agent", "AgentConfig", "Phase"]
 
 log = logging.getLogger(__name__)
 
+# how long past a TOT a vehicle's own crossing of that target's boundary is still looked for
+# (a team mate got there first, or the next epoch's plan took over a fraction too early)
+CROSSING_WAIT_S = 30.0
+
 
 class Phase(enum.Enum):
     STARTING = "starting"
@@ -468,12 +472,36 @@ class Agent:
         return False
 
     def _check_arrival(self, state: Any) -> None:
-        """Detect the crossing of the radar boundary of the target flown to right now: its
-        time interpolated between the states before and after it (with their velocities)."""
+        """Detect the crossing of the radar boundary of the target flown to right now, or of
+        the one before it (:meth:`_legs_due`): its time interpolated between the states
+        before and after it (with their velocities)."""
         prev, self._prev_state = self._prev_state, state
-        target, tot = self._leg_at(state.t_s)
-        if target is None or target in self.arrivals or prev is None:
+        if prev is None:
             return
+        for target, tot in self._legs_due(state.t_s):
+            self._check_crossing(prev, state, target, tot)
+
+    def _legs_due(self, t_s: float) -> list[tuple[str, float | None]]:
+        """The targets whose crossing is still to be seen at mission time ``t_s``: the one
+        of the leg flown then and, when that leg's plan started after the previous leg's
+        TOT, the previous leg's, up to ``CROSSING_WAIT_S`` past its TOT (a member a fraction
+        of a second late for it when the next epoch starts: the new plan begins where its
+        reference was, at the boundary, and the vehicle crosses it on the new leg)."""
+        due: list[tuple[str | None, float | None]] = []
+        for i in range(len(self._legs) - 1, -1, -1):
+            t0, target, tot = self._legs[i]
+            if t0 > t_s:
+                continue
+            due.append((target, tot))
+            if i > 0:
+                _, before, before_tot = self._legs[i - 1]
+                if before_tot is not None and before_tot <= t0 < t_s < (
+                        before_tot + CROSSING_WAIT_S):
+                    due.append((before, before_tot))
+            break
+        return [(t, tot) for t, tot in due if t is not None and t not in self.arrivals]
+
+    def _check_crossing(self, prev: Any, state: Any, target: str, tot: float | None) -> None:
         tgt = next(t for t in self.mission.targets if t.id == target)
         c = (float(tgt.position_m[0]), float(tgt.position_m[1]))
         if math.hypot(state.east_m - c[0], state.north_m - c[1]) > tgt.radar_radius_m:
@@ -498,14 +526,15 @@ class Agent:
 
     def _crossing_due(self, now: float) -> bool:
         """This vehicle's own crossing of its target's boundary is still to come (a team mate
-        got there a fraction of a second earlier): wait for it, up to 30 s past TOT."""
+        got there a fraction of a second earlier): wait for it, up to ``CROSSING_WAIT_S``
+        past TOT."""
         target, tot = self._leg_at(now)
         return (
             target is not None
             and target not in self.arrivals
             and tot is not None
-            and (now < tot + 30.0)
-            and self.visited.get(target, tot) > tot - 30.0  # by the own team, not long before
+            and (now < tot + CROSSING_WAIT_S)
+            and self.visited.get(target, tot) > tot - CROSSING_WAIT_S  # by its team, lately
         )
 
     def _all_visited(self) -> bool:
