@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import types
 from pathlib import Path
 from typing import Any
 
@@ -84,13 +83,14 @@ def test_a_crossing_a_fraction_late_for_the_next_epoch_still_counts_for_its_targ
     # CI's case study: T3's TOT 224.64, uav2 still short of T3's boundary when the epoch
     # planned at T6's visit took over at 225.0 (to T4); the crossing on the new leg is T3's
     legs = [(180.0, "T3", 224.64), (225.0, "T4", 449.25)]
-    agent = types.SimpleNamespace(_legs=legs, arrivals={})
-    assert Agent._legs_due(agent, 224.9) == [("T3", 224.64)]
-    assert Agent._legs_due(agent, 225.3) == [("T4", 449.25), ("T3", 224.64)]
-    assert Agent._legs_due(agent, 224.64 + CROSSING_WAIT_S + 1.0) == [("T4", 449.25)]
+    agent = Agent.__new__(Agent)
+    agent._legs, agent.arrivals = legs, {}
+    assert agent._legs_due(224.9) == [("T3", 224.64)]
+    assert agent._legs_due(225.3) == [("T4", 449.25), ("T3", 224.64)]
+    assert agent._legs_due(224.64 + CROSSING_WAIT_S + 1.0) == [("T4", 449.25)]
     agent.arrivals["T3"] = 225.2
-    assert Agent._legs_due(agent, 225.3) == [("T4", 449.25)]
+    assert agent._legs_due(225.3) == [("T4", 449.25)]
     # a plan that took the vehicle off a target before its TOT: that target is not looked for
-    early = types.SimpleNamespace(_legs=[(180.0, "T3", 300.0), (225.0, "T4", 449.25)],
-                                  arrivals={})
-    assert Agent._legs_due(early, 230.0) == [("T4", 449.25)]
+    agent._legs, agent.arrivals = [(180.0, "T3", 300.0), (225.0, "T4", 449.25)], {}
+    assert agent._legs_due(230.0) == [("T4", 449.25)]
+    assert agent._legs_due(100.0) == []

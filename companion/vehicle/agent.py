@@ -180,12 +180,17 @@ class Agent:
         self._epoch_thread = ThreadPoolExecutor(1, thread_name_prefix=f"epoch-{self.me}")
 
     # -- legs: which target the reference flies to, from when ---------------------------------
+    def _leg_index(self, t_s: float) -> int | None:
+        """Index in ``_legs`` of the reference piece flown at mission time ``t_s``."""
+        for i in range(len(self._legs) - 1, -1, -1):
+            if self._legs[i][0] <= t_s:
+                return i
+        return None
+
     def _leg_at(self, t_s: float) -> tuple[str | None, float | None]:
         """(target, TOT) of the reference piece flown at mission time ``t_s``."""
-        for t0, target, tot in reversed(self._legs):
-            if t0 <= t_s:
-                return target, tot
-        return None, None
+        i = self._leg_index(t_s)
+        return (None, None) if i is None else self._legs[i][1:]
 
     @property
     def target(self) -> str | None:
@@ -487,18 +492,15 @@ class Agent:
         TOT, the previous leg's, up to ``CROSSING_WAIT_S`` past its TOT (a member a fraction
         of a second late for it when the next epoch starts: the new plan begins where its
         reference was, at the boundary, and the vehicle crosses it on the new leg)."""
-        due: list[tuple[str | None, float | None]] = []
-        for i in range(len(self._legs) - 1, -1, -1):
-            t0, target, tot = self._legs[i]
-            if t0 > t_s:
-                continue
-            due.append((target, tot))
-            if i > 0:
-                _, before, before_tot = self._legs[i - 1]
-                if before_tot is not None and before_tot <= t0 < t_s < (
-                        before_tot + CROSSING_WAIT_S):
-                    due.append((before, before_tot))
-            break
+        i = self._leg_index(t_s)
+        if i is None:
+            return []
+        t0, target, tot = self._legs[i]
+        due = [(target, tot)]
+        if i > 0:
+            _, before, before_tot = self._legs[i - 1]
+            if before_tot is not None and before_tot <= t0 < t_s < before_tot + CROSSING_WAIT_S:
+                due.append((before, before_tot))
         return [(t, tot) for t, tot in due if t is not None and t not in self.arrivals]
 
     def _check_crossing(self, prev: Any, state: Any, target: str, tot: float | None) -> None:
