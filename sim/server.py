@@ -243,6 +243,10 @@ class SitlStats:
     # ArduPilot's guided course/speed/altitude commands), in wall and in sim seconds
     setpoint_gap_max_wall_s: float = 0.0
     setpoint_gap_max_sim_s: float = 0.0
+    # where the longest wall gap ended: sim time and the vehicle's system id (to match with
+    # what its companion was doing then)
+    setpoint_gap_max_wall_at_s: float | None = None
+    setpoint_gap_max_wall_sysid: int | None = None
     # companion pacing: holds of the sim clock for an overdue setpoint, the wall seconds
     # held in all, and holds that ran out (the vehicle then counts as not streaming)
     pace_holds: int = 0
@@ -680,6 +684,9 @@ class SitlServer:
             if _is_setpoint(msg):
                 gap_wall, gap_sim = v.note_setpoint(self.clock(), t)
                 st = self.stats
+                if gap_wall > st.setpoint_gap_max_wall_s:
+                    st.setpoint_gap_max_wall_at_s = round(t, 3)
+                    st.setpoint_gap_max_wall_sysid = v.ap.sysid
                 st.setpoint_gap_max_wall_s = max(st.setpoint_gap_max_wall_s, gap_wall)
                 st.setpoint_gap_max_sim_s = max(st.setpoint_gap_max_sim_s, gap_sim)
             try:

@@ -62,6 +62,13 @@ class LegTurnLeg:
                 self.origin = (t_s, state.east_m, state.north_m, state.course_rad)
         return self.at(t_s)
 
+    def restart(self) -> None:
+        """Plan again from where the vehicle is at the next call (the companion plans from the
+        vehicle's pose once it is handed over: `Agent._starting` resets its reference after
+        the take-off, which kept flying, and turning, until the hand-over)."""
+        with self._lock:
+            self.origin = None
+
     def at(self, t_abs_s: float) -> Setpoint:
         t0, e0, n0, psi0 = self.origin or (0.0, 0.0, 0.0, 0.0)
         t_s = t_abs_s - t0
@@ -135,6 +142,10 @@ def test_link_takes_off_hands_over_and_tracks_a_turning_reference_in_the_sitl(
         ref = LegTurnLeg(link)
         origin = link.clock.now()
         start(link, ref, altitude_m=100.0, time_origin_s=origin, timeout_s=30.0)
+        # planned from the pose where the stream began (before OFFBOARD), the reference left a
+        # px4 vehicle that a busy host handed over late 40 m to the side of its path, in a
+        # loiter turn it flew until OFFBOARD was accepted (CI)
+        ref.restart()
         samples = fly_and_measure(link, ref, origin, 2 * LEG_S + TURN_S)
         settled = [(c, a) for t, c, a in samples if t > 15.0]
         assert settled

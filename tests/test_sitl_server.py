@@ -468,6 +468,11 @@ def test_pacing_holds_sim_time_while_a_streaming_companion_is_overdue_then_runs_
         _offboard_streaming(c, server, 0.3)
         assert server.sim_time_s > held_s + 1.0  # the stream resumed: so did sim time
         assert server.stats.pace_held_wall_s >= 0.5
+        # the longest wall gap is the hold's, and the stats say where it ended
+        st = server.stats
+        assert st.setpoint_gap_max_wall_s >= 0.5 and st.setpoint_gap_max_wall_sysid == 1
+        assert st.setpoint_gap_max_wall_at_s is not None
+        assert held_s <= st.setpoint_gap_max_wall_at_s < held_s + 1.0
 
 
 def test_pacing_gives_up_after_its_wall_limit_and_the_failsafe_runs_in_sim_time():

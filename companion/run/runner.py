@@ -1098,7 +1098,7 @@ def _finish(
         console.print(
             f"SITL: effective speed-up {sitl['effective_speedup']:.2f} of {sitl['speedup']:g}; "
             f"longest setpoint gap {sitl['setpoint_gap_max_wall_s']:.3f} s wall "
-            f"({sitl['setpoint_gap_max_sim_s']:.2f} s sim); sim time held "
+            f"({sitl['setpoint_gap_max_sim_s']:.2f} s sim{_gap_where(sitl)}); sim time held "
             f"{sitl.get('pace_held_wall_s', 0.0):.2f} s for overdue setpoints "
             f"({sitl.get('pace_holds', 0)} holds, {sitl.get('pace_timeouts', 0)} ran out)"
         )
@@ -1115,6 +1115,12 @@ def _finish(
     return report
 
 
+def _gap_where(sitl: dict[str, Any]) -> str:
+    """", system 3 at 41.2 s": where the longest wall gap ended, when the SITL said."""
+    at, sysid = sitl.get("setpoint_gap_max_wall_at_s"), sitl.get("setpoint_gap_max_wall_sysid")
+    return "" if at is None or sysid is None else f", system {sysid} at {at:.1f} s"
+
+
 _SITL_STATS_PREFIX = "SITL stats "  # the bundled SITL's last line (sim.cli.STATS_LINE_PREFIX)
 _SITL_REPORT_KEYS = (
     "speedup",
@@ -1123,6 +1129,8 @@ _SITL_REPORT_KEYS = (
     "lag_events",
     "setpoint_gap_max_wall_s",
     "setpoint_gap_max_sim_s",
+    "setpoint_gap_max_wall_at_s",
+    "setpoint_gap_max_wall_sysid",
     "pace_holds",
     "pace_held_wall_s",
     "pace_timeouts",
