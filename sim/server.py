@@ -72,7 +72,6 @@ import contextlib
 import dataclasses
 import logging
 import math
-import os
 import selectors
 import socket
 import threading
@@ -83,6 +82,11 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.priority import (
+    FLIGHT_CRITICAL_NICE,
+    prioritise_this_session,
+    prioritise_this_thread,
+)
 from sim.autopilot import Autopilot, AutopilotOptions
 from sim.netns import in_netns
 from sim.vehicle import VehicleParams, VehicleState
@@ -490,10 +494,10 @@ class SitlServer:
     # ------------------------------------------------------------------ loop
     def run(self, stop_event: threading.Event | None = None) -> None:
         """Run the event loop until :meth:`stop`, ``stop_event`` or ``max_sim_time_s``."""
-        # an autopilot has a processor of its own: ask for priority over the companions
+        # an autopilot has a processor of its own: ask for priority over the planners
         # (refused without CAP_SYS_NICE; a busy host then makes the SITL run slower)
-        with contextlib.suppress(OSError, AttributeError):
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), -5)
+        prioritise_this_thread(FLIGHT_CRITICAL_NICE)
+        prioritise_this_session(FLIGHT_CRITICAL_NICE)  # when started as a session of its own
         stop = stop_event or self._stop
         c = self.config
         max_k = None if c.max_sim_time_s is None else round(c.max_sim_time_s / self.dt_s)

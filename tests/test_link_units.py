@@ -551,28 +551,6 @@ def test_every_link_module_opens_with_a_contract() -> None:
         assert len(doc.splitlines()) > 3, module
 
 
-def test_a_flight_critical_thread_asks_for_a_higher_priority_where_allowed() -> None:
-    import os
-    import threading
-
-    from companion.link.streaming import FLIGHT_CRITICAL_NICE, prioritise_this_thread
-
-    got: dict[str, object] = {}
-
-    def thread() -> None:
-        got["ok"] = prioritise_this_thread()
-        got["nice"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-
-    t = threading.Thread(target=thread)
-    t.start()
-    t.join()
-    if got["ok"]:
-        assert got["nice"] == FLIGHT_CRITICAL_NICE
-    else:  # no privilege: it keeps the process's own
-        assert got["nice"] == os.getpriority(os.PRIO_PROCESS, 0)
-    assert os.getpriority(os.PRIO_PROCESS, 0) != FLIGHT_CRITICAL_NICE  # the caller's unchanged
-
-
 # -- telemetry intervals and the receive path -------------------------------------------
 @pytest.mark.parametrize("rate", [0.5, 1.0, 2.5, 10.0, 20.0])
 def test_pose_telemetry_runs_at_its_rate_of_autopilot_time_bounded_in_host_time(

@@ -132,7 +132,6 @@ from companion.link.streaming import (
     SetpointSource,
     SetpointStreamer,
     TrackingError,
-    prioritise_this_thread,
 )
 from companion.link.telemetry import (
     AutopilotStatus,
@@ -144,6 +143,7 @@ from companion.link.telemetry import (
     vehicle_state_from_global_position,
 )
 from companion.link.transport import Transport, open_transport
+from companion.priority import prioritise_this_thread
 
 __all__ = ["Link", "LinkConfig", "LinkError", "SetpointSource", "TrackingError",
            "telemetry_intervals_s"]

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import threading
 import time
 from collections.abc import Callable
@@ -57,25 +56,19 @@ from companion.link.guidance import (
     local_ned_target,
 )
 from companion.link.telemetry import VehicleState
+from companion.priority import prioritise_this_thread
 
 __all__ = [
-    "FLIGHT_CRITICAL_NICE",
     "SetpointSource",
     "SetpointStreamer",
     "StreamHost",
     "TrackingError",
-    "prioritise_this_thread",
     "stream_period_s",
 ]
 
 log = logging.getLogger(__name__)
 
 SetpointSource = Callable[[float], SetpointLike | None]
-
-#: niceness the flight-critical threads (setpoint stream, telemetry I/O) ask for: above the
-#: planning worker (+10) and an ordinary process (0), as PX4 runs its controllers above its
-#: navigator; refused without the privilege (CAP_SYS_NICE), and then they run at 0
-FLIGHT_CRITICAL_NICE = -5
 
 _LATE_TOLERANCE = 0.5  # a tick later than half a period re-anchors the schedule
 _BANK_SHIFT_MAX_S = 10.0  # the bank law follows the path turns at most this far off its time
@@ -464,11 +457,3 @@ def _command_int(host: StreamHost, command: int, p1: float, p2: float, p3: float
         0, z)
 
 
-def prioritise_this_thread(nice: int = FLIGHT_CRITICAL_NICE) -> bool:
-    """Ask the OS to run the calling thread at ``nice`` (Linux: per thread); False where
-    that is not allowed or not supported (it then keeps the process's priority)."""
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
-    except (OSError, AttributeError):
-        return False
-    return True

@@ -65,6 +65,7 @@ from companion.link import (
 )
 from companion.link.telemetry import Geodetic
 from companion.mission import Mission, MissionError, Uav, load_mission
+from companion.priority import FLIGHT_CRITICAL_NICE, PLANNING_NICE, prioritise_this_session
 from companion.vehicle.agent import Agent, AgentConfig
 from companion.vehicle.channel import SoloChannel
 from companion.vehicle.worker import PlanningWorker
@@ -97,10 +98,10 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--planning-nice",
         type=int,
-        default=10,
+        default=PLANNING_NICE,
         metavar="N",
-        help="niceness added to the planning worker process (planning never delays a "
-        "setpoint; 0: the flight loop's priority)",
+        help="niceness added to the planning worker process and its session (planning "
+        "never delays a setpoint; 0: the flight loop's priority)",
     )
     p.add_argument(
         "--plan-inline",
@@ -227,6 +228,9 @@ def run(args: argparse.Namespace) -> int:
     # The setpoint stream runs on the link's thread beside the agent and the Zenoh callbacks
     # (planning runs in its worker process): hand the GIL over often.
     sys.setswitchinterval(0.001)
+    # a companion in a session of its own (``companion run`` starts it so) puts that session
+    # above the ordinary ones, where sessions share the CPU first (``companion.priority``)
+    prioritise_this_session(FLIGHT_CRITICAL_NICE)
     mission = load_mission(args.mission)
     try:
         uav = mission.uav(args.uav)

@@ -12,9 +12,11 @@ Why a process: the flight-critical loop (link, reference, setpoint stream, watch
 in the companion's main process and must never wait for planning. An epoch takes tens of
 milliseconds to seconds, more on a companion computer; run beside the stream it held the
 GIL and the CPU the stream needed, and PX4's offboard-loss failsafe (``COM_OF_LOSS_T``,
-1 s) fired while the team planned. In its own process, at ``nice`` +10 by default, planning
-only gets the CPU that flying leaves (PX4 keeps its navigator apart from the flight-critical
-controllers the same way). The caller's thread waits in a pipe read, which holds no GIL.
+1 s) fired while the team planned. In its own process and session, at ``nice`` +10 by
+default (the process's nice and its session's: ``companion.priority``), planning only gets
+the CPU that flying leaves (PX4 keeps its navigator apart from the flight-critical
+controllers the same way). It dies with the thread that started it (PR_SET_PDEATHSIG).
+The caller's thread waits in a pipe read, which holds no GIL.
 
 Faults: a stage that raises raises :class:`PlanningError` in the caller, with the stage's
 name and the worker's traceback; a worker that died or overran ``call_timeout_s`` (host
@@ -45,6 +47,7 @@ from companion.epoch.pipeline import (
 )
 from companion.epoch.plan import TeamResult
 from companion.mission import Mission
+from companion.priority import PLANNING_NICE, die_with_parent, prioritise_this_session
 from companion.trajectory import Trajectory
 
 __all__ = ["Planner", "PlanningError", "PlanningWorker"]
@@ -78,7 +81,8 @@ class PlanningWorker:
         Longest a stage may take (host seconds) before the worker is restarted.
     """
 
-    def __init__(self, mission: Mission, *, nice: int = 10, call_timeout_s: float = 120.0):
+    def __init__(self, mission: Mission, *, nice: int = PLANNING_NICE,
+                 call_timeout_s: float = 120.0):
         self.mission = mission
         self.nice = nice
         self.call_timeout_s = call_timeout_s
@@ -122,10 +126,14 @@ class PlanningWorker:
         # a fresh interpreter (never a fork of this threaded process, and no re-import of the
         # caller's __main__ as multiprocessing's spawn does), joined by a socket pair
         ours, theirs = socket.socketpair()
+        # in a session of its own: where the kernel shares the CPU among sessions first
+        # (autogroups, ``companion.priority``), only a session's nice puts planning below
+        # the flight loop; it dies with this process all the same (PR_SET_PDEATHSIG)
         proc = subprocess.Popen(
             [sys.executable, "-m", "companion.vehicle.worker", str(theirs.fileno())],
             pass_fds=(theirs.fileno(),),
             stdin=subprocess.DEVNULL,
+            start_new_session=True,
         )
         theirs.close()
         conn = Connection(ours.detach())
@@ -217,6 +225,7 @@ def _serve(conn: Connection) -> None:
     if nice:
         with contextlib.suppress(OSError):  # not allowed here: the parent's priority
             os.nice(nice)
+        prioritise_this_session(os.getpriority(os.PRIO_PROCESS, 0))
     planner = EpochPlanner(mission)
     conn.send("ready")
     while True:
@@ -240,4 +249,7 @@ def _serve(conn: Connection) -> None:
 
 
 if __name__ == "__main__":  # python -m companion.vehicle.worker FD (started by PlanningWorker)
-    _serve(Connection(int(sys.argv[1])))
+    parent = os.getppid()
+    die_with_parent()  # the thread that started it, to be exact: PlanningWorker's callers
+    if os.getppid() == parent:  # (else it died before the request took effect)
+        _serve(Connection(int(sys.argv[1])))
