@@ -65,7 +65,9 @@ def test_a_sysid_picks_one_of_two_autopilots_on_one_url() -> None:
     with _two_autopilots_on_one_port() as (url, ardupilot, px4), \
             Link.open(url, 2, home=HOME) as link:
         assert link.wait_ready(5.0) is Flavour.PX4
-        assert link.heard_autopilots == {1: Flavour.ARDUPILOT, 2: Flavour.PX4}
+        # ready on system 2's first heartbeat; system 1's may come a moment later (CI)
+        heard = {1: Flavour.ARDUPILOT, 2: Flavour.PX4}
+        assert wait(lambda: link.heard_autopilots == heard, 3.0), link.heard_autopilots
         link.set_mode("loiter")
         assert px4.custom_mode == PX4_LOITER
         assert ardupilot.mode_altitudes == []  # system 1 was never commanded
