@@ -216,7 +216,8 @@ def test_messages_of_another_mission_and_random_bytes_are_dropped_logged_and_cou
         (keys.state("u1"), msgspec.msgpack.encode({**head, "version": 1, "type": "state"})),
         (keys.state("u0"), wire.encode(keys.state("u0"), state)),
         (keys.costs(0, "u1"), wire.encode(keys.state("u1"), state)),
-        (f"coop/{MISSION}/nonsense", b"x"),
+        # a key a vehicle subscribes to (epoch/**) that is none of the team's
+        (f"coop/{MISSION}/epoch/x/costs/u1", b"x"),
     ]
     expected = {"malformed": 1, "unknown_sender": 1, "bad_version": 1,
                 "impersonation": 1, "key_mismatch": 2, "unknown_key": 1}

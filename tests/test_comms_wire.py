@@ -14,6 +14,7 @@ from companion.comms import (
     CostsMsg,
     DropReason,
     KeyKind,
+    PoseMsg,
     StateMsg,
     TeamKeys,
     WireCodec,
@@ -50,6 +51,7 @@ def _conf_json(conf, key):
         (TeamKeys("m1").cf(4, "T2", "u1"), KeyKind.CF, {"uav": "u1", "epoch": 4, "target": "T2"}),
         (TeamKeys("m1").tot(4, "T2", "u1"), KeyKind.TOT, {"uav": "u1", "epoch": 4, "target": "T2"}),
         (TeamKeys("m1").state("u1"), KeyKind.STATE, {"uav": "u1"}),
+        (TeamKeys("m1").pose("u1"), KeyKind.POSE, {"uav": "u1"}),
     ],
 )
 def test_every_built_key_parses_back_to_its_parts(key, kind, fields):
@@ -99,6 +101,8 @@ MESSAGES = [
     (KEYS.threat("p1"), ThreatReport(
         **{**HEAD, "uav": "sensor"}, report_id="p1", east_m=1.0, north_m=-2.0,
         lethal_radius_m=500.0, detect_radius_m=2000.0, t_s=3.5)),
+    (KEYS.pose("u1"), PoseMsg(**HEAD, t_s=1.5, epoch=4, east_m=-3.0, north_m=2.5,
+                              heading_rad=0.25, speed_mps=None)),
     (KEYS.state("u1"), StateMsg(**HEAD, t_s=1.0, epoch=4, phase="flying", east_m=1.5,
                                 visited={"T1": 2.0})),
 ]  # fmt: skip
@@ -132,6 +136,7 @@ def test_a_message_body_names_neither_mission_nor_sender_nor_epoch():
         (KEYS.assignment(3, "u1"), WIRE.encode(*MESSAGES[1]), DropReason.KEY_MISMATCH),
         (KEYS.cf(2, "T9", "u1"), WIRE.encode(*MESSAGES[2]), DropReason.KEY_MISMATCH),
         (KEYS.costs(1, "u1"), WIRE.encode(*MESSAGES[1]), DropReason.KEY_MISMATCH),
+        (KEYS.state("u1"), WIRE.encode(*MESSAGES[-2]), DropReason.KEY_MISMATCH),  # a pose
         # wrong arity, types, digest length, a member beyond the roster, an unknown kind
         (KEYS.state("u1"), WIRE.encode(*MESSAGES[-1])[:-1], DropReason.MALFORMED),
         (KEYS.state("u1"), WIRE.encode(*MESSAGES[-1]) + b"\x01", DropReason.MALFORMED),

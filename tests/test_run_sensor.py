@@ -261,22 +261,58 @@ def test_state_samples_follow_mission_time_under_a_host_rate_cap(two_uav_popup) 
         channel.close()
 
 
-def test_a_state_sample_carries_the_last_status_and_its_own_pose(service, mesh) -> None:
-    svc, mission, _stop, _ = service
-    channel = ZenohChannel(mesh(mission, "uav1", 1, extra_sources=["sensor"]))
+def test_an_unchanged_status_waits_for_the_heartbeat_and_a_change_goes_at_once(
+    two_uav_popup,
+) -> None:
+    mission = load_mission(two_uav_popup)
+    clock = ManualClock()
+    ends = loopback_endpoints(free_ports(1))
+    bus = CoopBus.open(peer_config(ends), mission.name, "uav1", ["uav1", "uav2"], clock)
+    channel = ZenohChannel(bus, status_heartbeat_s=10.0)
     status = {"t_s": 5.0, "phase": "flying", "target": "T1", "east_m": 1.0, "north_m": 2.0}
-    _until(lambda: svc.states_seen["uav1"] >= 1, lambda: channel.publish_status(status), "status")
+    try:
+        sent = []
+        for k in range(5):  # once a host second, moving: only the first goes out
+            channel.publish_status({**status, "t_s": 5.0 + k, "east_m": 100.0 * k})
+            sent.append(bus.traffic["msgs_out"])
+            clock.t += 1.0
+        assert sent == [1, 1, 1, 1, 1]
+        channel.publish_status({**status, "phase": "holding"})  # a change: at once
+        channel.publish_status({**status, "phase": "holding", "visited": {"T1": 9.0}})
+        assert bus.traffic["msgs_out"] == 3
+        clock.t += 10.0  # the heartbeat: the same status again
+        channel.publish_status({**status, "phase": "holding", "visited": {"T1": 9.0}})
+        assert bus.traffic["msgs_out"] == 4
+    finally:
+        channel.close()
+
+
+def test_a_pose_sample_reaches_the_monitors_and_not_the_team(service, mesh) -> None:
+    """Samples go on ``pose/<uav>``: the sensor (a monitor) hears them, a vehicle of the team
+    does not subscribe to them; the status stays on ``state/<uav>``, heard by both."""
+    svc, mission, _stop, _ = service
+    # every status sent (no heartbeat wait): the test repeats one until it lands
+    channel = ZenohChannel(mesh(mission, "uav1", 1, extra_sources=["sensor"]),
+                           status_heartbeat_s=0.0)
+    peer = mesh(mission, "uav2", 2, extra_sources=["sensor"])
+    status = {"t_s": 5.0, "phase": "flying", "target": "T1", "east_m": 1.0, "north_m": 2.0}
+    _until(lambda: svc.states_seen["uav1"] >= 1 and "uav1" in peer.states(),
+           lambda: channel.publish_status(status), "the status")  # fmt: skip
     assert channel.publish_state_sample(7.0, -25000.0, -2000.0, 0.5, 120.0)
-    _wait_for(lambda: svc.bus.states()["uav1"].t_s == 7.0, WAIT_S, "the sample")
-    last = svc.bus.states()["uav1"]
-    assert (last.t_s, last.east_m, last.north_m, last.heading_rad, last.speed_mps) == (
+    _wait_for(lambda: "uav1" in svc.bus.poses(), WAIT_S, "the sample")
+    pose = svc.bus.poses()["uav1"]
+    assert (pose.t_s, pose.east_m, pose.north_m, pose.heading_rad, pose.speed_mps) == (
         7.0,
         -25000.0,
         -2000.0,
         0.5,
         120.0,
     )
-    assert (last.phase, last.target) == ("flying", "T1")
+    assert (svc.bus.states()["uav1"].phase, svc.bus.states()["uav1"].target) == ("flying", "T1")
+    # a status sent after the sample reaches the team's vehicle; the sample never did
+    _until(lambda: peer.states()["uav1"].t_s == 8.0,
+           lambda: channel.publish_status({**status, "t_s": 8.0}), "the next status")  # fmt: skip
+    assert peer.poses() == {} and peer.drops == {}
 
 
 def test_a_solo_channel_with_zenoh_hears_only_popup_reports(service, mesh) -> None:
@@ -318,17 +354,23 @@ def test_companion_sensor_refuses_a_vehicle_id_as_its_source(two_uav_popup: Path
     assert main(["sensor", str(two_uav_popup), "--source-id", "uav1"]) == 2
 
 
-def test_a_state_sample_keeps_the_negotiation_phase_a_newcomer_reads(service, mesh) -> None:
+def test_a_pose_sample_leaves_the_negotiation_phase_a_newcomer_reads(service, mesh) -> None:
     svc, mission, _stop, _ = service
     bus = mesh(mission, "uav1", 1, extra_sources=["sensor"])
-    channel = ZenohChannel(bus)
+    channel = ZenohChannel(bus, status_heartbeat_s=0.0)
     status = {"t_s": 5.0, "phase": "flying", "east_m": 1.0, "north_m": 2.0}
     _until(lambda: svc.states_seen["uav1"] >= 1, lambda: channel.publish_status(status), "status")
     bus.begin_epoch(3)  # the negotiator notes "negotiating" in the retained state
     assert channel.publish_state_sample(6.0, 10.0, 20.0)
-    _wait_for(lambda: svc.bus.states()["uav1"].t_s == 6.0, WAIT_S, "the sample")
-    last = svc.bus.states()["uav1"]
-    assert (last.epoch, last.phase, last.east_m, last.north_m) == (3, "negotiating", 10.0, 20.0)
+    _wait_for(lambda: "uav1" in svc.bus.poses(), WAIT_S, "the sample")
+    assert svc.bus.poses()["uav1"].epoch == 3
+    newcomer = mesh(mission, "uav2", 2)
+    _until(lambda: "uav1" in newcomer.states(),
+           lambda: newcomer.fetch_now(newcomer.keys.state_all, 1.0),
+           "the retained state")  # fmt: skip
+    last = newcomer.states()["uav1"]
+    assert (last.epoch, last.phase) == (3, "negotiating")
+    assert newcomer.join_epoch(WAIT_S) == 3
 
 
 def _fly_args(*argv: str) -> Any:

@@ -59,6 +59,7 @@ from companion.comms.messages import (
     DecodeError,
     DropReason,
     Message,
+    PoseMsg,
     StateMsg,
     ThreatReport,
     TotDigest,
@@ -86,6 +87,7 @@ _KIND_TYPES: dict[KeyKind, type] = {
     KeyKind.TOT: TotDigest,
     KeyKind.THREAT: ThreatReport,
     KeyKind.STATE: StateMsg,
+    KeyKind.POSE: PoseMsg,
 }
 
 
@@ -112,7 +114,7 @@ class MembershipChange:
     t_s: float
 
 
-BusEvent = MembershipChange | ThreatReport | StateMsg
+BusEvent = MembershipChange | ThreatReport | StateMsg | PoseMsg
 
 
 class CoopBus:
@@ -176,6 +178,7 @@ class CoopBus:
         self._store: dict[tuple[Any, ...], dict[tuple[str, int], Message]] = {}
         self._threats: dict[str, ThreatReport] = {}
         self._states: dict[str, StateMsg] = {}
+        self._poses: dict[str, PoseMsg] = {}
         self._retained: dict[str, bytes] = {}
         self._last_state: StateMsg | None = None
         self._bytes_out = 0
@@ -184,9 +187,13 @@ class CoopBus:
         self._msgs_out = 0
         self._msgs_in = 0
         self._out_by_kind: dict[str, list[int]] = {}  # kind -> [messages, key bytes, payload]
-        self._sub = session.declare_subscriber(
-            self.keys.everything, self._on_sample, allowed_origin=zenoh.Locality.REMOTE
-        )
+        # a vehicle hears the team's keys, not the pose stream meant for monitors (each
+        # member decoding every other's samples grew with the square of the team)
+        self._subs = [
+            session.declare_subscriber(expr, self._on_sample,
+                                       allowed_origin=zenoh.Locality.REMOTE)
+            for expr in (self.keys.team if member else (self.keys.everything,))
+        ]  # fmt: skip
         self._queryable = session.declare_queryable(
             self.keys.everything, self._on_query, allowed_origin=zenoh.Locality.REMOTE
         )
@@ -220,7 +227,7 @@ class CoopBus:
                 return
             self._closed = True
             self._cond.notify_all()
-        for entity in (self._token, self._alive_sub, self._queryable, self._sub):
+        for entity in (self._token, self._alive_sub, self._queryable, *self._subs):
             if entity is None:
                 continue
             try:
@@ -373,7 +380,7 @@ class CoopBus:
             return DropReason.UNKNOWN_SENDER
         if msg.uav == self.uav:
             return DropReason.IMPERSONATION
-        if isinstance(msg, ThreatReport | StateMsg):
+        if isinstance(msg, ThreatReport | StateMsg | PoseMsg):
             return None
         with self._lock:
             if msg.epoch < self._floor:
@@ -389,8 +396,11 @@ class CoopBus:
             self._bytes_in += size
             if isinstance(msg, ThreatReport):
                 event = self._merge_threat(msg)
-            elif isinstance(msg, StateMsg):
-                self._states[msg.uav] = msg
+            elif isinstance(msg, StateMsg | PoseMsg):
+                if isinstance(msg, StateMsg):
+                    self._states[msg.uav] = msg
+                else:
+                    self._poses[msg.uav] = msg
                 self._note_epoch(msg.uav, msg.epoch)
                 event = msg
             else:
@@ -567,32 +577,32 @@ class CoopBus:
         north_m: float,
         heading_rad: float | None = None,
         speed_mps: float | None = None,
-    ) -> StateMsg:
-        """Publish the latest state with a new pose at ``t_s`` (ENU m, rad, m/s).
-
-        Everything else (phase, target, TOT, visits) is what was last published or noted
-        (:meth:`note_phase`), so a pose sample never overwrites the negotiation phase that a
-        newcomer's :meth:`join_epoch` reads.
-        """
-        with self._lock:
-            last = self._last_state or StateMsg(**self.header(), t_s=t_s, epoch=self._floor)
-            msg = msgspec.structs.replace(
-                last,
-                t_s=float(t_s),
-                epoch=self._floor,
-                east_m=float(east_m),
-                north_m=float(north_m),
-                heading_rad=None if heading_rad is None else float(heading_rad),
-                speed_mps=None if speed_mps is None else float(speed_mps),
-            )
-            self._last_state = msg
-        self.publish(self.keys.state(self.uav), msg, droppable=True)
+    ) -> PoseMsg:
+        """Publish a position sample at ``t_s`` (ENU m, rad, m/s) on ``pose/<uav>``: for
+        monitors (the sensor, a ground station); vehicles do not subscribe to it, and the
+        state (phase, epoch, visits) a newcomer reads stays on ``state/<uav>``."""
+        msg = PoseMsg(
+            **self.header(),
+            t_s=float(t_s),
+            epoch=self._floor,
+            east_m=float(east_m),
+            north_m=float(north_m),
+            heading_rad=None if heading_rad is None else float(heading_rad),
+            speed_mps=None if speed_mps is None else float(speed_mps),
+        )
+        self.publish(self.keys.pose(self.uav), msg, droppable=True)
         return msg
 
     def states(self) -> dict[str, StateMsg]:
         """Latest state of every other vehicle heard from."""
         with self._lock:
             return dict(self._states)
+
+    def poses(self) -> dict[str, PoseMsg]:
+        """Latest position sample of every vehicle heard from (a monitor's: a vehicle does
+        not subscribe to them)."""
+        with self._lock:
+            return dict(self._poses)
 
     def drain_events(self) -> list[BusEvent]:
         """Membership changes, new threat reports and peer states since the last call."""

@@ -10,7 +10,9 @@ All keys live under one mission id (``../shared/DESIGN.md``, "Zenoh key space"):
     coop/<mission>/epoch/<n>/assignment/<uav>        the assignment each computed (agreement)
     coop/<mission>/epoch/<n>/cf/<target>/<uav>       coordination function (or an abstention)
     coop/<mission>/epoch/<n>/tot/<target>/<uav>      TOT* each computed (agreement)
-    coop/<mission>/state/<uav>                       state: ~1 Hz host, >= 1 per mission second
+    coop/<mission>/state/<uav>                       state (phase, epoch, visits): ~1 Hz host
+    coop/<mission>/pose/<uav>                        position: >= 1 per mission second, for
+                                                     monitors (the vehicles do not subscribe)
 
 Ids (mission, uav, target, report id) are single key chunks: non-empty, no ``/`` and none of
 Zenoh's wildcard or reserved characters ``* $ ? #``. :func:`parse_key` returns ``None`` for
@@ -45,6 +47,7 @@ class KeyKind(StrEnum):
     CF = "cf"
     TOT = "tot"
     STATE = "state"
+    POSE = "pose"
 
 
 @dataclass(frozen=True)
@@ -105,6 +108,19 @@ class TeamKeys:
     def state_all(self) -> str:
         return f"{self.root}/state/*"
 
+    def pose(self, uav: str) -> str:
+        return f"{self.root}/pose/{check_id(uav, 'uav id')}"
+
+    @property
+    def pose_all(self) -> str:
+        return f"{self.root}/pose/*"
+
+    @property
+    def team(self) -> tuple[str, ...]:
+        """What a vehicle subscribes to: every key but the pose stream (``everything`` is a
+        monitor's)."""
+        return (f"{self.root}/epoch/**", self.threats_all, self.state_all)
+
     def _epoch(self, epoch: int) -> str:
         if epoch < 0:
             raise ValueError(f"epoch {epoch} is negative")
@@ -140,8 +156,8 @@ def parse_key(key: str) -> ParsedKey | None:
         return ParsedKey(KeyKind.ALIVE, mission, uav=rest[0])
     if kind == "threats" and len(rest) == 1:
         return ParsedKey(KeyKind.THREAT, mission, report_id=rest[0])
-    if kind == "state" and len(rest) == 1:
-        return ParsedKey(KeyKind.STATE, mission, uav=rest[0])
+    if kind in ("state", "pose") and len(rest) == 1:
+        return ParsedKey(KeyKind(kind), mission, uav=rest[0])
     if kind != "epoch" or len(rest) < 3 or not rest[0].isdigit() or not rest[0].isascii():
         return None
     epoch = int(rest[0])

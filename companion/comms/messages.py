@@ -24,7 +24,8 @@ message                    key (``companion.comms.keys``)           purpose
                                                                     computed under
 :class:`TotDigest`         ``epoch/<n>/tot/<target>/<uav>``         TOT* it computed, per round
 :class:`ThreatReport`      ``threats/<report-id>``                  a pop-up threat
-:class:`StateMsg`          ``state/<uav>``                          state (status; samples)
+:class:`StateMsg`          ``state/<uav>``                          status: phase, epoch, visits
+:class:`PoseMsg`           ``pose/<uav>``                           position samples (monitors)
 =========================  ======================================  =============================
 
 A digest's ``members`` (vehicle ids) travel as a bit mask over the mission's vehicle ids in
@@ -64,6 +65,7 @@ __all__ = [
     "DecodeError",
     "DropReason",
     "Message",
+    "PoseMsg",
     "StateMsg",
     "ThreatReport",
     "TotDigest",
@@ -193,7 +195,20 @@ class StateMsg(_Msg, frozen=True):
     visited: dict[str, float] = {}
 
 
-Message = CostsMsg | AssignmentDigest | CoordinationMsg | TotDigest | ThreatReport | StateMsg
+class PoseMsg(_Msg, frozen=True):
+    """A vehicle's position sample for monitors (``pose/<uav>``: no vehicle subscribes)."""
+
+    t_s: float
+    epoch: int
+    east_m: float
+    north_m: float
+    heading_rad: float | None = None
+    speed_mps: float | None = None
+
+
+Message = (
+    CostsMsg | AssignmentDigest | CoordinationMsg | TotDigest | ThreatReport | StateMsg | PoseMsg
+)
 
 
 class DecodeError(Exception):
@@ -215,6 +230,7 @@ class _Kind(IntEnum):
     TOT = 4
     THREAT = 5
     STATE = 6
+    POSE = 7
 
 
 _U16 = Annotated[int, msgspec.Meta(ge=0, le=0xFFFF)]
@@ -273,7 +289,16 @@ class _WState(_Wire, frozen=True, tag=int(_Kind.STATE)):
     visited: dict[str, float]
 
 
-_AnyWire = _WCosts | _WAssignment | _WCoordination | _WTot | _WThreat | _WState
+class _WPose(_Wire, frozen=True, tag=int(_Kind.POSE)):
+    t_s: float
+    epoch: _UINT
+    east_m: float
+    north_m: float
+    heading_rad: float | None
+    speed_mps: float | None
+
+
+_AnyWire = _WCosts | _WAssignment | _WCoordination | _WTot | _WThreat | _WState | _WPose
 
 
 class _Head(msgspec.Struct, array_like=True):
@@ -351,6 +376,10 @@ class WireCodec:
             wire = _WThreat(**head, source=msg.uav, east_m=msg.east_m, north_m=msg.north_m,
                             lethal_radius_m=msg.lethal_radius_m,
                             detect_radius_m=msg.detect_radius_m, t_s=msg.t_s)
+        elif isinstance(msg, PoseMsg):
+            wire = _WPose(**head, t_s=msg.t_s, epoch=msg.epoch, east_m=msg.east_m,
+                          north_m=msg.north_m, heading_rad=msg.heading_rad,
+                          speed_mps=msg.speed_mps)  # fmt: skip
         else:
             wire = _WState(**head, t_s=msg.t_s, epoch=msg.epoch, phase=msg.phase,
                            east_m=msg.east_m, north_m=msg.north_m, heading_rad=msg.heading_rad,
@@ -405,6 +434,10 @@ class WireCodec:
                                 east_m=w.east_m, north_m=w.north_m,
                                 lethal_radius_m=w.lethal_radius_m,
                                 detect_radius_m=w.detect_radius_m, t_s=w.t_s)
+        if isinstance(w, _WPose):
+            return PoseMsg(**head, t_s=w.t_s, epoch=w.epoch, east_m=w.east_m,
+                           north_m=w.north_m, heading_rad=w.heading_rad,
+                           speed_mps=w.speed_mps)  # fmt: skip
         return StateMsg(**head, t_s=w.t_s, epoch=w.epoch, phase=w.phase, east_m=w.east_m,
                         north_m=w.north_m, heading_rad=w.heading_rad, speed_mps=w.speed_mps,
                         target=w.target, tot_s=w.tot_s, visited=w.visited)  # fmt: skip
@@ -417,6 +450,7 @@ _KIND_OF: dict[type, KeyKind] = {
     _WTot: KeyKind.TOT,
     _WThreat: KeyKind.THREAT,
     _WState: KeyKind.STATE,
+    _WPose: KeyKind.POSE,
 }
 
 

@@ -17,9 +17,13 @@ Options::
     --max-wall-s S            stop after S host seconds (default: no limit)
     --zenoh-*                 the Zenoh session, as ``companion fly`` (companion.comms.config)
 
-Takes: :class:`~companion.comms.messages.StateMsg` on ``coop/<mission>/state/<uav>`` from
-the mission's vehicles (``t_s`` mission seconds, ``east_m`` / ``north_m`` ENU metres from the
-mission home); a state without a position is only looked at for its ``phase``. The bus drops
+Takes: :class:`~companion.comms.messages.PoseMsg` on ``coop/<mission>/pose/<uav>`` (the
+position samples, at least one per mission second) and
+:class:`~companion.comms.messages.StateMsg` on ``coop/<mission>/state/<uav>`` (the status,
+about 1 Hz, with its ``phase``) from the mission's vehicles (``t_s`` mission seconds,
+``east_m`` / ``north_m`` ENU metres from the mission home); a sample not later than the
+vehicle's previous one is ignored, a state without a position is only looked at for its
+``phase``. The bus drops
 (and logs) a message of an unknown sender, another mission or a malformed body.
 
 Sends: one :class:`~companion.comms.messages.ThreatReport` per pop-up on
@@ -60,7 +64,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.comms.bus import CoopBus
-from companion.comms.messages import StateMsg, ThreatReport
+from companion.comms.messages import PoseMsg, StateMsg, ThreatReport
 from companion.mission import Mission, MissionError, load_mission
 from sim.threat_sensor import Detection, PopupSensor
 
@@ -105,18 +109,19 @@ class SensorService:
         self.ended: str | None = None
 
     def handle(self, events: Iterable[Any]) -> list[ThreatReport]:
-        """Feed bus events (states; the rest is ignored); publish and return new reports."""
+        """Feed bus events (states and poses; the rest is ignored); publish and return new
+        reports."""
         sent = []
         for e in events:
-            if isinstance(e, StateMsg):
+            if isinstance(e, StateMsg | PoseMsg):
                 sent += self._on_state(e)
         if sent:
             self.write()
         return sent
 
-    def _on_state(self, s: StateMsg) -> list[ThreatReport]:
+    def _on_state(self, s: StateMsg | PoseMsg) -> list[ThreatReport]:
         self.states_seen[s.uav] += 1
-        if s.phase:
+        if isinstance(s, StateMsg) and s.phase:
             self._phase[s.uav] = s.phase
         if s.east_m is None or s.north_m is None:
             return []

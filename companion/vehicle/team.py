@@ -12,9 +12,10 @@ Contract
 - events in (:meth:`poll_events`): liveliness changes (joined / lost), pop-up threat reports of
   any source, targets visited (from the members' states), the team moving to a later epoch;
 - events out: pop-up detections (``threats/<id>``), visits and status (``state/<uav>``);
-- state samples out (:meth:`ZenohChannel.publish_state_sample`): the vehicle's position at
-  least once per ``state_period_s`` of mission time (default 1 s), whatever the SITL
-  speed-up, for the pop-up sensor service (``companion sensor``) and other monitors; at most
+- state samples out (:meth:`ZenohChannel.publish_state_sample`, on ``pose/<uav>``, which
+  no vehicle subscribes to): the vehicle's position at least once per ``state_period_s`` of
+  mission time (default 1 s), whatever the SITL speed-up, for the pop-up sensor service
+  (``companion sensor``) and other monitors; at most
   ``max_state_rate_hz`` (20) of host time on average (a token bucket: a burst of replayed
   samples after a long planning step still goes out).
 
@@ -68,6 +69,11 @@ class ZenohChannel:
     max_state_rate_hz : float
         Average cap on state samples per host second (bus clock); bursts up to one second's
         worth pass.
+    status_heartbeat_s : float
+        Host seconds (bus clock) after which an unchanged status is published again; a
+        changed one (phase, epoch, target, TOT, a visit) goes out at once. A status with 30
+        visits is 456 B: sent every second by 20 vehicles it alone would fill a 64 kbit/s
+        radio.
     mission : Mission, optional
         The mission: tables and team messages then travel in their compact radio form
         (``companion.epoch.wire``); without it as their plain msgpack.
@@ -82,6 +88,7 @@ class ZenohChannel:
         popup_detect_radius_m: dict[str, float] | None = None,
         state_period_s: float = 1.0,
         max_state_rate_hz: float = 20.0,
+        status_heartbeat_s: float = 10.0,
         mission: Mission | None = None,
     ) -> None:
         if not state_period_s > 0 or not max_state_rate_hz > 0:
@@ -105,6 +112,9 @@ class ZenohChannel:
         self._visited: dict[str, float] = {}
         self._epoch_reported = -1
         self._status: dict[str, Any] = {}
+        self.status_heartbeat_s = status_heartbeat_s
+        self._published: tuple[Any, ...] | None = None  # what the last status said
+        self._published_at = -math.inf
 
     def gather(self, expected: Iterable[str], timeout_s: float) -> tuple[str, ...]:
         """Wait (up to ``timeout_s``) for the expected vehicles; return the live members."""
@@ -184,10 +194,18 @@ class ZenohChannel:
         return out
 
     def publish_status(self, status: dict[str, Any]) -> None:
+        """Publish the vehicle's status if it changed (its position aside) or the heartbeat
+        is due (``status_heartbeat_s``)."""
         self._status = status
         self._visited.update(
             {k: v for k, v in status.get("visited", {}).items() if k not in self._visited}
         )
+        said = (status.get("phase"), status.get("epoch"), status.get("target"),
+                status.get("tot_s"), tuple(sorted(self._visited)))  # fmt: skip
+        now = self.bus.clock.now()
+        if said == self._published and now - self._published_at < self.status_heartbeat_s:
+            return
+        self._published, self._published_at = said, now
         self._publish_state()
 
     def publish_state_sample(
