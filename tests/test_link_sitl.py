@@ -278,7 +278,8 @@ def test_states_missed_while_busy_are_replayed_in_order() -> None:
         assert t[-1] - first.t_s > 0.5 * SPEEDUP  # the whole second, not just the latest
         gaps = np.diff(np.concatenate([[first.t_s], t]))
         assert gaps.max() < 5.0 * np.median(gaps), gaps.max()
-        assert link.states_since(latest.t_s + 1e-9) == []
+        # only what came after (the telemetry runs on: a state may have arrived since)
+        assert all(s.t_s > latest.t_s for s in link.states_since(latest.t_s + 1e-9))
 
 
 def test_offboard_refused_without_a_stream_is_retried_at_a_paced_rate() -> None:

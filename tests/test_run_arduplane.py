@@ -227,3 +227,16 @@ def test_the_clock_reading_is_the_newest_autopilot_sample_not_an_extrapolation()
     clock.observe_system_time(1_797_534_000_000_000, 20_000, host_s=10.0)
     host[0] = 13.0  # the autopilot went quiet (a stall): the reading stays where it was
     assert clock.latest() == pytest.approx((10.0, 1_797_534_000.5))
+
+
+def test_the_clock_reading_the_runner_compares_is_the_least_delayed_sample() -> None:
+    """Samples of a 1:1 autopilot clock, the newest received 40 ms late by a busy host: the
+    reading is a sample that came on time, on the autopilot's line, not the late one."""
+    clock = MissionClock(lambda: 20.0)
+    assert clock.least_delayed() is None
+    for k in range(10):  # boot 0.1 k s, received at host 10 + 0.1 k s; the last 40 ms late
+        clock.observe_boot(100 * k, host_s=10.0 + 0.1 * k + (0.04 if k == 9 else 0.0))
+    assert clock.latest() == pytest.approx((10.94, 0.9))  # the newest is the late one
+    reading = clock.least_delayed()
+    assert reading is not None and reading[0] < 10.9
+    assert reading[1] - reading[0] == pytest.approx(-10.0, abs=1e-9)  # on the true line

@@ -163,6 +163,18 @@ class MissionClock:
             host_s, boot_s = self._samples[-1]
             return host_s, boot_s + (self._unix_minus_boot_s or 0.0)
 
+    def least_delayed(self) -> tuple[float, float] | None:
+        """The kept sample that arrived with the least transport delay (at the fitted rate),
+        as ``(host_s, t_s)`` like :meth:`latest`: a real reading too, not extrapolated, but
+        not one that a busy host received late (the newest is, now and then, by tens of
+        milliseconds). ``latest()`` until the rate is known."""
+        with self._lock:
+            if not self._samples:
+                return None
+            host_s, boot_s = (self._anchor if self._rate_fitted and self._anchor
+                              else self._samples[-1])  # fmt: skip
+            return host_s, boot_s + (self._unix_minus_boot_s or 0.0)
+
     def boot_s(self) -> float:
         """The autopilot's time since boot now, in seconds (``nan`` before any sample)."""
         with self._lock:

@@ -863,9 +863,11 @@ class Agent:
         }
         self.channel.publish_status(status)
         if self.cfg.out_dir is not None:
-            # the autopilot's newest time sample against the host's monotonic clock (one
-            # for every process of the host): the runner compares the members' clocks with it
-            latest = self.link.clock.latest()
+            # an autopilot time sample against the host's monotonic clock (one for every
+            # process of the host), the least delayed of the last seconds': the runner
+            # compares the members' clocks with it (the newest was now and then received
+            # late by a busy host, and read as a clock tens of ms behind)
+            latest = self.link.clock.least_delayed()
             clock = None if latest is None else {"host_s": latest[0], "mission_s": latest[1]}
             write_json_atomic(
                 self.cfg.out_dir / "vehicles" / f"{self.me}.status.json",
