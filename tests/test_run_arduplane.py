@@ -220,7 +220,7 @@ def test_clock_offsets_put_the_team_back_on_one_time_base(tmp_path: Path) -> Non
     assert flight_misses(report["targets"], vehicles) == []
 
 
-def test_the_clock_reading_is_the_newest_autopilot_sample_not_an_extrapolation() -> None:
+def test_latest_is_the_newest_autopilot_sample_not_an_extrapolation() -> None:
     host = [10.0]
     clock = MissionClock(lambda: host[0], offset_s=0.5)
     assert clock.latest() is None

@@ -155,8 +155,8 @@ class MissionClock:
     def latest(self) -> tuple[float, float] | None:
         """The newest autopilot time sample as ``(host_s, t_s)``: the host monotonic time it
         arrived and the autopilot's time then on the :meth:`now` scale; None before any (or
-        right after a stall, until the next). Not extrapolated: comparing two autopilots'
-        clocks with it measures the autopilots, not this estimator."""
+        right after a stall, until the next). Not extrapolated; a busy host may have received
+        it late, so comparisons of autopilots' clocks use :meth:`least_delayed`."""
         with self._lock:
             if not self._samples:
                 return None
