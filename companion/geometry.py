@@ -20,6 +20,7 @@ import pymap3d
 
 __all__ = [
     "circle_entry_time",
+    "clear_heading_deg",
     "compass_deg_to_heading_rad",
     "enu_to_geodetic",
     "geodetic_to_enu",
@@ -27,6 +28,7 @@ __all__ = [
     "point_polyline_distance",
     "polyline_clearance",
     "polyline_length",
+    "run_clearance_m",
     "truncate_all_at_circle",
     "truncate_at_circle",
     "wrap_pi",
@@ -199,6 +201,52 @@ def polyline_clearance(waypoints_m: np.ndarray, points_m: np.ndarray) -> np.ndar
     s = np.clip(np.einsum("psk,sk->ps", rel, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
     gap = rel - s[..., None] * d[None, :, :]
     return np.sqrt(np.einsum("psk,psk->ps", gap, gap).min(axis=1))
+
+
+def run_clearance_m(
+    origin_m: Sequence[float],
+    compass_deg: float | np.ndarray,
+    run_m: float,
+    centers_m: np.ndarray,
+    radii_m: np.ndarray,
+) -> np.ndarray:
+    """How far a straight run stays outside circles: ``(H, N)`` metres (< 0: it enters).
+
+    The run goes ``run_m`` from ``origin_m`` on each compass heading of ``compass_deg`` (a
+    scalar or ``(H,)``); entry ``[h, i]`` is the distance from circle ``i``'s centre to run
+    ``h`` minus its radius ``radii_m[i]``.
+    """
+    h = np.atleast_1d(np.asarray(compass_deg, dtype=float))
+    o = np.asarray(origin_m, dtype=float).reshape(2)
+    c = np.asarray(centers_m, dtype=float).reshape(-1, 2) - o  # (N, 2) from the origin
+    u = np.column_stack([np.sin(np.radians(h)), np.cos(np.radians(h))])  # (H, 2) east, north
+    s = np.clip(c @ u.T, 0.0, run_m).T  # (H, N): along-run distance of the closest point
+    gap = c[None, :, :] - s[..., None] * u[:, None, :]
+    return np.hypot(gap[..., 0], gap[..., 1]) - np.asarray(radii_m, dtype=float).reshape(1, -1)
+
+
+def clear_heading_deg(
+    origin_m: Sequence[float],
+    compass_deg: float,
+    run_m: float,
+    centers_m: np.ndarray,
+    radii_m: np.ndarray,
+    step_deg: float = 5.0,
+) -> float | None:
+    """The compass heading nearest ``compass_deg`` whose straight run of ``run_m`` from
+    ``origin_m`` stays outside every circle (a take-off run clear of every keep-out).
+
+    ``compass_deg`` itself when its run is clear; otherwise the clear heading ``compass_deg
+    +- j * step_deg`` with the smallest ``j`` (clockwise first on a tie), in ``[0, 360)``;
+    None when no heading is clear (the origin inside a circle).
+    """
+    offsets = np.arange(1, int(180.0 / step_deg) + 1) * step_deg
+    cand = np.concatenate([[0.0], np.column_stack([offsets, -offsets]).ravel()])
+    heads = (compass_deg + cand) % 360.0
+    if len(np.asarray(radii_m).reshape(-1)) == 0:
+        return float(compass_deg % 360.0)
+    ok = np.all(run_clearance_m(origin_m, heads, run_m, centers_m, radii_m) > 0.0, axis=1)
+    return float(heads[np.argmax(ok)]) if ok.any() else None
 
 
 def enu_to_geodetic(

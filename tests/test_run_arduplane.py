@@ -9,17 +9,22 @@ from __future__ import annotations
 
 import json
 import math
+import tomllib
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from companion.cli import main as cli_main
+from companion.geometry import clear_heading_deg, run_clearance_m
 from companion.link.clock import MissionClock
+from companion.link.sequences import TAKEOFF_RUN_M
+from companion.mission import load_mission
 from companion.run import arduplane
 from companion.run.runner import parse_offsets
 from companion.run.team_clock import ClockWatch, max_disagreement_s
-from tests.conftest import companion, flight_misses
+from tests.conftest import companion, flight_misses, write_mission_variant
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "missions" / "small_plane_home.toml"
@@ -143,6 +148,55 @@ def test_an_instance_is_started_as_a_multi_vehicle_arduplane_user_does() -> None
 
 
 # -- one time base -------------------------------------------------------------------------
+def test_a_takeoff_run_into_a_keep_out_is_turned_to_the_nearest_clear_heading() -> None:
+    # small_plane.toml: home is 412 m from the threat at (400, 100), whose keep-out is 380 m;
+    # uav1 stands on heading 80 and uav2 on 100, both into it
+    mission = load_mission(ROOT / "missions" / "small_plane.toml")
+    keep_out = mission.lethal_radii_m() + mission.planner.lethal_margin_m
+    for u in mission.uavs:
+        before = run_clearance_m((0.0, 0.0), u.heading_deg, TAKEOFF_RUN_M,
+                                 mission.threats_m(), keep_out)
+        assert before.min() < 0.0, u.id
+        heading = arduplane.takeoff_heading_deg(mission, u.id)
+        after = run_clearance_m((0.0, 0.0), heading, TAKEOFF_RUN_M, mission.threats_m(),
+                                keep_out)
+        assert after.min() > 0.0, (u.id, heading)
+        # nearest: every heading closer to the vehicle's own (5 deg steps) is blocked
+        off = (heading - u.heading_deg + 180.0) % 360.0 - 180.0
+        closer = [u.heading_deg + d for d in np.arange(-abs(off) + 5.0, abs(off), 5.0)]
+        assert np.all(run_clearance_m((0.0, 0.0), closer, TAKEOFF_RUN_M, mission.threats_m(),
+                                      keep_out).min(axis=1) <= 0.0), (u.id, heading)
+
+
+def test_a_clear_takeoff_run_keeps_the_vehicles_heading(tmp_path: Path) -> None:
+    # small_plane_home's nearest threat, at (900, 0), is 1080 m from a run 600 m north
+    src = ROOT / "missions" / "small_plane_home.toml"
+    raw = tomllib.loads(src.read_text())
+    north = [dict(u, heading_deg=0.0) for u in raw["uav"]]
+    mission = load_mission(write_mission_variant(src, tmp_path / "north.toml", uav=north))
+    for u in mission.uavs:
+        assert arduplane.takeoff_heading_deg(mission, u.id) == 0.0
+
+
+def test_the_run_clearance_is_the_sampled_distance_to_each_circle() -> None:
+    rng = np.random.default_rng(3)
+    centers, radii = rng.uniform(-1000, 1000, (7, 2)), rng.uniform(50, 400, 7)
+    heads = rng.uniform(0, 360, 11)
+    got = run_clearance_m((20.0, -30.0), heads, 600.0, centers, radii)
+    s = np.linspace(0.0, 600.0, 6001)
+    for h, row in zip(heads, got, strict=True):
+        pts = np.array([20.0, -30.0]) + s[:, None] * [math.sin(math.radians(h)),
+                                                      math.cos(math.radians(h))]
+        want = np.hypot(*(pts[:, None, :] - centers[None]).transpose(2, 0, 1)).min(0) - radii
+        assert np.allclose(row, want, atol=0.2)
+
+
+def test_no_clear_heading_from_inside_a_circle() -> None:
+    assert clear_heading_deg((0.0, 0.0), 90.0, 600.0, np.array([[10.0, 0.0]]),
+                             np.array([100.0])) is None
+    assert clear_heading_deg((0.0, 0.0), 370.0, 600.0, np.zeros((0, 2)), np.zeros(0)) == 10.0
+
+
 def test_clocks_that_agree_have_no_disagreement() -> None:
     same = [(h, 1000.0 + 4.0 * h) for h in (0.0, 1.0, 2.0, 3.0)]
     shifted = [(h + 0.5, 1000.0 + 4.0 * (h + 0.5)) for h in (0.0, 1.0, 2.0)]

@@ -58,6 +58,7 @@ __all__ = [
     "AIRBORNE_AIRSPEED_MPS",
     "AIRBORNE_ALT_M",
     "OFFBOARD_PRESTREAM_S",
+    "TAKEOFF_RUN_M",
     "Started",
     "engage",
     "is_airborne",
@@ -77,6 +78,11 @@ AIRBORNE_AIRSPEED_MPS = 8.0
 #: ends its climb 2 m below TKOFF_ALT (mode_takeoff.cpp); PX4 fixed-wing ends its climb-out
 #: within FW_CLMBOUT_DIFF (10 m by default) of MIS_TAKEOFF_ALT.
 TAKEOFF_DONE_M = {Flavour.ARDUPILOT: 3.0, Flavour.PX4: 10.0, Flavour.GENERIC: 10.0}
+#: How far a plane runs from where it stands before the companion steers it: the take-off
+#: flies the heading it was armed on (ArduPlane's TAKEOFF until it levels off at TKOFF_ALT,
+#: 50 m stock: 360 m out in the bundled SITL), then the first plan takes over. With margin for
+#: the ground roll and a higher take-off altitude.
+TAKEOFF_RUN_M = 600.0
 #: ... or when less than LEVEL_CLIMB_M was gained over LEVEL_WINDOW_S autopilot seconds.
 LEVEL_CLIMB_M = 1.0
 LEVEL_WINDOW_S = 5.0

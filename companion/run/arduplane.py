@@ -12,7 +12,8 @@ does. This module holds the pieces the runner (:mod:`companion.run.runner`) wire
   exists (the stock defaults of a binary built in an ArduPilot tree), else None;
 - :func:`arduplane_argv` -- instance ``I`` (MAVLink SERIAL0 on TCP ``5760 + 10 I``, SERIAL1
   on ``5762 + 10 I``), ``--sysid``, ``--home lat,lon,alt,heading`` (the mission's home and
-  the vehicle's heading: real planes start on the ground at home), ``--model plane``,
+  the vehicle's take-off heading, :func:`takeoff_heading_deg`: real planes start on the
+  ground at home), ``--model plane``,
   ``--speedup``, ``--defaults``, one ``--start-time`` (Unix seconds) for the whole team, and
   SERIAL0 without the wait for a client so every instance's clock runs from its start;
 - :func:`enter_private_network` -- the binary binds 0.0.0.0, so the runner moves itself
@@ -42,7 +43,10 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from companion.geometry import clear_heading_deg
 from companion.link import Link, LinkConfig, LinkError
+from companion.link.sequences import TAKEOFF_RUN_M
+from companion.mission import Mission
 
 __all__ = [
     "NamespaceError",
@@ -54,6 +58,7 @@ __all__ = [
     "measure_offsets_s",
     "mavlink_port",
     "probe_port",
+    "takeoff_heading_deg",
 ]
 
 _CLONE_NEWNET = 0x40000000
@@ -105,6 +110,19 @@ def check_arduplane(binary: Path, defaults: Path | None) -> tuple[Path, Path]:
     if not defaults.is_file():
         raise ValueError(f"--arduplane-defaults {defaults}: no such file")
     return binary.resolve(), defaults.resolve()
+
+
+def takeoff_heading_deg(mission: Mission, uav_id: str, run_m: float = TAKEOFF_RUN_M) -> float:
+    """The heading an instance starts on at home (its "runway"): the vehicle's own heading,
+    unless the take-off run along it (``run_m``, straight, before the companion steers)
+    enters a threat's keep-out (lethal radius + ``planner.lethal_margin_m``); then the
+    nearest heading in 5 deg steps whose run is clear. A home inside a keep-out keeps the
+    vehicle's heading (the first plan then leads out of it).
+    """
+    heading = mission.uav(uav_id).heading_deg
+    keep_out = mission.lethal_radii_m() + mission.planner.lethal_margin_m
+    clear = clear_heading_deg((0.0, 0.0), heading, run_m, mission.threats_m(), keep_out)
+    return heading if clear is None else clear
 
 
 def mavlink_port(instance: int) -> int:

@@ -800,13 +800,17 @@ def _start_arduplanes(
     for i, u in enumerate(mission.uavs):
         cwd = config.out_dir / "arduplane" / f"I{i}"
         cwd.mkdir(parents=True, exist_ok=True)
+        heading = arduplane.takeoff_heading_deg(mission, u.id)
+        if heading != u.heading_deg:
+            state.note("takeoff_heading", f"{u.id} takes off on {heading:g} deg, not its "
+                       f"{u.heading_deg:g}: that run crosses a threat's keep-out")
         argv = arduplane.arduplane_argv(
             config.arduplane,
             config.arduplane_defaults,
             instance=i,
             sysid=mission.sysid(u.id),
             home=(home.lat_deg, home.lon_deg, home.alt_m),
-            heading_deg=u.heading_deg,
+            heading_deg=heading,
             speedup=config.speedup,
             start_time_s=start_time_s,
         )

@@ -64,7 +64,13 @@ import numpy as np
 from companion.epoch.pipeline import CostTable, EpochPlanner, Threats, unreachable_targets
 from companion.epoch.plan import VehicleStart, wind_reserve_mps
 from companion.files import write_json_atomic
-from companion.geometry import circle_entry_time, heading_rad_to_compass_deg
+from companion.geometry import (
+    circle_entry_time,
+    clear_heading_deg,
+    heading_rad_to_compass_deg,
+    run_clearance_m,
+)
+from companion.link.sequences import TAKEOFF_RUN_M, is_airborne
 from companion.mission import Mission
 from companion.trajectory import Setpoint
 from companion.vehicle.channel import Channel
@@ -238,7 +244,10 @@ class Agent:
         """Link up, take off / guided mode, gather the team, agree the first start."""
         self._event("start", uav=self.me)
         self.link.wait_ready(self.cfg.telemetry_timeout_s)
-        self._reset_reference(self._wait_state())
+        state = self._wait_state()
+        self._reset_reference(state)
+        if not is_airborne(self.link):
+            self._check_takeoff_run(state)
         self.link.arm_and_start(self._setpoint, altitude_m=self.uav.altitude_m)
         state = self._wait_state()
         self._reset_reference(state)  # take-off may have moved the vehicle
@@ -251,6 +260,25 @@ class Agent:
         t_first = self._synchronise(self._wait_state().t_s) if len(team) > 1 else None
         self._trigger = Trigger(self._wait_state().t_s, "initial", t_first)
         return Phase.PLANNING
+
+    def _check_takeoff_run(self, state: Any) -> None:
+        """Warn (event ``takeoff_run``) when the autopilot's take-off, straight on the heading
+        the vehicle stands on, would run into a known threat's keep-out before the companion
+        steers: the take-off is the autopilot's, so all the companion can do is say so."""
+        heading = heading_rad_to_compass_deg(state.heading_rad)
+        keep_out = self.mission.lethal_radii_m() + self.mission.planner.lethal_margin_m
+        gap = run_clearance_m((state.east_m, state.north_m), heading, TAKEOFF_RUN_M,
+                              self.mission.threats_m(), keep_out)[0]
+        if len(gap) and gap.min() <= 0.0:
+            i = int(np.argmin(gap))
+            clear = clear_heading_deg((state.east_m, state.north_m), heading, TAKEOFF_RUN_M,
+                                      self.mission.threats_m(), keep_out)
+            log.warning("%s: a take-off on heading %.0f deg runs into %s's keep-out (%.0f m) "
+                        "within %.0f m; clear heading: %s", self.me, heading,
+                        self.mission.threat_ids()[i], keep_out[i], TAKEOFF_RUN_M,
+                        "none" if clear is None else f"{clear:g} deg")
+            self._event("takeoff_run", heading_deg=round(heading, 1),
+                        threat=self.mission.threat_ids()[i], clear_heading_deg=clear)
 
     def _planning(self) -> Phase:
         """One epoch, negotiated on a thread of its own while this loop keeps watching the
