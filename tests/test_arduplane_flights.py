@@ -101,13 +101,23 @@ def test_a_team_of_three_arduplanes_arrives_together(tmp_path: Path) -> None:
 
 
 def test_a_popup_threat_is_reported_and_avoided_by_arduplanes(tmp_path: Path) -> None:
-    popup = write_mission_variant(
-        SMALL, tmp_path / "popup.toml",
-        mission=dict(tomllib.loads(SMALL.read_text())["mission"], name="small_plane_popup"),
-        popup_threat=[{"id": "P1", "position_m": [1900.0, -300.0], "detect_radius_m": 900.0,
-                       "lethal_radius_m": 80.0}],
-    )
-    report = _fly(popup, tmp_path / "out")
+    # two planes, two pop-ups across the two ways round the middle threat
+    report = _fly(MISSIONS / "small_plane_popup.toml", tmp_path / "out")
     _assert_claims(report, tmp_path / "out")
     sensor = json.loads((tmp_path / "out" / "sensor.json").read_text())
-    assert sensor["popups"]["P1"]["detected"], sensor
+    assert all(sensor["popups"][p]["detected"] for p in ("P1", "P2")), sensor
+    for uav, v in report["vehicles"].items():
+        assert not v["inside_lethal"] and v["lethal_margin_m"] > 0.0, (uav, v)
+
+
+def test_planes_taking_off_beside_a_threat_turn_their_runway_and_strike_together(
+    tmp_path: Path,
+) -> None:
+    # small_plane.toml: home 412 m from a threat whose keep-out is 380 m, the planes'
+    # headings into it: the runner turns each instance's take-off heading clear
+    report = _fly(MISSIONS / "small_plane.toml", tmp_path / "out")
+    _assert_claims(report, tmp_path / "out")
+    turned = [e for e in report["events"] if e["kind"] == "takeoff_heading"]
+    assert len(turned) == 2, report["events"]
+    for uav, v in report["vehicles"].items():
+        assert not v["inside_lethal"] and v["lethal_margin_m"] > 0.0, (uav, v)

@@ -460,3 +460,20 @@ def test_escape_leaves_each_circle_it_starts_in_radially(bearing, depth, heading
     if len(esc.circles) < 8:
         assert np.all(np.hypot(*(threats - w[-1]).T) > keep)
     assert esc.length_m == pytest.approx(float(np.hypot(*np.diff(w, axis=0).T).sum()))
+
+
+def test_the_small_plane_popup_world_stays_plannable_with_both_popups_known():
+    """small_plane_popup.toml (the pop-up mission for ArduPlane): once both pop-ups are known
+    threats, T1 is still reachable from home and from where each plane is when it learns of
+    them (the bundled SITL's detections), so a detection re-plans instead of ending the run."""
+    mission = load_mission(MISSIONS / "small_plane_popup.toml")
+    known = np.vstack([mission.threats_m(), [p.position_m for p in mission.popup_threats]])
+    radii = np.concatenate([mission.lethal_radii_m(),
+                            [p.lethal_radius_m for p in mission.popup_threats]])
+    for where in ([(0.0, 0.0, 80.0), (0.0, 0.0, 100.0)],
+                  [(1045.0, -580.0, 60.0), (201.0, 1115.0, 100.0)]):
+        starts = {u.id: VehicleStart((p[0], p[1]), math.radians(90.0 - p[2]), u.speed_max_mps)
+                  for u, p in zip(mission.uavs, where, strict=True)}
+        epoch = EpochInput(mission, known, starts, ("T1",), radii)
+        plan = plan_epoch(epoch)
+        assert plan.unreachable == {} and plan.teams["T1"].members, (where, plan.unreachable)

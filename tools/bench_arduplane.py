@@ -1,12 +1,16 @@
 """Fly missions on real ArduPlane SITLs N times and report the paper's figures (issue 13.4).
 
     python tools/bench_arduplane.py --arduplane PATH/arduplane --mission small_plane --runs 5
+    python tools/bench_arduplane.py --arduplane PATH/arduplane --mission popup --runs 5
     python tools/bench_arduplane.py --arduplane PATH/arduplane --mission random --uavs 3 \\
         --runs 5 --wind-mps 5 --out out/bench_arduplane
 
 Each run is one ``companion run MISSION --arduplane PATH --speedup S`` (one at a time: the
 SITLs of a team need the host's cores). ``--mission small_plane`` flies
-``missions/small_plane_home.toml`` (its first ``--uavs`` vehicles); ``--mission random``
+``missions/small_plane.toml`` (home 412 m from a threat: the take-off heading is turned
+clear of its keep-out), ``small_plane_home`` ``missions/small_plane_home.toml``, ``popup``
+``missions/small_plane_popup.toml`` (two pop-ups), each with ``--uavs`` 2 or 3 vehicles (a
+third added); ``--mission random``
 writes a random small world per run (seed = run index + ``--seed``): home at CMAC, one
 target 2.8-3.5 km east, six threats between (each at least 680 m from the target,
 so its radar boundary lies clear of their keep-outs), ``--uavs`` planes taking off at home.
@@ -16,7 +20,9 @@ run) after the stock ``plane.parm``. The binary is only a path: nothing here bui
 Per run (one JSON line, and ``OUT/summary.json``): exit code, targets visited, members
 crossed, spread, every ``|arrival - TOT*|``, the clocks' largest disagreement, and the
 cross-track error p95 / max per vehicle (distance of each telemetry sample to the polyline
-of the reference the companion flew, from the report's tracks).
+of the reference the companion flew, from the report's tracks), each vehicle's smallest
+lethal margin (m from the nearest threat's lethal circle, pop-ups included; < 0: inside),
+and which pop-ups the sensor reported.
 """
 
 from __future__ import annotations
@@ -35,6 +41,8 @@ from companion.geometry import point_polyline_distance
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ROOT / "missions" / "small_plane_home.toml"
+MISSIONS = {"small_plane": ROOT / "missions" / "small_plane.toml", "small_plane_home": SMALL,
+            "popup": ROOT / "missions" / "small_plane_popup.toml"}
 
 __all__ = ["cross_track_m", "main", "random_small_mission", "run_figures"]
 
@@ -101,7 +109,12 @@ def run_figures(out: Path, rc: int) -> dict[str, Any]:
                                "reason": report.get("reason"),
                                "clock_max_disagreement_s":
                                    report.get("clock", {}).get("max_disagreement_s"),
-                               "targets": {}, "cross_track": {}}
+                               "targets": {}, "cross_track": {},
+                               "lethal_margin_m": {u: v.get("lethal_margin_m")
+                                                   for u, v in report["vehicles"].items()},
+                               "popups_detected": sorted(p for p, x in
+                                                         report.get("popups", {}).items()
+                                                         if x.get("detected"))}
     for tid, t in report["targets"].items():
         figures["targets"][tid] = {
             "visited": t.get("visited"),
@@ -124,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--arduplane", type=Path, required=True, metavar="PATH")
-    ap.add_argument("--mission", choices=("small_plane", "random"), default="small_plane")
+    ap.add_argument("--mission", choices=(*MISSIONS, "random"), default="small_plane")
     ap.add_argument("--uavs", type=int, default=2)
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
@@ -142,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.mission == "random":
             mission.write_text(random_small_mission(args.seed + run, args.uavs))
         else:
-            raw = SMALL.read_text()
+            raw = MISSIONS[args.mission].read_text()
             mission.write_text(raw if args.uavs == 2 else _first_uavs(raw, args.uavs))
         argv_run = [sys.executable, "-m", "companion.cli", "run", str(mission),
                     "--arduplane", str(args.arduplane), "--speedup", format(args.speedup, "g"),
@@ -167,9 +180,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _first_uavs(raw: str, n: int) -> str:
-    """small_plane_home with a third vehicle (``n`` 3) taking off at home too."""
+    """A two-plane mission with a third vehicle (``n`` 3) taking off at home too."""
     if n != 3:
-        raise SystemExit(f"--mission small_plane flies 2 or 3 vehicles, not {n}")
+        raise SystemExit(f"--mission small_plane, small_plane_home and popup fly 2 or 3 "
+                         f"vehicles, not {n}")
     uav3 = ('\n[[uav]]\nid = "uav3"\nstart_m = [200.0, 0.0]\nheading_deg = 90.0\n'
             "altitude_m = 160.0\nspeed_min_mps = 18.0\nspeed_max_mps = 28.0\n"
             "turn_rate_max_deg_s = 10.0\naccel_max_mps2 = 2.0\n")
