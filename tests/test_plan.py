@@ -307,6 +307,27 @@ def test_in_a_wind_the_range_planned_is_of_true_airspeeds(case):
         pytest.approx(v_min + margin + 1.0), pytest.approx(v_max - margin - 1.0))
 
 
+def test_in_a_wind_the_turns_are_planned_for_the_top_speed_over_the_ground(case):
+    uav = case.uavs[0]
+    start = initial_starts(case)[uav.id]
+    calm = tg_turn_radius_m(case, uav, start)
+    assert calm == tg_turn_radius_m(case, uav) == pytest.approx(
+        uav.speed_max_mps / (case.trajectory.turn_rate_margin * uav.turn_rate_max_rad_s))
+    # a measured wind below the reserve's floor plans as in calm
+    assert tg_turn_radius_m(case, uav, replace(start, wind_en=(3.0, 4.0))) == calm
+    windy = replace(start, wind_reserve_mps=6.5, wind_en=(3.0, 4.0), tas_per_eas=1.1)
+    assert tg_turn_radius_m(case, uav, windy) == pytest.approx(
+        calm * (1.1 * uav.speed_max_mps + 5.0) / uav.speed_max_mps)
+    # and the trajectory from there is built on that radius
+    plan = plan_epoch(EpochInput(case, case.threats_m(), {**initial_starts(case), uav.id: windy},
+                                 tuple(t.id for t in case.targets), case.lethal_radii_m()))
+    traj = plan.trajectories[uav.id]
+    turns = [p for p in traj.primitives if p.turn_rate_rad_s != 0.0 and p.source != "loiter"]
+    assert turns, "the case study's first leg begins with turns"
+    radius = tg_turn_radius_m(case, uav, windy)
+    assert min(1.0 / abs(p.curvature_1pm) for p in turns) >= radius * (1.0 - 1e-9) > calm
+
+
 def test_a_wind_reserve_beyond_the_range_leaves_a_tenth_of_it_to_plan_in(case):
     uav = case.uavs[0]
     start = replace(initial_starts(case)[uav.id], wind_reserve_mps=1e4)

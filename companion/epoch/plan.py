@@ -317,11 +317,12 @@ def vehicle_candidates(
     """
     k = mission.planner.k if k is None else k
     start_m = np.asarray(start.position_m, dtype=float)
-    clearance = 0.0 if uav_id is None else 4.0 * tg_turn_radius_m(mission, mission.uav(uav_id))
+    clearance = (0.0 if uav_id is None
+                 else 4.0 * tg_turn_radius_m(mission, mission.uav(uav_id), start))
     keep_out = _keep_out_m(mission, lethal_radius_m)
     esc = None
     if keep_out is not None and uav_id is not None:
-        radius = tg_turn_radius_m(mission, mission.uav(uav_id))
+        radius = tg_turn_radius_m(mission, mission.uav(uav_id), start)
         esc = escape_from(mission, start, graph.threats_m, lethal_radius_m, radius)
     out: dict[str, list[CandidatePath]] = {}
     why: dict[str, Unreachable] = {} if reasons is None else reasons
@@ -634,7 +635,7 @@ def _flyable_builds(
         speed_mps=uav.speed_max_mps,
         turn_rate_rad_s=_tg_turn_rate_rad_s(mission, uav),
         initial_heading_rad=start.heading_rad,
-        turn_radius_m=tg_turn_radius_m(mission, uav),
+        turn_radius_m=tg_turn_radius_m(mission, uav, start),
         measure=False,
         cache=cache,
     )
@@ -649,7 +650,8 @@ def _escape_circles(
 ) -> tuple[int, ...]:
     """The keep-outs the start lies in (its trajectory is exempt from them until it is out)."""
     esc = escape_from(
-        mission, start, threats_m, lethal_radius_m, tg_turn_radius_m(mission, mission.uav(uav_id))
+        mission, start, threats_m, lethal_radius_m,
+        tg_turn_radius_m(mission, mission.uav(uav_id), start),
     )
     return () if esc is None else esc.circles[0]
 
@@ -751,10 +753,19 @@ def tg_orbit_time_s(mission: Mission, uav: Uav) -> float:
     return 2.0 * math.pi / _tg_turn_rate_rad_s(mission, uav)
 
 
-def tg_turn_radius_m(mission: Mission, uav: Uav) -> float:
+def tg_turn_radius_m(mission: Mission, uav: Uav, start: VehicleStart | None = None) -> float:
     """The turn radius of every planned trajectory of ``uav``: that of its top speed at the
-    TG's turn rate. Slower speeds fly the same geometry below the turn-rate bound."""
-    return uav.speed_max_mps / _tg_turn_rate_rad_s(mission, uav)
+    TG's turn rate. Slower speeds fly the same geometry below the turn-rate bound.
+
+    From a ``start`` that keeps a wind reserve, the top speed is over the ground: the top
+    true airspeed plus the wind it measured, since a turn is flown through a tailwind too (a
+    U-turn planned for 28 m/s and flown at 33 m/s over the ground in a 5 m/s wind needs
+    more turn rate than the limit, and overshoots).
+    """
+    top = uav.speed_max_mps
+    if start is not None and start.wind_reserve_mps > 0.0:
+        top = start.tas_per_eas * top + math.hypot(*start.wind_en)
+    return top / _tg_turn_rate_rad_s(mission, uav)
 
 
 def wind_reserve_mps(wind_speed_mps: float, *, floor_mps: float = 1.0,
@@ -932,7 +943,7 @@ def vehicle_trajectory(
     uav = mission.uav(uav_id)
     waypoints = boundary.waypoints[choice.candidate]
     c = _tg_turn_rate_rad_s(mission, uav)
-    radius = tg_turn_radius_m(mission, uav)
+    radius = tg_turn_radius_m(mission, uav, start)
     # every build below has the same geometry (that of the flyable builds too: one radius)
     cache = BuildCache() if cache is None else cache
 
