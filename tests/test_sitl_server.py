@@ -453,11 +453,20 @@ def _offboard_streaming(c: MavClient, server: SitlServer, wall_s: float) -> floa
     return server.sim_time_s
 
 
+def _sim_time_stands(server: SitlServer, wall_s: float = 0.2) -> bool:
+    t = server.sim_time_s
+    time.sleep(wall_s)
+    return server.sim_time_s == t
+
+
 def test_pacing_holds_sim_time_while_a_streaming_companion_is_overdue_then_runs_on():
     paced = sitl(flavor="px4", airborne=True, speedup=10.0, pace_max_wait_wall_s=3.0)
     with paced as server, client(server) as c:
         last_s = _offboard_streaming(c, server, 0.5)
-        assert wait_until(lambda: server.stats.pace_holds >= 1, 2.0)
+        # a busy host may have slept the stream past a setpoint's due time already (a hold
+        # the next setpoint ended): wait for the hold after the last one, sim time standing
+        assert wait_until(lambda: _sim_time_stands(server), 3.0)
+        assert server.stats.pace_holds >= 1
         held_s = server.sim_time_s
         time.sleep(0.5)  # 5 s of sim time at speed-up 10, were it not held
         assert server.sim_time_s == held_s
