@@ -80,8 +80,8 @@ AIRBORNE_AIRSPEED_MPS = 8.0
 TAKEOFF_DONE_M = {Flavour.ARDUPILOT: 3.0, Flavour.PX4: 10.0, Flavour.GENERIC: 10.0}
 #: How far a plane runs from where it stands before the companion steers it: the take-off
 #: flies the heading it was armed on (ArduPlane's TAKEOFF until it levels off at TKOFF_ALT,
-#: 50 m stock: 360 m out in the bundled SITL), then the first plan takes over. With margin for
-#: the ground roll and a higher take-off altitude.
+#: 50 m stock: 170 m out on ArduPlane 4.7's SITL, 360 m in the bundled SITL), then the first
+#: plan takes over. With margin for the ground roll, wind and a higher take-off altitude.
 TAKEOFF_RUN_M = 600.0
 #: ... or when less than LEVEL_CLIMB_M was gained over LEVEL_WINDOW_S autopilot seconds.
 LEVEL_CLIMB_M = 1.0
