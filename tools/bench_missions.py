@@ -15,7 +15,8 @@ itself after ``--busy-limit-s``, and is stopped at the end). Per mission kind it
 - the wall time each member took to agree an epoch, planning included (p50 / p90).
 
 ``--kinds team20`` (not in the default kinds) is issue 16's team: random missions of 20
-vehicles, 30 targets, 30 threats and 2 pop-ups (seeds 2000 + i).
+vehicles, 30 targets, 30 threats and 2 pop-ups (seeds 2000 + i); ``teamVxT`` (e.g.
+``team10x15``) the same with V vehicles and T targets.
 
 The baseline, measured in the same process, is one run of each kind on the quiet host
 before the busy loops start (with ``--busy-cores 0`` it is the first run itself): the
@@ -101,7 +102,18 @@ def _missions(runs: int, out: Path, kinds: list[str]) -> list[tuple[str, Path]]:
             jobs.append(("random", _random(out, f"random_{i}", 1000 + i, uavs, targets)))
         if "team20" in kinds:
             jobs.append(("team20", _random(out, f"team20_{i}", 2000 + i, 20, 30)))
+        for kind in kinds:
+            if (size := _team_size(kind)) is not None:
+                jobs.append((kind, _random(out, f"{kind}_{i}", 2000 + i, *size)))
     return [j for j in jobs if j[0] in kinds]
+
+
+def _team_size(kind: str) -> tuple[int, int] | None:
+    """``teamVxT`` (e.g. ``team10x15``): V vehicles and T targets; None for other kinds."""
+    v, sep, t = kind.removeprefix("team").partition("x")
+    if not (kind.startswith("team") and sep and v.isdigit() and t.isdigit()):
+        return None
+    return int(v), int(t)
 
 
 def run_once(kind: str, mission: Path, out: Path, speedup: float, timeout_s: float,
