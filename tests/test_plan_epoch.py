@@ -40,7 +40,7 @@ from companion.epoch.plan import (
 from companion.geometry import polyline_clearance, truncate_at_circle
 from companion.mission import Mission, load_mission, mission_from_dict
 from companion.run import plan_cmd
-from companion.trajectory import build_trajectory
+from companion.trajectory import Trajectory, build_trajectory
 from tests.conftest import MISSIONS, load_tool
 
 load_tool("tools/random_mission.py")  # what bench_planning imports
@@ -403,6 +403,16 @@ def test_a_start_outside_every_keep_out_has_no_escape(case):
 
 
 
+def _random_track(rng: np.random.Generator) -> tuple[np.ndarray, Trajectory, np.ndarray]:
+    """Five random waypoints, their trajectory at 150 m/s and six threats around them."""
+    w = np.cumsum(rng.uniform(-6000.0, 6000.0, size=(5, 2)), axis=0)
+    traj = build_trajectory(
+        w, speed_mps=150.0, turn_rate_rad_s=0.19, initial_heading_rad=float(rng.uniform(-3, 3)),
+        turn_radius_m=150.0 / 0.19,
+    )  # fmt: skip
+    return w, traj, rng.uniform(w.min(axis=0) - 2000.0, w.max(axis=0) + 2000.0, size=(6, 2))
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.floats(-3.0, 3.0))
 def test_flies_clear_decides_as_the_sampled_check(seed, offset_m):
@@ -412,16 +422,29 @@ def test_flies_clear_decides_as_the_sampled_check(seed, offset_m):
 
     rng = np.random.default_rng(seed)
     mission = load_mission(MISSIONS / "case_study.toml")
-    w = np.cumsum(rng.uniform(-6000.0, 6000.0, size=(5, 2)), axis=0)
-    traj = build_trajectory(
-        w, speed_mps=150.0, turn_rate_rad_s=0.19, initial_heading_rad=float(rng.uniform(-3, 3)),
-        turn_radius_m=150.0 / 0.19,
-    )  # fmt: skip
-    threats = rng.uniform(w.min(axis=0) - 2000.0, w.max(axis=0) + 2000.0, size=(6, 2))
+    w, traj, threats = _random_track(rng)
     keep = traj.clearance_m(threats) + offset_m * rng.uniform(0.0, 1.0, size=6) ** 3
     assert mission.uav("uav1").speed_max_mps == 150.0
     assert flies_clear(traj, threats, keep, 150.0) == _flies_clear_sampled(
         traj, threats, keep, 150.0, ()
+    )
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(-3.0, 3.0))
+def test_flies_clear_with_an_exempt_start_decides_as_the_sampled_check(seed, offset_m):
+    """A track that starts inside a keep-out (exempt until it leaves it) is sampled for that
+    threat only; the others are decided as without an exemption: the answer is the 25 m
+    samples' against every threat."""
+    from companion.epoch.plan import _flies_clear_sampled, flies_clear
+
+    rng = np.random.default_rng(seed)
+    w, traj, threats = _random_track(rng)
+    threats[0] = w[0] + rng.uniform(-500.0, 500.0, size=2)  # the start lies in its keep-out
+    keep = traj.clearance_m(threats) + offset_m * rng.uniform(0.0, 1.0, size=6) ** 3
+    keep[0] = float(np.hypot(*(w[0] - threats[0]))) + rng.uniform(10.0, 1500.0)
+    assert flies_clear(traj, threats, keep, 150.0, exempt=(0,)) == _flies_clear_sampled(
+        traj, threats, keep, 150.0, (0,)
     )
 
 

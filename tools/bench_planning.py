@@ -17,9 +17,11 @@ size instead (``--seed``, 30 threats, the first epoch from the mission's starts)
 fourth stage: the assignment search every member runs on the whole team's tables (the same
 G* on every member). ``--vehicles 20 --targets 30`` is the team of issue 16.
 
-Then, on the case study and on ``--missions`` random missions (``tools/random_mission.py``,
-4-6 vehicles, 4-8 targets), it plans the whole epoch with both (``plan_epoch``) and
-compares the agreed results: G* and every team's TOT*.
+Then, on the case study, on the random mission of ``--vehicles``/``--targets`` if given, and
+on ``--missions`` random missions (``tools/random_mission.py``, 4-6 vehicles, 4-8 targets),
+it plans the whole epoch with both (``plan_epoch``) and compares the agreed results: G*,
+every team's TOT*, every trajectory's length and every candidate path's length (up to a
+relative 1e-9).
 
 Usage::
 
@@ -189,17 +191,36 @@ def plan_results(impl: Impl, mission: Any, starts: Any = None) -> dict[str, Any]
     return {
         "assigned": dict(plan.assigned),
         "tot_s": {t: (r.tot.tot_s if r.tot is not None else None) for t, r in plan.teams.items()},
+        "trajectory_m": {u: tr.length_m for u, tr in sorted(plan.trajectories.items())},
+        "table_m": {
+            u: [p.length_m for t in sorted(c) for p in c[t]]
+            for u, c in sorted(plan.candidates.items())
+        },
     }
 
 
+def _close(x: float | None, y: float | None) -> bool:
+    if x is None or y is None:
+        return x is y
+    return x == y or abs(x - y) <= 1e-9 * max(1.0, abs(x))
+
+
 def _same(a: dict[str, Any], b: dict[str, Any]) -> bool:
-    if a["assigned"] != b["assigned"] or a["tot_s"].keys() != b["tot_s"].keys():
+    """Same G*, and TOT*, trajectory lengths and candidate path lengths up to rounding."""
+    if a["assigned"] != b["assigned"]:
         return False
-    for t, x in a["tot_s"].items():
-        y = b["tot_s"][t]
-        if (x is None) != (y is None) or (x is not None and abs(x - y) > 1e-9 * max(1.0, x)):
+    for key in ("tot_s", "trajectory_m"):
+        if a[key].keys() != b[key].keys():
             return False
-    return True
+        if not all(_close(x, b[key][t]) for t, x in a[key].items()):
+            return False
+    if a["table_m"].keys() != b["table_m"].keys():
+        return False
+    return all(
+        len(x) == len(b["table_m"][u])
+        and all(_close(p, q) for p, q in zip(x, b["table_m"][u], strict=True))
+        for u, x in a["table_m"].items()
+    )
 
 
 def random_text(seed: int, *, name: str = "bench", draw_seed: int | None = None) -> str:
@@ -261,6 +282,8 @@ def main(
             b, n = statistics.mean(per[base.name]), statistics.mean(per[new.name])
             console.print(f"  {stage:>12}: mean {b:.1f} ms -> {n:.1f} ms ({b / n:.1f}x)")
     texts = [("case_study", CASE_STUDY.read_text())]
+    if text is not None:
+        texts.append((where, text))
     texts += [(f"random seed {s}", random_text(s)) for s in range(missions)]
     same = 0
     diffs = []
@@ -275,6 +298,8 @@ def main(
             diffs.append((label, res[base.name], res[new.name]))
     console.print(f"same G* and TOT* as the baseline: {same} of {len(texts)} missions")
     for label, b, n in diffs:
+        b = {k: v for k, v in b.items() if k != "table_m"}
+        n = {k: v for k, v in n.items() if k != "table_m"}
         console.print(f"  {label}: baseline {b}\n  {' ' * len(label)}  now      {n}")
 
 

@@ -671,28 +671,34 @@ def flies_clear(
     check's; only inside that band are the samples taken.
 
     ``exempt`` names threats whose keep-out the start lies in (:func:`escape_from`): their
-    check begins where the track first leaves their circle.
+    check begins where the track first leaves their circle. Each threat is decided on its own
+    (the samples' answer is the "or" of the threats'), so only the exempt threats and those
+    inside the band are sampled, and only against those.
     """
     if keep_out_m is None or not len(keep_out_m):
         return True
     threats = np.asarray(threats_m, dtype=float).reshape(-1, 2)
     keep = np.asarray(keep_out_m, dtype=float)
-    if exempt:
-        return _flies_clear_sampled(traj, threats, keep, speed_max_mps, exempt)
     v_fast = max(traj.speed_mps, traj.ramp.v0_mps if traj.ramp is not None else 0.0)
     step_m = 25.0 * v_fast / speed_max_mps
     band = traj.max_curvature_1pm * step_m * step_m / 8.0 + 1e-6
     lo, hi = traj.track_box_m  # threats further from it than their keep-out are clear
     outside = np.hypot(*np.maximum(np.maximum(lo - threats, threats - hi), 0.0).T)
-    near = np.flatnonzero(outside <= keep + band)
-    if not near.size:
+    sampled = np.zeros(len(threats), dtype=bool)
+    sampled[list(exempt)] = True  # a track that starts inside a circle is sampled for it
+    near = np.flatnonzero((outside <= keep + band) & ~sampled)
+    if near.size:
+        exact = traj.clearance_m(threats[near])
+        if np.any(exact + band <= keep[near]):
+            return False
+        sampled[near[exact - band <= keep[near]]] = True
+    cols = np.flatnonzero(sampled)
+    if not cols.size:
         return True
-    exact = traj.clearance_m(threats[near])
-    if np.all(exact - band > keep[near]):
-        return True
-    if np.any(exact + band <= keep[near]):
-        return False
-    return _flies_clear_sampled(traj, threats, keep, speed_max_mps, ())
+    where = {int(j): i for i, j in enumerate(cols)}
+    return _flies_clear_sampled(
+        traj, threats[cols], keep[cols], speed_max_mps, tuple(where[int(j)] for j in exempt)
+    )
 
 
 def _flies_clear_sampled(
