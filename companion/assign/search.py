@@ -256,32 +256,30 @@ def _teams_completable(counts: list[int], sizes: tuple[int, int, int],
     it misses places (``2^r`` sets of ``r <= 10`` such teams; beyond, augmenting paths).
     """
     s_min, s_max, k_max = sizes
-    n_started = 0
+    started = [j for j, c in enumerate(counts) if c]  # a few of the targets
+    n_started = len(started)
+    if n_started > k_max:
+        return False
     places = 0
     need: list[tuple[int, int]] = []
     open_mask = 0  # started teams below s_max (untouched targets added below)
-    untouched = 0
-    bit = 1
-    for j, c in enumerate(counts):
-        if c:
-            if c > s_max:
-                return False
-            n_started += 1
-            places += s_max - c
-            if c < s_max:
-                open_mask |= bit
+    started_mask = 0
+    for j in started:
+        c = counts[j]
+        if c > s_max:
+            return False
+        places += s_max - c
+        bit = 1 << j
+        started_mask |= bit
+        if c < s_max:
+            open_mask |= bit
             if c < s_min:
                 need.append((j, s_min - c))
-        else:
-            untouched |= bit
-        bit <<= 1
-    if n_started > k_max:
-        return False
     n_left = len(left)
     if places + (k_max - n_started) * s_max < n_left:
         return False  # not enough places
     if n_started < k_max:
-        open_mask |= untouched
+        open_mask |= ((1 << len(counts)) - 1) ^ started_mask  # the untouched targets
     for o in left:
         if not o & open_mask:
             return False  # a vehicle with every target closed
@@ -292,11 +290,16 @@ def _teams_completable(counts: list[int], sizes: tuple[int, int, int],
         return False
     if not need:
         return True
-    owners = [0] * len(need)
-    for v, o in enumerate(left):
-        for i, (j, _) in enumerate(need):
-            if o >> j & 1:
-                owners[i] |= 1 << v
+    owners = []
+    for j, _ in need:
+        bit = 1 << j
+        own = 0
+        v = 1
+        for o in left:
+            if o & bit:
+                own |= v
+            v <<= 1
+        owners.append(own)
     if len(need) > 10:
         return _places_matched(owners, [d for _, d in need])
     union = [0] * (1 << len(need))
@@ -611,9 +614,14 @@ class _Decomposed:
         are made first, without a bound of their own (the caller's root bound includes them).
         ``sizes = (s_min, s_max, k_max)``: every team of a solution has ``s_min..s_max``
         vehicles and there are at most ``k_max`` teams (the profiles that can reach
-        ``floor``); a child is then also cut when a team is too large, there are too many
-        teams, or the vehicles left cannot bring every started team to ``s_min`` (a
-        bipartite matching of the missing places to distinct vehicles).
+        ``floor``, equal weights: V' is a function of the team sizes); a child is then cut
+        when a team is too large, there are too many teams, or the vehicles left cannot bring
+        every started team to ``s_min`` (a bipartite matching of the missing places to
+        distinct vehicles), and no V' bound is computed: the caps' bound then prunes almost
+        nothing these counts do not (3571 nodes against 3588 on a 20 x 30 mission) at twice
+        their cost. Which leaf is found first does not depend on the cuts (they remove only
+        subtrees without a solution; the order of the children is the state's), so neither
+        does the assignment.
         """
         counts = [0] * self.n_targets
         avail = [0] * self.n_targets
@@ -647,13 +655,11 @@ class _Decomposed:
             if depth == k_all - 1:
                 return _v_prime({j: c for j, c in enumerate(counts) if c},
                                 self.weights, self.utilities)
+            if sizes is not None:  # the team sizes decide (see the docstring)
+                return floor if _teams_completable(counts, sizes, left) else -math.inf
             # an existence check only compares the bound with the floor
-            bound = self._vprime_bound(counts, avail, k_all - depth - 1,
-                                       floor if first else math.inf)
-            if sizes is not None and bound >= floor and not _teams_completable(
-                    counts, sizes, left):
-                return -math.inf
-            return bound
+            return self._vprime_bound(counts, avail, k_all - depth - 1,
+                                      floor if first else math.inf)
 
         def pick() -> int:
             """Fewest options first; with team sizes known, fewest still open (a target is
