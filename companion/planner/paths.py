@@ -7,7 +7,8 @@ Contract
 from start to goal, length in m, eq. (1) threat cost in m, eq. (3) cost), loopless, best first,
 ``cost`` non-decreasing. One graph serves every query: its arrays are not modified; it only
 memoises, per goal, the goal's joins and the shortest-path tree towards it (up to 64 goals),
-so the queries of several vehicles to one target share that work.
+so the queries of several vehicles to one target share that work, and per start the start's
+joins (up to 4 starts: a vehicle's table asks from one start for every target).
 
 The start and the goal are joined to the vertices of the cell that contains each (the cell of
 the nearest threat, clipped to the region), and to each other by a straight edge when they lie
@@ -164,7 +165,19 @@ class _GoalSide:
     nxt: list[int]
 
 
+@dataclass(frozen=True)
+class _StartJoins:
+    """The start's joins to the vertices of its cell (memoised on the graph per start)."""
+
+    cell: int
+    vertices: NDArray[np.intp]
+    length: FloatArray
+    threat: FloatArray
+    cost: FloatArray
+
+
 _MEMO_GOALS = 64
+_MEMO_STARTS = 4
 
 
 def _point(p: ArrayLike, name: str) -> FloatArray:
@@ -227,13 +240,37 @@ def _goal_side(graph: ThreatGraph, goal: FloatArray) -> _GoalSide:
     return side
 
 
+def _start_joins(graph: ThreatGraph, start: FloatArray) -> _StartJoins:
+    """The start's cell and its joins to that cell's vertices, memoised per start (a
+    vehicle's table asks from one start for every target)."""
+    key = b"start" + start.tobytes()
+    memo = graph.query_memo
+    hit = memo.get(key)
+    if hit is not None:
+        return hit
+    cell = graph.cell_of(start)
+    vs = graph.cell_vertices(cell)
+    ends = graph.nodes_m[vs]
+    joins = _StartJoins(cell, vs, *_segment_costs(graph, np.tile(start, (ends.shape[0], 1)), ends))
+    starts = [k for k in memo if k.startswith(b"start")]
+    if len(starts) >= _MEMO_STARTS:
+        del memo[starts[0]]
+    if len(memo) >= _MEMO_GOALS:  # the memo's bound holds for both kinds of entry
+        memo.pop(next(iter(memo)))
+    memo[key] = joins
+    return joins
+
+
 def _joins(graph: ThreatGraph, start: FloatArray, goal: FloatArray, side: _GoalSide) -> _Joins:
     """The goal side's joins followed by the start's (and the direct edge in a shared cell)."""
     s, t = graph.n_nodes, graph.n_nodes + 1
-    cs = graph.cell_of(start)
-    vs = graph.cell_vertices(cs)
-    ends = np.vstack([graph.nodes_m[vs], goal[None, :]]) if cs == side.cell else graph.nodes_m[vs]
-    length, threat, cost = _segment_costs(graph, np.tile(start, (ends.shape[0], 1)), ends)
+    here = _start_joins(graph, start)
+    cs, vs = here.cell, here.vertices
+    if cs == side.cell:
+        ends = np.vstack([graph.nodes_m[vs], goal[None, :]])
+        length, threat, cost = _segment_costs(graph, np.tile(start, (ends.shape[0], 1)), ends)
+    else:
+        length, threat, cost = here.length, here.threat, here.cost
     targets = np.concatenate([vs, [t]]) if cs == side.cell else vs
     ok = np.isfinite(cost)
     targets, length, threat, cost = targets[ok], length[ok], threat[ok], cost[ok]
