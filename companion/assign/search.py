@@ -45,8 +45,11 @@ monotone), attained at the top of a step. So:
 V' searches are depth first over the vehicles (fewest options first; one-target vehicles are
 placed up front without a bound of their own). An existence check tries a vehicle's targets
 lazily (teams already started, then by cap, then by margin) and computes a child's bound only
-when it is tried; a maximum is best-bound first. A team-count state (depth, counts) whose
-subtree has been searched in full is not searched again: its completions are the same.
+when it is tried; a maximum is best-bound first. A team-count state (vehicles placed,
+counts) whose subtree has been searched in full is not searched again: its completions are
+the same. Nor is one that an earlier existence check refuted with a floor as low and, for
+every vehicle, at least the options of this one (its completions include these): the
+bisection's checks at rising cuts share their work.
 With equal weights (the paper's V), V' depends only on the team sizes, so its possible
 values are the integer partitions of the active vehicles: a maximum steps through them from
 the root bound down, each screened by Hall-type counts (for every ``s``: teams of size
@@ -368,6 +371,9 @@ class _Decomposed:
         self.uniform = all(w == 1.0 for w in weights)
         self.levels = self._levels()
         self.nodes = 0
+        # per existence check so far: (its options as target masks, its floor, the states
+        # it refuted); see _vprime_dfs
+        self.refuted_by: list[tuple[list[int], float, set[tuple[int, ...]]]] = []
 
     def _levels(self) -> list[tuple[float, list[tuple[int, ...]]]] | None:
         """Every value V' can take, descending, with its team sizes; None unless all
@@ -610,8 +616,10 @@ class _Decomposed:
         child's bound only when it is tried. Otherwise keep in ``best`` the largest V' found
         (children best bound first; subtrees that cannot beat ``_upper(best)`` are pruned).
         A state (vehicles placed, team counts) whose subtree was searched in full is not
-        searched again (its completions are the same). Forced moves (one-target vehicles)
-        are made first, without a bound of their own (the caller's root bound includes them).
+        searched again (its completions are the same); with ``first``, neither is one refuted
+        by an earlier such search (``self.refuted_by``) on at least these options per vehicle
+        with a floor as low. Forced moves (one-target vehicles) are made first, without a
+        bound of their own (the caller's root bound includes them).
         ``sizes = (s_min, s_max, k_max)``: every team of a solution has ``s_min..s_max``
         vehicles and there are at most ``k_max`` teams (the profiles that can reach
         ``floor``, equal weights: V' is a function of the team sizes); a child is then cut
@@ -644,10 +652,20 @@ class _Decomposed:
             if value >= floor and (best[1] is None or value > _upper(best[0])):
                 best[0], best[1] = value, list(assigned)
             return best[1] if first else None
-        refuted: set[tuple[int, ...]] = set()
         rows = self.rows
         used = [False] * len(opts)
         masks = [_target_mask(o) for o in opts]
+        refuted: set[tuple[int, ...]] = set()
+        # an existence check's refuted states are refuted for every later check on fewer
+        # options (per vehicle) with a floor as high: its completions are among theirs
+        known: set[tuple[int, ...]] = set().union(*(
+            r for m, f, r in self.refuted_by
+            if f <= floor and all(not a & ~b for a, b in zip(masks, m, strict=True))
+        )) if first else set()
+        forced = 0  # the key's mask names every vehicle placed, the forced ones too
+        for k, o in enumerate(opts):
+            if len(o) == 1:
+                forced |= 1 << k
 
         def evaluate(depth: int, left: list[int]) -> float:
             """A child's bound (``left``: the target masks of the vehicles still free)."""
@@ -701,7 +719,7 @@ class _Decomposed:
                 assigned[k] = t
                 if first:
                     key = None if leaf else (mask, *counts)
-                    if key is None or key not in refuted:
+                    if key is None or not (key in refuted or key in known):
                         value = evaluate(depth, left)
                         if value < floor:
                             key = None
@@ -715,7 +733,8 @@ class _Decomposed:
                         done = first
                     elif key is not None and key not in refuted:
                         done = dfs(depth + 1, mask)
-                        refuted.add(key)
+                        if not done:
+                            refuted.add(key)
                 counts[t] -= 1
                 assigned[k] = -1
                 if done:
@@ -725,7 +744,9 @@ class _Decomposed:
             used[k] = False
             return done
 
-        dfs(0, 0)
+        dfs(0, forced)
+        if first:
+            self.refuted_by.append((masks, floor, refuted))
         return best[1] if first else None
 
     # -- stage 2: the lexicographically smallest assignment of the top class ---------------
