@@ -375,20 +375,57 @@ def _clear_paths(
     keep-outs up to the radar boundary, and, when there are none, (the threat whose keep-out
     the most paths cross, the number of paths searched).
 
-    The legs of every target's cut paths are checked against the threats at once (one
-    ``(legs, threats)`` array for the whole table instead of one per target)."""
+    The ``k + 1`` best are searched first: when the ``k`` cheapest of them are clear and
+    cost less than the last by more than rounding (:func:`_decided`), they are the answer
+    (every target of the 20 x 30 random missions); the other targets are searched again in
+    full. The legs of every target's cut paths are checked at once (:func:`_clear_of`)."""
+    n = k + max(5, k // 2)
     origin = start_m if esc is None else esc.waypoints_m[-1]
-    found: dict[str, list[CandidatePath]] = {}
+    few = {t: k_best_paths(graph, origin, _xy(x), min(n, k + 1)) for t, x in targets.items()}
+    out = _clear_of(graph, targets, few, k, keep_out, esc)
+    again = {t: x for t, x in targets.items() if not _decided(few[t], out[t][2], k)}
+    if again:
+        full = {t: k_best_paths(graph, origin, _xy(x), n) for t, x in again.items()}
+        out.update(_clear_of(graph, again, full, k, keep_out, esc))
+    return {t: out[t][:2] for t in targets}
+
+
+def _decided(paths: list[CandidatePath], clear: list[int], k: int) -> bool:
+    """Whether ``k + 1`` best paths give the same clear paths as more would: all the graph
+    has, or their ``k`` cheapest are clear (``clear``: the indices kept) and the last costs
+    more by over ``2e-9`` (the paths come in the order of the search's keys, re-sorted on
+    their re-summed costs; each is within rounding of its key and later keys are no lower,
+    so no later path costs less than the last one here, less rounding)."""
+    if len(paths) <= k:
+        return True
+    return (
+        k >= 1
+        and clear == list(range(k))
+        and paths[k].cost - paths[k - 1].cost > 2e-9 * abs(paths[k].cost)
+    )
+
+
+def _clear_of(
+    graph: ThreatGraph,
+    targets: Mapping[str, Target],
+    found: Mapping[str, list[CandidatePath]],
+    k: int,
+    keep_out: np.ndarray,
+    esc: Escape | None,
+) -> dict[str, tuple[list[CandidatePath], tuple[int, int] | None, list[int]]]:
+    """:func:`_clear_paths` of the paths ``found`` per target (from the escape's end), and the
+    indices of those kept; every target's cut paths checked in one ``(legs, threats)``
+    array."""
+    escaped = {
+        t: [_after_escape(esc, p, graph.kappa) for p in ps] if esc is not None else ps
+        for t, ps in found.items()
+    }
     cuts: list[np.ndarray] = []
-    for tid, target in targets.items():
-        goal = np.asarray(target.position_m, dtype=float)
-        paths = k_best_paths(graph, origin, goal, k + max(5, k // 2))
-        if esc is not None:
-            paths = [_after_escape(esc, p, graph.kappa) for p in paths]
-        found[tid] = paths
-        cuts += truncate_all_at_circle([p.waypoints_m for p in paths], goal, target.radar_radius_m)
+    for t, x in targets.items():
+        ws = [p.waypoints_m for p in escaped[t]]
+        cuts += truncate_all_at_circle(ws, _xy(x), x.radar_radius_m)
     if not cuts:
-        return {tid: ([], None) for tid in targets}
+        return {t: ([], None, []) for t in targets}
     exempt = 0 if esc is None else len(esc.circles)
     # every cut path's legs at once: (legs of all paths, threats)
     a = np.vstack([w[:-1] if len(w) > 1 else w for w in cuts])
@@ -401,19 +438,24 @@ def _clear_paths(
         rows = rows[rows < first[1:]]
         bad[np.ix_(rows, np.array(esc.circles[i], dtype=int))] = False
     per_path = np.logical_or.reduceat(bad, first[:-1], axis=0)  # (paths, threats)
-    out: dict[str, tuple[list[CandidatePath], tuple[int, int] | None]] = {}
+    out: dict[str, tuple[list[CandidatePath], tuple[int, int] | None, list[int]]] = {}
     lo = 0
-    for tid, paths in found.items():
-        hi = lo + len(paths)
+    for t in targets:
+        paths = escaped[t]
         if not paths:
-            out[tid] = ([], None)
+            out[t] = ([], None, [])
             continue
-        mine = per_path[lo:hi]
-        lo = hi
-        clear = np.flatnonzero(~mine.any(axis=1))
-        safe = [paths[int(i)] for i in clear[:k]]
-        out[tid] = (safe, None) if safe else (safe, (int(np.argmax(mine.sum(axis=0))), len(paths)))
+        mine = per_path[lo : lo + len(paths)]
+        lo += len(paths)
+        kept = np.flatnonzero(~mine.any(axis=1))[:k].tolist()
+        safe = [paths[i] for i in kept]
+        blocked = None if safe else (int(np.argmax(mine.sum(axis=0))), len(paths))
+        out[t] = (safe, blocked, kept)
     return out
+
+
+def _xy(target: Target) -> np.ndarray:
+    return np.asarray(target.position_m, dtype=float)
 
 
 def _segment_clearance(a: np.ndarray, b: np.ndarray, points_m: np.ndarray) -> np.ndarray:
