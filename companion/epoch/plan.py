@@ -24,6 +24,7 @@ caller adds the epoch start to get mission time.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -48,6 +49,7 @@ from companion.planner import (
     CandidatePath,
     ThreatGraph,
     build_threat_graph,
+    edge_threat_costs,
     k_best_paths,
     polyline_threat_cost,
 )
@@ -533,8 +535,25 @@ def boundary_candidates(
     if any(steep):  # a grazing entry leaves no margin for tracking: the vehicle may miss it
         cut = tuple(w for w, ok in zip(cut, steep, strict=True) if ok)
     lengths = np.array([float(np.hypot(*np.diff(w, axis=0).T).sum()) for w in cut])
-    threat = np.array([polyline_threat_cost(w, threats_m, mission.planner.alpha) for w in cut])
+    threat = _polyline_threat_costs(cut, threats_m, mission.planner.alpha)
     return BoundaryCandidates(cut, lengths.reshape(-1), threat.reshape(-1))
+
+
+def _polyline_threat_costs(
+    polylines: Sequence[np.ndarray], threats_m: np.ndarray, alpha: float
+) -> np.ndarray:
+    """:func:`~companion.planner.polyline_threat_cost` of each polyline, bit for bit: eq. (1)
+    of all their legs in one call (a leg's cost does not depend on the others), then each
+    polyline's legs summed as that function sums them."""
+    legs = [len(w) - 1 if len(w) > 1 else 0 for w in polylines]
+    if not sum(legs):
+        return np.zeros(len(polylines))
+    a = np.vstack([w[:-1] for w, n in zip(polylines, legs, strict=True) if n])
+    b = np.vstack([w[1:] for w, n in zip(polylines, legs, strict=True) if n])
+    cost = edge_threat_costs(a, b, threats_m, alpha)
+    ends = np.cumsum([0, *legs]).tolist()
+    return np.array([float(cost[lo:hi].sum()) if hi > lo else 0.0
+                     for lo, hi in itertools.pairwise(ends)])
 
 
 #: Boundary candidates must enter the radar circle at least this steeply (sine of the angle
