@@ -381,16 +381,21 @@ class _Decomposed:
 
         V' then depends only on the team sizes, an integer partition of the active vehicles
         into at most N teams, and :func:`_v_prime` gives the same float for every assignment
-        with the same sizes.
+        with the same sizes: the team count (its sum of weights 1.0, exact) times the
+        utilities multiplied largest team first (a partition lists its parts so), computed
+        here as it does without its dict and sorts.
         """
         n_active = len(self.active)
         if any(w != 1.0 for w in self.weights) or n_active > _MAX_LEVEL_VEHICLES:
             return None
+        utilities = self.utilities
         values: dict[float, list[tuple[int, ...]]] = {}
         for part in integer_partitions(n_active):
             if len(part) <= self.n_targets:
-                v = _v_prime(dict(enumerate(part)), self.weights, self.utilities)
-                values.setdefault(v, []).append(part)
+                prod = 1.0
+                for m in part:
+                    prod *= utilities[m]
+                values.setdefault(float(len(part)) * prod, []).append(part)
         return sorted(values.items(), reverse=True)
 
     def _passing_parts(self, opts: list[tuple[int, ...]], floor: float, ceiling: float,
