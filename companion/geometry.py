@@ -28,6 +28,7 @@ __all__ = [
     "polyline_clearance",
     "polyline_length",
     "truncate_all_at_circle",
+    "truncate_all_at_circles",
     "truncate_at_circle",
     "wrap_pi",
 ]
@@ -115,18 +116,31 @@ def truncate_all_at_circle(
     polylines]`` (the same operations in the same order, elementwise); one pass over the
     legs of all polylines instead of one per polyline (a target's 15 to 60 candidates).
     """
+    c = np.asarray(center_m, dtype=float).reshape(2)
+    n = len(polylines)
+    return truncate_all_at_circles(polylines, np.tile(c, (n, 1)), np.full(n, float(radius_m)))
+
+
+def truncate_all_at_circles(
+    polylines: Sequence[np.ndarray], centers_m: np.ndarray, radii_m: np.ndarray
+) -> list[np.ndarray]:
+    """:func:`truncate_at_circle` of polyline ``i`` at circle ``i`` (``centers_m`` ``(n, 2)``,
+    ``radii_m`` ``(n,)``), every leg intersected at once: a table's 30 targets in one pass.
+
+    Bit for bit ``[truncate_at_circle(w, c, r) for w, c, r in zip(polylines, centers_m,
+    radii_m)]`` (the same operations in the same order, elementwise).
+    """
     pts = [np.asarray(w, dtype=float) for w in polylines]
-    c = np.asarray(center_m, dtype=float)
-    if radius_m <= 0.0 or not pts:
-        return [w.copy() for w in pts]
+    centers = np.asarray(centers_m, dtype=float).reshape(-1, 2)
+    radii = np.asarray(radii_m, dtype=float).reshape(-1)
     out: list[np.ndarray | None] = [None] * len(pts)
-    legs: list[int] = []  # polylines that start outside the circle and have legs
-    some = [i for i, w in enumerate(pts) if len(w)]
-    first_pts = np.array([pts[i][0] for i in some]).reshape(-1, 2) - c
-    starts_in = (np.hypot(first_pts[:, 0], first_pts[:, 1]) <= radius_m).tolist()
+    legs: list[int] = []  # polylines that start outside their circle and have legs
+    some = [i for i, w in enumerate(pts) if len(w) and radii[i] > 0.0]
     for i, w in enumerate(pts):
-        if not len(w):
+        if not (len(w) and radii[i] > 0.0):
             out[i] = w.copy()
+    first_pts = np.array([pts[i][0] for i in some]).reshape(-1, 2) - centers[some]
+    starts_in = (np.hypot(first_pts[:, 0], first_pts[:, 1]) <= radii[some]).tolist()
     for i, start_in in zip(some, starts_in, strict=True):
         w = pts[i]
         if start_in:
@@ -137,12 +151,15 @@ def truncate_all_at_circle(
             legs.append(i)
     if legs:
         allp = np.vstack([pts[i] for i in legs])
-        ends = np.cumsum([len(pts[i]) for i in legs])
+        sizes = [len(pts[i]) for i in legs]
+        ends = np.cumsum(sizes)
         a, b = allp[:-1], allp[1:]
         inside = np.ones(len(a), dtype=bool)  # pairs of points of one polyline
         inside[ends[:-1] - 1] = False
-        ce, cn = float(c[0]), float(c[1])
-        r2 = float(radius_m) * float(radius_m)
+        circle = np.repeat(legs, sizes)[:-1]  # each leg's polyline, so its circle
+        ce, cn = centers[circle, 0], centers[circle, 1]
+        r = radii[circle]
+        r2 = r * r
         de, dn = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
         fe, fn = a[:, 0] - ce, a[:, 1] - cn
         qa = de * de + dn * dn

@@ -42,6 +42,7 @@ from companion.assign import (
 from companion.geometry import (
     compass_deg_to_heading_rad,
     truncate_all_at_circle,
+    truncate_all_at_circles,
 )
 from companion.intercept import CoordinationFunction, NoCommonTOT, TeamTOT, plan_team
 from companion.mission import Mission, Target, Uav
@@ -422,10 +423,12 @@ def _clear_of(
         t: [_after_escape(esc, p, graph.kappa) for p in ps] if esc is not None else ps
         for t, ps in found.items()
     }
-    cuts: list[np.ndarray] = []
-    for t, x in targets.items():
-        ws = [p.waypoints_m for p in escaped[t]]
-        cuts += truncate_all_at_circle(ws, _xy(x), x.radar_radius_m)
+    circle = [x for t, x in targets.items() for _ in escaped[t]]  # each path's target
+    cuts = truncate_all_at_circles(
+        [p.waypoints_m for t in targets for p in escaped[t]],
+        np.array([x.position_m for x in circle], dtype=float).reshape(-1, 2),
+        np.array([x.radar_radius_m for x in circle], dtype=float),
+    )
     if not cuts:
         return {t: ([], None, []) for t in targets}
     exempt = 0 if esc is None else len(esc.circles)
