@@ -233,19 +233,16 @@ def _size_limits(parts: list[tuple[int, ...]]) -> tuple[int, int, int]:
 def _open_targets(counts: list[int], s_max: int, k_max: int) -> int:
     """Bit mask of the targets a vehicle may still join: a started team below ``s_max``,
     or any untouched target while fewer than ``k_max`` teams are started."""
+    started = [j for j, c in enumerate(counts) if c]  # a few of the targets
     open_mask = 0
-    untouched = 0
-    n_started = 0
-    bit = 1
-    for c in counts:
-        if c:
-            n_started += 1
-            if c < s_max:
-                open_mask |= bit
-        else:
-            untouched |= bit
-        bit <<= 1
-    return open_mask | untouched if n_started < k_max else open_mask
+    started_mask = 0
+    for j in started:
+        started_mask |= 1 << j
+        if counts[j] < s_max:
+            open_mask |= 1 << j
+    if len(started) < k_max:
+        open_mask |= ((1 << len(counts)) - 1) ^ started_mask  # the untouched targets
+    return open_mask
 
 
 def _teams_completable(counts: list[int], sizes: tuple[int, int, int],
@@ -294,7 +291,7 @@ def _teams_completable(counts: list[int], sizes: tuple[int, int, int],
     if not need:
         return True
     owners = []
-    for j, _ in need:
+    for j, d in need:
         bit = 1 << j
         own = 0
         v = 1
@@ -302,6 +299,8 @@ def _teams_completable(counts: list[int], sizes: tuple[int, int, int],
             if o & bit:
                 own |= v
             v <<= 1
+        if own.bit_count() < d:
+            return False  # Hall's condition on this team alone (the commonest failure)
         owners.append(own)
     if len(need) > 10:
         return _places_matched(owners, [d for _, d in need])
