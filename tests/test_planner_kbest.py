@@ -15,6 +15,7 @@ from companion.planner import (
     k_best_paths,
     k_shortest_simple_paths,
     polyline_threat_cost,
+    prepare_goals,
     query_graph,
 )
 
@@ -240,3 +241,23 @@ def test_costs_equal_networkx_when_an_end_sits_exactly_on_a_node(threats, pick, 
     assert np.allclose([p.cost for p in found], ref, rtol=1e-9)
     for p in found:
         assert np.unique(p.waypoints_m, axis=0).shape[0] == p.waypoints_m.shape[0]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(point, min_size=1, max_size=30, unique=True),
+       st.lists(point, min_size=2, max_size=12, unique=True), point)
+def test_goals_prepared_at_once_give_the_paths_of_goals_queried_one_by_one(
+    threats, goals, start
+):
+    """prepare_goals (one eq. (1) call, one Dijkstra over every goal) memoises what each
+    goal's first query would: the same paths, bit for bit."""
+    at_once, one_by_one = _threat_graph(threats), _threat_graph(threats)
+    prepare_goals(at_once, goals)
+    assert len(at_once.query_memo) == len(goals)
+    for goal in goals:
+        got = k_best_paths(at_once, start, goal, 4)
+        want = k_best_paths(one_by_one, start, goal, 4)
+        assert [p.waypoints_m.tobytes() for p in got] == [p.waypoints_m.tobytes() for p in want]
+        assert [(p.length_m, p.threat_cost, p.cost) for p in got] == [
+            (p.length_m, p.threat_cost, p.cost) for p in want
+        ]

@@ -53,6 +53,7 @@ from companion.planner import (
     edge_threat_costs,
     k_best_paths,
     polyline_threat_cost,
+    prepare_goals,
 )
 from companion.trajectory import (
     BuildCache,
@@ -330,12 +331,12 @@ def vehicle_candidates(
     why: dict[str, Unreachable] = {} if reasons is None else reasons
     targets = [_target(mission, tid) for tid in target_ids]
     gaps = [float(np.hypot(*(np.asarray(t.position_m, dtype=float) - start_m))) for t in targets]
+    far = {t.id: t for t, gap in zip(targets, gaps, strict=True)
+           if gap > t.radar_radius_m + clearance}  # fmt: skip
+    prepare_goals(graph, [t.position_m for t in far.values()])  # their trees in one call
     cleared = {} if keep_out is None else _clear_paths(
-        graph, mission, start_m,
-        {t.id: t for t, gap in zip(targets, gaps, strict=True)
-         if gap > t.radar_radius_m + clearance},
-        k, keep_out, esc,
-    )  # fmt: skip
+        graph, mission, start_m, far, k, keep_out, esc
+    )
     for tid, t, gap in zip(target_ids, targets, gaps, strict=True):
         goal = np.asarray(t.position_m, dtype=float)
         if gap <= t.radar_radius_m + clearance:

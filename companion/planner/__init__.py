@@ -7,7 +7,13 @@ Units: ENU metres; ``alpha`` in m^4 (threat costs then in m); ``kappa`` in [0, 1
 
 from companion.planner.costs import edge_costs, edge_threat_costs, polyline_threat_cost
 from companion.planner.kbest import k_shortest_simple_paths
-from companion.planner.paths import CandidatePath, QueryGraph, k_best_paths, query_graph
+from companion.planner.paths import (
+    CandidatePath,
+    QueryGraph,
+    k_best_paths,
+    prepare_goals,
+    query_graph,
+)
 from companion.planner.voronoi import Region, ThreatGraph, build_threat_graph
 
 __all__ = [
@@ -21,5 +27,6 @@ __all__ = [
     "k_best_paths",
     "k_shortest_simple_paths",
     "polyline_threat_cost",
+    "prepare_goals",
     "query_graph",
 ]

@@ -29,12 +29,14 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from companion.planner.costs import edge_costs, edge_threat_costs
 from companion.planner.kbest import k_shortest_simple_paths, reverse_tree, search
 from companion.planner.voronoi import ThreatGraph
 
-__all__ = ["CandidatePath", "QueryGraph", "k_best_paths", "query_graph"]
+__all__ = ["CandidatePath", "QueryGraph", "k_best_paths", "prepare_goals", "query_graph"]
 
 FloatArray = NDArray[np.float64]
 
@@ -205,9 +207,82 @@ def _goal_side(graph: ThreatGraph, goal: FloatArray) -> _GoalSide:
     t = graph.n_nodes + 1
     cell = graph.cell_of(goal)
     vg = graph.cell_vertices(cell)
-    length, threat, cost = _segment_costs(graph, graph.nodes_m[vg], np.tile(goal, (vg.size, 1)))
+    joins = _finite(vg, *_segment_costs(graph, graph.nodes_m[vg], np.tile(goal, (vg.size, 1))))
+    vg, cost = joins[0], joins[3]
+    # Reverse graph: base (symmetric), an empty start row, the goal row = arcs into the goal.
+    indptr, indices, data = graph.csr
+    r_indptr = np.concatenate([indptr, [indptr[-1], indptr[-1] + vg.size]])
+    h, nxt = reverse_tree(r_indptr, np.concatenate([indices, vg]), np.concatenate([data, cost]), t)
+    return _remember(memo, key, _side_of(graph, cell, joins, h, nxt))
+
+
+def prepare_goals(graph: ThreatGraph, goals_m: ArrayLike) -> None:
+    """Memoise on ``graph`` the goal-side work of :func:`k_best_paths` for many goals at once:
+    their joins costed in one eq. (1) call, their trees in one Dijkstra call over the graph
+    with every goal added (a goal has arcs in only, so no tree passes through another goal).
+
+    The same memo entries, bit for bit, as the goals' first queries would make one at a time
+    (a vehicle's table asks for every open target); goals already memoised, non-finite, or
+    beyond half the memo's room are left to their queries.
+    """
+    memo = graph.query_memo
+    todo: dict[bytes, FloatArray] = {}
+    for goal in np.asarray(goals_m, dtype=float).reshape(-1, 2):
+        if np.all(np.isfinite(goal)) and goal.tobytes() not in memo:
+            todo.setdefault(goal.tobytes(), goal)
+    goals = list(todo.values())[: _MEMO_GOALS // 2]
+    if len(goals) < 2:
+        return
+    v = graph.n_nodes
+    cells = [graph.cell_of(goal) for goal in goals]
+    vgs = [graph.cell_vertices(cell) for cell in cells]
+    sizes = [vg.size for vg in vgs]
+    costed = _segment_costs(
+        graph, graph.nodes_m[np.concatenate(vgs)], np.repeat(np.array(goals), sizes, axis=0)
+    )
+    cuts = np.cumsum(sizes)[:-1]
+    joins = [
+        _finite(vg, *parts)
+        for vg, *parts in zip(vgs, *(np.split(x, cuts) for x in costed), strict=True)
+    ]
+    # One reverse graph: base, an empty start row, then goal i's row (its arcs in) as v + 1 + i
+    indptr, indices, data = graph.csr
+    r_indptr = np.concatenate([indptr, indptr[-1] + np.cumsum([0, *(j[0].size for j in joins)])])
+    r_indices = np.concatenate([indices, *(j[0] for j in joins)])
+    r_data = np.concatenate([data, *(j[3] for j in joins)])
+    n = v + 1 + len(goals)
+    dist, pred = dijkstra(
+        csr_matrix((r_data, r_indices, r_indptr), shape=(n, n)),
+        directed=True,
+        indices=v + 1 + np.arange(len(goals)),
+        return_predecessors=True,
+    )
+    for i, (goal, cell, j) in enumerate(zip(goals, cells, joins, strict=True)):
+        h = dist[i, : v + 2].tolist()
+        h[v + 1] = 0.0  # this goal's slot
+        nxt = np.where(pred[i, : v + 2] > v, v + 1, pred[i, : v + 2]).tolist()
+        nxt[v + 1] = -9999  # (the goal has no next hop)
+        _remember(memo, goal.tobytes(), _side_of(graph, cell, j, h, nxt))
+
+
+def _finite(
+    vg: NDArray[np.intp], length: FloatArray, threat: FloatArray, cost: FloatArray
+) -> tuple[NDArray[np.intp], FloatArray, FloatArray, FloatArray]:
+    """A goal's joins without those of infinite cost (a sample point exactly on a threat)."""
     ok = np.isfinite(cost)
-    vg, length, threat, cost = vg[ok], length[ok], threat[ok], cost[ok]
+    return vg[ok], length[ok], threat[ok], cost[ok]
+
+
+def _side_of(
+    graph: ThreatGraph,
+    cell: int,
+    joins: tuple[NDArray[np.intp], FloatArray, FloatArray, FloatArray],
+    h: list[float],
+    nxt: list[int],
+) -> _GoalSide:
+    """The goal side of a goal in ``cell`` with these joins and tree (see :class:`_GoalSide`)."""
+    vg, length, threat, cost = joins
+    t = graph.n_nodes + 1
     on_node = np.flatnonzero(length == 0.0)
     nbrs = [*graph.neighbours, (), ()]
     costs = [*graph.neighbour_costs, (), ()]
@@ -217,11 +292,7 @@ def _goal_side(graph: ThreatGraph, goal: FloatArray) -> _GoalSide:
         nbrs[w] = (*nbrs[w], t)
         costs[w] = (*costs[w], c)
         eids[w] = (*eids[w], e0 + j)
-    # Reverse graph: base (symmetric), an empty start row, the goal row = arcs into the goal.
-    indptr, indices, data = graph.csr
-    r_indptr = np.concatenate([indptr, [indptr[-1], indptr[-1] + vg.size]])
-    h, nxt = reverse_tree(r_indptr, np.concatenate([indices, vg]), np.concatenate([data, cost]), t)
-    side = _GoalSide(
+    return _GoalSide(
         cell=cell,
         pairs=np.stack([vg, np.full(vg.size, t)], axis=1).astype(np.intp),
         length=length,
@@ -234,6 +305,9 @@ def _goal_side(graph: ThreatGraph, goal: FloatArray) -> _GoalSide:
         h=h,
         nxt=nxt,
     )
+
+
+def _remember(memo: dict[bytes, object], key: bytes, side: _GoalSide) -> _GoalSide:
     if len(memo) >= _MEMO_GOALS:
         memo.pop(next(iter(memo)))
     memo[key] = side
