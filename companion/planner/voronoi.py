@@ -109,7 +109,8 @@ class ThreatGraph:
     csr: tuple[IntArray, IntArray, FloatArray] = field(repr=False)
     """``(indptr, indices, data)`` of the symmetric cost matrix (rows = ``neighbours``)."""
     query_memo: dict[bytes, Any] = field(default_factory=dict, repr=False)
-    """Per-goal work of :func:`companion.planner.k_best_paths` (its only mutable part)."""
+    """Per-goal (and per-start) work of :func:`companion.planner.k_best_paths` (its only
+    mutable part; at most 64 entries)."""
 
     @property
     def n_nodes(self) -> int:
