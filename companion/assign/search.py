@@ -45,8 +45,11 @@ monotone), attained at the top of a step. So:
 V' searches are depth first over the vehicles (fewest options first; one-target vehicles are
 placed up front without a bound of their own). An existence check tries a vehicle's targets
 lazily (teams already started, then by cap, then by margin) and computes a child's bound only
-when it is tried; a maximum is best-bound first. A team-count state (depth, counts) whose
-subtree has been searched in full is not searched again: its completions are the same.
+when it is tried; a maximum is best-bound first. A team-count state (vehicles placed,
+counts) whose subtree has been searched in full is not searched again: its completions are
+the same. Nor is one that an earlier existence check refuted with a floor as low and, for
+every vehicle, at least the options of this one (its completions include these): the
+bisection's checks at rising cuts share their work.
 With equal weights (the paper's V), V' depends only on the team sizes, so its possible
 values are the integer partitions of the active vehicles: a maximum steps through them from
 the root bound down, each screened by Hall-type counts (for every ``s``: teams of size
@@ -230,19 +233,16 @@ def _size_limits(parts: list[tuple[int, ...]]) -> tuple[int, int, int]:
 def _open_targets(counts: list[int], s_max: int, k_max: int) -> int:
     """Bit mask of the targets a vehicle may still join: a started team below ``s_max``,
     or any untouched target while fewer than ``k_max`` teams are started."""
+    started = [j for j, c in enumerate(counts) if c]  # a few of the targets
     open_mask = 0
-    untouched = 0
-    n_started = 0
-    bit = 1
-    for c in counts:
-        if c:
-            n_started += 1
-            if c < s_max:
-                open_mask |= bit
-        else:
-            untouched |= bit
-        bit <<= 1
-    return open_mask | untouched if n_started < k_max else open_mask
+    started_mask = 0
+    for j in started:
+        started_mask |= 1 << j
+        if counts[j] < s_max:
+            open_mask |= 1 << j
+    if len(started) < k_max:
+        open_mask |= ((1 << len(counts)) - 1) ^ started_mask  # the untouched targets
+    return open_mask
 
 
 def _teams_completable(counts: list[int], sizes: tuple[int, int, int],
@@ -256,32 +256,30 @@ def _teams_completable(counts: list[int], sizes: tuple[int, int, int],
     it misses places (``2^r`` sets of ``r <= 10`` such teams; beyond, augmenting paths).
     """
     s_min, s_max, k_max = sizes
-    n_started = 0
+    started = [j for j, c in enumerate(counts) if c]  # a few of the targets
+    n_started = len(started)
+    if n_started > k_max:
+        return False
     places = 0
     need: list[tuple[int, int]] = []
     open_mask = 0  # started teams below s_max (untouched targets added below)
-    untouched = 0
-    bit = 1
-    for j, c in enumerate(counts):
-        if c:
-            if c > s_max:
-                return False
-            n_started += 1
-            places += s_max - c
-            if c < s_max:
-                open_mask |= bit
+    started_mask = 0
+    for j in started:
+        c = counts[j]
+        if c > s_max:
+            return False
+        places += s_max - c
+        bit = 1 << j
+        started_mask |= bit
+        if c < s_max:
+            open_mask |= bit
             if c < s_min:
                 need.append((j, s_min - c))
-        else:
-            untouched |= bit
-        bit <<= 1
-    if n_started > k_max:
-        return False
     n_left = len(left)
     if places + (k_max - n_started) * s_max < n_left:
         return False  # not enough places
     if n_started < k_max:
-        open_mask |= untouched
+        open_mask |= ((1 << len(counts)) - 1) ^ started_mask  # the untouched targets
     for o in left:
         if not o & open_mask:
             return False  # a vehicle with every target closed
@@ -292,11 +290,18 @@ def _teams_completable(counts: list[int], sizes: tuple[int, int, int],
         return False
     if not need:
         return True
-    owners = [0] * len(need)
-    for v, o in enumerate(left):
-        for i, (j, _) in enumerate(need):
-            if o >> j & 1:
-                owners[i] |= 1 << v
+    owners = []
+    for j, d in need:
+        bit = 1 << j
+        own = 0
+        v = 1
+        for o in left:
+            if o & bit:
+                own |= v
+            v <<= 1
+        if own.bit_count() < d:
+            return False  # Hall's condition on this team alone (the commonest failure)
+        owners.append(own)
     if len(need) > 10:
         return _places_matched(owners, [d for _, d in need])
     union = [0] * (1 << len(need))
@@ -365,6 +370,9 @@ class _Decomposed:
         self.uniform = all(w == 1.0 for w in weights)
         self.levels = self._levels()
         self.nodes = 0
+        # per existence check so far: (its options as target masks, its floor, the states
+        # it refuted); see _vprime_dfs
+        self.refuted_by: list[tuple[list[int], float, set[tuple[int, ...]]]] = []
 
     def _levels(self) -> list[tuple[float, list[tuple[int, ...]]]] | None:
         """Every value V' can take, descending, with its team sizes; None unless all
@@ -372,16 +380,21 @@ class _Decomposed:
 
         V' then depends only on the team sizes, an integer partition of the active vehicles
         into at most N teams, and :func:`_v_prime` gives the same float for every assignment
-        with the same sizes.
+        with the same sizes: the team count (its sum of weights 1.0, exact) times the
+        utilities multiplied largest team first (a partition lists its parts so), computed
+        here as it does without its dict and sorts.
         """
         n_active = len(self.active)
         if any(w != 1.0 for w in self.weights) or n_active > _MAX_LEVEL_VEHICLES:
             return None
+        utilities = self.utilities
         values: dict[float, list[tuple[int, ...]]] = {}
         for part in integer_partitions(n_active):
             if len(part) <= self.n_targets:
-                v = _v_prime(dict(enumerate(part)), self.weights, self.utilities)
-                values.setdefault(v, []).append(part)
+                prod = 1.0
+                for m in part:
+                    prod *= utilities[m]
+                values.setdefault(float(len(part)) * prod, []).append(part)
         return sorted(values.items(), reverse=True)
 
     def _passing_parts(self, opts: list[tuple[int, ...]], floor: float, ceiling: float,
@@ -607,13 +620,20 @@ class _Decomposed:
         child's bound only when it is tried. Otherwise keep in ``best`` the largest V' found
         (children best bound first; subtrees that cannot beat ``_upper(best)`` are pruned).
         A state (vehicles placed, team counts) whose subtree was searched in full is not
-        searched again (its completions are the same). Forced moves (one-target vehicles)
-        are made first, without a bound of their own (the caller's root bound includes them).
+        searched again (its completions are the same); with ``first``, neither is one refuted
+        by an earlier such search (``self.refuted_by``) on at least these options per vehicle
+        with a floor as low. Forced moves (one-target vehicles) are made first, without a
+        bound of their own (the caller's root bound includes them).
         ``sizes = (s_min, s_max, k_max)``: every team of a solution has ``s_min..s_max``
         vehicles and there are at most ``k_max`` teams (the profiles that can reach
-        ``floor``); a child is then also cut when a team is too large, there are too many
-        teams, or the vehicles left cannot bring every started team to ``s_min`` (a
-        bipartite matching of the missing places to distinct vehicles).
+        ``floor``, equal weights: V' is a function of the team sizes); a child is then cut
+        when a team is too large, there are too many teams, or the vehicles left cannot bring
+        every started team to ``s_min`` (a bipartite matching of the missing places to
+        distinct vehicles), and no V' bound is computed: the caps' bound then prunes almost
+        nothing these counts do not (3571 nodes against 3588 on a 20 x 30 mission) at twice
+        their cost. Which leaf is found first does not depend on the cuts (they remove only
+        subtrees without a solution; the order of the children is the state's), so neither
+        does the assignment.
         """
         counts = [0] * self.n_targets
         avail = [0] * self.n_targets
@@ -636,10 +656,20 @@ class _Decomposed:
             if value >= floor and (best[1] is None or value > _upper(best[0])):
                 best[0], best[1] = value, list(assigned)
             return best[1] if first else None
-        refuted: set[tuple[int, ...]] = set()
         rows = self.rows
         used = [False] * len(opts)
         masks = [_target_mask(o) for o in opts]
+        refuted: set[tuple[int, ...]] = set()
+        # an existence check's refuted states are refuted for every later check on fewer
+        # options (per vehicle) with a floor as high: its completions are among theirs
+        known: set[tuple[int, ...]] = set().union(*(
+            r for m, f, r in self.refuted_by
+            if f <= floor and all(not a & ~b for a, b in zip(masks, m, strict=True))
+        )) if first else set()
+        forced = 0  # the key's mask names every vehicle placed, the forced ones too
+        for k, o in enumerate(opts):
+            if len(o) == 1:
+                forced |= 1 << k
 
         def evaluate(depth: int, left: list[int]) -> float:
             """A child's bound (``left``: the target masks of the vehicles still free)."""
@@ -647,13 +677,11 @@ class _Decomposed:
             if depth == k_all - 1:
                 return _v_prime({j: c for j, c in enumerate(counts) if c},
                                 self.weights, self.utilities)
+            if sizes is not None:  # the team sizes decide (see the docstring)
+                return floor if _teams_completable(counts, sizes, left) else -math.inf
             # an existence check only compares the bound with the floor
-            bound = self._vprime_bound(counts, avail, k_all - depth - 1,
-                                       floor if first else math.inf)
-            if sizes is not None and bound >= floor and not _teams_completable(
-                    counts, sizes, left):
-                return -math.inf
-            return bound
+            return self._vprime_bound(counts, avail, k_all - depth - 1,
+                                      floor if first else math.inf)
 
         def pick() -> int:
             """Fewest options first; with team sizes known, fewest still open (a target is
@@ -695,7 +723,7 @@ class _Decomposed:
                 assigned[k] = t
                 if first:
                     key = None if leaf else (mask, *counts)
-                    if key is None or key not in refuted:
+                    if key is None or not (key in refuted or key in known):
                         value = evaluate(depth, left)
                         if value < floor:
                             key = None
@@ -709,7 +737,8 @@ class _Decomposed:
                         done = first
                     elif key is not None and key not in refuted:
                         done = dfs(depth + 1, mask)
-                        refuted.add(key)
+                        if not done:
+                            refuted.add(key)
                 counts[t] -= 1
                 assigned[k] = -1
                 if done:
@@ -719,7 +748,9 @@ class _Decomposed:
             used[k] = False
             return done
 
-        dfs(0, 0)
+        dfs(0, forced)
+        if first:
+            self.refuted_by.append((masks, floor, refuted))
         return best[1] if first else None
 
     # -- stage 2: the lexicographically smallest assignment of the top class ---------------

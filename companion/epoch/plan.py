@@ -24,6 +24,7 @@ caller adds the epoch start to get mission time.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -41,6 +42,7 @@ from companion.assign import (
 from companion.geometry import (
     compass_deg_to_heading_rad,
     truncate_all_at_circle,
+    truncate_all_at_circles,
 )
 from companion.intercept import CoordinationFunction, NoCommonTOT, TeamTOT, plan_team
 from companion.mission import Mission, Target, Uav
@@ -48,8 +50,10 @@ from companion.planner import (
     CandidatePath,
     ThreatGraph,
     build_threat_graph,
+    edge_threat_costs,
     k_best_paths,
     polyline_threat_cost,
+    prepare_goals,
 )
 from companion.trajectory import (
     BuildCache,
@@ -326,10 +330,16 @@ def vehicle_candidates(
         esc = escape_from(mission, start, graph.threats_m, lethal_radius_m, radius)
     out: dict[str, list[CandidatePath]] = {}
     why: dict[str, Unreachable] = {} if reasons is None else reasons
-    for tid in target_ids:
-        t = _target(mission, tid)
+    targets = [_target(mission, tid) for tid in target_ids]
+    gaps = [float(np.hypot(*(np.asarray(t.position_m, dtype=float) - start_m))) for t in targets]
+    far = {t.id: t for t, gap in zip(targets, gaps, strict=True)
+           if gap > t.radar_radius_m + clearance}  # fmt: skip
+    prepare_goals(graph, [t.position_m for t in far.values()])  # their trees in one call
+    cleared = {} if keep_out is None else _clear_paths(
+        graph, mission, start_m, far, k, keep_out, esc
+    )
+    for tid, t, gap in zip(target_ids, targets, gaps, strict=True):
         goal = np.asarray(t.position_m, dtype=float)
-        gap = float(np.hypot(*(goal - start_m)))
         if gap <= t.radar_radius_m + clearance:
             out[tid] = []
             why[tid] = Unreachable(
@@ -342,9 +352,7 @@ def vehicle_candidates(
         if keep_out is None:
             out[tid] = k_best_paths(graph, start_m, goal, k)
         else:
-            out[tid], blocked = _clear_paths(
-                graph, mission, start_m, t, k, keep_out, esc
-            )
+            out[tid], blocked = cleared[tid]
             if not out[tid] and blocked is not None:
                 (j, n), margin = blocked, mission.planner.lethal_margin_m
                 why[tid] = Unreachable(
@@ -363,23 +371,69 @@ def _clear_paths(
     graph: ThreatGraph,
     mission: Mission,
     start_m: np.ndarray,
-    target: Target,
+    targets: Mapping[str, Target],
     k: int,
     keep_out: np.ndarray,
     esc: Escape | None,
-) -> tuple[list[CandidatePath], tuple[int, int] | None]:
-    """Up to ``k`` of the ``k + max(5, k // 2)`` best paths clear of the keep-outs up to the
-    radar boundary, and, when there are none, (the threat whose keep-out the most paths
-    cross, the number of paths searched)."""
-    goal = np.asarray(target.position_m, dtype=float)
+) -> dict[str, tuple[list[CandidatePath], tuple[int, int] | None]]:
+    """Per target, up to ``k`` of the ``k + max(5, k // 2)`` best paths clear of the
+    keep-outs up to the radar boundary, and, when there are none, (the threat whose keep-out
+    the most paths cross, the number of paths searched).
+
+    The ``k + 1`` best are searched first: when the ``k`` cheapest of them are clear and
+    cost less than the last by more than rounding (:func:`_decided`), they are the answer
+    (every target of the 20 x 30 random missions); the other targets are searched again in
+    full. The legs of every target's cut paths are checked at once (:func:`_clear_of`)."""
+    n = k + max(5, k // 2)
     origin = start_m if esc is None else esc.waypoints_m[-1]
-    paths = k_best_paths(graph, origin, goal, k + max(5, k // 2))
-    if esc is not None:
-        paths = [_after_escape(esc, p, graph.kappa) for p in paths]
-    if not paths:
-        return [], None
+    few = {t: k_best_paths(graph, origin, _xy(x), min(n, k + 1)) for t, x in targets.items()}
+    out = _clear_of(graph, targets, few, k, keep_out, esc)
+    again = {t: x for t, x in targets.items() if not _decided(few[t], out[t][2], k)}
+    if again:
+        full = {t: k_best_paths(graph, origin, _xy(x), n) for t, x in again.items()}
+        out.update(_clear_of(graph, again, full, k, keep_out, esc))
+    return {t: out[t][:2] for t in targets}
+
+
+def _decided(paths: list[CandidatePath], clear: list[int], k: int) -> bool:
+    """Whether ``k + 1`` best paths give the same clear paths as more would: all the graph
+    has, or their ``k`` cheapest are clear (``clear``: the indices kept) and the last costs
+    more by over ``2e-9`` (the paths come in the order of the search's keys, re-sorted on
+    their re-summed costs; each is within rounding of its key and later keys are no lower,
+    so no later path costs less than the last one here, less rounding)."""
+    if len(paths) <= k:
+        return True
+    return (
+        k >= 1
+        and clear == list(range(k))
+        and paths[k].cost - paths[k - 1].cost > 2e-9 * abs(paths[k].cost)
+    )
+
+
+def _clear_of(
+    graph: ThreatGraph,
+    targets: Mapping[str, Target],
+    found: Mapping[str, list[CandidatePath]],
+    k: int,
+    keep_out: np.ndarray,
+    esc: Escape | None,
+) -> dict[str, tuple[list[CandidatePath], tuple[int, int] | None, list[int]]]:
+    """:func:`_clear_paths` of the paths ``found`` per target (from the escape's end), and the
+    indices of those kept; every target's cut paths checked in one ``(legs, threats)``
+    array."""
+    escaped = {
+        t: [_after_escape(esc, p, graph.kappa) for p in ps] if esc is not None else ps
+        for t, ps in found.items()
+    }
+    circle = [x for t, x in targets.items() for _ in escaped[t]]  # each path's target
+    cuts = truncate_all_at_circles(
+        [p.waypoints_m for t in targets for p in escaped[t]],
+        np.array([x.position_m for x in circle], dtype=float).reshape(-1, 2),
+        np.array([x.radar_radius_m for x in circle], dtype=float),
+    )
+    if not cuts:
+        return {t: ([], None, []) for t in targets}
     exempt = 0 if esc is None else len(esc.circles)
-    cuts = truncate_all_at_circle([p.waypoints_m for p in paths], goal, target.radar_radius_m)
     # every cut path's legs at once: (legs of all paths, threats)
     a = np.vstack([w[:-1] if len(w) > 1 else w for w in cuts])
     b = np.vstack([w[1:] if len(w) > 1 else w for w in cuts])
@@ -391,22 +445,40 @@ def _clear_paths(
         rows = rows[rows < first[1:]]
         bad[np.ix_(rows, np.array(esc.circles[i], dtype=int))] = False
     per_path = np.logical_or.reduceat(bad, first[:-1], axis=0)  # (paths, threats)
-    clear = np.flatnonzero(~per_path.any(axis=1))
-    safe = [paths[int(i)] for i in clear[:k]]
-    if safe:
-        return safe, None
-    return safe, (int(np.argmax(per_path.sum(axis=0))), len(paths))
+    out: dict[str, tuple[list[CandidatePath], tuple[int, int] | None, list[int]]] = {}
+    lo = 0
+    for t in targets:
+        paths = escaped[t]
+        if not paths:
+            out[t] = ([], None, [])
+            continue
+        mine = per_path[lo : lo + len(paths)]
+        lo += len(paths)
+        kept = np.flatnonzero(~mine.any(axis=1))[:k].tolist()
+        safe = [paths[i] for i in kept]
+        blocked = None if safe else (int(np.argmax(mine.sum(axis=0))), len(paths))
+        out[t] = (safe, blocked, kept)
+    return out
+
+
+def _xy(target: Target) -> np.ndarray:
+    return np.asarray(target.position_m, dtype=float)
 
 
 def _segment_clearance(a: np.ndarray, b: np.ndarray, points_m: np.ndarray) -> np.ndarray:
-    """Distance (m) from each of ``P`` points to each segment ``a[i] b[i]``: ``(S, P)``."""
+    """Distance (m) from each of ``P`` points to each segment ``a[i] b[i]``: ``(S, P)``.
+
+    East and north are kept apart (two ``(S, P)`` arrays, no ``(S, P, 2)`` einsum): the same
+    products and sums in the same order, a third of the time on a table's 3000 legs."""
     q = np.asarray(points_m, dtype=float).reshape(-1, 2)
-    d = b - a
-    dd = np.einsum("ij,ij->i", d, d)
-    rel = q[None, :, :] - a[:, None, :]  # (S, P, 2)
-    s = np.clip(np.einsum("spk,sk->sp", rel, d) / np.where(dd > 0, dd, 1.0)[:, None], 0.0, 1.0)
-    gap = rel - s[..., None] * d[:, None, :]
-    return np.sqrt(np.einsum("spk,spk->sp", gap, gap))
+    de, dn = (b[:, 0] - a[:, 0])[:, None], (b[:, 1] - a[:, 1])[:, None]
+    dd = de * de + dn * dn
+    re = q[None, :, 0] - a[:, 0, None]  # (S, P)
+    rn = q[None, :, 1] - a[:, 1, None]
+    s = np.clip((re * de + rn * dn) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
+    re -= s * de
+    rn -= s * dn
+    return np.sqrt(re * re + rn * rn)
 
 
 def _leg_clearance(waypoints_m: np.ndarray, points_m: np.ndarray) -> np.ndarray:
@@ -468,8 +540,25 @@ def boundary_candidates(
     if any(steep):  # a grazing entry leaves no margin for tracking: the vehicle may miss it
         cut = tuple(w for w, ok in zip(cut, steep, strict=True) if ok)
     lengths = np.array([float(np.hypot(*np.diff(w, axis=0).T).sum()) for w in cut])
-    threat = np.array([polyline_threat_cost(w, threats_m, mission.planner.alpha) for w in cut])
+    threat = _polyline_threat_costs(cut, threats_m, mission.planner.alpha)
     return BoundaryCandidates(cut, lengths.reshape(-1), threat.reshape(-1))
+
+
+def _polyline_threat_costs(
+    polylines: Sequence[np.ndarray], threats_m: np.ndarray, alpha: float
+) -> np.ndarray:
+    """:func:`~companion.planner.polyline_threat_cost` of each polyline, bit for bit: eq. (1)
+    of all their legs in one call (a leg's cost does not depend on the others), then each
+    polyline's legs summed as that function sums them."""
+    legs = [len(w) - 1 if len(w) > 1 else 0 for w in polylines]
+    if not sum(legs):
+        return np.zeros(len(polylines))
+    a = np.vstack([w[:-1] for w, n in zip(polylines, legs, strict=True) if n])
+    b = np.vstack([w[1:] for w, n in zip(polylines, legs, strict=True) if n])
+    cost = edge_threat_costs(a, b, threats_m, alpha)
+    ends = np.cumsum([0, *legs]).tolist()
+    return np.array([float(cost[lo:hi].sum()) if hi > lo else 0.0
+                     for lo, hi in itertools.pairwise(ends)])
 
 
 #: Boundary candidates must enter the radar circle at least this steeply (sine of the angle
@@ -673,28 +762,34 @@ def flies_clear(
     check's; only inside that band are the samples taken.
 
     ``exempt`` names threats whose keep-out the start lies in (:func:`escape_from`): their
-    check begins where the track first leaves their circle.
+    check begins where the track first leaves their circle. Each threat is decided on its own
+    (the samples' answer is the "or" of the threats'), so only the exempt threats and those
+    inside the band are sampled, and only against those.
     """
     if keep_out_m is None or not len(keep_out_m):
         return True
     threats = np.asarray(threats_m, dtype=float).reshape(-1, 2)
     keep = np.asarray(keep_out_m, dtype=float)
-    if exempt:
-        return _flies_clear_sampled(traj, threats, keep, speed_max_mps, exempt)
     v_fast = max(traj.speed_mps, traj.ramp.v0_mps if traj.ramp is not None else 0.0)
     step_m = 25.0 * v_fast / speed_max_mps
     band = traj.max_curvature_1pm * step_m * step_m / 8.0 + 1e-6
     lo, hi = traj.track_box_m  # threats further from it than their keep-out are clear
     outside = np.hypot(*np.maximum(np.maximum(lo - threats, threats - hi), 0.0).T)
-    near = np.flatnonzero(outside <= keep + band)
-    if not near.size:
+    sampled = np.zeros(len(threats), dtype=bool)
+    sampled[list(exempt)] = True  # a track that starts inside a circle is sampled for it
+    near = np.flatnonzero((outside <= keep + band) & ~sampled)
+    if near.size:
+        exact = traj.clearance_m(threats[near])
+        if np.any(exact + band <= keep[near]):
+            return False
+        sampled[near[exact - band <= keep[near]]] = True
+    cols = np.flatnonzero(sampled)
+    if not cols.size:
         return True
-    exact = traj.clearance_m(threats[near])
-    if np.all(exact - band > keep[near]):
-        return True
-    if np.any(exact + band <= keep[near]):
-        return False
-    return _flies_clear_sampled(traj, threats, keep, speed_max_mps, ())
+    where = {int(j): i for i, j in enumerate(cols)}
+    return _flies_clear_sampled(
+        traj, threats[cols], keep[cols], speed_max_mps, tuple(where[int(j)] for j in exempt)
+    )
 
 
 def _flies_clear_sampled(
