@@ -212,6 +212,11 @@ class Mission(_Strict, frozen=True, forbid_unknown_fields=True, kw_only=True):
         """Known threats' lethal radii, aligned with :meth:`threats_m`."""
         return np.array([t.lethal_radius_m for t in self.threats], dtype=float)
 
+    def keep_out_radii_m(self) -> np.ndarray:
+        """Known threats' hard keep-outs (lethal radius + ``planner.lethal_margin_m``), aligned
+        with :meth:`threats_m`."""
+        return self.lethal_radii_m() + self.planner.lethal_margin_m
+
     def threat_ids(self) -> list[str]:
         return [t.id or f"threat{i}" for i, t in enumerate(self.threats)]
 

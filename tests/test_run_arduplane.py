@@ -152,7 +152,7 @@ def test_a_takeoff_run_into_a_keep_out_is_turned_to_the_nearest_clear_heading() 
     # small_plane.toml: home is 412 m from the threat at (400, 100), whose keep-out is 380 m;
     # uav1 stands on heading 80 and uav2 on 100, both into it
     mission = load_mission(ROOT / "missions" / "small_plane.toml")
-    keep_out = mission.lethal_radii_m() + mission.planner.lethal_margin_m
+    keep_out = mission.keep_out_radii_m()
     for u in mission.uavs:
         before = run_clearance_m((0.0, 0.0), u.heading_deg, TAKEOFF_RUN_M,
                                  mission.threats_m(), keep_out)
@@ -294,3 +294,23 @@ def test_the_clock_reading_the_runner_compares_is_the_least_delayed_sample() -> 
     reading = clock.least_delayed()
     assert reading is not None and reading[0] < 10.9
     assert reading[1] - reading[0] == pytest.approx(-10.0, abs=1e-9)  # on the true line
+
+
+def test_a_fly_on_the_ground_facing_a_keep_out_warns_with_a_clear_heading(caplog) -> None:
+    from types import SimpleNamespace
+
+    from companion.vehicle.agent import Agent
+
+    agent = Agent.__new__(Agent)  # only the check: no link, no team
+    agent.mission, agent.me = load_mission(ROOT / "missions" / "small_plane.toml"), "uav1"
+    events: list[tuple[str, dict[str, Any]]] = []
+    agent._event = lambda kind, **f: events.append((kind, f))  # type: ignore[method-assign]
+    facing = SimpleNamespace(heading_rad=math.radians(90.0 - 80.0), east_m=0.0, north_m=0.0)
+    with caplog.at_level("WARNING"):
+        agent._check_takeoff_run(facing)
+    assert events == [("takeoff_run", {"heading_deg": 80.0, "threat": "threat3",
+                                       "clear_heading_deg": 145.0})]
+    assert "threat3's keep-out" in caplog.text and "clear heading: 145 deg" in caplog.text
+    away = SimpleNamespace(heading_rad=math.radians(90.0 - 145.0), east_m=0.0, north_m=0.0)
+    agent._check_takeoff_run(away)
+    assert len(events) == 1

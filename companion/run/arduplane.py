@@ -120,7 +120,7 @@ def takeoff_heading_deg(mission: Mission, uav_id: str, run_m: float = TAKEOFF_RU
     vehicle's heading (the first plan then leads out of it).
     """
     heading = mission.uav(uav_id).heading_deg
-    keep_out = mission.lethal_radii_m() + mission.planner.lethal_margin_m
+    keep_out = mission.keep_out_radii_m()
     clear = clear_heading_deg((0.0, 0.0), heading, run_m, mission.threats_m(), keep_out)
     return heading if clear is None else clear
 

@@ -266,7 +266,7 @@ class Agent:
         the vehicle stands on, would run into a known threat's keep-out before the companion
         steers: the take-off is the autopilot's, so all the companion can do is say so."""
         heading = heading_rad_to_compass_deg(state.heading_rad)
-        keep_out = self.mission.lethal_radii_m() + self.mission.planner.lethal_margin_m
+        keep_out = self.mission.keep_out_radii_m()
         gap = run_clearance_m((state.east_m, state.north_m), heading, TAKEOFF_RUN_M,
                               self.mission.threats_m(), keep_out)[0]
         if len(gap) and gap.min() <= 0.0:
