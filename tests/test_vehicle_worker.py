@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -97,6 +98,38 @@ def test_a_worker_that_died_is_replaced_by_the_next_call(case: Mission) -> None:
         except PlanningError:  # seen dead during the call: that call failed, the next works
             assert w.assignment({}).assigned == {}
         assert w.pid != first and w.restarts == 1
+
+
+def test_a_worker_that_does_not_leave_when_asked_is_killed_and_close_returns(
+    case: Mission,
+) -> None:
+    # a worker starved of CPU does not answer the request to leave in time; closing the
+    # planner at the end of a flight must still return (it once raised TimeoutExpired and
+    # turned a complete flight's exit code into 1)
+    w = PlanningWorker(case).start()
+    pid = w.pid
+    assert pid is not None
+    os.kill(pid, signal.SIGSTOP)
+    w.close()
+    assert w.pid is None
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
+
+
+def test_closing_never_raises_when_the_killed_worker_is_slow_to_go(
+    case: Mission, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    w = PlanningWorker(case).start()
+    proc = w._proc  # noqa: SLF001 - its waits made to time out, as on a starved host
+    assert proc is not None
+    real_wait = proc.wait
+
+    def timed_out(timeout: float | None = None) -> int:
+        raise subprocess.TimeoutExpired(proc.args, timeout or 0.0)
+
+    monkeypatch.setattr(proc, "wait", timed_out)
+    w.close()  # asked to leave, killed, and still not reaped: logged, not raised
+    assert real_wait(timeout=10.0) == -signal.SIGKILL
 
 
 def test_an_unknown_stage_is_refused(worker) -> None:

@@ -162,7 +162,10 @@ class PlanningWorker:
                 proc.wait(timeout=2.0)
             except subprocess.TimeoutExpired:
                 proc.kill()
-                proc.wait(timeout=2.0)
+                try:  # a starved low-priority worker can take seconds even to die
+                    proc.wait(timeout=5.0)
+                except subprocess.TimeoutExpired:  # never a reason to fail a flight's end
+                    log.warning("planning worker %d not gone 5 s after SIGKILL", proc.pid)
 
     # -- calls ----------------------------------------------------------------------------
     def _call(self, stage: str, *args: Any, **kwargs: Any) -> Any:
