@@ -140,9 +140,12 @@ def test_a_wrong_password_is_refused_even_with_a_valid_certificate(
     peers, router = secured["peers"], secured["router"]
     assert peers["bad_password"]["code"] == 3 and not peers["bad_password"]["opened"]
     refused = [r for r in router["refused"] if r["kind"] == "password"]
-    # attributed to the TLS link accepted last before it (Zenoh's line names none): among
-    # clients connecting at once, the bad password's is one of them
-    assert any(r["common_name"] == "uav1" for r in refused), router
+    # attributed to the TLS link accepted last before it (Zenoh's line names none): the bad
+    # password's own (uav1's certificate) or, on a busy host where another client's TLS link
+    # was accepted in between, that one's (CI: uav2): always a link the router accepted
+    assert refused, router
+    accepted = {a["common_name"] for a in router["accepted"]}
+    assert all(r["common_name"] in accepted for r in refused), router
 
 
 def test_no_message_of_a_refused_client_reaches_the_team(secured: dict[str, Any]) -> None:
