@@ -142,7 +142,7 @@ def test_a_wrong_password_is_refused_even_with_a_valid_certificate(
     refused = [r for r in router["refused"] if r["kind"] == "password"]
     # attributed to the TLS link accepted last before it (Zenoh's line names none): the bad
     # password's own (uav1's certificate) or, on a busy host where another client's TLS link
-    # was accepted in between, that one's (CI: uav2): always a link the router accepted
+    # was accepted in between, that one's: always a link the router accepted
     assert refused, router
     accepted = {a["common_name"] for a in router["accepted"]}
     assert all(r["common_name"] in accepted for r in refused), router
