@@ -233,13 +233,12 @@ def run_clearance_m(
     scalar or ``(H,)``); entry ``[h, i]`` is the distance from circle ``i``'s centre to run
     ``h`` minus its radius ``radii_m[i]``.
     """
-    h = np.atleast_1d(np.asarray(compass_deg, dtype=float))
+    h = np.radians(np.atleast_1d(np.asarray(compass_deg, dtype=float)))
     o = np.asarray(origin_m, dtype=float).reshape(2)
-    c = np.asarray(centers_m, dtype=float).reshape(-1, 2) - o  # (N, 2) from the origin
-    u = np.column_stack([np.sin(np.radians(h)), np.cos(np.radians(h))])  # (H, 2) east, north
-    s = np.clip(c @ u.T, 0.0, run_m).T  # (H, N): along-run distance of the closest point
-    gap = c[None, :, :] - s[..., None] * u[:, None, :]
-    return np.hypot(gap[..., 0], gap[..., 1]) - np.asarray(radii_m, dtype=float).reshape(1, -1)
+    ends = o + run_m * np.column_stack([np.sin(h), np.cos(h)])  # (H, 2) east, north
+    c = np.asarray(centers_m, dtype=float).reshape(-1, 2)
+    gaps = [polyline_clearance(np.stack([o, end]), c) for end in ends]
+    return np.array(gaps).reshape(len(ends), len(c)) - np.asarray(radii_m, dtype=float)
 
 
 def clear_heading_deg(
