@@ -210,3 +210,11 @@ def test_a_mission_faster_than_the_autopilot_allows_exits_2_naming_both_speeds(
         assert sitl.autopilots[0].mode_name() != "OFFBOARD"  # never handed over
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "mission uav1 speed_max_mps 170 > autopilot FW_AIRSPD_MAX 150" in proc.stderr
+
+
+@pytest.mark.parametrize("option", ["--telemetry-max-host-hz", "--setpoint-max-host-hz"])
+def test_a_negative_host_rate_cap_exits_2_naming_the_option(option: str) -> None:
+    proc = companion("fly", str(MISSIONS / "case_study.toml"), "--uav", "uav1",
+                     "--mavlink", "udpout:127.0.0.1:9", "--solo", option, "-1", timeout=60)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert f"{option} = -1.0: must be >= 0" in proc.stderr

@@ -24,6 +24,7 @@ from companion.cli import main as cli_main
 from companion.log import recording_entities, uav_path, verify_recording
 from companion.mission import load_mission
 from companion.run.runner import (
+    TEAM_TELEMETRY_HOST_HZ,
     RunConfig,
     fly_argv,
     free_tcp_ports,
@@ -263,6 +264,19 @@ def test_fly_argv_carries_the_contracted_options() -> None:
         "--speedup",
         "20",
     ]
+
+
+def test_a_large_team_on_one_host_shares_its_telemetry_budget() -> None:
+    """Up to 8 vehicles keep the link's own cap; 20 share TEAM_TELEMETRY_HOST_HZ (10 each)."""
+    config = RunConfig(mission_path=CASE, out_dir=Path("o"), speedup=4.0)
+    url = "udpout:127.0.0.1:14570"
+    small = fly_argv(["fly"], config, "uav1", url, 7000, list(range(7001, 7008)), "R")
+    assert "--telemetry-max-host-hz" not in small
+    big = fly_argv(["fly"], config, "uav1", url, 7000, list(range(7001, 7020)), "R",
+                   extra=["--sysid", "1"])
+    i = big.index("--telemetry-max-host-hz")
+    assert float(big[i + 1]) == TEAM_TELEMETRY_HOST_HZ / 20 == 10.0
+    assert big[-2:] == ["--sysid", "1"]
 
 
 def test_a_lone_vehicle_flies_solo_without_zenoh_options() -> None:

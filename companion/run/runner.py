@@ -54,7 +54,9 @@ What it does, in order:
    --speedup S`` per vehicle: free loopback ports, a full mesh of Zenoh peers (one
    ``--zenoh-connect`` per other vehicle, and one to the sensor's ``P_s``), one rerun
    recording id shared by all; a mission of one vehicle runs it with ``--solo`` (with the
-   Zenoh options only to reach the sensor, when there is one);
+   Zenoh options only to reach the sensor, when there is one). The flies share this host's
+   CPU: a team of more than 8 also gets ``--telemetry-max-host-hz`` (its share of
+   ``TEAM_TELEMETRY_HOST_HZ`` pose messages per host second, :func:`telemetry_cap_hz`);
 4. shows progress (sim time, vehicles alive, targets done) from the files
    ``DIR/vehicles/<uav>.status.json`` the fly processes rewrite about once a second;
 5. waits until every fly process has exited, or one of its processes crashed (a non-zero
@@ -111,7 +113,7 @@ from rich.table import Table
 from rich.text import Text
 
 from companion.files import write_json_atomic
-from companion.link import LinkError
+from companion.link import LinkConfig, LinkError
 from companion.log import MissionLog, RecordingError, merge_recordings, rerun_cli, verify_recording
 from companion.mission import Mission, load_mission
 from companion.run import arduplane, netns
@@ -574,6 +576,27 @@ def _python_cli(config: RunConfig) -> list[str]:
     return [sys.executable, "-m", "companion.cli", "--log-level", config.log_level]
 
 
+TEAM_TELEMETRY_HOST_HZ = 200.0
+"""Pose messages (GLOBAL_POSITION_INT and ATTITUDE each) per host second that the flies of a
+team on one host ask of their autopilots between them. Decoding the telemetry is most of a
+fly's CPU after the setpoint stream: at speed-up 4, 25 poses per host second cost a fly 1.8 %
+of a core and 10 cost 0.7 %, with the same spreads and cross-track (``tools/bench_companion.py
+flight --fly-arg=--telemetry-max-host-hz=10``); for a team of 20 that is 0.2 core more for
+planning."""
+
+
+def telemetry_cap_hz(n_vehicles: int) -> float:
+    """Each fly's cap on pose messages per host second when ``n_vehicles`` share this host:
+    the link's own cap, or its share of :data:`TEAM_TELEMETRY_HOST_HZ` when that is less.
+
+    Examples
+    --------
+    >>> telemetry_cap_hz(5), telemetry_cap_hz(20)
+    (25.0, 10.0)
+    """
+    return min(LinkConfig.telemetry_max_host_hz, TEAM_TELEMETRY_HOST_HZ / max(n_vehicles, 1))
+
+
 def fly_argv(
     prefix: Sequence[str],
     config: RunConfig,
@@ -590,6 +613,8 @@ def fly_argv(
     """The command line of one vehicle's ``companion fly`` (``--solo`` when it has no peer).
 
     ``extra`` is appended (``--sysid N --clock-offset-s S`` for an ArduPlane instance).
+    A team of more than 8 (``peer_ports`` and this one) gets ``--telemetry-max-host-hz``, its
+    share of this host's (:func:`telemetry_cap_hz`).
     ``zenoh`` replaces the loopback mesh's Zenoh options (``--netns``: a client of the
     router; ``peer_ports`` then only says whether the vehicle has a team).
 
@@ -613,9 +638,11 @@ def fly_argv(
         recording_id,
         "--speedup",
         format(config.speedup, "g"),
-        *extra,
     ]
-    return argv
+    cap = telemetry_cap_hz(len(peer_ports) + 1)
+    if cap < LinkConfig.telemetry_max_host_hz:
+        argv += ["--telemetry-max-host-hz", format(cap, "g")]
+    return argv + list(extra)
 
 
 def sensor_argv(

@@ -117,6 +117,14 @@ def register(sub: Any) -> None:
         help="most position/attitude messages per host second (0: unbounded)",
     )
     p.add_argument(
+        "--setpoint-max-host-hz",
+        type=float,
+        default=LinkConfig.stamped_max_host_hz,
+        metavar="H",
+        help="most stamped (PX4 / generic) setpoints per host second, never fewer than "
+        f"{LinkConfig.stamped_min_hz:g} per autopilot second (0: unbounded)",
+    )
+    p.add_argument(
         "--clock-offset-s",
         type=float,
         default=0.0,
@@ -133,11 +141,11 @@ def _finite_offset(offset_s: float) -> float:
     return float(offset_s)
 
 
-def _host_rate_cap(hz: float) -> float:
+def _host_rate_cap(hz: float, option: str) -> float:
     if hz == 0.0:
         return math.inf
     if not hz > 0.0:
-        raise MissionError("(command line)", "--telemetry-max-host-hz", hz, "must be >= 0")
+        raise MissionError("(command line)", option, hz, "must be >= 0")
     return float(hz)
 
 
@@ -264,7 +272,10 @@ def run(args: argparse.Namespace) -> int:
         signing_key=key,
         config=LinkConfig(
             rate_hz=mission.link.setpoint_rate_hz,
-            telemetry_max_host_hz=_host_rate_cap(args.telemetry_max_host_hz),
+            telemetry_max_host_hz=_host_rate_cap(args.telemetry_max_host_hz,
+                                                 "--telemetry-max-host-hz"),
+            stamped_max_host_hz=_host_rate_cap(args.setpoint_max_host_hz,
+                                               "--setpoint-max-host-hz"),
             clock_offset_s=_finite_offset(args.clock_offset_s),
             guidance=GuidanceConfig(
                 speed_min_mps=uav.speed_min_mps,
