@@ -19,3 +19,16 @@ def test_bench_livelock_runs(capsys):
     load_tool("tools/bench_planning.py")
     load_tool("tools/bench_livelock.py").main(missions=1, baseline="54c4c38")
     assert "this tree: missions with a team without a common TOT: []" in capsys.readouterr().out
+
+
+def test_bench_missions_first_run_picks_the_seeds_of_later_runs(tmp_path):
+    """``--first-run K`` flies the missions a longer bench would have flown as runs K..."""
+    from companion.mission import load_mission
+
+    load_tool("tools/random_mission.py")
+    bench = load_tool("tools/bench_missions.py")
+    jobs = bench._missions(2, tmp_path / "a", ["team10x15"], first=3)
+    assert [p.name for _, p in jobs] == ["team10x15_3.toml", "team10x15_4.toml"]
+    whole = bench._missions(5, tmp_path / "b", ["team10x15"])
+    assert jobs[0][1].read_text() == whole[3][1].read_text()
+    assert len(load_mission(jobs[1][1]).uavs) == 10

@@ -90,10 +90,10 @@ def _random(out: Path, name: str, seed: int, uavs: int, targets: int) -> Path:
     return path
 
 
-def _missions(runs: int, out: Path, kinds: list[str]) -> list[tuple[str, Path]]:
+def _missions(runs: int, out: Path, kinds: list[str], first: int = 0) -> list[tuple[str, Path]]:
     out.mkdir(parents=True, exist_ok=True)
     jobs: list[tuple[str, Path]] = []
-    for i in range(runs):
+    for i in range(first, first + runs):
         jobs.append(("case_study", ROOT / "missions" / "case_study.toml"))
         jobs.append(("popup", ROOT / "missions" / "popup.toml"))
         if "random" in kinds:
@@ -246,7 +246,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--busy-cores", type=int, default=0, help="busy-loop processes beside")
     ap.add_argument("--busy-limit-s", type=float, default=3600.0, help="each busy loop's life")
     ap.add_argument("--speedup", type=float, default=20.0)
-    ap.add_argument("--timeout-s", type=float, default=900.0, help="mission-time limit a run")
+    ap.add_argument("--first-run", type=int, default=0, metavar="K",
+                    help="index of the first run: its random missions' seeds (team20: 2000 + K)")
+    ap.add_argument("--timeout-s", type=float, default=900.0, help="wall-time limit a run")
     ap.add_argument("--kinds", nargs="+", default=["case_study", "popup", "random"])
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_missions")
     ap.add_argument("--quick", action="store_true", help="one run of each kind, quiet host")
@@ -256,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         args.runs, args.busy_cores = 1, 0
     console = Console()
-    jobs = _missions(args.runs, args.out, args.kinds)
+    jobs = _missions(args.runs, args.out, args.kinds, args.first_run)
     extra = ("--netns",) if args.netns else ()
     outcomes: list[Outcome] = []
     baseline: dict[str, float] = {}
