@@ -94,3 +94,18 @@ def test_a_crossing_a_fraction_late_for_the_next_epoch_still_counts_for_its_targ
     agent._legs, agent.arrivals = [(180.0, "T3", 300.0), (225.0, "T4", 449.25)], {}
     assert agent._legs_due(230.0) == [("T4", 449.25)]
     assert agent._legs_due(100.0) == []
+
+
+def test_a_leg_a_later_plan_already_ends_is_no_commitment() -> None:
+    """Seed 2001's 20 x 30: committed to T2 (TOT 381.6) at 366, but epoch 22 had already
+    switched the vehicle to T12 from 370; T12 was then visited. Keeping would fly to T12."""
+    agent = Agent.__new__(Agent)
+    agent.cfg = AgentConfig(mission=load_mission(MISSIONS / "case_study.toml"), uav_id="uav1")
+    agent._legs, agent.arrivals = [(322.0, "T2", 381.6)], {}
+    assert agent._committed(366.0)  # TOT within commit_s, the last leg: keep
+    assert not agent._committed(340.0)  # TOT more than commit_s away
+    agent._legs.append((370.0, "T12", 437.8))
+    assert not agent._committed(366.0)  # the T2 leg ends at 370: plan again
+    assert agent._committed(410.0)  # on the T12 leg, TOT 27.8 s away
+    agent.arrivals["T12"] = 437.7
+    assert not agent._committed(410.0)  # crossed already

@@ -604,8 +604,18 @@ class Agent:
     def _committed(self, t_e: float) -> bool:
         """Commit rule: the team's TOT falls within ``commit_s`` after the epoch start and this
         vehicle has not crossed yet: it keeps its target, path and TOT. (A TOT before the
-        epoch start is no commitment: the vehicle arrives on its old plan, then bids.)"""
-        target, tot = self._leg_at(t_e)
+        epoch start is no commitment: the vehicle arrives on its old plan, then bids.)
+
+        A leg that a later plan already ends after ``t_e`` is no commitment either: keeping
+        the plan would fly that later leg, planned before what the team knows now. (Random
+        20 x 30, seed 2001: epoch 22 took a team off its TOT to T2 at 370 s for T12, which
+        T12's own team struck at 348.9 s, unknown to the tables; epoch 23, proposed at 366 s
+        with T12 visited, found the team committed to T2 and kept the plan, and the team
+        crossed the visited T12 at the 437.8 s it agreed in epoch 22.)"""
+        i = self._leg_index(t_e)
+        if i is None or i != len(self._legs) - 1:
+            return False
+        _, target, tot = self._legs[i]
         return (
             target is not None
             and tot is not None
