@@ -112,7 +112,8 @@ def test_member_boundary_equals_the_eager_reference(case, which):
             )[target]  # fmt: skip
             bc = boundary_candidates(mission, target, wide, threats)
             ref = flyable_candidates(
-                mission, u.id, starts[u.id], bc, n, threats_m=threats, lethal_radius_m=lethal
+                mission, u.id, starts[u.id], bc, n, threats_m=threats, lethal_radius_m=lethal,
+                target_id=target,
             )
             got_wide, got = member_boundary(
                 graph, mission, u.id, starts[u.id], target, lethal_radius_m=lethal
@@ -500,3 +501,28 @@ def test_the_small_plane_popup_world_stays_plannable_with_both_popups_known():
         epoch = EpochInput(mission, known, starts, ("T1",), radii)
         plan = plan_epoch(epoch)
         assert plan.unreachable == {} and plan.teams["T1"].members, (where, plan.unreachable)
+
+
+def test_no_candidate_offered_enters_its_target_s_circle_before_its_end(tmp_path) -> None:
+    """Random 20 x 30, seed 2003, epoch 16: uav1's 24.4 km candidate to T11 cut into T11's
+    radar circle 41 s in (its arc 1687 m from the centre of a 2000 m circle), and three
+    members crossed the boundary 125 s before their TOT*. No candidate offered does now."""
+    from companion.epoch.pipeline import EpochPlanner, Threats
+    from companion.epoch.plan import VehicleStart, _flyable_builds, enters_target_early
+
+    rm = load_tool("tools/random_mission.py")
+    path = tmp_path / "team20_3.toml"
+    path.write_text(rm.random_mission_toml(seed=2003, uavs=20, targets=30, threats=30,
+                                           popups=2, name="team20_3"))  # fmt: skip
+    mission = load_mission(path)
+    known = Threats.known_of(mission)
+    popup = mission.popup_threats[0]  # "popup0", known by then
+    known["popup0"] = (tuple(popup.position_m), popup.lethal_radius_m)
+    start = VehicleStart((-33193.42309368787, 23878.32398457839),
+                         np.radians(90.0 - 157.87969130648656), 135.8223601688542)  # fmt: skip
+    cands = EpochPlanner(mission).member_candidates("uav1", start, "T11", Threats.of(known))
+    assert cands is not None and len(cands.boundary.lengths_m) >= mission.planner.k
+    assert not np.any(np.isclose(cands.boundary.lengths_m, 24390.355, atol=1.0))
+    u = mission.uav("uav1")
+    for traj in _flyable_builds(mission, u, start, cands.boundary.waypoints):
+        assert not enters_target_early(traj, mission, "T11")

@@ -71,6 +71,7 @@ __all__ = [
     "TeamResult",
     "UNREACHABLE_REASONS",
     "Unreachable",
+    "enters_target_early",
     "escape_from",
     "flies_clear",
     "late_trajectory",
@@ -587,6 +588,7 @@ def flyable_candidates(
     threats_m: np.ndarray | None = None,
     lethal_radius_m: np.ndarray | None = None,
     cache: BuildCache | None = None,
+    target_id: str | None = None,
 ) -> BoundaryCandidates:
     """The first ``n`` flyable candidates, their lengths replaced by their TG trajectories'.
 
@@ -608,7 +610,9 @@ def flyable_candidates(
     ``n`` kept are dropped too, so every candidate offered (to the coordination functions and
     to the adaptive k of :func:`team_plan`) was checked as flown and is planned on its flown
     length. (An unchecked one, planned on its path length, was once chosen whose initial
-    U-turn made it 1.9 km longer: 8.5 s late.)
+    U-turn made it 1.9 km longer: 8.5 s late.) With ``target_id`` too, a candidate whose
+    trajectory enters the target's radar circle before its end is dropped as well
+    (:func:`enters_target_early`).
     """
     u = mission.uav(uav_id)
     threats = np.zeros((0, 2)) if threats_m is None else np.asarray(threats_m, dtype=float)
@@ -624,7 +628,9 @@ def flyable_candidates(
     for j, traj in enumerate(_flyable_builds(mission, u, start, bc.waypoints, cache)):
         if len(keep) == n:
             break
-        if flies_clear(traj, threats, keep_out, u.speed_max_mps, exempt=exempt):
+        if flies_clear(traj, threats, keep_out, u.speed_max_mps, exempt=exempt) and not (
+            target_id is not None and enters_target_early(traj, mission, target_id)
+        ):
             keep.append(j)
             lengths_kept.append(traj.length_m)
     return BoundaryCandidates(
@@ -669,7 +675,7 @@ def member_boundary(
         bc = boundary_candidates(m, target_id, wide, threats)
         return wide, flyable_candidates(
             m, uav_id, start, bc, n, threats_m=threats, lethal_radius_m=lethal_radius_m,
-            cache=cache,
+            cache=cache, target_id=target_id,
         )
     u = m.uav(uav_id)
     exempt = _escape_circles(m, start, threats, lethal_radius_m, uav_id)
@@ -693,7 +699,9 @@ def member_boundary(
                 break
             if j not in builds:
                 builds[j] = next(fresh)
-                clear[j] = flies_clear(builds[j], threats, keep_out, u.speed_max_mps, exempt=exempt)
+                clear[j] = flies_clear(
+                    builds[j], threats, keep_out, u.speed_max_mps, exempt=exempt
+                ) and not enters_target_early(builds[j], m, target_id)
             if clear[j]:
                 keep.append(j)
         if len(keep) == n or complete:
@@ -743,6 +751,21 @@ def _escape_circles(
         tg_turn_radius_m(mission, mission.uav(uav_id), start),
     )
     return () if esc is None else esc.circles[0]
+
+
+def enters_target_early(traj: Trajectory, mission: Mission, target_id: str) -> bool:
+    """The trajectory, cut at its target's radar boundary, enters that circle before its end.
+
+    A candidate path ends where it first enters the circle, but the turn-rate-limited arc of
+    a corner next to the circle can cut into it: the vehicle would then cross the boundary,
+    which is the team's arrival, early. (Random 20 x 30, seed 2003: three members that a
+    later TOT* sent round a 24.4 km path crossed T11's boundary 41 s into it, 125 s before
+    their TOT*; the arc came within 1687 m of the centre of a 2000 m circle.) Exact distance
+    of the track (:meth:`Trajectory.clearance_m`), 1 m of tolerance for the end on the circle.
+    """
+    target = _target(mission, target_id)
+    centre = np.asarray(target.position_m, dtype=float).reshape(1, 2)
+    return bool(traj.clearance_m(centre)[0] < target.radar_radius_m - 1.0)
 
 
 def flies_clear(
