@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import threading
+import time
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import pytest
@@ -109,3 +112,54 @@ def test_a_leg_a_later_plan_already_ends_is_no_commitment() -> None:
     assert agent._committed(410.0)  # on the T12 leg, TOT 27.8 s away
     agent.arrivals["T12"] = 437.7
     assert not agent._committed(410.0)  # crossed already
+
+
+class _CountingLink:
+    """A link's latest state, published by a thread; counts how often it is read."""
+
+    def __init__(self, *, with_wait_for: bool) -> None:
+        self._cond = threading.Condition()
+        self._state: Any = None
+        self.reads = 0
+        if with_wait_for:
+            self.wait_for = self._wait_for
+
+    @property
+    def state(self) -> Any:
+        self.reads += 1
+        return self._state
+
+    def publish(self, t_s: float) -> None:
+        with self._cond:
+            self._state = SimpleNamespace(t_s=t_s)
+            self._cond.notify_all()
+
+    def _wait_for(self, predicate: Any, timeout_s: float) -> bool:
+        with self._cond:
+            return self._cond.wait_for(predicate, timeout_s)
+
+
+@pytest.mark.parametrize("with_wait_for", [True, False])
+def test_the_agent_waits_for_each_new_state_woken_by_the_link(with_wait_for: bool) -> None:
+    """With ``Link.wait_for`` the agent's loop is woken by each new state instead of looking
+    every ``poll_s`` (most of a fly's main-loop CPU); a link without it is still polled."""
+    link = _CountingLink(with_wait_for=with_wait_for)
+    agent = Agent.__new__(Agent)
+    agent.cfg = AgentConfig(mission=load_mission(MISSIONS / "case_study.toml"), uav_id="uav1")
+    agent.link, agent._last_state_t = link, -float("inf")
+
+    def publisher() -> None:
+        for k in range(1, 4):
+            time.sleep(0.2)
+            link.publish(float(k))
+
+    thread = threading.Thread(target=publisher)
+    thread.start()
+    got = [agent._wait_state().t_s for _ in range(3)]
+    thread.join()
+    assert got == [1.0, 2.0, 3.0]
+    # 0.6 s of waiting: polled every 10 ms that is some 60 reads; woken, a few per state
+    if with_wait_for:
+        assert link.reads <= 4 * 3 + 2, link.reads
+    else:
+        assert link.reads >= 30, link.reads

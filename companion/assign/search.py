@@ -79,10 +79,11 @@ from __future__ import annotations
 __all__ = ["AssignmentResult", "DEFAULT_EPSILON", "VALUE_QUANTUM", "solve_assignment"]
 
 import bisect
+import functools
 import itertools
 import math
 from array import array
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -225,7 +226,34 @@ def _enumerate(
     raise AssertionError("unreachable: the maximum is in the list")
 
 
-def _size_limits(parts: list[tuple[int, ...]]) -> tuple[int, int, int]:
+Levels = tuple[tuple[float, tuple[tuple[int, ...], ...]], ...]
+"""``(V', team-size profiles)`` pairs, V' descending (see :func:`_levels_of`)."""
+
+
+@functools.lru_cache(maxsize=64)
+def _levels_of(n_active: int, n_targets: int, n_vehicles: int) -> Levels:
+    """Every value V' can take with ``n_active`` vehicles in at most ``n_targets`` teams
+    (utilities of a team of ``n_vehicles``), descending, with its team sizes.
+
+    With all weights 1, V' depends only on the team sizes, an integer partition of the
+    active vehicles into at most N teams, and :func:`_v_prime` gives the same float for every
+    assignment with the same sizes: the team count (its sum of weights 1.0, exact) times the
+    utilities multiplied largest team first (a partition lists its parts so), computed here as
+    it does without its dict and sorts. Cached: every epoch of a team asks for the same few
+    (the 627 partitions of 20 vehicles were a seventh of its assignment search).
+    """
+    utilities = _utilities(n_vehicles)
+    values: dict[float, list[tuple[int, ...]]] = {}
+    for part in integer_partitions(n_active):
+        if len(part) <= n_targets:
+            prod = 1.0
+            for m in part:
+                prod *= utilities[m]
+            values.setdefault(float(len(part)) * prod, []).append(part)
+    return tuple((level, tuple(parts)) for level, parts in sorted(values.items(), reverse=True))
+
+
+def _size_limits(parts: Sequence[tuple[int, ...]]) -> tuple[int, int, int]:
     """``(smallest team, largest team, most teams)`` over team-size profiles."""
     return (min(p[-1] for p in parts), max(p[0] for p in parts), max(len(p) for p in parts))
 
@@ -374,28 +402,13 @@ class _Decomposed:
         # it refuted); see _vprime_dfs
         self.refuted_by: list[tuple[list[int], float, set[tuple[int, ...]]]] = []
 
-    def _levels(self) -> list[tuple[float, list[tuple[int, ...]]]] | None:
+    def _levels(self) -> Levels | None:
         """Every value V' can take, descending, with its team sizes; None unless all
-        weights are 1.
-
-        V' then depends only on the team sizes, an integer partition of the active vehicles
-        into at most N teams, and :func:`_v_prime` gives the same float for every assignment
-        with the same sizes: the team count (its sum of weights 1.0, exact) times the
-        utilities multiplied largest team first (a partition lists its parts so), computed
-        here as it does without its dict and sorts.
-        """
+        weights are 1 (see :func:`_levels_of`)."""
         n_active = len(self.active)
         if any(w != 1.0 for w in self.weights) or n_active > _MAX_LEVEL_VEHICLES:
             return None
-        utilities = self.utilities
-        values: dict[float, list[tuple[int, ...]]] = {}
-        for part in integer_partitions(n_active):
-            if len(part) <= self.n_targets:
-                prod = 1.0
-                for m in part:
-                    prod *= utilities[m]
-                values.setdefault(float(len(part)) * prod, []).append(part)
-        return sorted(values.items(), reverse=True)
+        return _levels_of(n_active, self.n_targets, self.n_vehicles)
 
     def _passing_parts(self, opts: list[tuple[int, ...]], floor: float, ceiling: float,
                        *, first_only: bool = False) -> Iterator[tuple[float, tuple[int, ...]]]:

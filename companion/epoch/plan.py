@@ -628,9 +628,7 @@ def flyable_candidates(
     for j, traj in enumerate(_flyable_builds(mission, u, start, bc.waypoints, cache)):
         if len(keep) == n:
             break
-        if flies_clear(traj, threats, keep_out, u.speed_max_mps, exempt=exempt) and not (
-            target_id is not None and enters_target_early(traj, mission, target_id)
-        ):
+        if _offerable(traj, mission, target_id, threats, keep_out, u.speed_max_mps, exempt):
             keep.append(j)
             lengths_kept.append(traj.length_m)
     return BoundaryCandidates(
@@ -699,9 +697,9 @@ def member_boundary(
                 break
             if j not in builds:
                 builds[j] = next(fresh)
-                clear[j] = flies_clear(
-                    builds[j], threats, keep_out, u.speed_max_mps, exempt=exempt
-                ) and not enters_target_early(builds[j], m, target_id)
+                clear[j] = _offerable(
+                    builds[j], m, target_id, threats, keep_out, u.speed_max_mps, exempt
+                )
             if clear[j]:
                 keep.append(j)
         if len(keep) == n or complete:
@@ -751,6 +749,24 @@ def _escape_circles(
         tg_turn_radius_m(mission, mission.uav(uav_id), start),
     )
     return () if esc is None else esc.circles[0]
+
+
+def _offerable(
+    traj: Trajectory,
+    mission: Mission,
+    target_id: str | None,
+    threats_m: np.ndarray,
+    keep_out_m: np.ndarray,
+    speed_max_mps: float,
+    exempt: Sequence[int],
+) -> bool:
+    """A candidate's trajectory may be offered to its team: it flies clear of every keep-out
+    (:func:`flies_clear`) and, given its target, does not enter that target's radar circle
+    before its end (:func:`enters_target_early`). The one rule of :func:`flyable_candidates`
+    and :func:`member_boundary`."""
+    return flies_clear(traj, threats_m, keep_out_m, speed_max_mps, exempt=exempt) and not (
+        target_id is not None and enters_target_early(traj, mission, target_id)
+    )
 
 
 def enters_target_early(traj: Trajectory, mission: Mission, target_id: str) -> bool:

@@ -127,7 +127,7 @@ class AgentConfig:
     commit_s: float = 30.0  # keep the plan when the team's TOT is this close
     max_mission_s: float = 7200.0
     telemetry_timeout_s: float = 10.0  # wall seconds without telemetry => give up
-    poll_s: float = 0.01  # wall seconds between looks at the link's latest state
+    poll_s: float = 0.01  # wall seconds between looks at a link's latest state (no wait_for)
     gather_s: float = 15.0  # wall seconds to wait for the whole team before the first epoch
     # host seconds one table took on this computer (measured before the team gathers): twice
     # that, in mission time, is the planning time the first epoch allows for
@@ -430,14 +430,24 @@ class Agent:
 
     # -- telemetry ------------------------------------------------------------------------------
     def _wait_state(self) -> Any:
-        """The next telemetry state newer than the last one seen (polls the link's latest)."""
+        """The next telemetry state newer than the last one seen: woken by the link when it
+        has one (``Link.wait_for``), else (a link without it) by polling its latest every
+        ``poll_s``."""
         deadline = time.monotonic() + self.cfg.telemetry_timeout_s
-        while time.monotonic() < deadline:
+        wait_for = getattr(self.link, "wait_for", None)
+
+        def fresh(state: Any) -> bool:
+            return state is not None and state.t_s > self._last_state_t
+
+        while (remaining := deadline - time.monotonic()) > 0.0:
             state = self.link.state
-            if state is not None and state.t_s > self._last_state_t:
+            if fresh(state):
                 self._last_state_t = state.t_s
                 return state
-            time.sleep(self.cfg.poll_s)
+            if wait_for is not None:
+                wait_for(lambda: fresh(self.link.state), remaining)
+            else:
+                time.sleep(self.cfg.poll_s)
         raise TimeoutError(f"no telemetry from the autopilot for {self.cfg.telemetry_timeout_s} s")
 
     def _wait_states(self) -> list[Any]:
