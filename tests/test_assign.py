@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
+from typing import Any
+from unittest.mock import patch
 
 import numpy as np
 import pytest
@@ -19,6 +22,7 @@ from companion.assign import (
     team_configuration_values,
     team_utility,
 )
+from companion.assign.search import _fits_a_profile
 
 INF = math.inf
 
@@ -379,3 +383,46 @@ def test_search_at_20_by_30_beats_every_sampled_assignment() -> None:
                                 0.01, utilities) for _ in range(2000)]
     assert res.value >= max(sampled)
     assert res.value == assignment_value(res.assignment, sat.margin, weights, 0.01, utilities)
+
+
+# --- the team-size profiles' cut ---------------------------------------------------------------
+
+DATA = Path(__file__).parent / "data"
+
+
+def test_started_teams_fit_a_profile_only_as_different_teams_of_it() -> None:
+    profile = [(4, 3, 3, 3, 3)]
+    assert _fits_a_profile([0, 4, 0, 3, 1], profile)
+    assert not _fits_a_profile([0, 4, 0, 4, 1], profile)  # one place of 4
+    assert not _fits_a_profile([1] * 6, profile)  # six teams, five places
+    assert _fits_a_profile([0, 4, 4], [(4, 3, 3, 3, 3), (4, 4, 4, 4)])
+
+
+def _without_the_profile_cut(sat: Satisficing, **kw: Any) -> Any:
+    with patch("companion.assign.search._fits_a_profile", return_value=True):
+        return solve_assignment(sat, **kw)
+
+
+def test_the_profile_cut_keeps_the_assignment_of_a_20_x_30_epoch_and_its_search_short() -> None:
+    """Seed 2004's 20 x 30, epoch 3: 16 bidders (4 committed), 28 targets. Only teams of
+    (4, 3, 3, 3, 3) reach the top V'; with team sizes 3..4 alone the search tried two teams of
+    4 for 67 442 nodes (300 ms on every member, the 9 s epoch of that run)."""
+    d = np.load(DATA / "assign_20x30_seed2004_epoch3.npz")
+    sat = satisficing(d["median_length_m"], d["median_threat"], selectivity=1.0)
+    cut = solve_assignment(sat, epsilon=0.01)
+    uncut = _without_the_profile_cut(sat, epsilon=0.01)
+    assert (cut.assignment, cut.value) == (uncut.assignment, uncut.value)
+    assert cut.nodes_visited < 1000 < 60_000 < uncut.nodes_visited
+
+
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), m=st.integers(10, 20), n=st.integers(5, 30))
+def test_the_profile_cut_never_changes_the_assignment(seed: int, m: int, n: int) -> None:
+    """Teams too large to enumerate (the cut shortens about one search in four of these)."""
+    rng = np.random.default_rng(seed)
+    sat = satisficing(rng.uniform(10, 100, (m, n)), rng.uniform(0, 50, (m, n)),
+                      selectivity=float(rng.choice([1.0, 1.5, 2.0])))
+    cut = solve_assignment(sat, epsilon=0.01)
+    uncut = _without_the_profile_cut(sat, epsilon=0.01)
+    assert (cut.assignment, cut.value) == (uncut.assignment, uncut.value)
+    assert cut.nodes_visited <= uncut.nodes_visited

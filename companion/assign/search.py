@@ -258,6 +258,18 @@ def _size_limits(parts: Sequence[tuple[int, ...]]) -> tuple[int, int, int]:
     return (min(p[-1] for p in parts), max(p[0] for p in parts), max(len(p) for p in parts))
 
 
+def _fits_a_profile(counts: list[int], parts: Sequence[tuple[int, ...]]) -> bool:
+    """Can the teams started (``counts`` per target) each become a different team of one of
+    the profiles ``parts`` (each a partition, largest team first)? Matching the largest
+    started team to the largest place, and so on down, is the best assignment of teams to
+    places, so one comparison per profile decides. (Necessary for a solution.)"""
+    started = sorted((c for c in counts if c), reverse=True)
+    n = len(started)
+    return any(
+        n <= len(p) and all(c <= q for c, q in zip(started, p, strict=False)) for p in parts
+    )
+
+
 def _open_targets(counts: list[int], s_max: int, k_max: int) -> int:
     """Bit mask of the targets a vehicle may still join: a started team below ``s_max``,
     or any untouched target while fewer than ``k_max`` teams are started."""
@@ -571,7 +583,7 @@ class _Decomposed:
             ceiling = min(root, math.nextafter(below, -math.inf))
             for level, _ in self._passing_parts(opts, floor, ceiling, first_only=True):
                 parts = [p for lv, ps in self.levels if lv == level for p in ps]
-                found = self._vprime_dfs(opts, level, first=True, sizes=_size_limits(parts))
+                found = self._vprime_dfs(opts, level, first=True, parts=parts)
                 if found is not None:
                     return level, found
             return -math.inf, None
@@ -595,7 +607,7 @@ class _Decomposed:
             parts.append(part)
         if not parts:
             return None
-        return self._vprime_dfs(opts, floor, first=True, sizes=_size_limits(parts))
+        return self._vprime_dfs(opts, floor, first=True, parts=parts)
 
     def _root_bound(self, opts: list[tuple[int, ...]]) -> float:
         """Bound of ``prod opts`` with its forced moves (one-target vehicles) made."""
@@ -624,8 +636,8 @@ class _Decomposed:
         return best[0], best[1]
 
     def _vprime_dfs(self, opts: list[tuple[int, ...]], floor: float, *, first: bool,
-                    best: list[Any] | None = None, sizes: tuple[int, int, int] | None = None
-                    ) -> list[int] | None:
+                    best: list[Any] | None = None,
+                    parts: Sequence[tuple[int, ...]] | None = None) -> list[int] | None:
         """Depth-first V' search over ``prod opts`` (vehicles with fewest options first).
 
         ``first``: return the first assignment with ``V' >= floor``, trying each vehicle's
@@ -637,16 +649,19 @@ class _Decomposed:
         by an earlier such search (``self.refuted_by``) on at least these options per vehicle
         with a floor as low. Forced moves (one-target vehicles) are made first, without a
         bound of their own (the caller's root bound includes them).
-        ``sizes = (s_min, s_max, k_max)``: every team of a solution has ``s_min..s_max``
-        vehicles and there are at most ``k_max`` teams (the profiles that can reach
-        ``floor``, equal weights: V' is a function of the team sizes); a child is then cut
-        when a team is too large, there are too many teams, or the vehicles left cannot bring
-        every started team to ``s_min`` (a bipartite matching of the missing places to
-        distinct vehicles), and no V' bound is computed: the caps' bound then prunes almost
-        nothing these counts do not (3571 nodes against 3588 on a 20 x 30 mission) at twice
-        their cost. Which leaf is found first does not depend on the cuts (they remove only
-        subtrees without a solution; the order of the children is the state's), so neither
-        does the assignment.
+        ``parts``: the team-size profiles a solution can have (those that can reach
+        ``floor``, equal weights: V' is a function of the team sizes), so every team of a
+        solution has ``s_min..s_max`` vehicles and there are at most ``k_max`` teams
+        (``_size_limits``); a child is then cut when a team is too large, there are too many
+        teams, the vehicles left cannot bring every started team to ``s_min`` (a bipartite
+        matching of the missing places to distinct vehicles), or the teams started fit no
+        profile (:func:`_fits_a_profile`: with ``(4, 3, 3, 3, 3)`` the only one, two teams of
+        4 are a dead end that the size limits alone searched for 67 000 nodes, 300 ms, on a
+        20 x 30 epoch with 4 vehicles committed), and no V' bound is computed: the caps' bound
+        then prunes almost nothing these counts do not (3571 nodes against 3588 on a 20 x 30
+        mission) at twice their cost. Which leaf is found first does not depend on the cuts
+        (they remove only subtrees without a solution; the order of the children is the
+        state's), so neither does the assignment.
         """
         counts = [0] * self.n_targets
         avail = [0] * self.n_targets
@@ -663,6 +678,7 @@ class _Decomposed:
         k_all = len(remaining)
         if best is None:
             best = [-math.inf, None]
+        sizes = _size_limits(parts) if parts is not None else None
         if k_all == 0:  # the root bound was this exact value
             value = _v_prime({j: c for j, c in enumerate(counts) if c}, self.weights,
                              self.utilities)
@@ -690,8 +706,10 @@ class _Decomposed:
             if depth == k_all - 1:
                 return _v_prime({j: c for j, c in enumerate(counts) if c},
                                 self.weights, self.utilities)
-            if sizes is not None:  # the team sizes decide (see the docstring)
-                return floor if _teams_completable(counts, sizes, left) else -math.inf
+            if parts is not None:  # the team sizes decide (see the docstring)
+                assert sizes is not None
+                return floor if (_teams_completable(counts, sizes, left)
+                                 and _fits_a_profile(counts, parts)) else -math.inf
             # an existence check only compares the bound with the floor
             return self._vprime_bound(counts, avail, k_all - depth - 1,
                                       floor if first else math.inf)
