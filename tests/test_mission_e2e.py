@@ -17,7 +17,7 @@ import pytest
 
 from companion.log import recording_entities, uav_path, verify_recording
 from companion.mission import load_mission
-from tests.conftest import PNG_MAGIC, flight_misses, flown_turn_rate_max_deg_s
+from tests.conftest import PNG_MAGIC, flight_misses, flown_turn_rate_max_deg_s, load_tool
 
 # one xdist worker runs every team flight of the suite, one at a time (each flies five
 # companions and the SITL: two at once on two cores measured the host, not the product)
@@ -214,3 +214,25 @@ def test_popup_new_path_avoids_the_popups(popup_run: Any) -> None:
         assert d > p.lethal_radius_m, pid
     kinds = [e["kind"] for e in report["events"]]
     assert kinds.count("popup_detected") >= 2
+
+
+def test_bench_epochs_replays_every_epoch_of_the_popup_flight(popup_run: Any, capsys: Any) -> None:
+    """tools/bench_epochs.py rebuilds the flight's epochs from the vehicles' logs and times
+    their assignment with a baseline commit and this tree: the same G* with both, and the
+    G* the team agreed in flight."""
+    _rc, _report, _text, out = popup_run
+    load_tool("tools/random_mission.py")
+    load_tool("tools/bench_planning.py")
+    rows = load_tool("tools/bench_epochs.py").main([out], baseline="2ed2f40", reps=1)
+    agreed = {
+        e["epoch"]
+        for path in (out / "vehicles").glob("uav?.json")
+        for e in json.loads(path.read_text())["epoch_log"]
+        if e.get("agreed")
+    }
+    assert [r["epoch"] for r in rows] == sorted(agreed) and len(rows) >= 3
+    for r in rows:
+        base, new = r["baseline 2ed2f40"], r["this tree"]
+        assert base["assigned"] == new["assigned"] == r["flown"], r["epoch"]
+        assert new["ms"] > 0.0
+    assert "same G*" in capsys.readouterr().out

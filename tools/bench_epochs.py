@@ -1,0 +1,230 @@
+"""Replay the epochs of flown runs: every epoch's assignment search, this tree vs a baseline.
+
+Stage 2 (the assignment every member computes on the whole team's tables) is the one stage
+that all members of a team repeat on the same input, so its slowest epochs are the team's:
+on a 20 x 30 mission flown on two cores, one search of 300 ms on each of 20 members was an
+epoch of 9 s. This finds those epochs in real flights.
+
+From a run's output (``companion run --out DIR``, or a run of ``tools/bench_missions.py``),
+every epoch agreed is rebuilt from its members' epoch logs (``vehicles/<uav>.json``): each
+member's cost table is computed again by this tree's stage 1, from the start the log holds
+(the reference's pose at the epoch's start; the member planned from its own proposal's, a few
+seconds earlier, so a near tie can go the other way), with the targets it knew as visited, the
+threats it knew (the mission's pop-ups among them, once reported) and its commitment (the
+target of its last flown leg, when it proposed a committed epoch). The assignment is then
+timed on those tables with the ``companion`` package of ``--baseline`` (taken from git, as
+``tools/bench_planning.py`` does) and with this tree, in turn, best of ``--reps``, in CPU
+time; both must find the same G*.
+
+Prints, per run and over all: the epochs replayed, the assignment's p50 / p90 / max per
+implementation and their ratio, how many epochs have the same G* with both, and how many have
+the G* that was flown; ``--png`` draws each epoch's time with both (log scale).
+
+Usage::
+
+    python tools/bench_epochs.py OUT/run_000_team20 [more runs] --baseline 2ed2f40 --png e.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from bench_planning import Impl, current, load_baseline
+from rich.console import Console
+from rich.progress import track
+from rich.table import Table
+
+from companion.epoch.pipeline import CostTable, EpochPlanner, Threats
+from companion.epoch.plan import VehicleStart
+from companion.mission import Mission, load_mission
+
+
+@dataclass(frozen=True)
+class Epoch:
+    """One agreed epoch of a run, rebuilt: the members' tables and the G* flown."""
+
+    run: str
+    epoch: int
+    tables: dict[str, CostTable]
+    flown: dict[str, str | None]
+
+
+def _known_threats(mission: Mission) -> dict[str, tuple[tuple[float, float], float]]:
+    """Every threat a member can know: the mission's, and its pop-ups by their ids."""
+    known = Threats.known_of(mission)
+    for pid, p in zip(mission.popup_ids(), mission.popup_threats, strict=True):
+        known[pid] = ((float(p.position_m[0]), float(p.position_m[1])), p.lethal_radius_m)
+    return known
+
+
+def _vehicle_logs(run: Path) -> dict[str, list[dict[str, Any]]]:
+    logs = {}
+    for path in sorted((run / "vehicles").glob("*.json")):
+        if not path.name.endswith(".status.json"):
+            doc = json.loads(path.read_text())
+            logs[doc["uav"]] = doc.get("epoch_log") or []
+    return logs
+
+
+def _committed_to(
+    log: list[dict[str, Any]], uav: str, epoch: int, t_propose_s: float
+) -> str | None:
+    """The target of the vehicle's last flown leg that started by ``t_propose_s``."""
+    legs = [
+        e["assignment"].get(uav)
+        for e in log
+        if e["epoch"] < epoch and e.get("agreed") and e.get("decision") == "fly"
+        and e["t_start_s"] <= t_propose_s
+    ]
+    return legs[-1] if legs else None
+
+
+def rebuild(run: Path, planner: EpochPlanner | None = None) -> tuple[Path, list[Epoch]]:
+    """The run's mission file (its ``report.json`` names it) and its agreed epochs."""
+    report = json.loads((run / "report.json").read_text())
+    mission_file = Path(report["mission_file"])
+    mission = load_mission(mission_file)
+    planner = planner or EpochPlanner(mission)
+    known = _known_threats(mission)
+    committed = {
+        (e["uav"], e["epoch"]): bool(e.get("committed"))
+        for e in report.get("events") or []
+        if e.get("kind") == "epoch"
+    }
+    logs = _vehicle_logs(run)
+    numbers = sorted({e["epoch"] for log in logs.values() for e in log if e.get("agreed")})
+    epochs = []
+    for n in track(numbers, description=f"tables of {run}", transient=True):
+        entries = {u: e for u, log in logs.items() for e in log if e["epoch"] == n}
+        tables, flown = {}, {}
+        for u, e in sorted(entries.items()):
+            s = e["start"]
+            start = VehicleStart(
+                tuple(s["position_m"]), math.radians(s["heading_deg"]), s["speed_mps"]
+            )
+            threats = Threats.of({k: known[k] for k in e["threats"] if k in known})
+            t_propose = e["tables_t_propose_s"][u]
+            target = _committed_to(logs[u], u, n, t_propose) if committed.get((u, n)) else None
+            open_targets = [t.id for t in mission.targets if t.id not in e["visited"]]
+            tables[u] = planner.table(
+                u, start, open_targets, threats,
+                t_propose_s=t_propose, visited=e["visited"], committed_to=target,
+            )
+            flown[u] = e["assignment"].get(u)
+        epochs.append(Epoch(f"{run.parent.name}/{run.name}", n, tables, flown))
+    return mission_file, epochs
+
+
+def _best_ms(call: Callable[[], Any], reps: int) -> tuple[float, Any]:
+    best, out = math.inf, None
+    for _ in range(reps):
+        t0 = time.process_time()
+        out = call()
+        best = min(best, time.process_time() - t0)
+    return best * 1e3, out
+
+
+def time_assignments(
+    impls: list[Impl], mission_file: Path, epochs: list[Epoch], reps: int
+) -> list[dict[str, Any]]:
+    """Per epoch: each implementation's assignment ms and G*."""
+    missions = {i.name: i.mission.load_mission(mission_file) for i in impls}
+    rows = []
+    for ep in track(epochs, description="assignments", transient=True):
+        row: dict[str, Any] = {"run": ep.run, "epoch": ep.epoch, "flown": ep.flown}
+        for impl in impls:
+            ms, out = _best_ms(
+                lambda impl=impl, tables=ep.tables: impl.pipeline.compute_assignment(
+                    missions[impl.name], tables
+                ),
+                reps,
+            )
+            row[impl.name] = {"ms": ms, "assigned": dict(out.assigned)}
+        rows.append(row)
+    return rows
+
+
+def _summary(table: Table, label: str, rows: list[dict[str, Any]], impls: list[Impl]) -> None:
+    base, new = (i.name for i in impls)
+    b = np.array([r[base]["ms"] for r in rows])
+    n = np.array([r[new]["ms"] for r in rows])
+    same = sum(r[base]["assigned"] == r[new]["assigned"] for r in rows)
+    flown = sum(r[new]["assigned"] == r["flown"] for r in rows)
+    cells = []
+    for q in (50, 90, 100):
+        bq, nq = float(np.percentile(b, q)), float(np.percentile(n, q))
+        cells.append(f"{bq:.1f} -> {nq:.1f} ({bq / nq:.1f}x)")
+    table.add_row(label, str(len(rows)), *cells, f"{same} of {len(rows)}", f"{flown}")
+
+
+def _png(path: Path, rows: list[dict[str, Any]], impls: list[Impl]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    bins = np.logspace(0, math.log10(max(r[i.name]["ms"] for r in rows for i in impls)) + 0.1, 40)
+    for impl in impls:
+        ax.hist([r[impl.name]["ms"] for r in rows], bins=bins, alpha=0.6, label=impl.name)
+    ax.set_xscale("log")
+    ax.set_xlabel("assignment search of one epoch, CPU ms (every member computes it)")
+    ax.set_ylabel("epochs")
+    ax.set_title(f"{len(rows)} epochs of flown runs, replayed")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(runs: list[Path], baseline: str, reps: int = 2, png: Path | None = None) -> list[Any]:
+    console = Console()
+    impls = [load_baseline(baseline), current()]
+    rows: list[dict[str, Any]] = []
+    per_run = []
+    for run in runs:
+        mission_file, epochs = rebuild(run)
+        got = time_assignments(impls, mission_file, epochs, reps)
+        per_run.append((f"{run.parent.name}/{run.name}", got))
+        rows += got
+    table = Table(title=f"assignment of every epoch, CPU ms, best of {reps}: "
+                        f"{impls[0].name} -> {impls[1].name}")
+    for col in ("run", "epochs", "p50", "p90", "max", "same G*", "G* as flown"):
+        table.add_column(col, justify="right")
+    for name, got in per_run:
+        _summary(table, name, got, impls)
+    if len(per_run) > 1:
+        _summary(table, "all", rows, impls)
+    console.print(table)
+    slow = sorted(rows, key=lambda r: -r[impls[0].name]["ms"])[:5]
+    console.print("slowest epochs with the baseline: " + ", ".join(
+        f"{r['run']} epoch {r['epoch']} {r[impls[0].name]['ms']:.0f} -> "
+        f"{r[impls[1].name]['ms']:.0f} ms" for r in slow))
+    if png is not None:
+        _png(png, rows, impls)
+        console.print(f"wrote {png}")
+    return rows
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", type=Path, help="run directories (report.json, vehicles/)")
+    ap.add_argument("--baseline", default="2ed2f40", help="git commit of the baseline")
+    ap.add_argument("--reps", type=int, default=2)
+    ap.add_argument("--png", type=Path, help="histogram of the epochs' times")
+    a = ap.parse_args()
+    for r in a.runs:
+        if not (r / "report.json").is_file():
+            print(f"bench_epochs: {r}: no report.json (not a run's output directory)",
+                  file=sys.stderr)
+            sys.exit(2)
+    main(a.runs, a.baseline, a.reps, a.png)
