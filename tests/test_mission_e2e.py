@@ -236,3 +236,16 @@ def test_bench_epochs_replays_every_epoch_of_the_popup_flight(popup_run: Any, ca
         assert base["assigned"] == new["assigned"] == r["flown"], r["epoch"]
         assert new["ms"] > 0.0
     assert "same G*" in capsys.readouterr().out
+
+
+def test_every_agreed_epoch_reports_where_its_wall_time_went(case_run: Any) -> None:
+    """The ``plan`` event's ``phase_s``: the own table, then each phase of the team's
+    negotiation (planning included); together no more than the epoch's wall time."""
+    _flavor, _rc, report, _text, _out = case_run
+    plans = [e for e in report["events"] if e.get("kind") == "plan" and e.get("agreed")]
+    assert plans
+    for e in plans:
+        phases = e["phase_s"]
+        assert {"table", "tables", "assignment"} <= phases.keys(), e
+        assert all(v >= 0.0 for v in phases.values()), e
+        assert sum(phases.values()) <= e["wall_s"] + 1e-3, e

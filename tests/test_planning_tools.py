@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from tests.conftest import load_tool
 
 
@@ -32,3 +34,18 @@ def test_bench_missions_first_run_picks_the_seeds_of_later_runs(tmp_path):
     whole = bench._missions(5, tmp_path / "b", ["team10x15"])
     assert jobs[0][1].read_text() == whole[3][1].read_text()
     assert len(load_mission(jobs[1][1]).uavs) == 10
+
+
+def test_bench_missions_summarises_where_the_epochs_went():
+    load_tool("tools/random_mission.py")
+    bench = load_tool("tools/bench_missions.py")
+    runs = [
+        bench.Outcome("team20", "a", 0, 10.0, epoch_walls_s=[1.0, 3.0],
+                      epoch_phases_s={"table": [0.1, 0.3], "tables": [0.5, 1.5]}),
+        bench.Outcome("team20", "b", 0, 12.0, epoch_walls_s=[2.0],
+                      epoch_phases_s={"table": [0.2]}),
+    ]
+    s = bench.summarise(runs, {})["team20"]
+    assert s["epoch_wall_p50_s"] == 2.0
+    assert s["epoch_phase_p50_p90_s"]["table"] == [0.2, pytest.approx(0.28)]
+    assert s["epoch_phase_p50_p90_s"]["tables"] == [1.0, pytest.approx(1.4)]

@@ -68,6 +68,7 @@ class Outcome:
     gap_sim_s: float | None = None
     speedup_min: float | None = None
     epoch_walls_s: list[float] = field(default_factory=list)
+    epoch_phases_s: dict[str, list[float]] = field(default_factory=dict)  # per phase_s key
 
     @property
     def ok(self) -> bool:
@@ -147,8 +148,12 @@ def run_once(kind: str, mission: Path, out: Path, speedup: float, timeout_s: flo
         if (t.get("spread_s") or 0.0) >= 1.0:
             o.misses.append((tid, "spread_s", t["spread_s"]))
         o.misses += [(tid, "tot_error_s", u, e) for u, e in t["tot_error_s"].items() if abs(e) >= 1]
-    o.epoch_walls_s = [float(e["wall_s"]) for e in report.get("events") or []
-                       if e.get("kind") == "plan" and e.get("agreed") and "wall_s" in e]
+    plans = [e for e in report.get("events") or []
+             if e.get("kind") == "plan" and e.get("agreed") and "wall_s" in e]
+    o.epoch_walls_s = [float(e["wall_s"]) for e in plans]
+    for e in plans:
+        for phase, s in (e.get("phase_s") or {}).items():
+            o.epoch_phases_s.setdefault(phase, []).append(float(s))
     sitl = report.get("sitl") or {}
     o.gap_wall_s = sitl.get("setpoint_gap_max_wall_s")
     o.gap_sim_s = sitl.get("setpoint_gap_max_sim_s")
@@ -185,6 +190,12 @@ def summarise(outcomes: list[Outcome], baseline: dict[str, float]) -> dict[str, 
             "effective_speedup_min": min(speed, default=None),
             "epoch_wall_p50_s": _pct(walls, 50),
             "epoch_wall_p90_s": _pct(walls, 90),
+            # where the epochs' wall time went: the own table, then the negotiation's phases
+            "epoch_phase_p50_p90_s": {
+                phase: [_pct(xs, 50), _pct(xs, 90)]
+                for phase in dict.fromkeys(p for o in os_ for p in o.epoch_phases_s)
+                if (xs := [x for o in os_ for x in o.epoch_phases_s.get(phase, [])])
+            },
             "wall_median_s": wall,
             "wall_ratio_to_baseline": wall / baseline[kind] if baseline.get(kind) else None,
             "failures": [
@@ -296,6 +307,11 @@ def main(argv: list[str] | None = None) -> int:
     title = (f"{args.runs} runs each, speed-up {args.speedup:g}, {args.busy_cores} busy cores"
              + (", a host per vehicle (--netns)" if args.netns else ""))
     console.print(_table(summary, title))
+    for kind, s in summary.items():
+        phases = ", ".join(f"{p} {_fmt(a)}/{_fmt(b)}" for p, (a, b) in
+                           s["epoch_phase_p50_p90_s"].items())
+        if phases:
+            console.print(f"{kind}: epoch phases p50/p90 s: {phases}")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "summary.json").write_text(json.dumps({"title": title, "kinds": summary}, indent=1))
     _histogram(outcomes, args.out / "spreads.png")

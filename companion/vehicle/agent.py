@@ -696,6 +696,7 @@ class Agent:
             visited=sorted(self.visited),
             committed_to=self._leg_at(proposal.t_propose_s)[0] if proposal.committed else None,
         )
+        table_s = time.perf_counter() - t_wall
         self._event(
             "epoch",
             epoch=self.epoch,
@@ -712,10 +713,16 @@ class Agent:
         self.members_used = tuple(sorted(out.tables))
         self.replans += 1 if self.epoch > 1 else 0
         decision = decide(out, work, proposal, all_visited=self._all_visited())
-        self._log_epoch(out, proposal, decision, time.perf_counter() - t_wall)
+        phase_s = {"table": table_s, **out.phase_s}
+        self._log_epoch(out, proposal, decision, time.perf_counter() - t_wall, phase_s)
         return decision
 
-    def _log_epoch(self, out: Any, proposal: Proposal, decision: Decision, wall_s: float) -> None:
+    def _log_epoch(self, out: Any, proposal: Proposal, decision: Decision, wall_s: float,
+                   phase_s: dict[str, float]) -> None:
+        """The epoch's record and its ``plan`` event: ``wall_s`` from the trigger to the
+        decision, ``phase_s`` where it went (wall seconds: the own table, then the
+        negotiation's waits for the tables, the assignment's agreement, the team's functions
+        and its TOT*, each planning included)."""
         t_start = max((t.t_propose_s for t in out.tables.values()), default=proposal.t_propose_s)
         late = self.link.clock.now() - t_start
         sp = self.reference.at(t_start) if self.reference is not None else None
@@ -751,6 +758,7 @@ class Agent:
             t_start_s=t_start,
             members=list(self.members_used),
             wall_s=wall_s,
+            phase_s=phase_s,
             late_s=late,
             detail=out.detail,
         )

@@ -49,6 +49,8 @@ class EpochOutcome:
     tot: Any = None
     tot_failure: str | None = None
     detail: str = ""
+    # wall seconds of each phase of the negotiation (``EpochResult.phase_s``); solo: none
+    phase_s: dict[str, float] = field(default_factory=dict)
 
 
 class Channel(Protocol):

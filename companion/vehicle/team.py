@@ -158,6 +158,7 @@ class ZenohChannel:
             tot=r.tot,
             tot_failure=r.tot_failure,
             detail="; ".join(notes),
+            phase_s=dict(r.phase_s),
         )
 
     def publish_event(self, event: TeamEvent) -> None:
