@@ -249,3 +249,21 @@ def test_every_agreed_epoch_reports_where_its_wall_time_went(case_run: Any) -> N
         assert {"table", "tables", "assignment"} <= phases.keys(), e
         assert all(v >= 0.0 for v in phases.values()), e
         assert sum(phases.values()) <= e["wall_s"] + 1e-3, e
+
+
+def test_a_target_too_close_to_plan_for_after_a_strike_is_flown_out_of_then_struck(
+    tmp_path: Path,
+) -> None:
+    """missions/close_targets.toml: T2 is 820 m from T1; after T1 the vehicle is within
+    T2's radar radius plus two turn diameters, where no attack can be planned. It flies out
+    (an ``egress`` event), plans again and strikes T2 (the mission ended with T2 open
+    before the egress)."""
+    rc, report, text = _run(ROOT / "missions" / "close_targets.toml", tmp_path)
+    assert rc == 0, text[-3000:]
+    assert report["status"] == "complete"
+    t1, t2 = report["targets"]["T1"], report["targets"]["T2"]
+    assert t1["visited"] and t2["visited"]
+    egress = [e for e in report["events"] if e.get("kind") == "egress"]
+    assert egress and egress[0]["away_from"] == "T2"
+    assert t1["visited_s"] < egress[0]["t_s"] < t2["visited_s"]
+    assert max(abs(e) for e in t2["tot_error_s"].values()) < 1.0

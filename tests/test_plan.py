@@ -15,8 +15,10 @@ from companion.epoch.plan import (
     EpochInput,
     MissionPlan,
     VehicleStart,
+    egress_trajectory,
     initial_starts,
     member_limits,
+    start_clearance_m,
     tg_accel_mps2,
     tg_turn_radius_m,
     wind_reserve_mps,
@@ -334,3 +336,38 @@ def test_a_wind_reserve_beyond_the_range_leaves_a_tenth_of_it_to_plan_in(case):
     lim = member_limits(case, uav.id, start, np.zeros((0, 2)))
     span = uav.speed_max_mps - uav.speed_min_mps
     assert lim["speed_max_mps"] - lim["speed_min_mps"] == pytest.approx(0.1 * span)
+
+
+def test_an_egress_flies_a_start_too_close_to_a_target_out_to_where_it_plans_for_it(case):
+    """Heading straight at a target 500 m outside its radar circle (no plan from there:
+    its initial turn would cut in), the egress turns and flies out; from its end the target
+    is planned and assigned."""
+    target = case.targets[0]
+    centre = np.asarray(target.position_m, dtype=float)
+    start = VehicleStart(tuple(centre + [target.radar_radius_m + 500.0, 0.0]), math.pi, 25.0)
+    no_threats = np.zeros((0, 2))
+    got = egress_trajectory(case, "uav1", start, [target.id], no_threats, None)
+    assert got is not None and got[0] == target.id
+    traj = got[1]
+    end = traj.sample(traj.duration_s)
+    out = VehicleStart((end.east_m, end.north_m), end.heading_rad, end.speed_mps)
+    gap = float(np.hypot(end.east_m - centre[0], end.north_m - centre[1]))
+    assert gap > target.radar_radius_m + start_clearance_m(case, "uav1", out)
+    plan = _plan(case, {**initial_starts(case), "uav1": out}, [target.id])
+    assert plan.assigned["uav1"] == target.id and "uav1" in plan.trajectories
+    far = VehicleStart(tuple(centre + [gap + 1.0, 0.0]), 0.0, 25.0)
+    assert egress_trajectory(case, "uav1", far, [target.id], no_threats, None) is None
+
+
+def test_an_egress_turns_off_the_line_away_where_a_threat_blocks_it(case):
+    target = case.targets[0]
+    centre = np.asarray(target.position_m, dtype=float)
+    start = VehicleStart(tuple(centre + [target.radar_radius_m + 500.0, 0.0]), 0.0, 25.0)
+    threat = centre + [target.radar_radius_m + 4000.0, 0.0]  # on the line directly away
+    got = egress_trajectory(case, "uav1", start, [target.id], threat[None, :], np.array([800.0]))
+    assert got is not None
+    samples = got[1].sample_array(1.0)
+    track = np.column_stack([samples["east_m"], samples["north_m"]])
+    keep_out = 800.0 + case.planner.lethal_margin_m
+    assert polyline_clearance(track, threat[None, :])[0] > keep_out
+    assert abs(track[-1, 1] - centre[1]) > 1000.0  # it left the line directly away

@@ -8,10 +8,11 @@ from pathlib import Path
 import pytest
 
 from companion.epoch.pipeline import EpochPlanner, Threats
-from companion.epoch.plan import initial_starts
+from companion.epoch.plan import VehicleStart, initial_starts
 from companion.mission import Mission, load_mission
 from companion.vehicle.channel import EpochOutcome, SoloChannel
 from companion.vehicle.planning import (
+    Egress,
     EpochWork,
     Finish,
     Fly,
@@ -162,3 +163,21 @@ def test_a_late_plan_of_a_team_agreed_without_this_member_holds_instead_of_crash
     )
     d = decide(out, work, Proposal(0.0, 0.0, False), all_visited=False)
     assert isinstance(d, Hold) and d.retry and "left out" in d.why
+
+
+def test_nothing_assigned_as_the_team_starts_too_close_flies_out_instead(case: Mission) -> None:
+    """Random 20 x 30, seed 2000: the whole team struck T4, 820 m from T25, and every start
+    was within T25's radar radius plus two turn diameters: the mission ended with T25 open.
+    Too close is no reason to finish: the team flies out, then plans again."""
+    target = case.targets[0]
+    e, n = target.position_m
+    start = VehicleStart((e + target.radar_radius_m + 500.0, n), 0.0, 25.0)
+    planner = EpochPlanner(case)
+    threats = _threats(case)
+    table = planner.table("uav1", start, [target.id], threats, t_propose_s=10.0, visited=[])
+    assert not math.isfinite(table.median_length_m[0])
+    work = EpochWork(planner, "uav1", threats, False, lambda _t: start)
+    out = SoloChannel("uav1").run_epoch(1, table, work.assignment, work.team_message, work.tot)
+    assert out.assignment == {"uav1": None}
+    d = decide(out, work, Proposal(10.0, 10.0, False), all_visited=False)
+    assert isinstance(d, Egress) and target.id in d.why

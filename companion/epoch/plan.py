@@ -71,9 +71,12 @@ __all__ = [
     "TeamResult",
     "UNREACHABLE_REASONS",
     "Unreachable",
+    "egress_trajectory",
     "enters_target_early",
     "escape_from",
     "flies_clear",
+    "start_clearance_m",
+    "too_close",
     "late_trajectory",
     "member_boundary",
     "member_limits",
@@ -291,6 +294,84 @@ def escape_from(
     )
 
 
+def start_clearance_m(mission: Mission, uav_id: str, start: VehicleStart) -> float:
+    """How far outside a target's radar circle a start must lie to be planned from: two of
+    the vehicle's turn diameters (its initial turn must not cut into the circle)."""
+    return 4.0 * tg_turn_radius_m(mission, mission.uav(uav_id), start)
+
+
+def too_close(why: Unreachable) -> bool:
+    """The target is unreachable only because the start is too close to its circle (this
+    epoch: a start further out can plan for it)."""
+    head = UNREACHABLE_REASONS[0].split("{", 1)[0]
+    return why.reason.startswith(head) and "radar radius" in why.reason
+
+
+#: Angles (degrees) off the line directly away from the target that an egress tries, in
+#: turn: where a leg would cross a keep-out, the next one.
+_EGRESS_ANGLES_DEG = (0.0, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0)
+
+
+def egress_trajectory(
+    mission: Mission,
+    uav_id: str,
+    start: VehicleStart,
+    target_ids: Sequence[str],
+    threats_m: np.ndarray,
+    lethal_radius_m: np.ndarray | None,
+) -> tuple[str, Trajectory] | None:
+    """A straight leg out of the targets the start is too close to plan for, as flown.
+
+    A vehicle that has just struck a target can be within :func:`start_clearance_m` of the
+    radar circle of another, open one (two targets 820 m apart, random 20 x 30, seed 2000:
+    the whole team struck the first and none could plan for the second, and the mission
+    ended with it open). The leg runs from the start directly away from the nearest such
+    target (or turned by up to 90 degrees either way, where that leg would cross a threat's
+    keep-out) to a turn diameter beyond the clearance of every open target it was too close
+    to, flown at the top speed from the start's heading (the TG's initial turn first).
+    Returns (the nearest such target, the trajectory), or None when the start is not too
+    close to any of ``target_ids`` (or no leg is clear).
+    """
+    s = np.asarray(start.position_m, dtype=float)
+    need = start_clearance_m(mission, uav_id, start)
+    close = []
+    for tid in target_ids:
+        t = _target(mission, tid)
+        c = np.asarray(t.position_m, dtype=float)
+        gap = float(np.hypot(*(c - s)))
+        if gap <= t.radar_radius_m + need:
+            close.append((gap, tid, c, t.radar_radius_m + need * 1.5))
+    if not close:
+        return None
+    close.sort(key=lambda x: (x[0], x[1]))
+    _, nearest, centre, _ = close[0]
+    away = s - centre
+    base = math.atan2(away[1], away[0]) if np.hypot(*away) > 0.0 else start.heading_rad
+    keep_out = _keep_out_of(mission, np.asarray(threats_m, dtype=float).reshape(-1, 2),
+                            lethal_radius_m)
+    for deg in _EGRESS_ANGLES_DEG:
+        a = base + math.radians(deg)
+        u = np.array([math.cos(a), math.sin(a)])
+        length = 0.0
+        for _, _, c, radius in close:  # |s + L u - c| = radius, the far root
+            d = s - c
+            du = float(d @ u)
+            length = max(length, -du + math.sqrt(max(du * du - float(d @ d) + radius**2, 0.0)))
+        leg = np.vstack([s, s + length * u])
+        if keep_out is None or bool(np.all(_leg_clearance(leg, threats_m)[0] > keep_out)):
+            uav = mission.uav(uav_id)
+            return nearest, build_trajectory(
+                leg,
+                speed_mps=uav.speed_max_mps,
+                turn_rate_rad_s=_tg_turn_rate_rad_s(mission, uav),
+                initial_heading_rad=start.heading_rad,
+                turn_radius_m=tg_turn_radius_m(mission, uav, start),
+                initial_speed_mps=start.speed_mps,
+                accel_mps2=tg_accel_mps2(mission, uav) if start.speed_mps is not None else None,
+            )
+    return None
+
+
 def vehicle_candidates(
     graph: ThreatGraph,
     mission: Mission,
@@ -322,8 +403,7 @@ def vehicle_candidates(
     """
     k = mission.planner.k if k is None else k
     start_m = np.asarray(start.position_m, dtype=float)
-    clearance = (0.0 if uav_id is None
-                 else 4.0 * tg_turn_radius_m(mission, mission.uav(uav_id), start))
+    clearance = 0.0 if uav_id is None else start_clearance_m(mission, uav_id, start)
     keep_out = _keep_out_m(mission, lethal_radius_m)
     esc = None
     if keep_out is not None and uav_id is not None:

@@ -62,7 +62,12 @@ from typing import Any
 import numpy as np
 
 from companion.epoch.pipeline import CostTable, EpochPlanner, Threats, unreachable_targets
-from companion.epoch.plan import VehicleStart, wind_reserve_mps
+from companion.epoch.plan import (
+    VehicleStart,
+    egress_trajectory,
+    start_clearance_m,
+    wind_reserve_mps,
+)
 from companion.files import write_json_atomic
 from companion.geometry import (
     circle_entry_time,
@@ -77,6 +82,7 @@ from companion.vehicle.channel import Channel
 from companion.vehicle.events import TeamEvent
 from companion.vehicle.planning import (
     Decision,
+    Egress,
     EpochWork,
     Finish,
     Fly,
@@ -181,6 +187,8 @@ class Agent:
         self._prev_state: Any = None  # the telemetry state before the current one
         self._last_state_t = -math.inf
         self._stop_reason: str | None = None
+        self._retry_at_s: float | None = None  # plan again then (the end of an egress)
+        self._egresses = 0  # egress decisions in a row (a bound: see _egress)
         self._control_lost: str | None = None  # the autopilot took control back: why
         # the epoch's negotiation runs here while the loop keeps watching the telemetry
         self._epoch_thread = ThreadPoolExecutor(1, thread_name_prefix=f"epoch-{self.me}")
@@ -322,6 +330,9 @@ class Agent:
             return self.phase if self._crossing_due(now) else self._complete("every target visited")
         if now - self.record.track.t_s[0] > self.cfg.max_mission_s:
             return self._complete(f"mission time limit {self.cfg.max_mission_s} s", ok=False)
+        if self._retry_at_s is not None and now >= self._retry_at_s:
+            self._retry_at_s = None
+            triggers.append(TeamEvent("retry", now, self.me))
         if triggers:
             t_event = max(e.t_s for e in triggers)
             self._trigger = Trigger(t_event, ",".join(sorted({e.kind for e in triggers})))
@@ -799,6 +810,8 @@ class Agent:
             case Finish(t_start_s=t, reason=reason, ok=ok):
                 self._hold(t, reason)
                 return self._complete(reason, ok=ok)
+            case Egress(t_start_s=t, why=why):
+                return self._egress(t, why)
             case Hold(t_start_s=t, why=why, retry=retry, exclude=exclude):
                 if exclude is not None:
                     self._exclude.add(exclude)
@@ -810,8 +823,54 @@ class Agent:
             case Fly(target=target) if target in self.visited:  # struck while it was planned
                 return self._apply(Hold(decision.t_start_s, f"{target} visited", retry=True))
             case Fly():
+                self._egresses, self._retry_at_s = 0, None
                 return self._fly(decision)
         raise AssertionError(decision)
+
+    #: Egress decisions in a row before the vehicle gives up (each flies out further).
+    MAX_EGRESSES = 3
+
+    def _egress(self, t_start: float, why: str) -> Phase:
+        """Fly out of the clearance of the open targets this vehicle starts too close to
+        plan for, hold at the end, then plan again (the team joins that epoch); a vehicle
+        that is not too close holds. After ``MAX_EGRESSES`` in a row, nothing is reachable."""
+        self._egresses += 1
+        if self._egresses > self.MAX_EGRESSES:
+            reason = f"no open target is reachable by any vehicle ({why})"
+            self._hold(t_start, reason)
+            return self._complete(reason, ok=False)
+        assert self.reference is not None
+        t_switch = self._switch_time(t_start)
+        targets = [t.id for t in self.mission.targets if t.id not in self.visited]
+        known = Threats.of(self.threats)
+        out = egress_trajectory(self.mission, self.me, self._start_at(t_switch), targets,
+                                known.positions_m, known.lethal_radius_m)
+        if out is None:  # not too close itself: hold; plan again if no egress calls first
+            self._hold(t_start, why)
+            self._retry_at_s = t_switch + 2.0 * self._egress_bound_s(t_switch)
+            return Phase.HOLDING
+        target, traj = out
+        self.reference.switch(t_switch, traj)
+        end = traj.sample(traj.duration_s)
+        self.reference.switch(
+            t_switch + traj.duration_s,
+            self._hold_orbit(end.east_m, end.north_m, end.heading_rad, self.uav.speed_min_mps),
+        )
+        self._set_leg(t_switch, None, None)
+        self.team_members = ()
+        self._retry_at_s = t_switch + traj.duration_s
+        self._event("egress", why=why, away_from=target, length_m=float(traj.length_m),
+                    t_s=t_switch)
+        return Phase.HOLDING
+
+    def _egress_bound_s(self, t_s: float) -> float:
+        """The longest an egress flies: its initial U-turn, then out through the largest
+        radar radius plus one and a half clearances, at the top speed."""
+        start = self._start_at(t_s)
+        clearance = start_clearance_m(self.mission, self.me, start)
+        radar = max((t.radar_radius_m for t in self.mission.targets), default=0.0)
+        turn = math.pi * clearance / 4.0
+        return (turn + radar + 1.5 * clearance) / self.uav.speed_max_mps
 
     def _fly(self, plan: Fly) -> Phase:
         """Switch the reference to this vehicle's part of the team's plan."""

@@ -14,6 +14,9 @@ value the agent then applies to its reference:
 - :class:`Hold`: orbit where the reference will be; ``retry`` plans again at once (the epoch
   was not agreed, or the team found no common TOT: ``exclude`` names the target the vehicle
   leaves out of its next table, so the target manager assigns without that team);
+- :class:`Egress`: nobody can plan for the open targets, but only because some start too
+  close to them (:func:`~companion.epoch.plan.too_close`): the vehicles that do fly out of
+  their clearance (:func:`~companion.epoch.plan.egress_trajectory`) and plan again, the others hold;
 - :class:`Finish`: nothing reachable is left for anyone.
 
 Rules (times in mission seconds):
@@ -39,12 +42,13 @@ from companion.epoch.pipeline import (
     Threats,
     epoch_start,
 )
-from companion.epoch.plan import TeamResult, VehicleStart
+from companion.epoch.plan import TeamResult, VehicleStart, too_close
 from companion.vehicle.channel import EpochOutcome
 from companion.vehicle.worker import Planner
 
 __all__ = [
     "Decision",
+    "Egress",
     "EpochWork",
     "Finish",
     "Fly",
@@ -118,13 +122,19 @@ class Hold:
 
 
 @dataclass(frozen=True)
+class Egress:
+    t_start_s: float
+    why: str
+
+
+@dataclass(frozen=True)
 class Finish:
     t_start_s: float
     reason: str
     ok: bool
 
 
-Decision = Fly | Keep | Hold | Finish
+Decision = Fly | Keep | Hold | Egress | Finish
 
 
 @dataclass
@@ -180,6 +190,10 @@ def decide(
         return Keep()
     mine = out.assignment.get(me)
     if not any(out.assignment.values()) and not all_visited:
+        near = sorted({t for tab in out.tables.values() for t, why in tab.unreachable.items()
+                       if too_close(why)})
+        if near:  # the same on every member: the tables are the team's
+            return Egress(t_start, f"too close to plan for {', '.join(near)}: out, then again")
         return Finish(t_start, "no open target is reachable by any vehicle", ok=False)
     if mine is not None and work.cands is None:  # abstained: no flyable candidate from the
         # agreed start (e.g. a hold orbit heading away, its first turn into a keep-out); a
