@@ -300,6 +300,13 @@ def start_clearance_m(mission: Mission, uav_id: str, start: VehicleStart) -> flo
     return 4.0 * tg_turn_radius_m(mission, mission.uav(uav_id), start)
 
 
+def _within_clearance(target: Target, start_m: np.ndarray, clearance_m: float) -> float | None:
+    """The start's distance to ``target`` when it lies within the target's radar radius
+    plus ``clearance_m`` (no plan for it from there), else None."""
+    gap = float(np.hypot(*(np.asarray(target.position_m, dtype=float) - start_m)))
+    return gap if gap <= target.radar_radius_m + clearance_m else None
+
+
 def too_close(why: Unreachable) -> bool:
     """The target is unreachable only because the start is too close to its circle (this
     epoch: a start further out can plan for it)."""
@@ -337,9 +344,9 @@ def egress_trajectory(
     close = []
     for tid in target_ids:
         t = _target(mission, tid)
-        c = np.asarray(t.position_m, dtype=float)
-        gap = float(np.hypot(*(c - s)))
-        if gap <= t.radar_radius_m + need:
+        gap = _within_clearance(t, s, need)
+        if gap is not None:
+            c = np.asarray(t.position_m, dtype=float)
             close.append((gap, tid, c, t.radar_radius_m + need * 1.5))
     if not close:
         return None
@@ -412,16 +419,15 @@ def vehicle_candidates(
     out: dict[str, list[CandidatePath]] = {}
     why: dict[str, Unreachable] = {} if reasons is None else reasons
     targets = [_target(mission, tid) for tid in target_ids]
-    gaps = [float(np.hypot(*(np.asarray(t.position_m, dtype=float) - start_m))) for t in targets]
-    far = {t.id: t for t, gap in zip(targets, gaps, strict=True)
-           if gap > t.radar_radius_m + clearance}  # fmt: skip
+    near = [_within_clearance(t, start_m, clearance) for t in targets]  # None: far enough
+    far = {t.id: t for t, gap in zip(targets, near, strict=True) if gap is None}
     prepare_goals(graph, [t.position_m for t in far.values()])  # their trees in one call
     cleared = {} if keep_out is None else _clear_paths(
         graph, mission, start_m, far, k, keep_out, esc
     )
-    for tid, t, gap in zip(target_ids, targets, gaps, strict=True):
+    for tid, t, gap in zip(target_ids, targets, near, strict=True):
         goal = np.asarray(t.position_m, dtype=float)
-        if gap <= t.radar_radius_m + clearance:
+        if gap is not None:
             out[tid] = []
             why[tid] = Unreachable(
                 reason=UNREACHABLE_REASONS[0].format(

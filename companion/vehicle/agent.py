@@ -827,7 +827,7 @@ class Agent:
                 return self._fly(decision)
         raise AssertionError(decision)
 
-    #: Egress decisions in a row before the vehicle gives up (each flies out further).
+    #: Egress decisions in a row before the vehicle gives up.
     MAX_EGRESSES = 3
 
     def _egress(self, t_start: float, why: str) -> Phase:
