@@ -251,6 +251,20 @@ def test_every_agreed_epoch_reports_where_its_wall_time_went(case_run: Any) -> N
         assert sum(phases.values()) <= e["wall_s"] + 1e-3, e
 
 
+def test_every_agreed_epoch_reports_what_it_cost_in_cpu(case_run: Any) -> None:
+    """The ``plan`` event's ``cpu_s``: the epoch thread's CPU (no more than the epoch's
+    wall time) and the planning worker's per stage the epoch called (its table at least)."""
+    _flavor, _rc, report, _text, _out = case_run
+    plans = [e for e in report["events"] if e.get("kind") == "plan" and e.get("agreed")]
+    assert plans
+    for e in plans:
+        cpu = e["cpu_s"]
+        assert 0.0 < cpu["epoch_thread"] <= e["wall_s"], e
+        assert cpu["table"] > 0.0, e
+        assert set(cpu) <= {"epoch_thread", "table", "assignment", "team_message", "team"}, e
+    assert any(e["cpu_s"].get("assignment", 0.0) > 0.0 for e in plans)
+
+
 def test_a_target_too_close_to_plan_for_after_a_strike_is_flown_out_of_then_struck(
     tmp_path: Path,
 ) -> None:

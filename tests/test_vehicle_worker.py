@@ -69,6 +69,24 @@ def test_worker_stages_give_the_inline_planners_results(case: Mission, worker) -
     )
 
 
+def test_worker_sums_each_stages_cpu_time_in_the_child(case: Mission) -> None:
+    """``cpu_s``: the child's CPU seconds per stage, summed over calls (the caller waits
+    in a pipe read meanwhile, so its own CPU does not count them)."""
+    starts, threats = initial_starts(case), _threats(case)
+    targets = [t.id for t in case.targets]
+    with PlanningWorker(case, nice=0) as w:
+        assert w.cpu_s == {}
+        w.table("uav1", starts["uav1"], targets, threats, t_propose_s=0.0, visited=[])
+        once = w.cpu_s["table"]
+        assert once > 0.0 and w.cpu_s.keys() == {"table"}
+        for _ in range(3):
+            w.table("uav1", starts["uav1"], targets, threats, t_propose_s=0.0, visited=[])
+        assert w.cpu_s["table"] > once and w.cpu_s.keys() == {"table"}
+        with pytest.raises(PlanningError):
+            w.team("T1", {})  # a stage that raises costs CPU too, and is counted
+        assert w.cpu_s.keys() == {"table", "team"}
+
+
 def test_worker_runs_at_a_lower_cpu_priority_than_its_caller(worker) -> None:
     worker.start()
     assert worker.pid is not None

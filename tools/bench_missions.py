@@ -69,6 +69,7 @@ class Outcome:
     speedup_min: float | None = None
     epoch_walls_s: list[float] = field(default_factory=list)
     epoch_phases_s: dict[str, list[float]] = field(default_factory=dict)  # per phase_s key
+    epoch_cpu_s: dict[str, list[float]] = field(default_factory=dict)  # per cpu_s key, + "all"
 
     @property
     def ok(self) -> bool:
@@ -154,6 +155,10 @@ def run_once(kind: str, mission: Path, out: Path, speedup: float, timeout_s: flo
     for e in plans:
         for phase, s in (e.get("phase_s") or {}).items():
             o.epoch_phases_s.setdefault(phase, []).append(float(s))
+        cpu = e.get("cpu_s") or {}
+        for part, s in (*cpu.items(), ("all", sum(cpu.values()))):
+            if cpu:
+                o.epoch_cpu_s.setdefault(part, []).append(float(s))
     sitl = report.get("sitl") or {}
     o.gap_wall_s = sitl.get("setpoint_gap_max_wall_s")
     o.gap_sim_s = sitl.get("setpoint_gap_max_sim_s")
@@ -163,6 +168,13 @@ def run_once(kind: str, mission: Path, out: Path, speedup: float, timeout_s: flo
 
 def _pct(xs: list[float], q: float) -> float | None:
     return float(np.percentile(xs, q)) if xs else None
+
+
+def _p50_p90(per_run: list[dict[str, list[float]]]) -> dict[str, list[float | None]]:
+    """``{key: [p50, p90]}`` over every run's samples of each key (first-seen order)."""
+    keys = dict.fromkeys(k for run in per_run for k in run)
+    return {k: [_pct(xs, 50), _pct(xs, 90)]
+            for k in keys if (xs := [x for run in per_run for x in run.get(k, [])])}
 
 
 def summarise(outcomes: list[Outcome], baseline: dict[str, float]) -> dict[str, Any]:
@@ -191,11 +203,9 @@ def summarise(outcomes: list[Outcome], baseline: dict[str, float]) -> dict[str, 
             "epoch_wall_p50_s": _pct(walls, 50),
             "epoch_wall_p90_s": _pct(walls, 90),
             # where the epochs' wall time went: the own table, then the negotiation's phases
-            "epoch_phase_p50_p90_s": {
-                phase: [_pct(xs, 50), _pct(xs, 90)]
-                for phase in dict.fromkeys(p for o in os_ for p in o.epoch_phases_s)
-                if (xs := [x for o in os_ for x in o.epoch_phases_s.get(phase, [])])
-            },
+            "epoch_phase_p50_p90_s": _p50_p90([o.epoch_phases_s for o in os_]),
+            # what a member's epoch cost in CPU: its epoch thread, its worker's stages, all
+            "epoch_cpu_p50_p90_s": _p50_p90([o.epoch_cpu_s for o in os_]),
             "wall_median_s": wall,
             "wall_ratio_to_baseline": wall / baseline[kind] if baseline.get(kind) else None,
             "failures": [
@@ -308,10 +318,12 @@ def main(argv: list[str] | None = None) -> int:
              + (", a host per vehicle (--netns)" if args.netns else ""))
     console.print(_table(summary, title))
     for kind, s in summary.items():
-        phases = ", ".join(f"{p} {_fmt(a)}/{_fmt(b)}" for p, (a, b) in
-                           s["epoch_phase_p50_p90_s"].items())
-        if phases:
-            console.print(f"{kind}: epoch phases p50/p90 s: {phases}")
+        for key, what, spec in (("epoch_phase_p50_p90_s", "epoch phases p50/p90 s", ".2f"),
+                                ("epoch_cpu_p50_p90_s", "epoch CPU p50/p90 s", ".3f")):
+            parts = ", ".join(f"{p} {_fmt(a, spec)}/{_fmt(b, spec)}"
+                              for p, (a, b) in s[key].items())
+            if parts:
+                console.print(f"{kind}: {what}: {parts}")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "summary.json").write_text(json.dumps({"title": title, "kinds": summary}, indent=1))
     _histogram(outcomes, args.out / "spreads.png")

@@ -688,6 +688,8 @@ class Agent:
         """Plan, negotiate and decide one epoch (:mod:`companion.vehicle.planning`)."""
         self.epoch = self.channel.next_epoch(self.epoch + 1)
         t_wall = time.perf_counter()
+        t_cpu = time.thread_time()
+        stages_cpu = dict(getattr(self.planner, "cpu_s", {}))  # a worker's, per stage
         now = self.link.clock.now()
         self._rejoin_reference_if_lost()
         self._measure_wind()
@@ -725,15 +727,21 @@ class Agent:
         self.replans += 1 if self.epoch > 1 else 0
         decision = decide(out, work, proposal, all_visited=self._all_visited())
         phase_s = {"table": table_s, **out.phase_s}
-        self._log_epoch(out, proposal, decision, time.perf_counter() - t_wall, phase_s)
+        cpu_s = {"epoch_thread": time.thread_time() - t_cpu}
+        for stage, s in getattr(self.planner, "cpu_s", {}).items():
+            if s > stages_cpu.get(stage, 0.0):
+                cpu_s[stage] = s - stages_cpu.get(stage, 0.0)
+        self._log_epoch(out, proposal, decision, time.perf_counter() - t_wall, phase_s, cpu_s)
         return decision
 
     def _log_epoch(self, out: Any, proposal: Proposal, decision: Decision, wall_s: float,
-                   phase_s: dict[str, float]) -> None:
+                   phase_s: dict[str, float], cpu_s: dict[str, float]) -> None:
         """The epoch's record and its ``plan`` event: ``wall_s`` from the trigger to the
         decision, ``phase_s`` where it went (wall seconds: the own table, then the
         negotiation's waits for the tables, the assignment's agreement, the team's functions
-        and its TOT*, each planning included)."""
+        and its TOT*, each planning included), ``cpu_s`` what it cost (CPU seconds: the
+        epoch's own thread, which negotiates and, without a planning worker, plans; and
+        with one, the worker's per stage called)."""
         t_start = max((t.t_propose_s for t in out.tables.values()), default=proposal.t_propose_s)
         late = self.link.clock.now() - t_start
         sp = self.reference.at(t_start) if self.reference is not None else None
@@ -770,6 +778,7 @@ class Agent:
             members=list(self.members_used),
             wall_s=wall_s,
             phase_s=phase_s,
+            cpu_s=cpu_s,
             late_s=late,
             detail=out.detail,
         )

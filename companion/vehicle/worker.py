@@ -6,7 +6,8 @@ Contract
 mission in a child process and offers its stages as blocking calls with the planner's own
 names and arguments (``table``, ``assignment``, ``team_message``, ``team``, ``trajectory``,
 ``late_trajectory``), so the agent takes either (:data:`Planner`). Arguments and results
-are plain data (pickled through a pipe).
+are plain data (pickled through a pipe); each answer carries the CPU seconds its stage took
+in the child, summed per stage in :attr:`PlanningWorker.cpu_s` (the agent logs each epoch's).
 
 Why a process: the flight-critical loop (link, reference, setpoint stream, watchdog) lives
 in the companion's main process and must never wait for planning. An epoch takes tens of
@@ -93,6 +94,8 @@ class PlanningWorker:
         self.calls = 0
         self.restarts = 0
         self.busy_s = 0.0  # host seconds spent waiting for stages
+        #: CPU seconds the child spent in each stage (its ``time.process_time``), summed
+        self.cpu_s: dict[str, float] = {}
 
     # -- life cycle -----------------------------------------------------------------------
     def start(self) -> PlanningWorker:
@@ -190,10 +193,11 @@ class PlanningWorker:
                 if time.monotonic() > deadline:
                     self._stop()
                     raise PlanningError(stage, f"no answer in {self.call_timeout_s:g} s")
-            ok, value = conn.recv()
+            ok, value, cpu_s = conn.recv()
         except (EOFError, OSError, BrokenPipeError) as exc:
             self._stop()
             raise PlanningError(stage, f"the worker's pipe broke: {exc!r}") from None
+        self.cpu_s[stage] = self.cpu_s.get(stage, 0.0) + cpu_s
         if not ok:
             kind, message, tb = value
             raise PlanningError(stage, f"{kind}: {message}", tb)
@@ -239,14 +243,15 @@ def _serve(conn: Connection) -> None:
         if request is None:
             return
         stage, args, kwargs = request
+        t0 = time.process_time()
         try:
             if stage not in _STAGES:
                 raise ValueError(f"no such stage {stage!r}")
-            reply: tuple[bool, Any] = (True, getattr(planner, stage)(*args, **kwargs))
+            ok, value = True, getattr(planner, stage)(*args, **kwargs)
         except Exception as exc:
-            reply = (False, (type(exc).__name__, str(exc), traceback.format_exc()))
+            ok, value = False, (type(exc).__name__, str(exc), traceback.format_exc())
         try:
-            conn.send(reply)
+            conn.send((ok, value, time.process_time() - t0))
         except (OSError, ValueError):
             return
 
