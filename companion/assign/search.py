@@ -230,27 +230,35 @@ Levels = tuple[tuple[float, tuple[tuple[int, ...], ...]], ...]
 """``(V', team-size profiles)`` pairs, V' descending (see :func:`_levels_of`)."""
 
 
-@functools.lru_cache(maxsize=64)
-def _levels_of(n_active: int, n_targets: int, n_vehicles: int) -> Levels:
-    """Every value V' can take with ``n_active`` vehicles in at most ``n_targets`` teams
-    (utilities of a team of ``n_vehicles``), descending, with its team sizes.
+@functools.lru_cache(maxsize=512)
+def _levels_of(n_active: int, max_teams: int) -> Levels:
+    """Every value V' can take with ``n_active`` vehicles in at most ``max_teams`` teams,
+    descending, with its team sizes.
 
     With all weights 1, V' depends only on the team sizes, an integer partition of the
     active vehicles into at most N teams, and :func:`_v_prime` gives the same float for every
     assignment with the same sizes: the team count (its sum of weights 1.0, exact) times the
     utilities multiplied largest team first (a partition lists its parts so), computed here as
-    it does without its dict and sorts. Cached: every epoch of a team asks for the same few
-    (the 627 partitions of 20 vehicles were a seventh of its assignment search).
+    it does without its dict and sorts. Cached, with the caller's ``max_teams`` at most
+    ``n_active`` (more targets than vehicles change nothing): a team's epochs ask for a few
+    dozen (vehicles left to assign, targets left), and the 627 partitions of 20 vehicles
+    were a seventh of its assignment search, each time the targets left changed.
     """
-    utilities = _utilities(n_vehicles)
+    utilities = _utilities(n_active)
     values: dict[float, list[tuple[int, ...]]] = {}
-    for part in integer_partitions(n_active):
-        if len(part) <= n_targets:
+    for part in _partitions(n_active):
+        if len(part) <= max_teams:
             prod = 1.0
             for m in part:
                 prod *= utilities[m]
             values.setdefault(float(len(part)) * prod, []).append(part)
     return tuple((level, tuple(parts)) for level, parts in sorted(values.items(), reverse=True))
+
+
+@functools.lru_cache(maxsize=64)
+def _partitions(n: int) -> tuple[tuple[int, ...], ...]:
+    """:func:`integer_partitions` of ``n``, listed once."""
+    return tuple(integer_partitions(n))
 
 
 def _size_limits(parts: Sequence[tuple[int, ...]]) -> tuple[int, int, int]:
@@ -420,7 +428,7 @@ class _Decomposed:
         n_active = len(self.active)
         if any(w != 1.0 for w in self.weights) or n_active > _MAX_LEVEL_VEHICLES:
             return None
-        return _levels_of(n_active, self.n_targets, self.n_vehicles)
+        return _levels_of(n_active, min(self.n_targets, n_active))
 
     def _passing_parts(self, opts: list[tuple[int, ...]], floor: float, ceiling: float,
                        *, first_only: bool = False) -> Iterator[tuple[float, tuple[int, ...]]]:
