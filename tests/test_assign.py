@@ -426,3 +426,37 @@ def test_the_profile_cut_never_changes_the_assignment(seed: int, m: int, n: int)
     uncut = _without_the_profile_cut(sat, epsilon=0.01)
     assert (cut.assignment, cut.value) == (uncut.assignment, uncut.value)
     assert cut.nodes_visited <= uncut.nodes_visited
+
+
+def _bisected_to_the_end(sat: Satisficing, **kw: Any) -> Any:
+    with patch("companion.assign.search._CLIMB_MARGINS", -1):
+        return solve_assignment(sat, **kw)
+
+
+def test_climbing_to_the_top_of_a_step_keeps_the_assignment_and_spares_refutations() -> None:
+    """Seed 2000's 20 x 30, epoch 2 (the first planned: 20 bidders, 30 targets), whose
+    search was 284 ms on each of 20 members. Only (4, 4, 4, 4, 4) reaches the top V', and the
+    bisection for the top of its step refuted six cuts just above it (1 261-7 373 nodes each);
+    climbing the last margins refutes one."""
+    d = np.load(DATA / "assign_20x30_seed2000_epoch2.npz")
+    sat = satisficing(d["median_length_m"], d["median_threat"], selectivity=1.0)
+    climbed = solve_assignment(sat, epsilon=0.01)
+    bisected = _bisected_to_the_end(sat, epsilon=0.01)
+    assert (climbed.assignment, climbed.value) == (bisected.assignment, bisected.value)
+    assert climbed.nodes_visited < 12_000 < 25_000 < bisected.nodes_visited
+
+
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), m=st.integers(10, 20), n=st.integers(5, 30),
+       window=st.sampled_from([0, 4, 32, 10**6]))
+def test_how_the_top_of_a_step_is_found_never_changes_the_assignment(
+    seed: int, m: int, n: int, window: int
+) -> None:
+    """Bisection to the end, climbing from the first witness (window 10**6), or between."""
+    rng = np.random.default_rng(seed)
+    sat = satisficing(rng.uniform(10, 100, (m, n)), rng.uniform(0, 50, (m, n)),
+                      selectivity=float(rng.choice([1.0, 1.5, 2.0])))
+    with patch("companion.assign.search._CLIMB_MARGINS", window):
+        got = solve_assignment(sat, epsilon=0.01)
+    ref = _bisected_to_the_end(sat, epsilon=0.01)
+    assert (got.assignment, got.value) == (ref.assignment, ref.value)

@@ -29,7 +29,11 @@ monotone), attained at the top of a step. So:
 
 1. *Steps of F.* ``F(-inf)`` by a V' search; the top of its step by bisection over the sorted
    distinct margins with V' existence checks (a witness's own min margin moves the lower end
-   up); then the next step starts one margin higher with its own V' maximum, and so on until
+   up) down to a window of ``_CLIMB_MARGINS`` margins, then by climbing: a check one margin
+   above the witness's min margin, until one is refuted (close to the top a refutation
+   searches nearly everything, while a witness is found in a few nodes, so the climb pays
+   one refutation where the bisection paid several); then the next step starts one margin
+   higher with its own V' maximum, and so on until
    a step cannot reach the class of the best witness even with the largest possible margin.
    Each step keeps a witness (an assignment on its top) and an upper bound on ``F`` there.
 2. *Top class.* ``q*`` is the class of the best witness, unless the steps' upper bounds
@@ -105,6 +109,10 @@ _BOUND_RTOL = 1e-12  # inflation of the bound against rounding (exp of a sum vs 
 _THETA_SLACK = 1e-9  # margins this close to the cut are kept (rounding of the division)
 _MAX_LEVEL_VEHICLES = 40  # partitions of more vehicles are too many to list
 _TIE_RTOL = 4e-12  # a V' search ignores subtrees that cannot beat its best by more than this
+# the top of a step of F is bisected down to this many distinct margins, then climbed (see
+# _segments): over 96 epochs of three 20 x 30 runs, 32 % fewer nodes than bisection to the
+# end, and the slowest epoch 27 604 -> 10 511 nodes (tools/bench_epochs.py)
+_CLIMB_MARGINS = 32
 
 
 def _upper(vprime: float) -> float:
@@ -544,7 +552,9 @@ class _Decomposed:
             lo = thetas.index(self._dmin(witness))
             hi = top
             while lo < hi:  # largest cut index at which V' >= vp is still reachable
-                mid = (lo + hi + 1) // 2
+                # bisect while the step's top may lie far above, then climb: near the top
+                # a refutation is the dearest check, a witness one of the cheapest
+                mid = (lo + hi + 1) // 2 if hi - lo > _CLIMB_MARGINS else lo + 1
                 got = self._exists(self._options(thetas[mid]), vp)
                 if got is None:
                     hi = mid - 1
