@@ -121,3 +121,30 @@ def test_a_vehicle_frozen_during_negotiation_is_left_out_once_its_lease_expires(
     took = CLOCK.now() - t
     assert result.agreed and result.assignment == {"u0": "T1"} and result.left_out == ()
     assert took < LOST_WITHIN_S  # out of the plan by the lease, far before the 20 s deadline
+
+
+def test_a_wait_on_the_hosts_clock_runs_its_predicate_when_a_message_comes_not_on_a_poll(
+    watcher, endpoints
+):
+    """Between arrivals a waiting negotiator sleeps to its deadline (one predicate run at
+    the start and one at the deadline, where polling every 20 ms ran it about 30 times in
+    0.6 s), and a message wakes it at once."""
+    runs = []
+
+    def nothing_yet() -> bool:
+        runs.append(CLOCK.now())
+        return False
+
+    t0 = CLOCK.now()
+    assert not watcher.wait(nothing_yet, t0 + 0.6)
+    assert CLOCK.now() - t0 >= 0.6
+    assert len(runs) <= 3, len(runs)
+    other = open_loopback_bus(MISSION, "u1", UAVS, 1, endpoints, CLOCK)
+    try:
+        assert watcher.wait_for_members(UAVS, 10.0)
+        t_sent = CLOCK.now()
+        other.publish_state(phase="flying", visited={})
+        assert watcher.wait(lambda: "u1" in watcher.states(), t_sent + 10.0)
+        assert CLOCK.now() - t_sent < 1.0
+    finally:
+        other.close()

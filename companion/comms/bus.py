@@ -79,7 +79,8 @@ log = logging.getLogger(__name__)
 _LOG_FIRST = 5  # drops logged at WARNING per reason before thinning out
 _LOG_EVERY = 100
 _EPOCH_WINDOW = 1024  # epochs ahead of the current one still buffered
-_POLL_S = 0.02  # longest real wait between deadline checks (a sim clock may run fast)
+_POLL_S = 0.02  # longest real wait between deadline checks on a clock of unknown rate
+_MAX_WAIT_S = 1.0  # ... on a clock that says how many host seconds its time takes
 _KIND_TYPES: dict[KeyKind, type] = {
     KeyKind.COSTS: CostsMsg,
     KeyKind.ASSIGNMENT: AssignmentDigest,
@@ -102,6 +103,10 @@ class MonotonicClock:
 
     def now(self) -> float:
         return time.monotonic()
+
+    def host_seconds(self, clock_s: float) -> float:
+        """Host seconds that ``clock_s`` of this clock take (the same)."""
+        return clock_s
 
 
 @dataclass(frozen=True)
@@ -439,8 +444,13 @@ class CoopBus:
         """Block until ``predicate()`` holds (True) or the clock passes the deadline (False).
 
         The predicate runs under the bus's lock, re-evaluated whenever a message or a
-        membership change arrives.
+        membership change arrives, and at the deadline: a clock with ``host_seconds`` (the
+        host's, or a SITL's at its rate) is waited on to the deadline in one sleep (at most
+        ``_MAX_WAIT_S``), another one polled every ``_POLL_S``. (Polling the host's clock
+        every 20 ms re-ran the negotiation's predicates about a hundred times in an epoch
+        of 2 s, for nothing.)
         """
+        host_seconds = getattr(self.clock, "host_seconds", None)
         with self._cond:
             while True:
                 if predicate():
@@ -448,7 +458,10 @@ class CoopBus:
                 remaining = deadline_t_s - self.clock.now()
                 if remaining <= 0 or self._closed:
                     return False
-                self._cond.wait(min(remaining, _POLL_S))
+                if host_seconds is None:
+                    self._cond.wait(min(remaining, _POLL_S))
+                else:
+                    self._cond.wait(min(host_seconds(remaining), _MAX_WAIT_S))
 
     def begin_epoch(self, epoch: int) -> None:
         """Messages of older epochs are stale from now on; forget them."""
