@@ -15,7 +15,7 @@ import pytest
 
 from companion.assign import assignment_value, priority_weights, team_utility
 from companion.epoch.pipeline import compute_assignment, compute_team
-from companion.epoch.plan import Unreachable
+from companion.epoch.plan import BLOCKED, TOO_CLOSE, UNREACHABLE_REASONS, Unreachable, too_close
 from companion.epoch.wire import CF_THREAT_BITS, TABLE_BITS, TableCodec, TeamMessageCodec
 from tests.conftest import load_tool
 
@@ -84,12 +84,26 @@ def test_a_committed_vehicle_s_empty_table_and_reasons_of_every_kind_round_trip(
     keep_out = Unreachable(
         reason="every path searched (40) crosses the keep-out of threat p2 (lethal radius "
         "3000 m + margin 500 m) before T2's radar boundary", threat_index=31, threat="p2",
+        code=BLOCKED,
+    )  # fmt: skip
+    near = Unreachable(
+        reason=UNREACHABLE_REASONS[TOO_CLOSE].format(
+            gap_m="2712", target="T3", radius_m="2000", clearance_m="3183"),
+        code=TOO_CLOSE,
     )  # fmt: skip
     varied = msgspec.structs.replace(
         table, t_propose_s=1234.567891, visited=["T5", "T9"], committed_to=None,
-        unreachable={"T1": odd, "T2": keep_out},
+        unreachable={"T1": odd, "T2": keep_out, "T3": near},
     )  # fmt: skip
-    assert codec.decode(codec.encode(varied), "uav1").unreachable == varied.unreachable
+    got = codec.decode(codec.encode(varied), "uav1").unreachable
+    assert got == varied.unreachable
+    assert [too_close(w) for w in got.values()] == [False, False, True]
+    # a sentence of a template goes as its fields: the sentence itself would be longer
+    free = msgspec.structs.replace(near, code=None)
+    as_text = msgspec.structs.replace(varied, unreachable={"T3": free})
+    as_code = msgspec.structs.replace(varied, unreachable={"T3": near})
+    assert codec.decode(codec.encode(as_text), "uav1").unreachable == {"T3": free}
+    assert len(codec.encode(as_code)) < len(codec.encode(as_text)) - 40
     empty = msgspec.structs.replace(table, targets=[], median_length_m=[], median_threat=[],
                                     committed_to="T3", unreachable={})  # fmt: skip
     got = codec.decode(codec.encode(empty), "uav1")

@@ -331,9 +331,9 @@ class EpochPlanner:
         named = {}
         for t, w in why.items():
             j = w.threat_index
-            named[t] = w if j is None else Unreachable(
+            named[t] = w if j is None else msgspec.structs.replace(
+                w,
                 reason=w.reason.replace(f"threat {j} ", f"threat {threats.name(j)} "),
-                threat_index=j,
                 threat=threats.name(j),
             )
         return paths, named

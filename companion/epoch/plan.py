@@ -69,6 +69,9 @@ __all__ = [
     "Escape",
     "MissionPlan",
     "TeamResult",
+    "BLOCKED",
+    "NO_PATH",
+    "TOO_CLOSE",
     "UNREACHABLE_REASONS",
     "Unreachable",
     "egress_trajectory",
@@ -209,6 +212,8 @@ UNREACHABLE_REASONS = (
     "{lethal_m} m + margin {margin_m} m) before {target}'s radar boundary",
     "no path to {target} in the threat graph",
 )
+#: :attr:`Unreachable.code` of each sentence of :data:`UNREACHABLE_REASONS`
+TOO_CLOSE, BLOCKED, NO_PATH = range(len(UNREACHABLE_REASONS))
 
 
 class Unreachable(msgspec.Struct, frozen=True, kw_only=True):
@@ -224,11 +229,16 @@ class Unreachable(msgspec.Struct, frozen=True, kw_only=True):
         when a keep-out is the reason.
     threat : str or None
         That threat's id, where the caller knows the ids (``EpochPlanner`` fills it in).
+    code : int or None
+        Which sentence of :data:`UNREACHABLE_REASONS` ``reason`` is (``TOO_CLOSE``,
+        ``BLOCKED``, ``NO_PATH``); None for a sentence of its own. Programs test this, never
+        the sentence (the radio sends the sentence as this code and its fields).
     """
 
     reason: str
     threat_index: int | None = None
     threat: str | None = None
+    code: int | None = None
 
 
 @dataclass(frozen=True)
@@ -310,8 +320,7 @@ def _within_clearance(target: Target, start_m: np.ndarray, clearance_m: float) -
 def too_close(why: Unreachable) -> bool:
     """The target is unreachable only because the start is too close to its circle (this
     epoch: a start further out can plan for it)."""
-    head = UNREACHABLE_REASONS[0].split("{", 1)[0]
-    return why.reason.startswith(head) and "radar radius" in why.reason
+    return why.code == TOO_CLOSE
 
 
 #: Angles (degrees) off the line directly away from the target that an egress tries, in
@@ -430,10 +439,11 @@ def vehicle_candidates(
         if gap is not None:
             out[tid] = []
             why[tid] = Unreachable(
-                reason=UNREACHABLE_REASONS[0].format(
+                reason=UNREACHABLE_REASONS[TOO_CLOSE].format(
                     gap_m=f"{gap:.0f}", target=tid, radius_m=f"{t.radar_radius_m:.0f}",
                     clearance_m=f"{clearance:.0f}",
-                )
+                ),
+                code=TOO_CLOSE,
             )  # fmt: skip
             continue
         if keep_out is None:
@@ -443,14 +453,16 @@ def vehicle_candidates(
             if not out[tid] and blocked is not None:
                 (j, n), margin = blocked, mission.planner.lethal_margin_m
                 why[tid] = Unreachable(
-                    reason=UNREACHABLE_REASONS[1].format(
+                    reason=UNREACHABLE_REASONS[BLOCKED].format(
                         paths=n, threat=j, lethal_m=f"{keep_out[j] - margin:.0f}",
                         margin_m=f"{margin:.0f}", target=tid,
                     ),
                     threat_index=j,
+                    code=BLOCKED,
                 )  # fmt: skip
         if not out[tid] and tid not in why:
-            why[tid] = Unreachable(reason=UNREACHABLE_REASONS[2].format(target=tid))
+            why[tid] = Unreachable(reason=UNREACHABLE_REASONS[NO_PATH].format(target=tid),
+                                   code=NO_PATH)
     return out
 
 

@@ -287,16 +287,16 @@ _PATTERNS = [_pattern(t) for t in UNREACHABLE_REASONS]
 
 
 def _reason(why: Unreachable, target: str) -> _Reason:
-    """The fields of ``why``'s sentence, if it is one of :data:`UNREACHABLE_REASONS` exactly
-    (checked by writing it again); else the sentence itself."""
-    for code, (template, pattern) in enumerate(zip(UNREACHABLE_REASONS, _PATTERNS, strict=True)):
-        found = pattern.match(why.reason)
-        if found is None or found.group("target") != target:
-            continue
-        fields = [found.group(f) for f in _fields(template) if f != "target"]
-        r = _Reason(code, fields, why.threat_index, why.threat)
-        if _unreachable(r, target) == why:
-            return r
+    """The fields of ``why``'s sentence, ``UNREACHABLE_REASONS[why.code]`` (checked by
+    writing it again); else the sentence itself."""
+    code = why.code
+    if code is not None and 0 <= code < len(UNREACHABLE_REASONS):
+        found = _PATTERNS[code].match(why.reason)
+        if found is not None and found.group("target") == target:
+            names = [f for f in _fields(UNREACHABLE_REASONS[code]) if f != "target"]
+            r = _Reason(code, [found.group(f) for f in names], why.threat_index, why.threat)
+            if _unreachable(r, target) == why:
+                return r
     return _Reason(-1, [why.reason], why.threat_index, why.threat)
 
 
@@ -310,7 +310,8 @@ def _unreachable(r: _Reason, target: str) -> Unreachable:
     if len(r.fields) != len(names):
         raise ValueError(f"reason {r.code} has {len(names)} fields, got {len(r.fields)}")
     sentence = template.format(target=target, **dict(zip(names, r.fields, strict=True)))
-    return Unreachable(reason=sentence, threat_index=r.threat_index, threat=r.threat)
+    return Unreachable(reason=sentence, threat_index=r.threat_index, threat=r.threat,
+                       code=r.code)
 
 
 # -- fixed-point codes -----------------------------------------------------------------------
