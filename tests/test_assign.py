@@ -440,10 +440,37 @@ def test_climbing_to_the_top_of_a_step_keeps_the_assignment_and_spares_refutatio
     climbing the last margins refutes one."""
     d = np.load(DATA / "assign_20x30_seed2000_epoch2.npz")
     sat = satisficing(d["median_length_m"], d["median_threat"], selectivity=1.0)
-    climbed = solve_assignment(sat, epsilon=0.01)
-    bisected = _bisected_to_the_end(sat, epsilon=0.01)
+    with patch("companion.assign.search._new_teams_possible", return_value=True):
+        climbed = solve_assignment(sat, epsilon=0.01)
+        bisected = _bisected_to_the_end(sat, epsilon=0.01)
     assert (climbed.assignment, climbed.value) == (bisected.assignment, bisected.value)
     assert climbed.nodes_visited < 12_000 < 25_000 < bisected.nodes_visited
+
+
+def test_the_new_teams_cut_keeps_the_assignment_of_that_epoch_and_halves_its_search() -> None:
+    """The same epoch: its one refutation left (profile (4, 4, 4, 4, 4)) searched states whose
+    vehicles beyond the started teams' room had fewer untouched targets that four of them
+    can reach than the teams they need."""
+    d = np.load(DATA / "assign_20x30_seed2000_epoch2.npz")
+    sat = satisficing(d["median_length_m"], d["median_threat"], selectivity=1.0)
+    cut = solve_assignment(sat, epsilon=0.01)
+    with patch("companion.assign.search._new_teams_possible", return_value=True):
+        uncut = solve_assignment(sat, epsilon=0.01)
+    assert (cut.assignment, cut.value) == (uncut.assignment, uncut.value)
+    assert cut.nodes_visited < 6_000 < 10_000 < uncut.nodes_visited
+
+
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), m=st.integers(10, 20), n=st.integers(5, 30))
+def test_the_new_teams_cut_never_changes_the_assignment(seed: int, m: int, n: int) -> None:
+    rng = np.random.default_rng(seed)
+    sat = satisficing(rng.uniform(10, 100, (m, n)), rng.uniform(0, 50, (m, n)),
+                      selectivity=float(rng.choice([1.0, 1.5, 2.0])))
+    cut = solve_assignment(sat, epsilon=0.01)
+    with patch("companion.assign.search._new_teams_possible", return_value=True):
+        uncut = solve_assignment(sat, epsilon=0.01)
+    assert (cut.assignment, cut.value) == (uncut.assignment, uncut.value)
+    assert cut.nodes_visited <= uncut.nodes_visited
 
 
 @settings(max_examples=100, deadline=None)

@@ -7,6 +7,7 @@ the same nodes and return the same G*.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -168,6 +169,45 @@ def test_team_size_check_is_the_reference_check(
     counts, sizes, left = state
     fast = search._teams_completable(counts, sizes, [_mask(o) for o in left])
     assert fast == reference_completable(counts, sizes, left)
+
+
+def _completions_exist(counts: list[int], sizes: tuple[int, int, int],
+                       left: list[tuple[int, ...]]) -> bool:
+    """Brute force: some choice of a target per vehicle ``left`` ends with every team
+    in ``s_min..s_max`` and at most ``k_max`` teams."""
+    s_min, s_max, k_max = sizes
+    for choice in itertools.product(*left):
+        final = list(counts)
+        for t in choice:
+            final[t] += 1
+        teams = [c for c in final if c]
+        if len(teams) <= k_max and all(s_min <= c <= s_max for c in teams):
+            return True
+    return False
+
+
+@settings(max_examples=1500, deadline=None)
+@given(size_states())
+def test_the_new_teams_check_never_refutes_a_state_that_can_be_completed(
+    state: tuple[list[int], tuple[int, int, int], list[tuple[int, ...]]],
+) -> None:
+    counts, sizes, left = state
+    left = left[:6]
+    avail = [sum(t in o for o in left) for t in range(len(counts))]
+    if _completions_exist(counts, sizes, left):
+        assert search._new_teams_possible(counts, avail, sizes, [_mask(o) for o in left])
+
+
+def test_the_new_teams_check_refutes_what_the_team_size_check_lets_through() -> None:
+    """Two started teams of 4 (full), four vehicles left for teams of exactly 4: each of
+    the untouched targets 2, 3 is reachable by two of them only."""
+    counts, sizes = [4, 4, 0, 0], (4, 4, 3)
+    left = [(2,), (3,), (2,), (3,)]
+    masks = [_mask(o) for o in left]
+    avail = [sum(t in o for o in left) for t in range(4)]
+    assert search._teams_completable(counts, sizes, masks)
+    assert not _completions_exist(counts, sizes, left)
+    assert not search._new_teams_possible(counts, avail, sizes, masks)
 
 
 def test_augmenting_paths_agree_with_halls_condition_beyond_ten_teams() -> None:

@@ -374,6 +374,42 @@ def _teams_completable(counts: list[int], sizes: tuple[int, int, int],
     return True
 
 
+def _new_teams_possible(counts: list[int], avail: list[int], sizes: tuple[int, int, int],
+                        left: list[int]) -> bool:
+    """Can the vehicles ``left`` that the started teams have no room for form new teams?
+    (Necessary for a solution.) A new team forms on an untouched target that at least
+    ``s_min`` of them can reach (``avail``: how many of them have each target), so every
+    vehicle needs a started team with room or such a target, and there must be as many such
+    targets as the new teams needed: the vehicles beyond the started teams' room, at most
+    ``s_max`` a team."""
+    s_min, s_max, k_max = sizes
+    room = 0
+    started = 0
+    open_mask = 0
+    bit = 1
+    viable = 0
+    for c, a in zip(counts, avail, strict=True):
+        if c:
+            started += 1
+            if c < s_max:
+                room += s_max - c
+                open_mask |= bit
+        elif a >= s_min:
+            viable += 1
+            open_mask |= bit
+        bit <<= 1
+    n_left = len(left)
+    if n_left > room:
+        if started >= k_max or viable < -(-(n_left - room) // s_max):
+            return False
+    elif started >= k_max:
+        open_mask = 0  # no new team: only the started ones' room
+        for j, c in enumerate(counts):
+            if c and c < s_max:
+                open_mask |= 1 << j
+    return all(o & open_mask for o in left)
+
+
 def _places_matched(owners: list[int], demand: list[int]) -> bool:
     """Whether ``demand[i]`` places of each team ``i`` can go to distinct vehicles among
     its ``owners[i]`` (bit masks): augmenting paths."""
@@ -672,7 +708,10 @@ class _Decomposed:
         solution has ``s_min..s_max`` vehicles and there are at most ``k_max`` teams
         (``_size_limits``); a child is then cut when a team is too large, there are too many
         teams, the vehicles left cannot bring every started team to ``s_min`` (a bipartite
-        matching of the missing places to distinct vehicles), or the teams started fit no
+        matching of the missing places to distinct vehicles), those beyond the started
+        teams' room have too few untouched targets that ``s_min`` of them can reach for the
+        new teams they need (:func:`_new_teams_possible`: seed 2000's first 20 x 30 epoch,
+        10 511 -> 5 553 nodes), or the teams started fit no
         profile (:func:`_fits_a_profile`: with ``(4, 3, 3, 3, 3)`` the only one, two teams of
         4 are a dead end that the size limits alone searched for 67 000 nodes, 300 ms, on a
         20 x 30 epoch with 4 vehicles committed), and no V' bound is computed: the caps' bound
@@ -727,6 +766,7 @@ class _Decomposed:
             if parts is not None:  # the team sizes decide (see the docstring)
                 assert sizes is not None
                 return floor if (_teams_completable(counts, sizes, left)
+                                 and _new_teams_possible(counts, avail, sizes, left)
                                  and _fits_a_profile(counts, parts)) else -math.inf
             # an existence check only compares the bound with the floor
             return self._vprime_bound(counts, avail, k_all - depth - 1,
