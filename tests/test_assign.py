@@ -398,51 +398,49 @@ def test_started_teams_fit_a_profile_only_as_different_teams_of_it() -> None:
     assert _fits_a_profile([0, 4, 4], [(4, 3, 3, 3, 3), (4, 4, 4, 4)])
 
 
-def _without_the_profile_cut(sat: Satisficing, **kw: Any) -> Any:
-    with patch("companion.assign.search._fits_a_profile", return_value=True):
-        return solve_assignment(sat, **kw)
+#: the search with one of its cuts taken out, or its step's top found another way: none
+#: changes the assignment (a cut only removes subtrees without a solution)
+_UNCUT = {
+    "no profile cut": ("_fits_a_profile", {"return_value": True}),
+    "no new-teams cut": ("_new_teams_possible", {"return_value": True}),
+}
+_TOPS = {
+    "bisection to the end": ("_CLIMB_MARGINS", {"new": -1}),
+    "climbing from the first witness": ("_CLIMB_MARGINS", {"new": 10**6}),
+    "climbing the last 4 margins": ("_CLIMB_MARGINS", {"new": 4}),
+}
+
+
+def _solve_with(change: str, sat: Satisficing) -> Any:
+    name, how = {**_UNCUT, **_TOPS}[change]
+    with patch(f"companion.assign.search.{name}", **how):
+        return solve_assignment(sat, epsilon=0.01)
+
+
+def _epoch(name: str) -> Satisficing:
+    d = np.load(DATA / f"assign_20x30_{name}.npz")
+    return satisficing(d["median_length_m"], d["median_threat"], selectivity=1.0)
 
 
 def test_the_profile_cut_keeps_the_assignment_of_a_20_x_30_epoch_and_its_search_short() -> None:
     """Seed 2004's 20 x 30, epoch 3: 16 bidders (4 committed), 28 targets. Only teams of
     (4, 3, 3, 3, 3) reach the top V'; with team sizes 3..4 alone the search tried two teams of
     4 for 67 442 nodes (300 ms on every member, the 9 s epoch of that run)."""
-    d = np.load(DATA / "assign_20x30_seed2004_epoch3.npz")
-    sat = satisficing(d["median_length_m"], d["median_threat"], selectivity=1.0)
-    cut = solve_assignment(sat, epsilon=0.01)
-    uncut = _without_the_profile_cut(sat, epsilon=0.01)
+    sat = _epoch("seed2004_epoch3")
+    cut, uncut = solve_assignment(sat, epsilon=0.01), _solve_with("no profile cut", sat)
     assert (cut.assignment, cut.value) == (uncut.assignment, uncut.value)
     assert cut.nodes_visited < 1000 < 60_000 < uncut.nodes_visited
-
-
-@settings(max_examples=100, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), m=st.integers(10, 20), n=st.integers(5, 30))
-def test_the_profile_cut_never_changes_the_assignment(seed: int, m: int, n: int) -> None:
-    """Teams too large to enumerate (the cut shortens about one search in four of these)."""
-    rng = np.random.default_rng(seed)
-    sat = satisficing(rng.uniform(10, 100, (m, n)), rng.uniform(0, 50, (m, n)),
-                      selectivity=float(rng.choice([1.0, 1.5, 2.0])))
-    cut = solve_assignment(sat, epsilon=0.01)
-    uncut = _without_the_profile_cut(sat, epsilon=0.01)
-    assert (cut.assignment, cut.value) == (uncut.assignment, uncut.value)
-    assert cut.nodes_visited <= uncut.nodes_visited
-
-
-def _bisected_to_the_end(sat: Satisficing, **kw: Any) -> Any:
-    with patch("companion.assign.search._CLIMB_MARGINS", -1):
-        return solve_assignment(sat, **kw)
 
 
 def test_climbing_to_the_top_of_a_step_keeps_the_assignment_and_spares_refutations() -> None:
     """Seed 2000's 20 x 30, epoch 2 (the first planned: 20 bidders, 30 targets), whose
     search was 284 ms on each of 20 members. Only (4, 4, 4, 4, 4) reaches the top V', and the
     bisection for the top of its step refuted six cuts just above it (1 261-7 373 nodes each);
-    climbing the last margins refutes one."""
-    d = np.load(DATA / "assign_20x30_seed2000_epoch2.npz")
-    sat = satisficing(d["median_length_m"], d["median_threat"], selectivity=1.0)
+    climbing the last margins refutes one (new-teams cut off in both, as it was then)."""
+    sat = _epoch("seed2000_epoch2")
     with patch("companion.assign.search._new_teams_possible", return_value=True):
         climbed = solve_assignment(sat, epsilon=0.01)
-        bisected = _bisected_to_the_end(sat, epsilon=0.01)
+        bisected = _solve_with("bisection to the end", sat)
     assert (climbed.assignment, climbed.value) == (bisected.assignment, bisected.value)
     assert climbed.nodes_visited < 12_000 < 25_000 < bisected.nodes_visited
 
@@ -451,39 +449,23 @@ def test_the_new_teams_cut_keeps_the_assignment_of_that_epoch_and_halves_its_sea
     """The same epoch: its one refutation left (profile (4, 4, 4, 4, 4)) searched states whose
     vehicles beyond the started teams' room had fewer untouched targets that four of them
     can reach than the teams they need."""
-    d = np.load(DATA / "assign_20x30_seed2000_epoch2.npz")
-    sat = satisficing(d["median_length_m"], d["median_threat"], selectivity=1.0)
-    cut = solve_assignment(sat, epsilon=0.01)
-    with patch("companion.assign.search._new_teams_possible", return_value=True):
-        uncut = solve_assignment(sat, epsilon=0.01)
+    sat = _epoch("seed2000_epoch2")
+    cut, uncut = solve_assignment(sat, epsilon=0.01), _solve_with("no new-teams cut", sat)
     assert (cut.assignment, cut.value) == (uncut.assignment, uncut.value)
     assert cut.nodes_visited < 6_000 < 10_000 < uncut.nodes_visited
 
 
-@settings(max_examples=100, deadline=None)
+@pytest.mark.parametrize("change", [*_UNCUT, *_TOPS])
+@settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), m=st.integers(10, 20), n=st.integers(5, 30))
-def test_the_new_teams_cut_never_changes_the_assignment(seed: int, m: int, n: int) -> None:
-    rng = np.random.default_rng(seed)
-    sat = satisficing(rng.uniform(10, 100, (m, n)), rng.uniform(0, 50, (m, n)),
-                      selectivity=float(rng.choice([1.0, 1.5, 2.0])))
-    cut = solve_assignment(sat, epsilon=0.01)
-    with patch("companion.assign.search._new_teams_possible", return_value=True):
-        uncut = solve_assignment(sat, epsilon=0.01)
-    assert (cut.assignment, cut.value) == (uncut.assignment, uncut.value)
-    assert cut.nodes_visited <= uncut.nodes_visited
-
-
-@settings(max_examples=100, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), m=st.integers(10, 20), n=st.integers(5, 30),
-       window=st.sampled_from([0, 4, 32, 10**6]))
-def test_how_the_top_of_a_step_is_found_never_changes_the_assignment(
-    seed: int, m: int, n: int, window: int
+def test_no_cut_and_no_way_to_a_steps_top_changes_the_assignment(
+    change: str, seed: int, m: int, n: int
 ) -> None:
-    """Bisection to the end, climbing from the first witness (window 10**6), or between."""
+    """Teams too large to enumerate (the profile cut shortens about one search in four)."""
     rng = np.random.default_rng(seed)
     sat = satisficing(rng.uniform(10, 100, (m, n)), rng.uniform(0, 50, (m, n)),
                       selectivity=float(rng.choice([1.0, 1.5, 2.0])))
-    with patch("companion.assign.search._CLIMB_MARGINS", window):
-        got = solve_assignment(sat, epsilon=0.01)
-    ref = _bisected_to_the_end(sat, epsilon=0.01)
-    assert (got.assignment, got.value) == (ref.assignment, ref.value)
+    got, other = solve_assignment(sat, epsilon=0.01), _solve_with(change, sat)
+    assert (got.assignment, got.value) == (other.assignment, other.value)
+    if change in _UNCUT:
+        assert got.nodes_visited <= other.nodes_visited
