@@ -2,6 +2,10 @@
 
 The children are ``tests/runner_fake_fly.py`` (through the runner's ``--fly-cmd`` test hook)
 and, in one test, the real bundled SITL. Vehicles given by ``--connect`` need no SITL.
+
+The Ctrl-C tests start the runner as a terminal's foreground job has it, SIGINT at Python's
+default (``CLI_CTRL_C``): a job a script starts in the background (``.ci/run &``) inherits
+SIGINT ignored (POSIX), which Python keeps, so there the runner, like any program, is deaf to it.
 """
 
 from __future__ import annotations
@@ -178,12 +182,21 @@ def test_the_timeout_stops_every_process_and_says_so(tmp_path: Path, fake: Calla
     assert report["reason"].startswith("timeout")
 
 
+#: ``python -m companion.cli`` with SIGINT at Python's default handler (KeyboardInterrupt),
+#: whatever the test process inherited
+CLI_CTRL_C = [
+    sys.executable, "-c",
+    "import runpy, signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "runpy.run_module('companion.cli', run_name='__main__', alter_sys=True)",
+]  # fmt: skip
+
+
 def test_sigint_to_the_runner_stops_every_child_and_grandchild(
     tmp_path: Path, fake: Callable
 ) -> None:
     record = fake({"uav1": "stubborn", "*": "hang"})
     out = tmp_path / "out"
-    argv = [sys.executable, "-m", "companion.cli", "run", str(CASE), "--out", str(out)]
+    argv = [*CLI_CTRL_C, "run", str(CASE), "--out", str(out)]
     for i, u in enumerate(UAVS):
         argv += ["--connect", f"{u}=udpout:127.0.0.1:{9 + i}"]
     argv += ["--fly-cmd", " ".join(FAKE), "--grace-s", "1"]
@@ -321,7 +334,7 @@ def test_serve_web_hosts_the_viewer_on_loopback_until_ctrl_c(
 ) -> None:
     fake({"*": "complete"})
     out = tmp_path / "out"
-    argv = [sys.executable, "-m", "companion.cli", "run", str(CASE), "--out", str(out)]
+    argv = [*CLI_CTRL_C, "run", str(CASE), "--out", str(out)]
     for i, u in enumerate(UAVS):
         argv += ["--connect", f"{u}=udpout:127.0.0.1:{9 + i}"]
     argv += ["--fly-cmd", " ".join(FAKE), "--serve-web"]
