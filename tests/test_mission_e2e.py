@@ -219,11 +219,14 @@ def test_popup_new_path_avoids_the_popups(popup_run: Any) -> None:
 def test_bench_epochs_replays_every_epoch_of_the_popup_flight(popup_run: Any, capsys: Any) -> None:
     """tools/bench_epochs.py rebuilds the flight's epochs from the vehicles' logs and times
     their assignment with a baseline commit and this tree: the same G* with both, and the
-    G* the team agreed in flight."""
+    G* the team agreed in flight; with ``stages``, every member's table and every team
+    member's message too, the same with both."""
     _rc, _report, _text, out = popup_run
     load_tool("tools/random_mission.py")
     load_tool("tools/bench_planning.py")
-    rows = load_tool("tools/bench_epochs.py").main([out], baseline="2ed2f40", reps=1)
+    rows, stages = load_tool("tools/bench_epochs.py").main(
+        [out], baseline="2ed2f40", reps=1, stages=True
+    )
     agreed = {
         e["epoch"]
         for path in (out / "vehicles").glob("uav?.json")
@@ -235,7 +238,20 @@ def test_bench_epochs_replays_every_epoch_of_the_popup_flight(popup_run: Any, ca
         base, new = r["baseline 2ed2f40"], r["this tree"]
         assert base["assigned"] == new["assigned"] == r["flown"], r["epoch"]
         assert new["ms"] > 0.0
-    assert "same G*" in capsys.readouterr().out
+    member_epochs = sum(
+        e["epoch"] in agreed
+        for path in (out / "vehicles").glob("uav?.json")
+        for e in json.loads(path.read_text())["epoch_log"]
+    )
+    assert len(stages["table"]["this tree"]) == member_epochs
+    assert stages["team_message"]["this tree"], "no member of a team replayed"
+    for figures in stages.values():
+        calls = len(figures["this tree"])
+        assert len(figures["baseline 2ed2f40"]) == calls
+        assert figures["same"] == calls
+        assert all(ms > 0.0 for ms in figures["this tree"])
+    text = capsys.readouterr().out
+    assert "same G*" in text and "outputs" in text
 
 
 def test_every_agreed_epoch_reports_where_its_wall_time_went(case_run: Any) -> None:

@@ -441,7 +441,10 @@ def test_build_trajectories_gives_each_paths_build_trajectory_exactly(ws, headin
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(paths(), st.floats(-math.pi, math.pi), st.integers(0, 1), st.integers(0, 2**32 - 1))
 def test_clearance_is_the_exact_distance_to_the_track(w, heading, loiter, seed):
-    """Within the chord error of a dense sampling of the track, and never above it."""
+    """Within the chord error of a dense sampling of the track, and never above it; the
+    same numbers again from the track's cached shape, and from a pickled copy without it."""
+    import pickle
+
     from companion.geometry import polyline_clearance
 
     traj = build_trajectory(w, speed_mps=100.0, turn_rate_rad_s=0.2, initial_heading_rad=heading,
@@ -457,6 +460,8 @@ def test_clearance_is_the_exact_distance_to_the_track(w, heading, loiter, seed):
     band = traj.max_curvature_1pm * step_m**2 / 8.0 + 1e-6
     assert np.all(exact <= sampled + band)
     assert np.all(exact >= sampled - band)
+    assert np.array_equal(traj.clearance_m(points[::-1])[::-1], exact)
+    assert np.array_equal(pickle.loads(pickle.dumps(traj)).clearance_m(points), exact)
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -20,9 +20,18 @@ Prints, per run and over all: the epochs replayed, the assignment's p50 / p90 / 
 implementation and their ratio, how many epochs have the same G* with both, and how many have
 the G* that was flown; ``--png`` draws each epoch's time with both (log scale).
 
+With ``--stages``, each member's own stages are replayed too, on the same inputs: its table
+(stage 1, from its start, its threat graph built beforehand as a flying member's is) and,
+for a member the flown G* put on a team, its team message (stage 3: the boundary candidates
+built and checked as flown, and the coordination function) from the same start. Printed: per
+stage, the calls, p50 / p90 CPU ms with each implementation, the ratio of their totals, and
+how many outputs are the same with both (medians, boundary lengths and threats to a relative
+1e-9).
+
 Usage::
 
     python tools/bench_epochs.py OUT/run_000_team20 [more runs] --baseline 2ed2f40 --png e.png
+    python tools/bench_epochs.py OUT/run_000_team20 --baseline 4e3074a --stages
 """
 
 from __future__ import annotations
@@ -34,6 +43,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -49,13 +59,29 @@ from companion.mission import Mission, load_mission
 
 
 @dataclass(frozen=True)
+class Member:
+    """One member's inputs to an epoch, as plain values (every implementation builds its own
+    start and threats from them)."""
+
+    position_m: tuple[float, float]
+    heading_rad: float
+    speed_mps: float
+    threats: dict[str, tuple[tuple[float, float], float]]
+    targets: list[str]
+    visited: list[str]
+    t_propose_s: float
+    committed_to: str | None
+
+
+@dataclass(frozen=True)
 class Epoch:
-    """One agreed epoch of a run, rebuilt: the members' tables and the G* flown."""
+    """One agreed epoch of a run, rebuilt: the members' inputs and tables, and the G* flown."""
 
     run: str
     epoch: int
     tables: dict[str, CostTable]
     flown: dict[str, str | None]
+    members: dict[str, Member]
 
 
 def _known_threats(mission: Mission) -> dict[str, tuple[tuple[float, float], float]]:
@@ -105,22 +131,27 @@ def rebuild(run: Path, planner: EpochPlanner | None = None) -> tuple[Path, list[
     epochs = []
     for n in track(numbers, description=f"tables of {run}", transient=True):
         entries = {u: e for u, log in logs.items() for e in log if e["epoch"] == n}
-        tables, flown = {}, {}
+        tables, flown, members = {}, {}, {}
         for u, e in sorted(entries.items()):
             s = e["start"]
-            start = VehicleStart(
-                tuple(s["position_m"]), math.radians(s["heading_deg"]), s["speed_mps"]
-            )
-            threats = Threats.of({k: known[k] for k in e["threats"] if k in known})
             t_propose = e["tables_t_propose_s"][u]
-            target = _committed_to(logs[u], u, n, t_propose) if committed.get((u, n)) else None
-            open_targets = [t.id for t in mission.targets if t.id not in e["visited"]]
+            m = members[u] = Member(
+                (float(s["position_m"][0]), float(s["position_m"][1])),
+                math.radians(s["heading_deg"]),
+                float(s["speed_mps"]),
+                {k: known[k] for k in e["threats"] if k in known},
+                [t.id for t in mission.targets if t.id not in e["visited"]],
+                list(e["visited"]),
+                t_propose,
+                _committed_to(logs[u], u, n, t_propose) if committed.get((u, n)) else None,
+            )
             tables[u] = planner.table(
-                u, start, open_targets, threats,
-                t_propose_s=t_propose, visited=e["visited"], committed_to=target,
+                u, VehicleStart(m.position_m, m.heading_rad, m.speed_mps), m.targets,
+                Threats.of(m.threats), t_propose_s=m.t_propose_s, visited=m.visited,
+                committed_to=m.committed_to,
             )
             flown[u] = e["assignment"].get(u)
-        epochs.append(Epoch(f"{run.parent.name}/{run.name}", n, tables, flown))
+        epochs.append(Epoch(f"{run.parent.name}/{run.name}", n, tables, flown, members))
     return mission_file, epochs
 
 
@@ -151,6 +182,76 @@ def time_assignments(
             row[impl.name] = {"ms": ms, "assigned": dict(out.assigned)}
         rows.append(row)
     return rows
+
+
+def _same_numbers(a: list[float], b: list[float]) -> bool:
+    return len(a) == len(b) and all(
+        x == y or math.isclose(x, y, rel_tol=1e-9) for x, y in zip(a, b, strict=True)
+    )
+
+
+def time_member_stages(
+    impls: list[Impl], mission_file: Path, epochs: list[Epoch], reps: int
+) -> dict[str, dict[str, Any]]:
+    """Per stage (``table``, ``team_message``): each implementation's CPU ms per call and
+    how many calls gave the same output with every implementation."""
+    planners = {
+        i.name: i.pipeline.EpochPlanner(i.mission.load_mission(mission_file)) for i in impls
+    }
+    out: dict[str, dict[str, Any]] = {
+        s: {"same": 0, **{i.name: [] for i in impls}} for s in ("table", "team_message")
+    }
+    jobs = [(ep, u) for ep in epochs for u in ep.members]
+    for ep, u in track(jobs, description="member stages", transient=True):
+        m = ep.members[u]
+        target = None if m.committed_to is not None else ep.flown.get(u)
+        got: dict[str, list[Any]] = {"table": [], "team_message": []}
+        for impl in impls:
+            planner = planners[impl.name]
+            start = impl.plan.VehicleStart(m.position_m, m.heading_rad, m.speed_mps)
+            threats = impl.pipeline.Threats.of(m.threats)
+            planner.graph(threats)  # a flying member's graph is built by its first epoch
+            ms, table = _best_ms(partial(
+                planner.table, u, start, m.targets, threats, t_propose_s=m.t_propose_s,
+                visited=m.visited, committed_to=m.committed_to), reps)
+            out["table"][impl.name].append(ms)
+            got["table"].append(table.median_length_m + table.median_threat)
+            if target is not None:
+                ms, msg = _best_ms(
+                    partial(planner.team_message, u, start, target, threats), reps
+                )
+                out["team_message"][impl.name].append(ms)
+                got["team_message"].append(
+                    None if msg is None
+                    else msg[0].boundary_lengths_m + msg[0].boundary_threats
+                )
+        for stage, values in got.items():
+            if values and all(
+                v is None and values[0] is None
+                or v is not None and values[0] is not None and _same_numbers(v, values[0])
+                for v in values
+            ):
+                out[stage]["same"] += 1
+    return out
+
+
+def _stage_table(stages: dict[str, dict[str, Any]], impls: list[Impl], reps: int) -> Table:
+    base, new = (i.name for i in impls)
+    table = Table(title=f"each member's stages on the replayed epochs, CPU ms, best of {reps}: "
+                        f"{base} -> {new}")
+    for col in ("stage", "calls", "p50", "p90", "total", "same outputs"):
+        table.add_column(col, justify="right")
+    for stage, got in stages.items():
+        b, n = np.array(got[base]), np.array(got[new])
+        if not len(n):
+            continue
+        cells = []
+        for q in (50, 90):
+            bq, nq = float(np.percentile(b, q)), float(np.percentile(n, q))
+            cells.append(f"{bq:.1f} -> {nq:.1f} ({bq / nq:.2f}x)")
+        cells.append(f"{b.sum():.0f} -> {n.sum():.0f} ({b.sum() / n.sum():.2f}x)")
+        table.add_row(stage, str(len(n)), *cells, f"{got['same']} of {len(n)}")
+    return table
 
 
 def _summary(table: Table, label: str, rows: list[dict[str, Any]], impls: list[Impl]) -> None:
@@ -186,16 +287,31 @@ def _png(path: Path, rows: list[dict[str, Any]], impls: list[Impl]) -> None:
     plt.close(fig)
 
 
-def main(runs: list[Path], baseline: str, reps: int = 2, png: Path | None = None) -> list[Any]:
+def main(
+    runs: list[Path],
+    baseline: str,
+    reps: int = 2,
+    png: Path | None = None,
+    stages: bool = False,
+) -> tuple[list[dict[str, Any]], dict[str, dict[str, Any]]]:
+    """Replay ``runs``: the assignment's rows (one per epoch) and, with ``stages``, the
+    member stages' figures (:func:`time_member_stages`, over every run)."""
     console = Console()
     impls = [load_baseline(baseline), current()]
     rows: list[dict[str, Any]] = []
     per_run = []
+    member: dict[str, dict[str, Any]] = {}
     for run in runs:
         mission_file, epochs = rebuild(run)
         got = time_assignments(impls, mission_file, epochs, reps)
         per_run.append((f"{run.parent.name}/{run.name}", got))
         rows += got
+        if stages:
+            for stage, figures in time_member_stages(impls, mission_file, epochs, reps).items():
+                acc = member.setdefault(stage, {"same": 0, **{i.name: [] for i in impls}})
+                acc["same"] += figures["same"]
+                for impl in impls:
+                    acc[impl.name] += figures[impl.name]
     table = Table(title=f"assignment of every epoch, CPU ms, best of {reps}: "
                         f"{impls[0].name} -> {impls[1].name}")
     for col in ("run", "epochs", "p50", "p90", "max", "same G*", "G* as flown"):
@@ -205,6 +321,8 @@ def main(runs: list[Path], baseline: str, reps: int = 2, png: Path | None = None
     if len(per_run) > 1:
         _summary(table, "all", rows, impls)
     console.print(table)
+    if member:
+        console.print(_stage_table(member, impls, reps))
     slow = sorted(rows, key=lambda r: -r[impls[0].name]["ms"])[:5]
     console.print("slowest epochs with the baseline: " + ", ".join(
         f"{r['run']} epoch {r['epoch']} {r[impls[0].name]['ms']:.0f} -> "
@@ -212,7 +330,7 @@ def main(runs: list[Path], baseline: str, reps: int = 2, png: Path | None = None
     if png is not None:
         _png(png, rows, impls)
         console.print(f"wrote {png}")
-    return rows
+    return rows, member
 
 
 if __name__ == "__main__":
@@ -221,10 +339,12 @@ if __name__ == "__main__":
     ap.add_argument("--baseline", default="2ed2f40", help="git commit of the baseline")
     ap.add_argument("--reps", type=int, default=2)
     ap.add_argument("--png", type=Path, help="histogram of the epochs' times")
+    ap.add_argument("--stages", action="store_true",
+                    help="each member's table and team message replayed too")
     a = ap.parse_args()
     for r in a.runs:
         if not (r / "report.json").is_file():
             print(f"bench_epochs: {r}: no report.json (not a run's output directory)",
                   file=sys.stderr)
             sys.exit(2)
-    main(a.runs, a.baseline, a.reps, a.png)
+    main(a.runs, a.baseline, a.reps, a.png, a.stages)

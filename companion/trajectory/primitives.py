@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 
 __all__ = [
     "Primitive",
+    "TrackShape",
     "clearance",
     "clearance_arrays",
     "end_state",
@@ -193,33 +194,73 @@ def clearance_arrays(
 ) -> NDArray[np.float64]:
     """:func:`clearance` on the primitives' columns: start and end points ``(S, 2)``, start
     heading, signed curvature and length ``(S,)`` each."""
-    q = np.asarray(points_m, dtype=float).reshape(-1, 2)
-    e0, n0 = starts_m[:, 0], starts_m[:, 1]
-    h0, k, length, ends = heading_rad, curvature_1pm, length_m, ends_m
-    # Straights: segment distance (for arcs too, from the ends: used outside the sweep).
-    a = starts_m
-    d = ends - a
-    dd = np.einsum("ij,ij->i", d, d)
-    rel = q[:, None, :] - a[None, :, :]
-    s = np.clip(np.einsum("psk,sk->ps", rel, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
-    gap = rel - s[..., None] * d[None, :, :]
-    seg = np.sqrt(np.einsum("psk,psk->ps", gap, gap))
-    arc = k != 0.0
-    if not arc.any():
-        return np.asarray(seg.min(axis=1), dtype=float)
-    to_start = np.hypot(*(q[:, None, :] - a[None, :, :]).transpose(2, 0, 1))
-    to_end = np.hypot(*(q[:, None, :] - ends[None, :, :]).transpose(2, 0, 1))
-    rs = np.where(arc, 1.0 / np.where(arc, k, 1.0), 0.0)  # signed radius
-    ce = e0 - rs * np.sin(h0)
-    cn = n0 + rs * np.cos(h0)
-    rel_c = q[:, None, :] - np.column_stack([ce, cn])[None, :, :]
-    dist_c = np.hypot(rel_c[..., 0], rel_c[..., 1])
-    phi0 = h0 - np.sign(k) * 0.5 * math.pi  # direction of the start point from the centre
-    sweep = k * length  # signed
-    psi = np.arctan2(rel_c[..., 1], rel_c[..., 0])
-    # angle from the start direction, in the sense of travel, in [0, 2 pi)
-    along = np.remainder(np.sign(k) * (psi - phi0), 2.0 * math.pi)
-    inside = (along <= np.abs(sweep)) | (np.abs(sweep) >= 2.0 * math.pi)
-    arc_d = np.where(inside, np.abs(dist_c - np.abs(rs)), np.minimum(to_start, to_end))
-    out = np.where(arc[None, :], arc_d, seg)
-    return np.asarray(out.min(axis=1), dtype=float)
+    return TrackShape.of(starts_m, ends_m, heading_rad, curvature_1pm, length_m).clearance(
+        points_m
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class TrackShape:
+    """What :func:`clearance` needs of a track's primitives, computed once per track: a
+    trajectory asks for the distances of several sets of points (its keep-outs, its target's
+    centre), and on tracks of a few dozen primitives the per-call numpy work is most of the
+    cost. :meth:`clearance` gives the same numbers as :func:`clearance_arrays`, bit for bit."""
+
+    starts_m: NDArray[np.float64]  # (S, 2)
+    ends_m: NDArray[np.float64]  # (S, 2)
+    chord_m: NDArray[np.float64]  # (S, 2) end - start
+    chord_sq_m2: NDArray[np.float64]  # (S,) |chord|^2, 1 where the chord is empty
+    arc: NDArray[np.bool_]  # (S,) a turn (curvature != 0)
+    centre_m: NDArray[np.float64]  # (S, 2) an arc's centre (a straight's start)
+    radius_m: NDArray[np.float64]  # (S,) |radius| of an arc (0 on a straight)
+    phi0_rad: NDArray[np.float64]  # (S,) direction of the arc's start from its centre
+    turn: NDArray[np.float64]  # (S,) sign of the curvature
+    sweep_rad: NDArray[np.float64]  # (S,) |curvature| * length
+
+    @classmethod
+    def of(
+        cls,
+        starts_m: NDArray[np.float64],
+        ends_m: NDArray[np.float64],
+        heading_rad: NDArray[np.float64],
+        curvature_1pm: NDArray[np.float64],
+        length_m: NDArray[np.float64],
+    ) -> TrackShape:
+        """From the primitives' columns (as :func:`clearance_arrays` takes them)."""
+        a = np.asarray(starts_m, dtype=float).reshape(-1, 2)
+        ends = np.asarray(ends_m, dtype=float).reshape(-1, 2)
+        h0 = np.asarray(heading_rad, dtype=float)
+        k = np.asarray(curvature_1pm, dtype=float)
+        d = ends - a
+        dd = np.einsum("ij,ij->i", d, d)
+        arc = k != 0.0
+        rs = np.where(arc, 1.0 / np.where(arc, k, 1.0), 0.0)  # signed radius
+        centre = np.column_stack([a[:, 0] - rs * np.sin(h0), a[:, 1] + rs * np.cos(h0)])
+        turn = np.sign(k)
+        return cls(
+            a, ends, d, np.where(dd > 0, dd, 1.0), arc, centre, np.abs(rs),
+            h0 - turn * 0.5 * math.pi, turn, np.abs(k * np.asarray(length_m, dtype=float)),
+        )
+
+    def clearance(self, points_m: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Exact distance (m) from each of ``P`` points ``(P, 2)`` to the track: ``(P,)``."""
+        q = np.asarray(points_m, dtype=float).reshape(-1, 2)
+        a, d = self.starts_m, self.chord_m
+        # Straights: segment distance (for arcs too, from the ends: used outside the sweep).
+        rel = q[:, None, :] - a[None, :, :]
+        s = np.clip(np.einsum("psk,sk->ps", rel, d) / self.chord_sq_m2, 0.0, 1.0)
+        gap = rel - s[..., None] * d[None, :, :]
+        seg = np.sqrt(np.einsum("psk,psk->ps", gap, gap))
+        if not self.arc.any():
+            return np.asarray(seg.min(axis=1), dtype=float)
+        to_start = np.hypot(rel[..., 0], rel[..., 1])
+        to_end = np.hypot(*(q[:, None, :] - self.ends_m[None, :, :]).transpose(2, 0, 1))
+        rel_c = q[:, None, :] - self.centre_m[None, :, :]
+        dist_c = np.hypot(rel_c[..., 0], rel_c[..., 1])
+        psi = np.arctan2(rel_c[..., 1], rel_c[..., 0])
+        # angle from the start direction, in the sense of travel, in [0, 2 pi)
+        along = np.remainder(self.turn * (psi - self.phi0_rad), 2.0 * math.pi)
+        inside = (along <= self.sweep_rad) | (self.sweep_rad >= 2.0 * math.pi)
+        arc_d = np.where(inside, np.abs(dist_c - self.radius_m), np.minimum(to_start, to_end))
+        out = np.where(self.arc[None, :], arc_d, seg)
+        return np.asarray(out.min(axis=1), dtype=float)

@@ -34,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.trajectory.primitives import Primitive, clearance_arrays, end_state, evaluate
+from companion.trajectory.primitives import Primitive, TrackShape, end_state, evaluate
 
 __all__ = ["CornerReport", "Setpoint", "SpeedRamp", "Trajectory"]
 
@@ -285,6 +285,7 @@ class Trajectory:
     ramp: SpeedRamp | None = None
     _table: _Table = field(init=False, repr=False)
     _starts_m: NDArray[np.float64] = field(init=False, repr=False)
+    _shape: TrackShape | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_table", make_table(self.primitives, self.speed_mps))
@@ -348,16 +349,23 @@ class Trajectory:
     def clearance_m(self, points_m: NDArray[np.float64]) -> NDArray[np.float64]:
         """Exact distance (m) from each of ``P`` points ``(P, 2)`` to the trajectory's track
         from its start to ``duration_s`` (closed form per primitive, no sampling): ``(P,)``."""
-        tab = self._table  # the primitives' columns, the last entry their end
-        xy = np.column_stack([tab.e0, tab.n0])
-        return clearance_arrays(
-            xy[:-1],
-            xy[1:],
-            np.asarray(tab.h0[:-1]),
-            np.asarray(tab.w[:-1]) / self.speed_mps,
-            np.diff(self._starts_m, append=self.length_m),
-            points_m,
-        )
+        shape = self._shape
+        if shape is None:  # the track's columns, once (a candidate is checked several times)
+            tab = self._table  # the primitives' columns, the last entry their end
+            xy = np.column_stack([tab.e0, tab.n0])
+            shape = TrackShape.of(
+                xy[:-1],
+                xy[1:],
+                np.asarray(tab.h0[:-1]),
+                np.asarray(tab.w[:-1]) / self.speed_mps,
+                np.diff(self._starts_m, append=self.length_m),
+            )
+            object.__setattr__(self, "_shape", shape)
+        return shape.clearance(points_m)
+
+    def __getstate__(self) -> dict[str, object]:
+        """Pickled without the cached track shape (rebuilt on the first clearance asked)."""
+        return {k: v for k, v in self.__dict__.items() if k != "_shape"}
 
     @property
     def track_box_m(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
