@@ -39,7 +39,7 @@ whose footprint fits a limit form at most two intervals of ``D``; see :func:`fea
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from scipy.optimize import brentq
 
@@ -71,6 +71,13 @@ class CornerFamily:
 
     theta_rad: float
     radius_m: float
+    # cos and sin of theta / 2, once: the TG's solves evaluate the excess ~10^5 times an epoch
+    _half_cos: float = field(init=False, repr=False, compare=False)
+    _half_sin: float = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_half_cos", math.cos(self.theta_rad / 2.0))
+        object.__setattr__(self, "_half_sin", math.sin(self.theta_rad / 2.0))
 
     @property
     def d_min_m(self) -> float:
@@ -80,13 +87,13 @@ class CornerFamily:
     @property
     def d_max_m(self) -> float:
         """Centre distance of Algorithm 1 (kappa = 1), m; ``inf`` for a reversal."""
-        c = math.cos(self.theta_rad / 2.0)
+        c = self._half_cos
         return self.radius_m / c if c > 1e-15 else math.inf
 
     def beta_rad(self, d_m: float) -> float:
         """Angle of each turn-away arc for the centre distance ``d_m``."""
         r = self.radius_m
-        cos_beta = (r + d_m * math.cos(self.theta_rad / 2.0)) / (2.0 * r)
+        cos_beta = (r + d_m * self._half_cos) / (2.0 * r)
         return math.acos(min(1.0, max(-1.0, cos_beta)))
 
     def footprint_m(self, d_m: float) -> float:
@@ -96,14 +103,18 @@ class CornerFamily:
         return self._footprint(d_m, self.beta_rad(d_m))
 
     def _footprint(self, d_m: float, beta: float) -> float:
-        return d_m * math.sin(self.theta_rad / 2.0) + 2.0 * self.radius_m * math.sin(beta)
+        return d_m * self._half_sin + 2.0 * self.radius_m * math.sin(beta)
 
     def excess_m(self, d_m: float) -> float:
         """Manoeuvre length minus the length of the two leg pieces it replaces, m."""
         if math.isinf(d_m):
             return -math.inf
-        beta = self.beta_rad(d_m)  # once: the footprint's arcs are the same
-        return self.radius_m * (self.theta_rad + 4.0 * beta) - 2.0 * self._footprint(d_m, beta)
+        # beta_rad and _footprint written out (the same operations): the solves' inner loop
+        r = self.radius_m
+        beta = math.acos(min(1.0, max(-1.0, (r + d_m * self._half_cos) / (2.0 * r))))
+        return r * (self.theta_rad + 4.0 * beta) - 2.0 * (
+            d_m * self._half_sin + 2.0 * r * math.sin(beta)
+        )
 
     def kappa(self, d_m: float) -> float:
         """The paper's kappa = d / d1 of the centre distance ``d_m`` (0 for a reversal)."""
@@ -131,7 +142,7 @@ class CornerFamily:
         Beyond ``R (theta + 4 beta0) / (2 sin(theta/2))`` the excess is negative whatever
         ``beta``, so no length match lies further out; this caps the reversal's infinite range.
         """
-        s = math.sin(self.theta_rad / 2.0)
+        s = self._half_sin
         bound = (
             self.radius_m * (self.theta_rad + 4.0 * self.beta_rad(self.d_min_m)) / (2.0 * s)
             + self.radius_m
@@ -140,8 +151,7 @@ class CornerFamily:
 
     def d_peak_m(self) -> float:
         """Centre distance of the largest footprint within ``[d_min, d_max]``."""
-        c = math.cos(self.theta_rad / 2.0)
-        s = math.sin(self.theta_rad / 2.0)
+        c, s = self._half_cos, self._half_sin
         if c <= 1e-15:
             return math.inf
         d_peak = self.radius_m * (2.0 * s - 1.0) / c
