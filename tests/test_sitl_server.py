@@ -481,7 +481,8 @@ def test_pacing_holds_sim_time_while_a_streaming_companion_is_overdue_then_runs_
         st = server.stats
         assert st.setpoint_gap_max_wall_s >= 0.5 and st.setpoint_gap_max_wall_sysid == 1
         assert st.setpoint_gap_max_wall_at_s is not None
-        assert held_s <= st.setpoint_gap_max_wall_at_s < held_s + 1.0
+        # (the stat is kept to the millisecond: round(t, 3) of a t >= held_s)
+        assert round(held_s, 3) <= st.setpoint_gap_max_wall_at_s < held_s + 1.0
 
 
 def test_pacing_gives_up_after_its_wall_limit_and_the_failsafe_runs_in_sim_time():
