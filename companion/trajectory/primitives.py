@@ -204,7 +204,8 @@ class TrackShape:
     """What :func:`clearance` needs of a track's primitives, computed once per track: a
     trajectory asks for the distances of several sets of points (its keep-outs, its target's
     centre), and on tracks of a few dozen primitives the per-call numpy work is most of the
-    cost. :meth:`clearance` gives the same numbers as :func:`clearance_arrays`, bit for bit."""
+    cost (:func:`clearance_arrays` is one shape used once; ``Trajectory.clearance_m`` keeps
+    its trajectory's)."""
 
     starts_m: NDArray[np.float64]  # (S, 2)
     ends_m: NDArray[np.float64]  # (S, 2)
