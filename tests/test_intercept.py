@@ -536,3 +536,49 @@ def test_coordination_function_with_min_orbits_offers_only_those_circles():
             [30000.0], [0.0], speed_min_mps=100.0, speed_max_mps=150.0, speed_nom_mps=125.0,
             kappa=KAPPA, orbit_time_s=TAU_S, max_orbits=2, min_orbits=3,
         )  # fmt: skip
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_scalar_sweep_gives_the_numpy_sweeps_envelope_bit_for_bit(
+    seed: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Small envelopes are swept on Python floats (``_sweep_scalar``; here at every size):
+    the same pieces and segments as the numpy sweep, on candidates' segments (ties of length
+    and threat, loiter variants) and on raw segments that share ends, values and slopes."""
+    import companion.intercept.coordination as coord
+
+    rng = np.random.default_rng(seed)
+
+    def sweeps(segs, cand, orbs):
+        out = []
+        for cap in (0, 10**9):
+            monkeypatch.setattr(coord, "_SCALAR_SWEEP_MAX", cap)
+            out.append(coord._lower_envelope(segs, cand, orbs))
+        return out
+
+    cases = []
+    for trial in range(300):
+        k = int(rng.integers(1, 12))
+        lengths = rng.uniform(5000.0, 60000.0, k)
+        if trial % 3 == 0:
+            lengths[: k // 2] = lengths[0]
+        threats = rng.uniform(0.0, 5000.0, k) if trial % 4 else np.full(k, 100.0)
+        orbits = int(rng.integers(0, 3)) if trial % 2 else 0
+        segs, cand, orbs, _ = coord._candidate_segments(
+            lengths, threats, 80.0, float(rng.uniform(100.0, 200.0)), 120.0,
+            float(rng.choice([0.0, 0.25, 1.0])), 60.0 if orbits else None, orbits,
+            float(rng.uniform(0.0, 2.0)), float(rng.choice([1.0, 1e4])),
+        )  # fmt: skip
+        cases.append((segs, cand, orbs))
+    for trial in range(300):
+        m = int(rng.integers(1, 30))
+        t0 = rng.choice(np.arange(0.0, 50.0, 5.0), m) if trial % 2 else rng.uniform(0, 100, m)
+        t1 = t0 + (np.full(m, 5.0) if trial % 3 == 0 else rng.uniform(0.5, 60.0, m))
+        c0 = rng.choice([0.0, 1.0, 2.0], m) if trial % 4 == 0 else rng.uniform(0, 100, m)
+        segs = np.column_stack([t0, t1, c0, c0 + rng.uniform(-50.0, 50.0, m)])
+        cases.append((segs, rng.integers(0, 5, m), rng.integers(0, 2, m)))
+    for segs, cand, orbs in cases:
+        (p_np, w_np), (p_py, w_py) = sweeps(segs, cand, orbs)
+        assert w_py == w_np
+        assert len(p_py) == len(p_np)
+        assert all(np.array_equal(a, b) for a, b in zip(p_py, p_np, strict=True))

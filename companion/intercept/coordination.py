@@ -378,6 +378,8 @@ def _lower_envelope(
     # Static tie order: slope, then candidate, then orbits (lexsort: last key is primary).
     rank = np.empty(t0.size, dtype=np.int64)
     rank[np.lexsort((orbs, cand, slope))] = np.arange(t0.size)
+    if t0.size <= _SCALAR_SWEEP_MAX:
+        return _sweep_scalar(t0.tolist(), t1.tolist(), c0.tolist(), slope.tolist(), rank.tolist())
     t_last = float(t1.max())
     t = float(t0.min())
     pieces: list[NDArray[np.float64]] = []
@@ -408,6 +410,78 @@ def _lower_envelope(
     else:  # pragma: no cover - the sweep always terminates; guard against a float pathology
         raise RuntimeError("lower envelope sweep did not terminate")
     return pieces, which
+
+
+#: Up to this many segments the sweep runs on Python floats (:func:`_sweep_scalar`): a
+#: member's first-k function (k = 10, no orbits) is swept ~10 times an epoch per team mate,
+#: decoding its message, and at that size each of the numpy sweep's ~40 array operations an
+#: event costs more than the arithmetic. Beyond it (the orbit variants of a team's
+#: functions: hundreds of segments) the numpy sweep's O(n) per event wins.
+_SCALAR_SWEEP_MAX = 32
+
+
+def _sweep_scalar(
+    t0: list[float], t1: list[float], c0: list[float], slope: list[float], rank: list[int]
+) -> tuple[list[NDArray[np.float64]], list[int]]:
+    """:func:`_lower_envelope`'s sweep on Python floats: the same operations in the same
+    order on each segment, so the same pieces bit for bit (IEEE doubles both)."""
+    n = len(t0)
+    t_last = max(t1)
+    t = min(t0)
+    pieces: list[NDArray[np.float64]] = []
+    which: list[int] = []
+    for _ in range(8 * n * n + 64):
+        act = [i for i in range(n) if t0[i] <= t and t1[i] > t]
+        if not act:
+            later = [x for x in t0 if x > t]
+            if not later:
+                break
+            t = min(later)
+            continue
+        val = [c0[i] + slope[i] * (t - t0[i]) for i in act]
+        vmin = min(val)
+        tie = vmin + _TIE_REL * max(1.0, abs(vmin))
+        cur = min((i for i, v in zip(act, val, strict=True) if v <= tie), key=rank.__getitem__)
+        t_next = _next_event_scalar(t, cur, t0, t1, c0, slope)
+        f0 = c0[cur] + slope[cur] * (t - t0[cur])
+        f1 = c0[cur] + slope[cur] * (t_next - t0[cur])
+        if which and which[-1] == cur and pieces[-1][1] == t:
+            pieces[-1] = np.array([pieces[-1][0], t_next, pieces[-1][2], f1])
+        else:
+            pieces.append(np.array([t, t_next, f0, f1]))
+            which.append(cur)
+        t = t_next
+        if t >= t_last:
+            break
+    else:  # pragma: no cover - as in _lower_envelope
+        raise RuntimeError("lower envelope sweep did not terminate")
+    return pieces, which
+
+
+def _next_event_scalar(
+    t: float, cur: int, t0: list[float], t1: list[float], c0: list[float], slope: list[float]
+) -> float:
+    """:func:`_next_event` on Python floats (the same operations, segment by segment)."""
+    t_end = t1[cur]
+    c_cur, s_cur, t0_cur = c0[cur], slope[cur], t0[cur]
+    best = math.inf
+    for j in range(len(t0)):
+        lo = t0[j] if t0[j] > t else t
+        hi = t1[j] if t1[j] < t_end else t_end
+        if j == cur or not lo < hi:
+            continue
+        d_lo = (c0[j] + slope[j] * (lo - t0[j])) - (c_cur + s_cur * (lo - t0_cur))
+        dm = slope[j] - s_cur
+        if lo > t and (d_lo < 0.0 or (d_lo == 0.0 and dm < 0.0)):
+            tau = lo
+        elif dm < 0.0 and d_lo >= 0.0:
+            tau = lo + d_lo / -dm
+        else:
+            continue
+        if tau < hi and tau < best:
+            best = tau
+    t_next = min(t_end, best)
+    return t_next if t_next > t else math.nextafter(t, math.inf)
 
 
 def _next_event(
