@@ -383,30 +383,23 @@ def _new_teams_possible(counts: list[int], avail: list[int], sizes: tuple[int, i
     targets as the new teams needed: the vehicles beyond the started teams' room, at most
     ``s_max`` a team."""
     s_min, s_max, k_max = sizes
-    room = 0
-    started = 0
-    open_mask = 0
+    room = started = viable = 0
+    room_mask = new_mask = 0  # started teams with room; untouched targets s_min can reach
     bit = 1
-    viable = 0
     for c, a in zip(counts, avail, strict=True):
         if c:
             started += 1
             if c < s_max:
                 room += s_max - c
-                open_mask |= bit
+                room_mask |= bit
         elif a >= s_min:
             viable += 1
-            open_mask |= bit
+            new_mask |= bit
         bit <<= 1
     n_left = len(left)
-    if n_left > room:
-        if started >= k_max or viable < -(-(n_left - room) // s_max):
-            return False
-    elif started >= k_max:
-        open_mask = 0  # no new team: only the started ones' room
-        for j, c in enumerate(counts):
-            if c and c < s_max:
-                open_mask |= 1 << j
+    if n_left > room and (started >= k_max or viable < -(-(n_left - room) // s_max)):
+        return False
+    open_mask = room_mask if started >= k_max else room_mask | new_mask  # k_max: no new team
     return all(o & open_mask for o in left)
 
 
