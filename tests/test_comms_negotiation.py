@@ -26,6 +26,7 @@ from companion.comms import (
     peer_config,
 )
 from companion.comms.local import free_ports, loopback_endpoints, open_loopback_bus
+from companion.comms.negotiate import MoreInputs
 
 MISSION = "m1"
 CLOCK = MonotonicClock()
@@ -162,6 +163,81 @@ def test_a_regular_epoch_costs_a_vehicle_three_messages_and_a_team_of_one_two(te
     assert sent["u0"] == sent["u1"] == {"costs": 1, "cf": 1, "tot": 1}
     # alone on T1: nobody waits for its function or its TOT digest (only retained)
     assert sent["u2"] == {"costs": 1, "assignment": 1}
+
+
+def run_each(buses: Sequence[CoopBus], run: Callable[[int, CoopBus], None]) -> None:
+    """``run(i, bus)`` for every bus at once, in threads (joined)."""
+    threads = [threading.Thread(target=run, args=(i, b)) for i, b in enumerate(buses)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30.0)
+
+
+class PartCF(msgspec.Struct, frozen=True):
+    lo_s: float
+    hi_s: float
+    whole: bool  # False: a part (the first candidates); the whole one may widen the range
+
+
+def test_a_team_that_needs_more_of_its_functions_gets_them_whole_and_agrees_on_them(
+    team_factory,
+):
+    buses = open_all(team_factory(3))
+    called: dict[str, int] = {}
+
+    def part(i: int) -> Callable[[Any, Any], PartCF]:  # u2's part misses the others' ranges
+        return lambda a, t: PartCF(60.0 if i == 2 else 10.0 + i, 90.0 if i == 2 else 50.0, False)
+
+    def whole(i: int) -> Callable[[], PartCF]:
+        def make() -> PartCF:
+            called[f"u{i}"] = called.get(f"u{i}", 0) + 1
+            return PartCF(30.0 if i == 2 else 10.0 + i, 90.0 if i == 2 else 50.0, True)
+
+        return make
+
+    def tot(target: str, cfs: dict[str, PartCF]) -> dict[str, Any]:
+        if max(c.lo_s for c in cfs.values()) > min(c.hi_s for c in cfs.values()):
+            parts = [u for u, c in cfs.items() if not c.whole]
+            if parts:  # only whole functions may show there is none
+                raise MoreInputs(parts)
+            raise ValueError("no common TOT")
+        return {"tot_s": max(c.lo_s for c in cfs.values()), "whole": sorted(
+            u for u, c in cfs.items() if c.whole)}
+
+    results: dict[str, Any] = {}
+
+    def run(i: int, bus: CoopBus) -> None:
+        neg = Negotiator(bus, Table, PartCF)
+        results[bus.uav] = neg.run_epoch(
+            0, table_of(i, bus.uav), lambda t: dict.fromkeys(t, "T0"), part(i), tot, 3.0,
+            extend_my_cf=whole(i),
+        )  # fmt: skip
+
+    run_each(buses, run)
+    assert len(results) == 3 and all(r.agreed for r in results.values())
+    # every part was asked for whole (each member named itself), and TOT* is the whole one's
+    assert called == {"u0": 1, "u1": 1, "u2": 1}
+    assert all(r.tot == {"tot_s": 30.0, "whole": ["u0", "u1", "u2"]} for r in results.values())
+    assert all(c.whole for r in results.values() for c in r.cfs.values())
+    sent = {b.uav: {k: c["msgs"] for k, c in b.traffic_by_kind.items()} for b in buses}
+    assert all(s["cf"] == 2 for s in sent.values())  # the part, then the whole
+
+
+def test_a_team_whose_part_suffices_never_asks_for_the_whole(team_factory):
+    buses = open_all(team_factory(2))
+    asked: list[str] = []
+    results: dict[str, Any] = {}
+
+    def run(i: int, bus: CoopBus) -> None:
+        neg = Negotiator(bus, Table, CF)
+        results[bus.uav] = neg.run_epoch(
+            0, table_of(i, bus.uav), lambda t: dict.fromkeys(t, "T0"), cf_of(i), common_tot,
+            3.0, extend_my_cf=lambda: asked.append(bus.uav),  # type: ignore[func-returns-value]
+        )  # fmt: skip
+
+    run_each(buses, run)
+    assert all(r.agreed and r.tot["tot_s"] == 11.0 for r in results.values()) and not asked
 
 
 def test_a_vehicle_closed_during_negotiation_is_left_out_by_the_rest(team_factory):

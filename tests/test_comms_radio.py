@@ -158,6 +158,47 @@ def test_a_team_message_off_the_mission_s_limits_sends_them_exactly(epoch_20x30)
     assert got.cf.orbit_time_s is None
 
 
+def test_a_first_team_message_is_the_prefix_of_the_whole_one_on_the_radio_too(epoch_20x30):
+    m = epoch_20x30.mission
+    codec, k = TeamMessageCodec(m), m.planner.k
+    for uav, msg in epoch_20x30.messages.items():
+        assert msg is not None
+        whole = epoch_20x30.whole_message(uav, msg.target)
+        assert msg.more and len(msg.boundary_lengths_m) == k and not whole.more
+        assert whole.prefix == (k if len(whole.boundary_lengths_m) > k else 0)
+        assert whole.boundary_lengths_m[:k] == msg.boundary_lengths_m  # the same builds
+        assert whole.boundary_threats[:k] == msg.boundary_threats
+        first, again = (codec.decode(codec.encode(x), uav, msg.target) for x in (msg, whole))
+        assert first.more and again.prefix == whole.prefix
+        # the whole message's first k are coded apart: they decode as the first message's
+        assert again.boundary_lengths_m[:k] == first.boundary_lengths_m
+        assert again.boundary_threats[:k] == first.boundary_threats
+        assert again.cf == first.cf
+    msg = next(x for x in epoch_20x30.messages.values() if x is not None)
+    for bad in ({"prefix": 3, "more": True}, {"prefix": len(msg.boundary_lengths_m)},
+                {"prefix": -1, "more": False}):  # fmt: skip
+        with pytest.raises(ValueError, match="prefix"):
+            codec.encode(msgspec.structs.replace(msg, **bad))
+
+
+def test_a_team_that_needs_more_candidates_gets_what_every_candidate_at_once_gives(
+    epoch_20x30, small_epochs
+):
+    needed = 0
+    for epoch in [epoch_20x30, *small_epochs]:
+        m = epoch.mission
+        for target in sorted({t for t in epoch.assigned.values() if t is not None}):
+            team = {u for u, t in epoch.assigned.items() if t == target}
+            first = {u: msg for u in team if (msg := epoch.message(u, target)) is not None}
+            lazy = compute_team(m, target, first)
+            needed += bool(lazy.needs)
+            if lazy.needs:
+                assert lazy.tot is None and set(lazy.needs) <= team
+            every = {u: msg for u in first if (msg := epoch.whole_message(u, target))}
+            assert epoch.team(target) == compute_team(m, target, every), (m.name, target)
+    assert needed  # some team of these epochs needs more than its members' first k
+
+
 # -- what is agreed --------------------------------------------------------------------------
 
 
@@ -182,11 +223,9 @@ def test_a_real_20_vehicle_30_target_epoch_fits_the_radio_budget(bench, epoch_20
     assert all(r.assignment == epoch_20x30.assigned for r in results.values())
     codec = TeamMessageCodec(m)
     for r in results.values():
-        team = {u: epoch_20x30.messages[u] for u, t in epoch_20x30.assigned.items()
-                if t == r.target}  # fmt: skip
-        full = compute_team(m, r.target, team).tot
-        central = compute_team(
-            m, r.target, {u: codec.decode(codec.encode(x), u, r.target) for u, x in team.items()}
+        full = epoch_20x30.team(r.target).tot
+        central = epoch_20x30.team(
+            r.target, lambda x, r=r: codec.decode(codec.encode(x), x.uav, r.target)
         ).tot
         assert r.tot == central and abs(r.tot.tot_s - full.tot_s) < 1e-3
     # counted at the buses: keys and payloads of every publication of the epoch

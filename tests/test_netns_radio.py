@@ -82,8 +82,9 @@ def test_an_impaired_link_delays_each_way_and_drops_its_share_of_frames(
     topo.impair("uav1", delay_s=0.2, loss=0.05, seed=1)
     try:
         t0 = time.monotonic()
+        # ~15 s at 400 ms RTT and 5 % loss (TCP's loss-bound rate); time enough on a busy host
         done = _transfer(topo, topo.ground, topo.namespace("uav1"), topo.router_ip, 300_000,
-                         timeout_s=20.0)
+                         timeout_s=45.0)
         assert time.monotonic() - t0 < 60
     finally:
         counts = topo.clear("uav1")

@@ -53,6 +53,7 @@ from rich.table import Table
 
 from companion.comms import MonotonicClock, Negotiator, peer_config
 from companion.comms.local import free_ports, loopback_endpoints, open_loopback_bus
+from companion.comms.negotiate import MoreInputs
 from companion.epoch.pipeline import (
     CostTable,
     EpochPlanner,
@@ -61,7 +62,7 @@ from companion.epoch.pipeline import (
     compute_assignment,
     compute_team,
 )
-from companion.epoch.plan import initial_starts
+from companion.epoch.plan import TeamResult, initial_starts
 from companion.epoch.wire import TableCodec, TeamMessageCodec
 from companion.mission import Mission, mission_from_dict
 
@@ -103,6 +104,30 @@ class RealEpoch:
             )
             return None if out is None else out[0]
         return self.messages[uav]
+
+    def whole_message(self, uav: str, target: str) -> TeamMessage | None:
+        """The team message of ``uav`` for ``target`` with every candidate (sent when its
+        team's TOT* needs more than the first ones, ``TeamResult.needs``)."""
+        out = self.planner.team_message(
+            uav, initial_starts(self.mission)[uav], target, self.threats, True
+        )
+        return None if out is None else out[0]
+
+    def team(
+        self, target: str, radio: Callable[[TeamMessage], TeamMessage] | None = None
+    ) -> TeamResult:
+        """The TOT* of ``target``'s team under G*, from its messages as ``radio`` gives them
+        (each member's, whole where the team needs it: what the members do)."""
+        radio = radio or (lambda msg: msg)
+        team = {u for u, t in self.assigned.items() if t == target}
+        msgs = {u: radio(msg) for u in team if (msg := self.message(u, target)) is not None}
+        result = compute_team(self.mission, target, msgs)
+        if result.needs:
+            for u in result.needs:
+                if (whole := self.whole_message(u, target)) is not None:
+                    msgs[u] = radio(whole)
+            result = compute_team(self.mission, target, msgs)
+        return result
 
 
 def real_epoch(text: str) -> RealEpoch:
@@ -167,6 +192,8 @@ def current_impl(epoch: RealEpoch) -> Impl:
 
     def tot(target: str, msgs: Mapping[str, TeamMessage]) -> Any:
         team = compute_team(m, target, dict(msgs))
+        if team.needs:
+            raise MoreInputs(team.needs)
         if team.tot is None:
             raise RuntimeError(team.failure or f"no common TOT for {target}")
         return team.tot
@@ -179,7 +206,11 @@ def current_impl(epoch: RealEpoch) -> Impl:
             target = a.get(uav)
             return None if target is None else epoch.message(uav, target)
 
-        return assign, cf, tot_memo
+        def whole() -> TeamMessage | None:
+            target = epoch.assigned.get(uav)
+            return None if target is None else epoch.whole_message(uav, target)
+
+        return assign, cf, tot_memo, whole
 
     return Impl(
         "now",
@@ -296,9 +327,9 @@ def count_epoch(
             results = {}
 
             def run(b: Any, n: int = n, results: dict[str, Any] = results) -> None:
-                assign, cf, tot = impl.functions(b.uav)
+                assign, cf, tot, *whole = impl.functions(b.uav)  # the baseline's: 3
                 results[b.uav] = negs[b.uav].run_epoch(
-                    n, impl.table(b.uav), assign, cf, tot, deadline_s
+                    n, impl.table(b.uav), assign, cf, tot, deadline_s, *whole
                 )
 
             threads = [threading.Thread(target=run, args=(b,)) for b in buses]
@@ -467,21 +498,15 @@ def compare(epoch: RealEpoch) -> dict[str, Any]:
                            "choices_differ": []}  # fmt: skip
     if g_full != g_compact:
         return out
-    teams: dict[str, dict[str, TeamMessage]] = {}
-    for u, t in g_full.items():
-        msg = epoch.messages.get(u)
-        if t is not None and msg is not None:
-            teams.setdefault(t, {})[u] = msg
-    for t, msgs in sorted(teams.items()):
-        full = compute_team(m, t, msgs).tot
-        compact = compute_team(
-            m, t, {u: cc.decode(cc.encode(x), u, t) for u, x in msgs.items()}
-        ).tot
+    teams = sorted({t for u, t in g_full.items() if t is not None and epoch.messages.get(u)})
+    for t in teams:
+        full = epoch.team(t).tot
+        compact = epoch.team(t, lambda x, t=t: cc.decode(cc.encode(x), x.uav, t)).tot
         if full is None or compact is None:
             out["tot_diff_s"][t] = 0.0 if full is compact else float("inf")
             continue
         out["tot_diff_s"][t] = compact.tot_s - full.tot_s
-        for u in msgs:
+        for u in full.choices:
             a, b = full.choices[u], compact.choices[u]
             if (a.candidate, a.orbits) != (b.candidate, b.orbits):
                 out["choices_differ"].append((t, u, abs(a.cost - b.cost) / a.cost))

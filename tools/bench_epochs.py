@@ -221,18 +221,27 @@ def time_member_stages(
                     partial(planner.team_message, u, start, target, threats), reps
                 )
                 out["team_message"][impl.name].append(ms)
-                got["team_message"].append(
-                    None if msg is None
-                    else msg[0].boundary_lengths_m + msg[0].boundary_threats
-                )
+                got["team_message"].append(None if msg is None else (
+                    msg[0].boundary_lengths_m, msg[0].boundary_threats,
+                    getattr(msg[0], "more", False)))  # fmt: skip
         for stage, values in got.items():
+            same = _same_numbers if stage == "table" else _same_candidates
             if values and all(
                 v is None and values[0] is None
-                or v is not None and values[0] is not None and _same_numbers(v, values[0])
+                or v is not None and values[0] is not None and same(v, values[0])
                 for v in values
             ):
                 out[stage]["same"] += 1
     return out
+
+
+def _same_candidates(a: tuple[Any, ...], b: tuple[Any, ...]) -> bool:
+    """Two team messages' candidates agree: the same, or one is a first message (``more``)
+    whose candidates are the first of the other's (the rest are sent when a team needs
+    them)."""
+    (la, ta, more_a), (lb, tb, more_b) = sorted((a, b), key=lambda x: len(x[0]))
+    n = len(la)
+    return (n == len(lb) or more_a) and _same_numbers(la + ta, lb[:n] + tb[:n])
 
 
 def _stage_table(stages: dict[str, dict[str, Any]], impls: list[Impl], reps: int) -> Table:

@@ -135,7 +135,8 @@ class CoordinationMsg(_Msg, frozen=True):
     computed under: sent with the round's digest (``final`` False) or, when the agreement
     came later, with the agreed one (``final`` True). A function computed for an assignment
     that was not agreed is ignored; the digest also counts as the sender's assignment digest,
-    so a vehicle on a team sends one message, not two.
+    so a vehicle on a team sends one message, not two. ``extended``: the function sent again
+    with every input the team's TOT* asked for (``companion.comms.negotiate.MoreInputs``).
     """
 
     epoch: int
@@ -145,6 +146,7 @@ class CoordinationMsg(_Msg, frozen=True):
     members: list[str]
     digest: str
     cf: msgspec.Raw | None
+    extended: bool = False
 
     @property
     def abstain(self) -> bool:
@@ -259,8 +261,9 @@ class _WAssignment(_WDigest, frozen=True, tag=int(_Kind.ASSIGNMENT)):
     pass
 
 
-class _WCoordination(_WDigest, frozen=True, tag=int(_Kind.CF)):
+class _WCoordination(_WDigest, frozen=True, tag=int(_Kind.CF), omit_defaults=True):
     cf: msgspec.Raw  # msgpack nil: an abstention
+    extended: bool = False
 
 
 class _WTot(_WDigest, frozen=True, tag=int(_Kind.TOT)):
@@ -371,7 +374,8 @@ class WireCodec:
             cf = _NIL if msg.cf is None else msg.cf
             wire = _WCoordination(**head, round=msg.round, final=msg.final,
                                   members=self.mask(msg.members),
-                                  digest=bytes.fromhex(msg.digest), cf=cf)
+                                  digest=bytes.fromhex(msg.digest), cf=cf,
+                                  extended=msg.extended)
         elif isinstance(msg, ThreatReport):
             wire = _WThreat(**head, source=msg.uav, east_m=msg.east_m, north_m=msg.north_m,
                             lethal_radius_m=msg.lethal_radius_m,
@@ -424,7 +428,8 @@ class WireCodec:
             return CoordinationMsg(**head, epoch=_given(k.epoch), target=_given(k.target),
                                    round=w.round, final=w.final,
                                    members=self.unmask(w.members), digest=w.digest.hex(),
-                                   cf=None if bytes(w.cf) == bytes(_NIL) else w.cf)
+                                   cf=None if bytes(w.cf) == bytes(_NIL) else w.cf,
+                                   extended=w.extended)
         if isinstance(w, _WTot):
             return TotDigest(**head, epoch=_given(k.epoch), target=_given(k.target),
                              round=w.round, final=w.final, members=self.unmask(w.members),

@@ -52,6 +52,13 @@ Protocol of epoch ``n`` (keys in ``companion.comms.keys``):
    agree among themselves and name it in :attr:`PhaseResult.silent` (it adopts their final
    digest when it catches up).
 
+   *More inputs.* A function may be sent in part first (``companion.epoch``: a member's
+   first k candidates, which decide TOT* for most teams). Where ``compute_tot`` needs more of
+   some members, it raises :class:`MoreInputs` naming them: each of them sends its function
+   again, whole (``extend_my_cf``, the same key, ``extended``), the team waits for those, and
+   TOT* is computed and agreed on what then came in (every member computes the same from the
+   same functions; a part and its whole give the same TOT* where the part suffices).
+
 The cost table and the coordination function travel in the form their codecs give them
 (``table_codec``, ``cf_codec``: a msgspec type, sent as its msgpack, or a
 :class:`PayloadCodec`, e.g. ``companion.epoch.wire``'s compact forms). Every vehicle computes
@@ -73,7 +80,7 @@ from __future__ import annotations
 
 import functools
 import logging
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Generic, Protocol, TypeVar
 
@@ -89,7 +96,8 @@ from companion.comms.messages import (
     digest_of,
 )
 
-__all__ = ["EpochResult", "MsgpackCodec", "Negotiator", "PayloadCodec", "PhaseResult"]
+__all__ = ["EpochResult", "MoreInputs", "MsgpackCodec", "Negotiator", "PayloadCodec",
+           "PhaseResult"]
 
 log = logging.getLogger(__name__)
 
@@ -99,6 +107,14 @@ V = TypeVar("V")
 
 Assignment = dict[str, str | None]
 _REFETCH_S = 0.3  # ask the team for retained copies when a wait lasts this long
+
+
+class MoreInputs(Exception):  # noqa: N818 - a request, not an error
+    """Raised by ``compute_tot``: these members must send their whole functions first."""
+
+    def __init__(self, members: Sequence[str], why: str = "") -> None:
+        super().__init__(why or f"the whole functions of {sorted(members)} are needed")
+        self.members = tuple(sorted(members))
 
 
 class PayloadCodec(Protocol[V]):
@@ -241,6 +257,7 @@ class Negotiator(Generic[T, C]):
         make_my_cf: Callable[[Assignment, Mapping[str, T]], C | None],
         compute_tot: Callable[[str, Mapping[str, C]], Any],
         deadline_s: float = 2.0,
+        extend_my_cf: Callable[[], C | None] | None = None,
     ) -> EpochResult[T, C]:
         """Run epoch ``epoch`` to its end (agreed or not); blocks, on the bus's clock.
 
@@ -257,9 +274,13 @@ class Negotiator(Generic[T, C]):
         compute_tot : callable
             ``(target, {uav: cf}) -> result``, pure and deterministic; the result must be
             msgspec-encodable (its canonical encoding is digested); an exception is a failure
-            every member computes alike (``tot_failure``).
+            every member computes alike (``tot_failure``), except :class:`MoreInputs`.
         deadline_s : float
             Longest wait of each phase (and of each resolution round) on the bus's clock.
+        extend_my_cf : callable, optional
+            ``() -> coordination function``: this vehicle's whole function, when the one
+            ``make_my_cf`` gave was a part and ``compute_tot`` asks for more
+            (:class:`MoreInputs`); None: functions are sent whole.
         """
         bus = self.bus
         clock = bus.clock
@@ -344,7 +365,7 @@ class Negotiator(Generic[T, C]):
         return _done(
             bus,
             self._team_phase(result, target, sent, compute_tot, deadline_s, t0, t_tables,
-                             t_assign),
+                             t_assign, extend_my_cf),
         )  # fmt: skip
 
     def next_epoch(self, at_least: int = 0) -> int:
@@ -366,6 +387,7 @@ class Negotiator(Generic[T, C]):
         sent: _SentCf,
         *,
         push: bool = True,
+        extended: bool = False,
     ) -> None:
         bus = self.bus
         raw = None if cf is None else self.cf_codec.encode(cf)
@@ -374,11 +396,12 @@ class Negotiator(Generic[T, C]):
             CoordinationMsg(
                 **bus.header(), epoch=epoch, target=target, round=rnd, final=final,
                 members=list(fields["members"]), digest=fields["digest"],
-                cf=None if raw is None else msgspec.Raw(raw),
+                cf=None if raw is None else msgspec.Raw(raw), extended=extended,
             ),
             push=push,
         )  # fmt: skip
         sent.digest, sent.target, sent.raw = fields["digest"], target, raw
+        sent.round, sent.final, sent.members = rnd, final, list(fields["members"])
 
     # -- the team's TOT* -------------------------------------------------------------------------
     def _team_phase(
@@ -391,18 +414,19 @@ class Negotiator(Generic[T, C]):
         t0: float,
         t_tables: float,
         t_assign: float,
+        extend_my_cf: Callable[[], C | None] | None = None,
     ) -> EpochResult[T, C]:
         bus, me, epoch = self.bus, self.bus.uav, result.epoch
         clock = bus.clock
         agreed = result.assignment_phase.digest
         if sent.raw is None:
             return _finish(result, clock.now() - t0, t_tables - t0, t_assign - t_tables)
-        mine = self.cf_codec.decode(sent.raw, me, target)
+        mine = [self.cf_codec.decode(sent.raw, me, target)]
         team = {u for u, t in result.assignment.items() if t == target}
 
         def cfs() -> dict[str, C]:
             got = self._cfs(epoch, target, agreed)
-            got[me] = mine
+            got[me] = mine[0]
             live = bus.members()
             return {u: c for u, c in sorted(got.items()) if u in live and c is not None}
 
@@ -419,16 +443,42 @@ class Negotiator(Generic[T, C]):
             bus.keys.cf(epoch, target),
         )
         failures: dict[str, str | None] = {}
+        solved: list[tuple[dict[str, Any], tuple[Any, str | None, tuple[str, ...]]]] = []
+
+        def solve(inputs: dict[str, Any]) -> tuple[Any, str | None, tuple[str, ...]]:
+            """compute_tot once per set of inputs -> (value, failure, members to extend)."""
+            for seen, out in solved:
+                if seen.keys() == inputs.keys() and all(seen[u] is c for u, c in inputs.items()):
+                    return out
+            try:
+                out = (compute_tot(target, inputs), None, ())
+            except MoreInputs as more:  # not given in time: a failure like any other
+                out = (None, f"{type(more).__name__}: {more}", more.members)
+            except Exception as exc:  # deterministic failure (e.g. no common TOT): agree on it
+                out = (None, f"{type(exc).__name__}: {exc}", ())
+            solved.append((dict(inputs), out))
+            return out
+
+        needs = solve(cfs())[2] if extend_my_cf is not None else ()
+        if needs:
+            if me in needs and extend_my_cf is not None:
+                self._publish_cf(epoch, target, sent.round, sent.final,
+                                 {"members": sent.members, "digest": agreed}, extend_my_cf(),
+                                 sent, extended=True)  # fmt: skip
+                if sent.raw is not None:
+                    mine[0] = self.cf_codec.decode(sent.raw, me, target)
+
+            def extended() -> bool:
+                got = self.bus.received(CoordinationMsg, epoch, target)
+                return all(u in got and got[u].extended and got[u].digest == agreed
+                           for u in set(needs) & bus.members() - {me})  # fmt: skip
+
+            self._wait_fetching(extended, clock.now() + deadline_s, bus.keys.cf(epoch, target))
         t_cfs = clock.now()
 
         def tot(inputs: dict[str, Any]) -> tuple[str, dict[str, Any]]:
             members = sorted(inputs)
-            value: Any = None
-            failure: str | None = None
-            try:
-                value = compute_tot(target, inputs)
-            except Exception as exc:  # deterministic failure (e.g. no common TOT): agree on it
-                failure = f"{type(exc).__name__}: {exc}"
+            value, failure, _ = solve(inputs)
             d = digest_of("tot", epoch, target, members, value, failure)
             ph_t.results[d] = value
             failures[d] = failure
@@ -680,6 +730,9 @@ class _SentCf:
     digest: str | None = None
     target: str | None = None
     raw: bytes | None = None
+    round: int = 0
+    final: bool = False
+    members: list[str] = field(default_factory=list)
 
 
 def _alone(assignment: Mapping[str, str | None], me: str) -> bool:

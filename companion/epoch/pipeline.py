@@ -49,6 +49,7 @@ from companion.epoch.plan import (
     VehicleStart,
     assign_targets,
     cost_row,
+    flyable_count,
     late_trajectory,
     member_boundary,
     member_limits,
@@ -98,13 +99,22 @@ class CostTable(msgspec.Struct, frozen=True, kw_only=True):
 
 
 class TeamMessage(msgspec.Struct, frozen=True, kw_only=True):
-    """A member's contribution to its team's TOT*: its coordination function."""
+    """A member's contribution to its team's TOT*: its coordination function.
+
+    A member first sends its first ``planner.k`` candidates only (``more``: it has more):
+    the adaptive k reads beyond them for about one team in thirty, and building the others
+    was half the cost of a team message. A team that needs them (``TeamResult.needs``) gets
+    every candidate in a second message (``full``), whose first ``prefix`` candidates are
+    those of the first (the radio's compact form codes them apart, so they decode alike).
+    """
 
     uav: str
     target: str
     cf: CoordinationFunction
-    boundary_lengths_m: list[float]  # k_max candidates to the radar boundary (adaptive k)
+    boundary_lengths_m: list[float]  # candidates to the radar boundary (adaptive k)
     boundary_threats: list[float]
+    more: bool = False  # only the first planner.k candidates: the member has more
+    prefix: int = 0  # a full message's candidates also sent in its first (0: none)
 
 
 class Radio(Protocol):
@@ -261,7 +271,8 @@ def unreachable_targets(
 
 
 def compute_team(mission: Mission, target: str, messages: dict[str, TeamMessage]) -> TeamResult:
-    """TOT* of a team from its members' messages (identical on every member)."""
+    """TOT* of a team from its members' messages (identical on every member; with
+    ``needs`` instead when members that sent their first candidates only must send all)."""
     limits: dict[str, dict[str, float]] = {}
     boundary = {}
     for u, msg in sorted(messages.items()):
@@ -277,7 +288,8 @@ def compute_team(mission: Mission, target: str, messages: dict[str, TeamMessage]
         boundary[u] = BoundaryCandidates(
             (), np.asarray(msg.boundary_lengths_m), np.asarray(msg.boundary_threats)
         )
-    return team_plan(mission, target, limits, boundary)
+    truncated = [u for u, msg in messages.items() if msg.more]
+    return team_plan(mission, target, limits, boundary, truncated)
 
 
 # -- the planner ------------------------------------------------------------------------------
@@ -382,11 +394,17 @@ class EpochPlanner:
         return unreachable_targets(tables, self.mission)
 
     def member_candidates(
-        self, uav_id: str, start: VehicleStart, target: str, threats: Threats
+        self,
+        uav_id: str,
+        start: VehicleStart,
+        target: str,
+        threats: Threats,
+        first: int | None = None,
     ) -> MemberCandidates | None:
         """Stage 3's candidates: k_max paths to ``target`` cut at its radar boundary and
-        checked as flown (2k of them, :func:`~companion.epoch.plan.flyable_candidates`);
-        None when none flies clear of every lethal radius."""
+        checked as flown (2k of them, :func:`~companion.epoch.plan.flyable_candidates`; the
+        first ``first`` of them only, when given); None when none flies clear of every
+        lethal radius."""
         cache = self._build_cache(uav_id, start, target)
         wide, bc = member_boundary(
             self.graph(threats),
@@ -396,12 +414,16 @@ class EpochPlanner:
             target,
             lethal_radius_m=threats.lethal_radius_m,
             cache=cache,
+            first=first,
         )
         if len(bc.lengths_m) == 0:
             return None
         return MemberCandidates(target, start, tuple(wide), bc)
 
-    def message(self, uav_id: str, cands: MemberCandidates, threats: Threats) -> TeamMessage:
+    def message(
+        self, uav_id: str, cands: MemberCandidates, threats: Threats, *, more: bool = False,
+        prefix: int = 0,
+    ) -> TeamMessage:
         """Stage 3's message: the coordination function over the first k candidates."""
         m = self.mission
         k = m.planner.k
@@ -433,17 +455,36 @@ class EpochPlanner:
             cf=cf,
             boundary_lengths_m=[float(x) for x in bc.lengths_m],
             boundary_threats=[float(x) for x in bc.threat_costs],
+            more=more,
+            prefix=prefix,
         )
 
     def team_message(
-        self, uav_id: str, start: VehicleStart, target: str, threats: Threats
+        self,
+        uav_id: str,
+        start: VehicleStart,
+        target: str,
+        threats: Threats,
+        full: bool = False,
     ) -> tuple[TeamMessage, MemberCandidates] | None:
         """Stage 3: the member's message and the candidates it was built from (None: this
-        vehicle has no flyable candidate to ``target`` from ``start``, it abstains)."""
-        cands = self.member_candidates(uav_id, start, target, threats)
+        vehicle has no flyable candidate to ``target`` from ``start``, it abstains).
+
+        The first message of an epoch carries the first ``planner.k`` candidates (``more``
+        when there may be others); ``full``: the message with every candidate, sent when the
+        team needs them (:class:`TeamMessage`)."""
+        k = self.mission.planner.k
+        lazy = flyable_count(self.mission) > k
+        cands = self.member_candidates(
+            uav_id, start, target, threats, None if full or not lazy else k
+        )
         if cands is None:
             return None
-        return self.message(uav_id, cands, threats), cands
+        if full:  # the first message's candidates are its first k (when there are more)
+            prefix = k if lazy and len(cands.boundary.lengths_m) > k else 0
+            return self.message(uav_id, cands, threats, prefix=prefix), cands
+        more = lazy and len(cands.boundary.lengths_m) == k
+        return self.message(uav_id, cands, threats, more=more), cands
 
     def team(self, target: str, messages: dict[str, TeamMessage]) -> TeamResult:
         """Stage 4: TOT* (:func:`compute_team`)."""
@@ -619,8 +660,19 @@ def _teams(
             out = cache[u, tid]
             if out is not None:
                 messages[u], kept[u] = out
-        if members:
-            teams[tid] = planner.team(tid, messages) if messages else _no_team(tid, members)
+        if not members:
+            continue
+        team = planner.team(tid, messages) if messages else _no_team(tid, members)
+        if team.needs:  # what each member of the team does: every candidate of those named
+            for u in team.needs:
+                out = planner.team_message(u, epoch.starts[u], tid, threats, full=True)
+                if out is not None and radio is not None:
+                    out = (radio.message(out[0]), out[1])
+                cache[u, tid] = out
+                if out is not None:
+                    messages[u], kept[u] = out
+            team = planner.team(tid, messages)
+        teams[tid] = team
     return teams, kept
 
 

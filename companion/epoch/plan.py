@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
 import msgspec
@@ -155,6 +155,10 @@ class TeamResult:
     #: with a failure, the members to leave out of the team for it to have a common TOT
     #: (those whose feasible sets miss the most others'; see ``pipeline.compute_assignment``)
     blocking: tuple[str, ...] = ()
+    #: no result yet: the members whose first ``planner.k`` candidates were all they sent and
+    #: whose others the adaptive k needs (every member sent ``more``); with their full
+    #: candidates the team's answer is the one it would have had with every candidate at once
+    needs: tuple[str, ...] = ()
 
 
 @dataclass
@@ -745,6 +749,7 @@ def member_boundary(
     *,
     lethal_radius_m: np.ndarray | None = None,
     cache: BuildCache | None = None,
+    first: int | None = None,
 ) -> tuple[list[CandidatePath], BoundaryCandidates]:
     """A team member's paths to its target and their flyable boundary cuts, lazily.
 
@@ -757,11 +762,14 @@ def member_boundary(
 
     ``cache`` (a :class:`~companion.trajectory.BuildCache`, filled in place) keeps the builds'
     plans: give it to :func:`vehicle_trajectory` of the chosen candidate to reuse them.
+
+    With ``first``, only the first ``first`` of those candidates (the same ones: a prefix of
+    the whole answer), found with fewer paths fetched and fewer trajectories built.
     """
     m = mission
     cache = BuildCache() if cache is None else cache
     k_max = max(m.planner.k, m.intercept.k_max)
-    n = flyable_count(m)
+    n = flyable_count(m) if first is None else min(first, flyable_count(m))
     threats = graph.threats_m
     keep_out = _keep_out_of(m, threats, lethal_radius_m)
     if keep_out is None:  # every candidate is offered: nothing to be lazy about
@@ -769,10 +777,14 @@ def member_boundary(
             graph, m, start, [target_id], k=k_max, uav_id=uav_id, lethal_radius_m=lethal_radius_m
         )[target_id]
         bc = boundary_candidates(m, target_id, wide, threats)
-        return wide, flyable_candidates(
-            m, uav_id, start, bc, n, threats_m=threats, lethal_radius_m=lethal_radius_m,
-            cache=cache, target_id=target_id,
-        )
+        bc = flyable_candidates(
+            m, uav_id, start, bc, flyable_count(m), threats_m=threats,
+            lethal_radius_m=lethal_radius_m, cache=cache, target_id=target_id,
+        )  # fmt: skip
+        if first is None:
+            return wide, bc
+        return wide, BoundaryCandidates(bc.waypoints[:first], bc.lengths_m[:first],
+                                        bc.threat_costs[:first])  # fmt: skip
     u = m.uav(uav_id)
     exempt = _escape_circles(m, start, threats, lethal_radius_m, uav_id)
     builds: dict[int, Trajectory] = {}
@@ -1105,6 +1117,7 @@ def team_plan(
     target_id: str,
     limits: Mapping[str, Mapping[str, float]],
     boundary_k_max: Mapping[str, BoundaryCandidates],
+    truncated: Collection[str] = (),
 ) -> TeamResult:
     """TOT* of one team, with the paper's adaptive k and, beyond it, loiter orbits.
 
@@ -1112,6 +1125,11 @@ def team_plan(
     ``intercept.k_max`` paths; the adaptive search uses their best-``k`` prefixes, which are
     exactly the ``k``-best sets since k-best paths come out in order. So every member can run
     this on the same data and get the same answer.
+
+    The members of ``truncated`` gave only a prefix of theirs (their first ``planner.k``;
+    they have more). Where the search needs more of one of them, there is no answer yet:
+    the result names them all in ``needs`` (the search with their full candidates gives the
+    answer; where it needs none, the answer is already the one it would give).
     """
     members = tuple(sorted(limits))
     empty = [m for m in members if len(boundary_k_max[m].lengths_m) == 0]
@@ -1121,6 +1139,8 @@ def team_plan(
 
     def candidates(member: str, k: int) -> tuple[np.ndarray, np.ndarray]:
         bc = boundary_k_max[member]
+        if member in truncated and k > len(bc.lengths_m):
+            raise _Truncated
         return bc.lengths_m[:k], bc.threat_costs[:k]
 
     k0 = min(mission.planner.k, mission.intercept.k_max)
@@ -1140,7 +1160,15 @@ def team_plan(
         return TeamResult(
             target_id, members, None, mission.intercept.k_max, {}, str(exc), blocking
         )
+    except _Truncated:
+        needs = tuple(sorted(set(truncated) & set(members)))
+        why = f"the first {k0} candidates of {list(members)} have no common TOT"
+        return TeamResult(target_id, members, None, k0, {}, why, needs=needs)
     return TeamResult(target_id, members, tot, k_used, functions)
+
+
+class _Truncated(Exception):  # noqa: N818 - internal signal of team_plan, never escapes
+    """The adaptive k asked a truncated member for more candidates than it gave."""
 
 
 def vehicle_trajectory(

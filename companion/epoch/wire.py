@@ -95,13 +95,17 @@ class _TableWire(msgspec.Struct, frozen=True, array_like=True, forbid_unknown_fi
 class _TeamWire(msgspec.Struct, frozen=True, array_like=True, forbid_unknown_fields=True,
                 omit_defaults=True):  # fmt: skip
     n: int  # candidates
-    flags: int  # bit 0: orbits offered; 1: orbit time, 2: nominal speed given in `exact`
+    flags: int  # bit 0: orbits offered; 1: orbit time, 2: nominal speed given in `exact`;
+    # 3: more (the first planner.k candidates only)
     values: bytes  # float32 speed range, orbit threat, threat range; base dm; width; codes
+    # (with a prefix: the prefix's threat codes, then the others' float32 range and codes)
     exact: list[float] = []
+    prefix: int = 0  # candidates also sent in the member's first message (coded apart)
 
 
-_ORBITS, _OWN_ORBIT, _OWN_NOMINAL = 1, 2, 4
+_ORBITS, _OWN_ORBIT, _OWN_NOMINAL, _MORE = 1, 2, 4, 8
 _TEAM_HEAD = struct.Struct("<fffffIB")
+_RANGE = struct.Struct("<ff")
 
 
 class TableCodec:
@@ -196,8 +200,15 @@ class TeamMessageCodec:
             raise ValueError("boundary threat costs must be finite")
         base = min(dm, default=0)
         width = max((x - base for x in dm), default=0).bit_length()
-        t_lo, t_hi, t_codes = _quantise(msg.boundary_threats, self.threat_bits)
-        flags, exact = (_ORBITS if cf.orbit_time_s is not None else 0), []
+        _check_prefix(msg.prefix, len(dm), msg.more)
+        # a full message's prefix is coded as its first message coded it: the same numbers
+        split = msg.prefix or len(dm)
+        t_lo, t_hi, t_codes = _quantise(msg.boundary_threats[:split], self.threat_bits)
+        rest = b""
+        if split < len(dm):
+            lo2, hi2, codes2 = _quantise(msg.boundary_threats[split:], self.threat_bits)
+            rest = _RANGE.pack(lo2, hi2) + _pack(codes2, self.threat_bits)
+        flags, exact = (_ORBITS if cf.orbit_time_s is not None else 0) | (_MORE * msg.more), []
         if cf.orbit_time_s is not None and cf.orbit_time_s != tg_orbit_time_s(self.mission, uav):
             flags |= _OWN_ORBIT
             exact.append(cf.orbit_time_s)
@@ -208,16 +219,19 @@ class TeamMessageCodec:
                                t_lo, t_hi, base, width)  # fmt: skip
         values = (
             head + _pack([x - base for x in dm], width) + _pack(t_codes, self.threat_bits)
+            + rest
         )
-        return msgspec.msgpack.encode(_TeamWire(len(dm), flags, values, exact))
+        return msgspec.msgpack.encode(_TeamWire(len(dm), flags, values, exact, msg.prefix))
 
     def decode(self, data: bytes, sender: str, target: str | None) -> TeamMessage:
         if target is None:
             raise ValueError("a team message is decoded for its target")
         w = msgspec.msgpack.decode(data, type=_TeamWire)
         m, uav = self.mission, self.mission.uav(sender)
-        if w.n < 0 or w.flags >> 3 or len(w.exact) != bin(w.flags >> 1).count("1"):
+        if w.n < 0 or w.flags >> 4 or len(w.exact) != bin(w.flags >> 1 & 3).count("1"):
             raise ValueError(f"flags {w.flags} do not match {len(w.exact)} exact values")
+        more = bool(w.flags & _MORE)
+        _check_prefix(w.prefix, w.n, more)
         if w.flags & _OWN_ORBIT and not w.flags & _ORBITS:
             raise ValueError("an orbit time for a member that offers no orbits")
         if len(w.values) < _TEAM_HEAD.size:
@@ -225,11 +239,17 @@ class TeamMessageCodec:
         v_lo, v_hi, q, t_lo, t_hi, base, width = _TEAM_HEAD.unpack_from(w.values)
         body = w.values[_TEAM_HEAD.size :]
         n_len = _packed_size(w.n, width)
-        if width > 32 or len(body) != n_len + _packed_size(w.n, self.threat_bits):
+        split, bits = w.prefix or w.n, self.threat_bits
+        n_a = _packed_size(split, bits)
+        n_b = _RANGE.size + _packed_size(w.n - split, bits) if split < w.n else 0
+        if width > 32 or len(body) != n_len + n_a + n_b:
             raise ValueError(f"{len(body)} bytes of codes for {w.n} candidates")
         lengths = [(base + d) / 10.0 for d in _unpack(body[:n_len], w.n, width)]
-        threats = _dequantise(t_lo, t_hi, _unpack(body[n_len:], w.n, self.threat_bits),
-                              self.threat_bits)  # fmt: skip
+        threats = _dequantise(t_lo, t_hi, _unpack(body[n_len : n_len + n_a], split, bits), bits)
+        if n_b:
+            lo2, hi2 = _RANGE.unpack_from(body, n_len + n_a)
+            codes2 = _unpack(body[n_len + n_a + _RANGE.size :], w.n - split, bits)
+            threats += _dequantise(lo2, hi2, codes2, bits)
         if not all(math.isfinite(x) for x in threats):
             raise ValueError("a boundary threat cost that is not finite")
         exact = list(w.exact)
@@ -247,6 +267,8 @@ class TeamMessageCodec:
             cf=cf,
             boundary_lengths_m=lengths,
             boundary_threats=threats,
+            more=more,
+            prefix=w.prefix,
         )
 
 
@@ -312,6 +334,12 @@ def _unreachable(r: _Reason, target: str) -> Unreachable:
     sentence = template.format(target=target, **dict(zip(names, r.fields, strict=True)))
     return Unreachable(reason=sentence, threat_index=r.threat_index, threat=r.threat,
                        code=r.code)
+
+
+def _check_prefix(prefix: int, n: int, more: bool) -> None:
+    """A full message's prefix is some of its candidates, not all; a first one has none."""
+    if prefix < 0 or prefix and (prefix >= n or more):
+        raise ValueError(f"a prefix of {prefix} of {n} candidates (more: {more})")
 
 
 # -- fixed-point codes -----------------------------------------------------------------------

@@ -720,8 +720,9 @@ class Agent:
         )
         work = EpochWork(self.planner, self.me, known, proposal.committed, self._start_at)
         out = self.channel.run_epoch(
-            self.epoch, table, work.assignment, work.team_message, work.tot
-        )
+            self.epoch, table, work.assignment, work.team_message, work.tot,
+            work.whole_team_message,
+        )  # fmt: skip
         self._plan_costs_s.append(self.link.clock.now() - now)
         self.members_used = tuple(sorted(out.tables))
         self.replans += 1 if self.epoch > 1 else 0

@@ -19,6 +19,7 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from companion.comms.negotiate import MoreInputs
 from companion.epoch.pipeline import CostTable, TeamMessage
 from companion.vehicle.events import TeamEvent
 
@@ -29,11 +30,13 @@ __all__ = [
     "SoloChannel",
     "TeamMessageFn",
     "TotFn",
+    "WholeMessageFn",
 ]
 
 AssignmentFn = Callable[[Mapping[str, CostTable]], Mapping[str, str | None]]
 TeamMessageFn = Callable[[dict[str, str | None], Mapping[str, CostTable]], TeamMessage | None]
 TotFn = Callable[[str, Mapping[str, TeamMessage]], Any]
+WholeMessageFn = Callable[[], TeamMessage | None]  # the own message with every candidate
 
 
 @dataclass(frozen=True)
@@ -71,6 +74,7 @@ class Channel(Protocol):
         compute_assignment: AssignmentFn,
         make_team_message: TeamMessageFn,
         compute_tot: TotFn,
+        whole_team_message: WholeMessageFn | None = None,
     ) -> EpochOutcome: ...
 
     def publish_event(self, event: TeamEvent) -> None: ...
@@ -110,6 +114,7 @@ class SoloChannel:
         compute_assignment: AssignmentFn,
         make_team_message: TeamMessageFn,
         compute_tot: TotFn,
+        whole_team_message: WholeMessageFn | None = None,
     ) -> EpochOutcome:
         tables = {self._uav: table}
         assignment = dict(compute_assignment(tables))
@@ -122,7 +127,14 @@ class SoloChannel:
             return out
         cfs = {self._uav: msg}
         try:
-            tot = compute_tot(target, cfs)
+            try:
+                tot = compute_tot(target, cfs)
+            except MoreInputs:  # the whole message, as a team asks for it
+                whole = whole_team_message() if whole_team_message is not None else None
+                if whole is None:
+                    raise
+                cfs = {self._uav: whole}
+                tot = compute_tot(target, cfs)
         except Exception as exc:  # the same failure a team would agree on
             return EpochOutcome(epoch, tables, assignment, True, target, cfs, None, str(exc))
         return EpochOutcome(epoch, tables, assignment, True, target, cfs, tot)

@@ -35,6 +35,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from companion.comms.negotiate import MoreInputs
 from companion.epoch.pipeline import (
     CostTable,
     MemberCandidates,
@@ -170,9 +171,22 @@ class EpochWork:
         msg, self.cands = out
         return msg
 
+    def whole_team_message(self) -> TeamMessage | None:
+        """The team message again, with every candidate (the team's TOT* needs them)."""
+        if self.cands is None:
+            return None
+        c = self.cands
+        out = self.planner.team_message(self.uav, c.start, c.target, self.threats, True)
+        if out is None:
+            return None
+        msg, self.cands = out
+        return msg
+
     def tot(self, target: str, messages: Mapping[str, TeamMessage]) -> Any:
         team = self.planner.team(target, dict(messages))
         self.teams[target] = team
+        if team.needs:  # members that sent their first candidates only must send them all
+            raise MoreInputs(team.needs, team.failure or "")
         if team.tot is None:
             raise RuntimeError(team.failure or f"no common TOT for {target}")
         return team.tot

@@ -45,6 +45,7 @@ from companion.vehicle.channel import (
     SoloChannel,
     TeamMessageFn,
     TotFn,
+    WholeMessageFn,
 )
 from companion.vehicle.events import TeamEvent
 
@@ -132,6 +133,7 @@ class ZenohChannel:
         compute_assignment: AssignmentFn,
         make_team_message: TeamMessageFn,
         compute_tot: TotFn,
+        whole_team_message: WholeMessageFn | None = None,
     ) -> EpochOutcome:
         r = self.negotiator.run_epoch(
             epoch,
@@ -140,6 +142,7 @@ class ZenohChannel:
             make_team_message,
             compute_tot,
             deadline_s=self._next_deadline_s,
+            extend_my_cf=whole_team_message,
         )
         self._next_deadline_s = self.deadline_s
         notes = []
@@ -291,9 +294,10 @@ class SoloZenohChannel(ZenohChannel):
         compute_assignment: AssignmentFn,
         make_team_message: TeamMessageFn,
         compute_tot: TotFn,
+        whole_team_message: WholeMessageFn | None = None,
     ) -> EpochOutcome:
         return self._solo.run_epoch(
-            epoch, table, compute_assignment, make_team_message, compute_tot
+            epoch, table, compute_assignment, make_team_message, compute_tot, whole_team_message
         )
 
     def poll_events(self) -> list[TeamEvent]:
