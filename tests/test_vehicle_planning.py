@@ -60,6 +60,14 @@ def test_a_slow_planner_proposes_a_later_start_but_commits_on_the_events_grid_po
     assert seen == [120.0]
 
 
+@pytest.mark.parametrize("now", [125.0, 130.0, 141.9])
+def test_members_that_learn_of_an_event_late_still_commit_on_its_grid_point(now: float) -> None:
+    seen: list[float] = []
+    p = propose(Trigger(99.0, "visited"), now, lead_s=20.0, planning_s=0.0, committed=seen.append)
+    assert seen == [120.0] and p.t_event_grid_s == 120.0  # the same for every member
+    assert p.t_propose_s == math.ceil((now + 20.0) / 5.0) * 5.0  # the start: from now
+
+
 def test_a_stale_event_starts_from_now() -> None:
     p = propose(Trigger(-math.inf, "retry"), 100.0, lead_s=20.0, planning_s=0.0, committed=_never)
     assert p.t_propose_s == 120.0

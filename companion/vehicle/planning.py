@@ -25,7 +25,8 @@ Rules (times in mission seconds):
   after the event: members reacting to one event propose the same start; never earlier than
   ``planning_s`` from now (a slow computer must not start an epoch before it can agree it);
 - the commit rule is evaluated on the event's grid point, which every member reacting to the
-  event shares (proposals floored by each member's own planning time may differ by a step).
+  event shares (proposals floored by each member's own planning time may differ by a step),
+  even when the event is older than ``lead_s`` (the start proposed is then taken from now).
 """
 
 from __future__ import annotations
@@ -91,10 +92,15 @@ def propose(
         t = trigger.t_start_s
         return Proposal(t, t, committed(t))
     t_ev = trigger.t_event_s
-    base = t_ev if math.isfinite(t_ev) and t_ev > now_s - lead_s else now_s
     grid = lead_s / 4.0
-    t_grid = math.ceil((base + lead_s) / grid) * grid
-    t_prop = max(t_grid, math.ceil((now_s + planning_s) / grid) * grid)
+    t_now = math.ceil((now_s + lead_s) / grid) * grid
+    # the event's grid point, however late this member learned of the event: a member that
+    # took it from now committed on another point than its team mates and could leave the
+    # team alone (random 20 x 30: an epoch triggered while the last was being agreed kept one
+    # of T24's four members on it and took the other three away)
+    t_grid = math.ceil((t_ev + lead_s) / grid) * grid if math.isfinite(t_ev) else t_now
+    start = t_grid if math.isfinite(t_ev) and t_ev > now_s - lead_s else t_now
+    t_prop = max(start, math.ceil((now_s + planning_s) / grid) * grid)
     return Proposal(t_prop, t_grid, committed(t_grid))
 
 
