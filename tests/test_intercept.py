@@ -582,3 +582,59 @@ def test_the_scalar_sweep_gives_the_numpy_sweeps_envelope_bit_for_bit(
         assert w_py == w_np
         assert len(p_py) == len(p_np)
         assert all(np.array_equal(a, b) for a, b in zip(p_py, p_np, strict=True))
+
+
+def _loiter_chords_one_by_one(L, t0, t1, base, slope, kappa, orbit_time_s, orbits, q, v_nom,
+                              tol):  # fmt: skip
+    """The loiter variants' chords as they were built before ``_loiter_segments``: one
+    ``np.linspace`` per (orbit count, candidate), the reference it must equal bit for bit."""
+    rows, cands, orbs, err = [], [], [], 0.0
+    for n in orbits:
+        tau = int(n) * float(orbit_time_s)
+        const = (1.0 - kappa) * q * tau * v_nom
+        for i in range(L.size):
+            a_coef = kappa * tau * L[i]
+            m = max(1, math.ceil((t0[i] ** -0.5 - t1[i] ** -0.5) * math.sqrt(a_coef / tol)))
+            u = np.linspace(t0[i] ** -0.5, t1[i] ** -0.5, m + 1)
+            s = u**-2.0
+            s[0], s[-1] = t0[i], t1[i]
+            c = base[i] + slope[i] * s + a_coef / s + const
+            rows.append(np.column_stack([s[:-1] + tau, s[1:] + tau, c[:-1], c[1:]]))
+            cands.append(np.full(m, i))
+            orbs.append(np.full(m, int(n), dtype=np.int64))
+            err = max(err, a_coef * float(np.max(np.diff(u) ** 2)))
+    return np.concatenate(rows), np.concatenate(cands), np.concatenate(orbs), err
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_loiter_variants_built_at_once_are_the_one_by_one_chords_bit_for_bit(
+    seed: int,
+) -> None:
+    """``_loiter_segments`` builds every (orbit count, candidate) variant in one pass: the
+    same chords, candidates, orbit counts and chord error as a ``linspace`` per variant, with
+    length ties, kappa 0 and 1, and several tolerances."""
+    import companion.intercept.coordination as coord
+
+    rng = np.random.default_rng(seed)
+    for trial in range(400):
+        k = int(rng.integers(1, 25))
+        L = rng.uniform(2000.0, 90000.0, k)
+        if trial % 7 == 0:
+            L[: k // 2] = L[0]
+        v_min = float(rng.uniform(60.0, 120.0))
+        v_max = v_min * float(rng.uniform(1.05, 2.0))
+        v_nom = float(rng.uniform(v_min, v_max))
+        kappa = float(rng.choice([0.0, 1.0, rng.uniform()]))
+        t0, t1 = L / v_max, L / v_min
+        slope = (1.0 - kappa) * rng.uniform(0.0, 50.0, k) * v_nom / L
+        base = kappa * L
+        tau_s, q = float(rng.uniform(20.0, 120.0)), float(rng.uniform(0.0, 1e-3))
+        tol = float(rng.choice([0.1, 1.0, 10.0]))
+        orbits = np.arange(int(rng.integers(1, 3)), int(rng.integers(3, 6)))
+        (rows, cand, orbs), err = coord._loiter_segments(
+            t0, t1, L, base, slope, kappa, tau_s, orbits, q, v_nom, tol
+        )
+        want = _loiter_chords_one_by_one(L, t0, t1, base, slope, kappa, tau_s, orbits, q,
+                                         v_nom, tol)  # fmt: skip
+        assert np.array_equal(rows, want[0]) and np.array_equal(cand, want[1])
+        assert np.array_equal(orbs, want[2]) and orbs.dtype == np.int64 and err == want[3]

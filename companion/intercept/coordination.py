@@ -340,26 +340,73 @@ def _candidate_segments(
     if min_orbits > 0:  # only the loiter variants
         rows, cands, orbs = [np.zeros((0, 4))], [np.zeros(0, dtype=np.int64)], [cands[0][:0]]
     err = 0.0
-    for n in range(max(1, min_orbits), max_orbits + 1):
-        tau = n * float(orbit_time_s or 0.0)
-        const = (1.0 - kappa) * q * tau * v_nom
-        for i in range(L.size):
-            a_coef = kappa * tau * L[i]  # orbit length term kappa * tau * V = a_coef / s
-            m = max(1, math.ceil((t0[i] ** -0.5 - t1[i] ** -0.5) * math.sqrt(a_coef / tol)))
-            u = np.linspace(t0[i] ** -0.5, t1[i] ** -0.5, m + 1)
-            s = u**-2.0
-            s[0], s[-1] = t0[i], t1[i]
-            c = base[i] + slope[i] * s + a_coef / s + const
-            rows.append(np.column_stack([s[:-1] + tau, s[1:] + tau, c[:-1], c[1:]]))
-            cands.append(np.full(m, i))
-            orbs.append(np.full(m, n, dtype=np.int64))
-            err = max(err, a_coef * float(np.max(np.diff(u) ** 2)))
+    orbits = np.arange(max(1, min_orbits), max_orbits + 1)
+    if orbits.size and L.size:
+        seg, err = _loiter_segments(t0, t1, L, base, slope, kappa, orbit_time_s, orbits, q,
+                                    v_nom, tol)  # fmt: skip
+        rows.append(seg[0])
+        cands.append(seg[1])
+        orbs.append(seg[2])
     return (
         np.concatenate(rows).reshape(-1, 4),
         np.concatenate(cands).astype(np.int64),
         np.concatenate(orbs).astype(np.int64),
         err,
     )
+
+
+def _loiter_segments(
+    t0: NDArray[np.float64],
+    t1: NDArray[np.float64],
+    L: NDArray[np.float64],
+    base: NDArray[np.float64],
+    slope: NDArray[np.float64],
+    kappa: float,
+    orbit_time_s: float | None,
+    orbits: NDArray[np.int64],
+    q: float,
+    v_nom: float,
+    tol: float,
+) -> tuple[tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64]], float]:
+    """The loiter variants' chords, every (orbit count, candidate) at once, orbit-major.
+
+    Variant ``(n, i)`` flies ``n`` orbits of ``tau = n T`` seconds more: its cost at the
+    speed-time ``s`` has the orbit's length term ``a / s`` (``a = kappa tau L_i``), cut into
+    ``m`` chords evenly spaced in ``u = s**-0.5`` (``m`` from the chord tolerance). The same
+    operations, element by element, as one ``np.linspace`` per variant (``j * step + start``,
+    the end set to ``stop``), so the same numbers; returns ``(rows (M, 4), candidate index,
+    orbit count)`` and the largest chord error."""
+    tau = orbits * float(orbit_time_s or 0.0)
+    const = (1.0 - kappa) * q * tau * v_nom
+    a = (kappa * tau)[:, None] * L[None, :]  # kappa * tau * L_i, as the scalar product
+    lo, hi = t0**-0.5, t1**-0.5
+    m = np.maximum(1, np.ceil((lo - hi)[None, :] * np.sqrt(a / tol))).astype(np.int64)
+    n_rows, n_c = m.shape
+    m, a = m.reshape(-1), a.reshape(-1)
+    cand = np.tile(np.arange(n_c), n_rows)
+    orb = np.repeat(orbits, n_c)
+    size = m + 1  # points of each variant
+    first = np.concatenate([[0], np.cumsum(size)[:-1]])
+    last = first + m
+    j = (np.arange(int(size.sum())) - np.repeat(first, size)).astype(float)
+    step = (hi[cand] - lo[cand]) / m
+    u = j * np.repeat(step, size) + np.repeat(lo[cand], size)
+    u[last] = hi[cand]
+    s = u**-2.0
+    s[first], s[last] = t0[cand], t1[cand]
+    c = (np.repeat(base[cand], size) + np.repeat(slope[cand], size) * s
+         + np.repeat(a, size) / s + np.repeat(const, n_c)[np.repeat(np.arange(m.size), size)])
+    tail = np.ones(s.size, dtype=bool)
+    tail[last] = False  # a chord starts at every point but a variant's last
+    head = np.ones(s.size, dtype=bool)
+    head[first] = False
+    shift = np.repeat(tau, n_c)[np.repeat(np.arange(m.size), m)]
+    rows = np.column_stack([s[tail] + shift, s[head] + shift, c[tail], c[head]])
+    d2 = np.diff(u) ** 2
+    d2[last[:-1]] = 0.0  # the step from one variant's last point to the next one's first
+    worst = np.maximum.reduceat(d2, first)
+    err = float(np.max(a * worst))
+    return (rows, np.repeat(cand, m), np.repeat(orb, m).astype(np.int64)), err
 
 
 def _lower_envelope(
