@@ -461,12 +461,13 @@ class Negotiator(Generic[T, C]):
 
         needs = solve(cfs())[2] if extend_my_cf is not None else ()
         if needs:
-            if me in needs and extend_my_cf is not None:
+            whole = extend_my_cf() if me in needs and extend_my_cf is not None else None
+            if whole is not None:  # (None: nothing more to send; the part stands)
                 self._publish_cf(epoch, target, sent.round, sent.final,
-                                 {"members": sent.members, "digest": agreed}, extend_my_cf(),
-                                 sent, extended=True)  # fmt: skip
-                if sent.raw is not None:
-                    mine[0] = self.cf_codec.decode(sent.raw, me, target)
+                                 {"members": sent.members, "digest": agreed}, whole, sent,
+                                 extended=True)  # fmt: skip
+                assert sent.raw is not None
+                mine[0] = self.cf_codec.decode(sent.raw, me, target)
 
             def extended() -> bool:
                 got = self.bus.received(CoordinationMsg, epoch, target)

@@ -155,8 +155,8 @@ class TeamResult:
     #: with a failure, the members to leave out of the team for it to have a common TOT
     #: (those whose feasible sets miss the most others'; see ``pipeline.compute_assignment``)
     blocking: tuple[str, ...] = ()
-    #: no result yet: the members whose first ``planner.k`` candidates were all they sent and
-    #: whose others the adaptive k needs (every member sent ``more``); with their full
+    #: no result yet: the members that sent their first ``planner.k`` candidates only
+    #: (``TeamMessage.more``), when the adaptive k needs more of one of them; with their whole
     #: candidates the team's answer is the one it would have had with every candidate at once
     needs: tuple[str, ...] = ()
 
