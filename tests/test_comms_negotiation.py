@@ -202,8 +202,7 @@ def test_a_team_that_needs_more_of_its_functions_gets_them_whole_and_agrees_on_t
             if parts:  # only whole functions may show there is none
                 raise MoreInputs(parts)
             raise ValueError("no common TOT")
-        return {"tot_s": max(c.lo_s for c in cfs.values()), "whole": sorted(
-            u for u, c in cfs.items() if c.whole)}
+        return {"tot_s": max(c.lo_s for c in cfs.values())}
 
     results: dict[str, Any] = {}
 
@@ -216,12 +215,16 @@ def test_a_team_that_needs_more_of_its_functions_gets_them_whole_and_agrees_on_t
 
     run_each(buses, run)
     assert len(results) == 3 and all(r.agreed for r in results.values())
-    # every part was asked for whole (each member named itself), and TOT* is the whole one's
-    assert called == {"u0": 1, "u1": 1, "u2": 1}
-    assert all(r.tot == {"tot_s": 30.0, "whole": ["u0", "u1", "u2"]} for r in results.values())
-    assert all(c.whole for r in results.values() for c in r.cfs.values())
+    # u2's part misses the others' in every view: it sends its whole function (once); the
+    # others' parts are enough beside it (they send theirs only if they computed before it
+    # came), and TOT* is the one the whole functions give, agreed without waiting out a
+    # deadline for a function nobody needs
+    assert called.get("u2") == 1 and all(n == 1 for n in called.values())
+    assert all(r.tot == {"tot_s": 30.0} for r in results.values())
+    assert all(r.cfs["u2"].whole for r in results.values())
+    assert all(r.elapsed_s < 2.5 for r in results.values())
     sent = {b.uav: {k: c["msgs"] for k, c in b.traffic_by_kind.items()} for b in buses}
-    assert all(s["cf"] == 2 for s in sent.values())  # the part, then the whole
+    assert sent["u2"]["cf"] == 2  # the part, then the whole
 
 
 def test_a_team_whose_part_suffices_never_asks_for_the_whole(team_factory):

@@ -459,22 +459,32 @@ class Negotiator(Generic[T, C]):
             solved.append((dict(inputs), out))
             return out
 
-        needs = solve(cfs())[2] if extend_my_cf is not None else ()
-        if needs:
-            whole = extend_my_cf() if me in needs and extend_my_cf is not None else None
-            if whole is not None:  # (None: nothing more to send; the part stands)
-                self._publish_cf(epoch, target, sent.round, sent.final,
-                                 {"members": sent.members, "digest": agreed}, whole, sent,
-                                 extended=True)  # fmt: skip
-                assert sent.raw is not None
-                mine[0] = self.cf_codec.decode(sent.raw, me, target)
+        # more inputs: until TOT* needs none, every member named sends its whole function
+        # (once); TOT* is computed again on every change (a team mate's whole function may
+        # make another's part enough), up to the deadline
+        until, extended_mine = clock.now() + deadline_s, False
+        while extend_my_cf is not None:
+            inputs = cfs()
+            needs = solve(inputs)[2]
+            if me in needs and not extended_mine:
+                extended_mine = True
+                whole = extend_my_cf()
+                if whole is not None:  # (None: nothing more to send; the part stands)
+                    self._publish_cf(epoch, target, sent.round, sent.final,
+                                     {"members": sent.members, "digest": agreed}, whole, sent,
+                                     extended=True)  # fmt: skip
+                    assert sent.raw is not None
+                    mine[0] = self.cf_codec.decode(sent.raw, me, target)
+                continue
+            if not needs:
+                break
 
-            def extended() -> bool:
-                got = self.bus.received(CoordinationMsg, epoch, target)
-                return all(u in got and got[u].extended and got[u].digest == agreed
-                           for u in set(needs) & bus.members() - {me})  # fmt: skip
+            def changed(seen: dict[str, Any] = inputs) -> bool:
+                now = cfs()
+                return now.keys() != seen.keys() or any(now[u] is not seen[u] for u in now)
 
-            self._wait_fetching(extended, clock.now() + deadline_s, bus.keys.cf(epoch, target))
+            if not self._wait_fetching(changed, until, bus.keys.cf(epoch, target)):
+                break
         t_cfs = clock.now()
 
         def tot(inputs: dict[str, Any]) -> tuple[str, dict[str, Any]]:
