@@ -648,29 +648,30 @@ def _teams(
     """Stages 3 and 4 of every team of ``agreed`` (messages cached per vehicle and target)."""
     teams: dict[str, TeamResult] = {}
     kept: dict[str, MemberCandidates] = {}
+
+    def send(u: str, tid: str, full: bool = False) -> None:
+        """Member ``u``'s message to ``tid`` as its team hears it (cached; ``full``: again,
+        with every candidate)."""
+        if full or (u, tid) not in cache:
+            out = planner.team_message(u, epoch.starts[u], tid, threats, full)
+            if out is not None and radio is not None:
+                out = (radio.message(out[0]), out[1])
+            cache[u, tid] = out
+        out = cache[u, tid]
+        if out is not None:
+            messages[u], kept[u] = out
+
     for tid in targets:
         members = [u for u in uav_ids if agreed.assigned.get(u) == tid]
         messages: dict[str, TeamMessage] = {}
         for u in members:
-            if (u, tid) not in cache:
-                out = planner.team_message(u, epoch.starts[u], tid, threats)
-                if out is not None and radio is not None:
-                    out = (radio.message(out[0]), out[1])
-                cache[u, tid] = out
-            out = cache[u, tid]
-            if out is not None:
-                messages[u], kept[u] = out
+            send(u, tid)
         if not members:
             continue
         team = planner.team(tid, messages) if messages else _no_team(tid, members)
         if team.needs:  # what each member of the team does: every candidate of those named
             for u in team.needs:
-                out = planner.team_message(u, epoch.starts[u], tid, threats, full=True)
-                if out is not None and radio is not None:
-                    out = (radio.message(out[0]), out[1])
-                cache[u, tid] = out
-                if out is not None:
-                    messages[u], kept[u] = out
+                send(u, tid, full=True)
             team = planner.team(tid, messages)
         teams[tid] = team
     return teams, kept
