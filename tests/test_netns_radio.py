@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import subprocess
-import time
 from typing import Any
 
 import pytest
@@ -75,26 +74,67 @@ def test_a_cut_link_carries_nothing_until_it_is_restored(make_topology: Any) -> 
     assert _transfer(topo, topo.ground, topo.namespace("uav1"), topo.router_ip, 10) is not None
 
 
+_UDP_SINK = """
+import socket, sys, time
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(("0.0.0.0", 9001))
+print("up", flush=True); s.settimeout(float(sys.argv[1])); delays = []
+try:
+    while True:
+        d = s.recv(64)
+        delays.append(time.monotonic() - float(d.split()[1]))
+except TimeoutError:
+    pass
+print(len(delays), min(delays, default=-1.0), flush=True)
+"""
+_UDP_SOURCE = """
+import socket, sys, time
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+for i in range(int(sys.argv[2])):
+    s.sendto(b"%d %r" % (i, time.monotonic()), (sys.argv[1], 9001)); time.sleep(0.002)
+"""
+
+
+def _datagrams(server_ns: str, client_ns: str, ip: str, n: int) -> tuple[int, float]:
+    """(datagrams received, least one-way time) of ``n`` sent 2 ms apart (one clock: the
+    namespaces share this host's monotonic clock)."""
+    sink = subprocess.Popen(python_in(server_ns, "-c", _UDP_SINK, "3.0"), stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        assert sink.stdout is not None and sink.stdout.readline().strip() == "up"
+        subprocess.run(python_in(client_ns, "-c", _UDP_SOURCE, ip, str(n)), check=True,
+                       timeout=60)
+        out, _ = sink.communicate(timeout=60)
+    finally:
+        sink.kill()
+        sink.wait()
+    got, least = out.split()
+    return int(got), float(least)
+
+
 def test_an_impaired_link_delays_each_way_and_drops_its_share_of_frames(
     make_topology: Any,  # noqa: F811
 ) -> None:
     topo = make_topology(["uav1"])
     topo.impair("uav1", delay_s=0.2, loss=0.05, seed=1)
+    n = 1000
     try:
-        t0 = time.monotonic()
-        # ~15 s at 400 ms RTT and 5 % loss (TCP's loss-bound rate); time enough on a busy host
-        done = _transfer(topo, topo.ground, topo.namespace("uav1"), topo.router_ip, 300_000,
+        # TCP crosses (and resolves the neighbours first): every lost segment retransmitted.
+        # 30 kB, not more: at 400 ms RTT and 5 % loss a transfer's time has a long tail of
+        # backed-off retransmission timeouts, which a busy host lengthens
+        done = _transfer(topo, topo.ground, topo.namespace("uav1"), topo.router_ip, 30_000,
                          timeout_s=45.0)
-        assert time.monotonic() - t0 < 60
+        got, least_s = _datagrams(topo.ground, topo.namespace("uav1"), topo.router_ip, n)
     finally:
         counts = topo.clear("uav1")
     assert done is not None
-    connect_s, got, _ = done
-    assert got == 300_000  # TCP retransmitted every lost segment
+    connect_s, tcp_got, _ = done
+    assert tcp_got == 30_000
     assert connect_s >= 0.4  # SYN and SYN-ACK: 200 ms each way
+    assert least_s >= 0.2  # no datagram came sooner than the link's delay
+    assert 0.02 < (n - got) / n < 0.09, (got, counts)  # its share lost, one way (std 0.7 %)
     sent = counts["frames_a1_to_b1"] + counts["frames_b1_to_a1"]
     dropped = counts.get("dropped_a1_to_b1", 0) + counts.get("dropped_b1_to_a1", 0)
-    assert sent > 200 and 0.02 < dropped / (sent + dropped) < 0.09, counts
+    assert sent > n and 0.02 < dropped / (sent + dropped) < 0.09, counts
     # the link is whole again
     assert _transfer(topo, topo.ground, topo.namespace("uav1"), topo.router_ip, 10) is not None
 
