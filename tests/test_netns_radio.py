@@ -77,11 +77,11 @@ def test_a_cut_link_carries_nothing_until_it_is_restored(make_topology: Any) -> 
 _UDP_SINK = """
 import socket, sys, time
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(("0.0.0.0", 9001))
-print("up", flush=True); s.settimeout(float(sys.argv[1])); delays = []
+print("up", flush=True); s.settimeout(30.0); delays = []
 try:
-    while True:
+    while True:  # until the link has been quiet for argv[1] s after the first datagram
         d = s.recv(64)
-        delays.append(time.monotonic() - float(d.split()[1]))
+        delays.append(time.monotonic() - float(d.split()[1])); s.settimeout(float(sys.argv[1]))
 except TimeoutError:
     pass
 print(len(delays), min(delays, default=-1.0), flush=True)
