@@ -77,6 +77,8 @@ def test_a_cut_link_carries_nothing_until_it_is_restored(make_topology: Any) -> 
 _UDP_SINK = """
 import socket, sys, time
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(("0.0.0.0", 9001))
+FORCE = getattr(socket, "SO_RCVBUFFORCE", 33)  # Linux; Python 3.12 names it
+s.setsockopt(socket.SOL_SOCKET, FORCE, 4 << 20)  # a busy host drops none here
 print("up", flush=True); s.settimeout(30.0); delays = []
 try:
     while True:  # until the link has been quiet for argv[1] s after the first datagram

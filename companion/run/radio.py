@@ -72,8 +72,16 @@ def fix_checksum(frame: bytes) -> bytes:
     return frame[:start] + bytes(seg) + frame[end:]
 
 
+_RCVBUF = 4 << 20  # frames queued while the relay waits for the CPU, not dropped
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)  # Linux; Python 3.12 names it
+
+
 def _open(ifname: str) -> socket.socket:
     s = socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.htons(_ETH_P_ALL))
+    try:  # above net.core.rmem_max (the relay runs as root); else as large as it allows
+        s.setsockopt(socket.SOL_SOCKET, _SO_RCVBUFFORCE, _RCVBUF)
+    except OSError:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF)
     s.bind((ifname, 0))
     s.setblocking(False)
     return s
