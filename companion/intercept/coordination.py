@@ -395,18 +395,18 @@ def _loiter_segments(
     s = u**-2.0
     s[first], s[last] = t0[cand], t1[cand]
     c = (np.repeat(base[cand], size) + np.repeat(slope[cand], size) * s
-         + np.repeat(a, size) / s + np.repeat(const, n_c)[np.repeat(np.arange(m.size), size)])
+         + np.repeat(a, size) / s + np.repeat(np.repeat(const, n_c), size))
     tail = np.ones(s.size, dtype=bool)
     tail[last] = False  # a chord starts at every point but a variant's last
     head = np.ones(s.size, dtype=bool)
     head[first] = False
-    shift = np.repeat(tau, n_c)[np.repeat(np.arange(m.size), m)]
+    shift = np.repeat(np.repeat(tau, n_c), m)
     rows = np.column_stack([s[tail] + shift, s[head] + shift, c[tail], c[head]])
     d2 = np.diff(u) ** 2
     d2[last[:-1]] = 0.0  # the step from one variant's last point to the next one's first
     worst = np.maximum.reduceat(d2, first)
     err = float(np.max(a * worst))
-    return (rows, np.repeat(cand, m), np.repeat(orb, m).astype(np.int64)), err
+    return (rows, np.repeat(cand, m), np.repeat(orb, m)), err
 
 
 def _lower_envelope(
