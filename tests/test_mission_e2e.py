@@ -116,6 +116,18 @@ def _vehicles(out: Path) -> dict[str, Any]:
     }
 
 
+def test_case_study_every_vehicle_agrees_on_every_epoch(case_run: Any) -> None:
+    # each companion decided on its own; every member of an agreed epoch holds the same G*
+    flavor, _rc, _report, _text, out = case_run
+    by_epoch: dict[int, set[str]] = {}
+    for v in _vehicles(out).values():
+        for e in v["epoch_log"]:
+            if e["agreed"]:
+                by_epoch.setdefault(e["epoch"], set()).add(
+                    json.dumps(e["assignment"], sort_keys=True))
+    assert by_epoch and all(len(g) == 1 for g in by_epoch.values()), (flavor, by_epoch)
+
+
 def test_case_study_no_turn_rate_above_the_limit_commanded_or_flown(case_run: Any) -> None:
     flavor, _rc, report, _text, out = case_run
     vehicles = _vehicles(out)
@@ -123,7 +135,9 @@ def test_case_study_no_turn_rate_above_the_limit_commanded_or_flown(case_run: An
         cmd = v["max_commanded_turn_rate_deg_s"]
         assert cmd is not None and cmd <= v["turn_rate_limit_deg_s"] + 1e-9, (flavor, uav, v)
         flown = flown_turn_rate_max_deg_s(vehicles[uav]["track"])
-        assert flown <= 1.01 * v["turn_rate_limit_deg_s"], (flavor, uav, flown)
+        # the turns were flown (a track that never turns would pass the bound trivially)
+        assert 0.5 * v["turn_rate_limit_deg_s"] < flown <= 1.01 * v["turn_rate_limit_deg_s"], (
+            flavor, uav, flown)
 
 
 def test_case_study_no_vehicle_inside_a_lethal_radius(case_run: Any) -> None:
