@@ -332,6 +332,44 @@ def test_clock_fits_the_rate_of_a_fast_sitl_sending_thousands_of_messages_a_seco
     assert clock.boot_s() == pytest.approx(boot0 + 0.5 * 30.0, abs=0.05)
 
 
+def test_clock_slope_is_the_least_squares_slope_of_its_samples_after_hours_of_changes() -> None:
+    # the window keeps running sums (a fit costs the same at any number of samples): after
+    # 40 000 random appends, replacements, evictions and clears, starting at a host time of
+    # days, its slope is still the two-pass least-squares slope of exactly the samples kept
+    from companion.link.clock import _Window
+
+    rng = random.Random(7)
+    window, ref = _Window(100), deque[tuple[float, float]](maxlen=100)
+    h, b, worst = 3e5, 5.0, 0.0
+    for _ in range(40_000):
+        r = rng.random()
+        if r < 0.7:
+            h += rng.expovariate(40.0)
+            b += rng.uniform(3.9, 4.1) / 40.0
+            window.append((h, b))
+            ref.append((h, b))
+        elif r < 0.85 and ref:
+            last = (ref[-1][0] + 1e-4, ref[-1][1] + 1e-3)
+            window.replace_last(last)
+            ref[-1] = last
+        elif r < 0.999 and len(ref) > 3:
+            window.popleft()
+            ref.popleft()
+        else:
+            window.clear()
+            ref.clear()
+        assert list(window) == list(ref)
+        if len(ref) >= 3:
+            n = len(ref)
+            mh, mb = sum(x for x, _ in ref) / n, sum(y for _, y in ref) / n
+            slope = sum((x - mh) * (y - mb) for x, y in ref) / sum((x - mh) ** 2 for x, _ in ref)
+            got = window.slope()
+            assert got is not None
+            worst = max(worst, abs(got - slope) / slope)
+    assert worst < 1e-9
+    assert window.least_delayed(4.0) == max(ref, key=lambda s: s[1] - 4.0 * s[0])
+
+
 def test_clock_follows_a_sitl_that_dropped_a_backlog_without_running_back() -> None:
     # speed-up 20; the host stalls the SITL for 0.5 s, of which it catches up only 0.2 s
     # (4 sim s) and drops the rest: its time is then 6 s behind the extrapolation

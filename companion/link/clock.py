@@ -47,10 +47,11 @@ The host clock is passed in (``monotonic``), so tests drive the clock exactly.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 __all__ = ["MissionClock"]
 
@@ -63,6 +64,103 @@ _QUIET_PERIODS = 5.0  # the autopilot silent for this many message intervals ...
 _QUIET_MIN_S, _QUIET_MAX_S = 0.02, 0.5  # ... (host s, bounded): run on at _SLEW, not the rate
 _SPED_UP = 1.5  # ... when it is a sped-up SITL (a real autopilot's time goes on in a radio gap)
 _QUIET_RUN_ON = 1.0  # ... then at this rate (autopilot s per host s; at most _SLEW * the rate)
+
+
+class _Window:
+    """The clock's rate samples ``(host_s, boot_s)``, oldest first, with the running sums
+    their least-squares slope needs, so a fit costs the same at any number of samples.
+
+    The sums are of offsets from a reference sample (the oldest when they were last summed
+    afresh, which they are every ``maxlen`` changes and whenever the window empties), so
+    they stay small and exact to ~1e-12 of the slope however long the clock runs.
+    """
+
+    __slots__ = ("_q", "_ref", "_sh", "_sb", "_shh", "_shb", "_changes")
+
+    def __init__(self, maxlen: int) -> None:
+        self._q: deque[tuple[float, float]] = deque(maxlen=maxlen)
+        self._ref = (0.0, 0.0)
+        self._sh = self._sb = self._shh = self._shb = 0.0
+        self._changes = 0
+
+    def __len__(self) -> int:
+        return len(self._q)
+
+    def __bool__(self) -> bool:
+        return bool(self._q)
+
+    def __getitem__(self, i: int) -> tuple[float, float]:
+        return self._q[i]
+
+    def __iter__(self) -> Iterator[tuple[float, float]]:
+        return iter(self._q)
+
+    @property
+    def maxlen(self) -> int:
+        return self._q.maxlen or 1
+
+    def append(self, sample: tuple[float, float]) -> None:
+        if len(self._q) == self._q.maxlen:
+            self.popleft()
+        if not self._q:
+            self._ref = sample
+        self._q.append(sample)
+        self._sum(sample, 1.0)
+        self._changed()
+
+    def replace_last(self, sample: tuple[float, float]) -> None:
+        self._sum(self._q[-1], -1.0)
+        self._q[-1] = sample
+        self._sum(sample, 1.0)
+        self._changed()
+
+    def popleft(self) -> None:
+        self._sum(self._q.popleft(), -1.0)
+        if not self._q:
+            self.clear()
+        self._changed()
+
+    def clear(self) -> None:
+        self._q.clear()
+        self._sh = self._sb = self._shh = self._shb = 0.0
+        self._changes = 0
+
+    def slope(self) -> float | None:
+        """The least-squares d boot / d host of the samples (None if it is not defined)."""
+        n = len(self._q)
+        sxx = self._shh - self._sh * self._sh / n
+        if sxx <= 0.0:
+            return None
+        return (self._shb - self._sh * self._sb / n) / sxx
+
+    def least_delayed(self, rate: float) -> tuple[float, float] | None:
+        """The sample of the largest ``boot - rate * host`` (the first of equals), or None."""
+        best, best_v = None, -math.inf
+        for h, b in self._q:
+            v = b - rate * h
+            if v > best_v:
+                best, best_v = (h, b), v
+        return best
+
+    def _sum(self, sample: tuple[float, float], sign: float) -> None:
+        dh, db = sample[0] - self._ref[0], sample[1] - self._ref[1]
+        self._sh += sign * dh
+        self._sb += sign * db
+        self._shh += sign * dh * dh
+        self._shb += sign * dh * db
+
+    def _changed(self) -> None:
+        self._changes += 1
+        if self._changes >= self.maxlen and self._q:  # afresh, from the oldest
+            self._ref = self._q[0]
+            self._sh = self._sb = self._shh = self._shb = 0.0
+            for h, b in self._q:
+                dh, db = h - self._ref[0], b - self._ref[1]
+                self._sh += dh
+                self._sb += db
+                self._shh += dh * dh
+                self._shb += dh * db
+            self._changes = 0
 
 
 class MissionClock:
@@ -91,7 +189,7 @@ class MissionClock:
         self._monotonic = monotonic
         self._offset_s = float(offset_s)
         self._window_s = window_s
-        self._samples: deque[tuple[float, float]] = deque(maxlen=max_samples)
+        self._samples = _Window(max_samples)
         # the sample the extrapolation starts from (the largest boot - rate * host: the
         # least transport delay at the fitted rate), kept with the samples and the rate
         self._anchor: tuple[float, float] | None = None
@@ -236,7 +334,7 @@ class MissionClock:
             ahead = b + self._rate * (host_s - h) - boot_s
             if ahead > max(_STALL_HOST_S * self._rate, _STALL_MIN_S):
                 self._samples.clear()  # keeps _last_out_boot_s: never back, slews until caught up
-        spacing = 0.5 * self._window_s / (self._samples.maxlen or 1)
+        spacing = 0.5 * self._window_s / self._samples.maxlen
         changed = False
         if len(self._samples) >= 2 and host_s - self._samples[-2][0] < spacing:
             # more messages than the samples can hold over the window (a fast SITL, many
@@ -244,7 +342,7 @@ class MissionClock:
             # always span the window and the rate can be fitted at any message rate
             h, b = self._samples[-1]
             if boot_s - self._rate * host_s >= b - self._rate * h:
-                self._samples[-1] = (host_s, boot_s)
+                self._samples.replace_last((host_s, boot_s))
                 changed = True
         else:
             self._samples.append((host_s, boot_s))
@@ -254,22 +352,18 @@ class MissionClock:
             changed = True
         if changed:  # else the samples, so the rate and the anchor, are those of before
             self._rate = self._fit_rate()
-            rate = self._rate
-            self._anchor = max(self._samples, key=lambda s: s[1] - rate * s[0], default=None)
+            self._anchor = self._samples.least_delayed(self._rate)
         self._changed.notify_all()
 
     def _fit_rate(self) -> float:
         n = len(self._samples)
         if n < 3 or self._samples[-1][0] - self._samples[0][0] < _MIN_FIT_SPAN_S:
             return self._rate
-        mean_h = sum(h for h, _ in self._samples) / n
-        mean_b = sum(b for _, b in self._samples) / n
-        sxx = sum((h - mean_h) ** 2 for h, _ in self._samples)
-        sxy = sum((h - mean_h) * (b - mean_b) for h, b in self._samples)
-        if sxx <= 0.0:
+        slope = self._samples.slope()
+        if slope is None:
             return self._rate
         self._rate_fitted = True
-        return max(sxy / sxx, 0.0)
+        return max(slope, 0.0)
 
     def _boot_now(self, host_s: float) -> float:
         if not self._samples:
