@@ -12,6 +12,12 @@
    the bundled SITL sends, at the SITL's default rates), messages per second handled by
    ``Link._parse`` with the message-id pre-filter (the companion's path) and without it
    (every packet decoded by pymavlink first: the old path), in the same process.
+3. ``floor``: what this host charges for waking a thread, apart from any work done awake:
+   a thread waiting on an event with a timeout (the setpoint stream's tick) and a thread in
+   ``select`` on a UDP socket fed by another process (the MAVLink receive thread's datagram),
+   each at the rates a fly at ``--speedup`` sees, in the same process; CPU per wake-up, and
+   the fly's floor from them (ms of CPU a second that no code change in the fly removes, only
+   fewer wake-ups). On the 2-core VMs of this project's CI a wake-up costs 50-100 us.
 
 Usage::
 
@@ -19,11 +25,14 @@ Usage::
         [--speedup 10] [--flavor px4|ardupilot] [--out DIR] [--baseline-tree DIR]
         [--fly-arg=--telemetry-max-host-hz=0]
     python tools/bench_companion.py parse [--seconds 5] [--speedup 10] [--repeat 5]
+    python tools/bench_companion.py floor [--seconds 5] [--speedup 4]
+    python tools/bench_companion.py --quick    # parse and floor, 1 s each (``make bench``)
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
@@ -271,7 +280,89 @@ def parse(args: argparse.Namespace) -> int:
     return 0
 
 
+def _wake_on_event(hz: float, seconds: float) -> tuple[int, float]:
+    """(wake-ups, CPU s) of a thread that only waits on an event, ``hz`` times a second."""
+    import threading
+
+    stop, result = threading.Event(), [0, 0.0]
+
+    def run() -> None:
+        n, t0, end = 0, time.thread_time(), time.monotonic() + seconds
+        while time.monotonic() < end:
+            stop.wait(1.0 / hz)
+            n += 1
+        result[:] = [n, time.thread_time() - t0]
+
+    t = threading.Thread(target=run)
+    t.start()
+    t.join()
+    return int(result[0]), float(result[1])
+
+
+def _wake_on_datagrams(hz: float, seconds: float) -> tuple[int, float]:
+    """(datagrams, CPU s) of a thread in ``select`` on a socket that another process sends
+    ``hz`` datagrams a second of 60 bytes (a MAVLink pose message) to, each read alone."""
+    import select
+    import socket
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    port = rx.getsockname()[1]
+    sender = subprocess.Popen([sys.executable, "-c", (
+        "import socket, time\n"
+        "s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)\n"
+        f"p, t = 1.0 / {hz}, time.monotonic()\n"
+        "while True:\n"
+        f"    s.sendto(bytes(60), ('127.0.0.1', {port}))\n"
+        "    t += p\n"
+        "    time.sleep(max(0.0, t - time.monotonic()))\n")])
+    try:
+        rx.settimeout(10.0)
+        rx.recv(2048)  # the sender is up
+        rx.setblocking(False)
+        n, t0, end = 0, time.thread_time(), time.monotonic() + seconds
+        while time.monotonic() < end:
+            if select.select([rx], [], [], 0.05)[0]:
+                with contextlib.suppress(BlockingIOError):
+                    while True:
+                        rx.recv(2048)
+                        n += 1
+        return n, time.thread_time() - t0
+    finally:
+        sender.kill()
+        sender.wait()
+        rx.close()
+
+
+def floor(args: argparse.Namespace) -> int:
+    """CPU per thread wake-up on this host, and a fly's floor at ``--speedup``."""
+    from companion.link import LinkConfig, telemetry_intervals_s
+    from companion.link.flavour import Flavour
+    from companion.link.streaming import stream_period_s
+
+    cfg, rate = LinkConfig(), args.speedup
+    ticks_hz = 1.0 / stream_period_s(cfg, Flavour.PX4, rate)
+    pose_hz = rate / min(telemetry_intervals_s(cfg, Flavour.PX4, rate).values())
+    cases = {"event wait (setpoint tick)": (_wake_on_event, ticks_hz),
+             "select + recv (telemetry datagram)": (_wake_on_datagrams, pose_hz)}
+    per_wake = {}
+    for name, (fn, hz) in cases.items():
+        n, cpu = fn(hz, args.seconds)
+        per_wake[name] = cpu / max(n, 1)
+        print(f"{name:<36} {hz:6.1f} /s: {n} wake-ups, {cpu / args.seconds * 1e3:5.1f} ms CPU "
+              f"a second, {per_wake[name] * 1e6:5.0f} us each")
+    ev, dg = per_wake.values()
+    print(f"a fly's floor at speed-up {rate:g}: {ticks_hz:.0f} setpoint ticks and ~{pose_hz:.0f} "
+          f"datagrams a second (one pose each) = {(ticks_hz * ev + pose_hz * dg) * 1e3:.1f} ms of "
+          f"CPU a second before any work (datagram / event wake-up {dg / max(ev, 1e-12):.2f}x)")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv == ["--quick"]:  # ``make bench``'s smoke run: the two that need no flight, briefly
+        return max(main(["parse", "--seconds", "1", "--repeat", "2"]),
+                   main(["floor", "--seconds", "1"]))
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     sub = p.add_subparsers(dest="what", required=True)
     f = sub.add_parser("flight")
@@ -289,6 +380,10 @@ def main(argv: list[str] | None = None) -> int:
     q.add_argument("--speedup", type=float, default=10.0)
     q.add_argument("--repeat", type=int, default=20)
     q.set_defaults(func=parse)
+    w = sub.add_parser("floor")
+    w.add_argument("--seconds", type=float, default=5.0, help="host seconds each case runs")
+    w.add_argument("--speedup", type=float, default=4.0)
+    w.set_defaults(func=floor)
     args = p.parse_args(argv)
     return int(args.func(args))
 
