@@ -30,8 +30,12 @@ lint: $(STAMP)
 
 check: lint test
 
+# every benchmark's quick mode, but those that need what no fresh machine has: an ArduPlane
+# binary (bench_arduplane) or flown runs to replay (bench_epochs)
+NEEDS_INPUTS := tools/bench_arduplane.py tools/bench_epochs.py
 bench: $(STAMP)
-	for b in tools/bench_*.py; do echo "== $$b"; $(BIN)/python $$b --quick || exit 1; done
+	for b in $(filter-out $(NEEDS_INPUTS),$(wildcard tools/bench_*.py)); do \
+	  echo "== $$b"; $(BIN)/python $$b --quick || exit 1; done
 
 clean:
 	rm -rf out .pytest_cache .mypy_cache .ruff_cache
