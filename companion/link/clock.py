@@ -154,12 +154,8 @@ class _Window:
         if self._changes >= self.maxlen and self._q:  # afresh, from the oldest
             self._ref = self._q[0]
             self._sh = self._sb = self._shh = self._shb = 0.0
-            for h, b in self._q:
-                dh, db = h - self._ref[0], b - self._ref[1]
-                self._sh += dh
-                self._sb += db
-                self._shh += dh * dh
-                self._shb += dh * db
+            for sample in self._q:
+                self._sum(sample, 1.0)
             self._changes = 0
 
 
