@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import random
 import socket
 import subprocess
 import sys
 import time
 import tomllib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from types import ModuleType
@@ -245,6 +246,17 @@ class UdpRelay:
         self._stop.set()
         self._thread.join(timeout=2)
         self.sock.close()
+
+
+def assignments_by_epoch(vehicles: Iterable[dict[str, Any]]) -> dict[int, set[str]]:
+    """Each agreed epoch of the vehicles' reports -> the distinct G* its members logged (as
+    sorted JSON): one each where the team agreed."""
+    out: dict[int, set[str]] = {}
+    for v in vehicles:
+        for e in v["epoch_log"]:
+            if e["agreed"]:
+                out.setdefault(e["epoch"], set()).add(json.dumps(e["assignment"], sort_keys=True))
+    return out
 
 
 def flight_misses(targets: dict[str, Any], vehicles: dict[str, dict[str, Any]]) -> list[Any]:

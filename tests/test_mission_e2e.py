@@ -17,7 +17,13 @@ import pytest
 
 from companion.log import recording_entities, uav_path, verify_recording
 from companion.mission import load_mission
-from tests.conftest import PNG_MAGIC, flight_misses, flown_turn_rate_max_deg_s, load_tool
+from tests.conftest import (
+    PNG_MAGIC,
+    assignments_by_epoch,
+    flight_misses,
+    flown_turn_rate_max_deg_s,
+    load_tool,
+)
 
 # one xdist worker runs every team flight of the suite, one at a time (each flies five
 # companions and the SITL: two at once on two cores measured the host, not the product)
@@ -119,12 +125,7 @@ def _vehicles(out: Path) -> dict[str, Any]:
 def test_case_study_every_vehicle_agrees_on_every_epoch(case_run: Any) -> None:
     # each companion decided on its own; every member of an agreed epoch holds the same G*
     flavor, _rc, _report, _text, out = case_run
-    by_epoch: dict[int, set[str]] = {}
-    for v in _vehicles(out).values():
-        for e in v["epoch_log"]:
-            if e["agreed"]:
-                by_epoch.setdefault(e["epoch"], set()).add(
-                    json.dumps(e["assignment"], sort_keys=True))
+    by_epoch = assignments_by_epoch(_vehicles(out).values())
     assert by_epoch and all(len(g) == 1 for g in by_epoch.values()), (flavor, by_epoch)
 
 

@@ -23,7 +23,14 @@ import pytest
 from companion.mission import load_mission
 from companion.run.netns import NETNS_DIR, Topology
 from companion.run.runner import RADIO_LEASE_MS
-from tests.conftest import MISSIONS, ROOT, flight_misses, load_tool, wait_until
+from tests.conftest import (
+    MISSIONS,
+    ROOT,
+    assignments_by_epoch,
+    flight_misses,
+    load_tool,
+    wait_until,
+)
 from tests.netns import needs_netns, unique_prefix
 
 pytestmark = [needs_netns, pytest.mark.slow, pytest.mark.xdist_group("flights")]
@@ -190,11 +197,9 @@ def lossy_flight(tmp_path_factory: pytest.TempPathFactory, keys: Path) -> dict[s
 def test_every_epoch_agrees_through_200_ms_delay_and_5_percent_loss(lossy_flight) -> None:
     report, vehicles = lossy_flight["report"], lossy_flight["vehicles"]
     assert lossy_flight["code"] == 0 and report["status"] == "complete", report["reason"]
-    by_epoch: dict[int, set[str]] = {}
-    for v in vehicles.values():
-        for e in v["epoch_log"]:
-            assert e["agreed"], e
-            by_epoch.setdefault(e["epoch"], set()).add(json.dumps(e["assignment"], sort_keys=True))
+    unagreed = [e for v in vehicles.values() for e in v["epoch_log"] if not e["agreed"]]
+    assert not unagreed, unagreed
+    by_epoch = assignments_by_epoch(vehicles.values())
     assert by_epoch and all(len(a) == 1 for a in by_epoch.values()), by_epoch
     assert flight_misses(report["targets"], vehicles) == [], report["targets"]
     walls = [ev["wall_s"] for v in vehicles.values() for ev in v["events"] if ev["kind"] == "plan"]

@@ -23,6 +23,7 @@ from companion.mission import load_mission
 from tests.conftest import (
     MISSIONS,
     ROOT,
+    assignments_by_epoch,
     fly_team_commands,
     sitl_for_mission,
 )
@@ -87,15 +88,9 @@ def test_a_lost_vehicle_is_planned_without(tmp_path: Path) -> None:
         (tmp_path / f"fly{i}.log").read_text()[-2000:] for i, c in enumerate(codes) if c
     ]
     reports = _reports(tmp_path)
-    by_epoch: dict[int, set[str]] = {}
-    for u, r in reports.items():
-        if u == "uav5":
-            continue
-        assert r["status"] == "complete", u
-        for e in r["epoch_log"]:
-            if e["agreed"]:
-                by_epoch.setdefault(e["epoch"], set()).add(
-                    json.dumps(e["assignment"], sort_keys=True))
+    survivors = [r for u, r in reports.items() if u != "uav5"]
+    assert all(r["status"] == "complete" for r in survivors), [r["uav"] for r in survivors]
+    by_epoch = assignments_by_epoch(survivors)
     assert by_epoch and all(len(g) == 1 for g in by_epoch.values()), by_epoch
     r1 = reports["uav1"]
     lost = [e for e in r1["events"] if e["kind"] == "member_lost" and e["uav"] == "uav5"]
