@@ -20,18 +20,25 @@ vehicles, 30 targets, 30 threats and 2 pop-ups (seeds 2000 + i); ``teamVxT`` (e.
 
 The baseline, measured in the same process, is one run of each kind on the quiet host
 before the busy loops start (with ``--busy-cores 0`` it is the first run itself): the
-table gives each kind's median wall time as a ratio to it. A PNG histogram of the spreads
-goes beside the JSON summary.
+table gives each kind's median wall time as a ratio to it. PNG histograms of the spreads
+(``spreads.png``) and of the epochs' agreement times (``epochs.png``, each kind's p90
+marked) go beside the JSON summary.
 
     .venv/bin/python tools/bench_missions.py --runs 20 [--busy-cores 1] [--out out/bench]
     .venv/bin/python tools/bench_missions.py --quick        # one run of each kind
     sudo .venv/bin/python tools/bench_missions.py --kinds team20 --runs 5 --speedup 4 --netns
+    .venv/bin/python tools/bench_missions.py --summarise OUT1 OUT2 --out OUT  # pooled, no flight
+
+``--summarise`` flies nothing: it pools runs flown before (each run's ``outcome.json`` and
+``report.json``; the benches' ``--out`` directories or single run directories) into one
+table, ``summary.json`` and the PNGs, as if one bench had flown them all.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import multiprocessing as mp
 import os
 import subprocess
@@ -134,9 +141,31 @@ def run_once(kind: str, mission: Path, out: Path, speedup: float, timeout_s: flo
     except subprocess.TimeoutExpired:
         code, text = -1, "timed out"
     wall = time.monotonic() - t0
+    out.mkdir(parents=True, exist_ok=True)  # what --summarise reads again
+    (out / "outcome.json").write_text(json.dumps(
+        {"kind": kind, "mission": mission.name, "code": code, "wall_s": wall, "text": text[-300:]}
+    ))
+    return read_run(out)
+
+
+def read_run(out: Path) -> Outcome:
+    """A flown run's :class:`Outcome` from its directory: ``outcome.json`` (written by
+    :func:`run_once`: the kind, the exit code, the wall time) and the run's ``report.json``.
+    A run without ``outcome.json`` (flown by hand, or by an older bench) takes its kind from
+    its directory's name (``run_000_team20``), its code from the report's status (0:
+    complete) and no wall time."""
     path = out / "report.json"
     report = json.loads(path.read_text()) if path.exists() else {}
-    o = Outcome(kind, mission.name, code, wall, str(report.get("reason") or text[-300:]))
+    kept = out / "outcome.json"
+    if kept.exists():
+        meta = json.loads(kept.read_text())
+    else:
+        name = out.name.split("_", 2)[-1] if out.name.startswith("run_") else out.name
+        meta = {"kind": name, "mission": Path(report.get("mission_file") or name).name,
+                "code": 0 if report.get("status") == "complete" else 1, "wall_s": math.nan,
+                "text": ""}
+    o = Outcome(meta["kind"], meta["mission"], int(meta["code"]), float(meta["wall_s"]),
+                str(report.get("reason") or meta.get("text", "")))
     for tid, t in (report.get("targets") or {}).items():
         if t.get("spread_s") is not None:
             o.spreads_s.append(float(t["spread_s"]))
@@ -188,7 +217,8 @@ def summarise(outcomes: list[Outcome], baseline: dict[str, float]) -> dict[str, 
         gaps_s = [o.gap_sim_s for o in os_ if o.gap_sim_s is not None]
         speed = [o.speedup_min for o in os_ if o.speedup_min is not None]
         walls = [w for o in os_ for w in o.epoch_walls_s]
-        wall = float(np.median([o.wall_s for o in os_]))
+        timed = [o.wall_s for o in os_ if math.isfinite(o.wall_s)]
+        wall = float(np.median(timed)) if timed else None
         out[kind] = {
             "runs": len(os_),
             "ok": sum(o.ok for o in os_),
@@ -207,7 +237,9 @@ def summarise(outcomes: list[Outcome], baseline: dict[str, float]) -> dict[str, 
             # what a member's epoch cost in CPU: its epoch thread, its worker's stages, all
             "epoch_cpu_p50_p90_s": _p50_p90([o.epoch_cpu_s for o in os_]),
             "wall_median_s": wall,
-            "wall_ratio_to_baseline": wall / baseline[kind] if baseline.get(kind) else None,
+            "wall_ratio_to_baseline": (
+                wall / baseline[kind] if wall is not None and baseline.get(kind) else None
+            ),
             "failures": [
                 {"mission": o.mission, "code": o.code, "reason": o.reason, "misses": o.misses}
                 for o in os_
@@ -236,29 +268,39 @@ def _table(summary: dict[str, Any], title: str) -> Table:
             f"{_fmt(s['setpoint_gap_max_wall_s'], '.3f')}/{_fmt(s['setpoint_gap_max_sim_s'])}",
             _fmt(s["effective_speedup_min"], ".1f"),
             f"{_fmt(s['epoch_wall_p50_s'])}/{_fmt(s['epoch_wall_p90_s'])}",
-            f"{s['wall_median_s']:.0f} ({_fmt(s['wall_ratio_to_baseline'])})",
+            f"{_fmt(s['wall_median_s'], '.0f')} ({_fmt(s['wall_ratio_to_baseline'])})",
         )
     return t
 
 
-def _histogram(outcomes: list[Outcome], path: Path) -> None:
+def _histogram(outcomes: list[Outcome], path: Path, values: str, xlabel: str,
+               ylabel: str) -> dict[str, float]:
+    """A histogram per mission kind of every run's ``values`` (an :class:`Outcome` list
+    field), with the 1 s line (the spread's bound, the epoch agreement's target) and each
+    kind's p90 dotted; returns those p90s (the legend's)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
+    p90: dict[str, float] = {}
     for kind in sorted({o.kind for o in outcomes}):
-        xs = [s for o in outcomes if o.kind == kind for s in o.spreads_s]
+        xs = [s for o in outcomes if o.kind == kind for s in getattr(o, values)]
         if xs:
-            ax.hist(xs, bins=np.linspace(0.0, max(1.0, max(xs)), 41), alpha=0.6, label=kind)
+            p90[kind] = float(np.percentile(xs, 90))
+            bars = ax.hist(xs, bins=np.linspace(0.0, max(1.0, max(xs)), 41), alpha=0.6,
+                           label=f"{kind} (p90 {p90[kind]:.2f} s)")[2]
+            ax.axvline(p90[kind], color=bars[0].get_facecolor(), lw=1, ls=":")
     ax.axvline(1.0, color="k", lw=1, ls="--")
-    ax.set_xlabel("arrival spread of a team (s)")
-    ax.set_ylabel("teams")
-    ax.legend()
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+    return p90
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -275,10 +317,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="one run of each kind, quiet host")
     ap.add_argument("--netns", action="store_true",
                     help="companion run --netns: a host per vehicle, through the router (root)")
+    ap.add_argument("--summarise", nargs="+", type=Path, metavar="DIR",
+                    help="fly nothing: summarise runs flown before (run directories, or the "
+                         "--out of benches, e.g. of --first-run pieces) into --out")
     args = ap.parse_args(argv)
+    console = Console()
+    if args.summarise:
+        runs = [d for top in args.summarise
+                for d in ([top] if (top / "report.json").exists()
+                          else sorted(top.glob("run_*")))]  # fmt: skip
+        if not runs:
+            console.print(f"[red]no flown run (report.json) in {args.summarise}[/]")
+            return 2
+        outcomes = [read_run(d) for d in runs]
+        title = f"{len(runs)} runs flown before ({', '.join(str(d) for d in args.summarise)})"
+        return _report(console, outcomes, {}, title, args.out)
     if args.quick:
         args.runs, args.busy_cores = 1, 0
-    console = Console()
     jobs = _missions(args.runs, args.out, args.kinds, args.first_run)
     extra = ("--netns",) if args.netns else ()
     outcomes: list[Outcome] = []
@@ -313,9 +368,15 @@ def main(argv: list[str] | None = None) -> int:
         for b in busy:
             b.terminate()
             b.join(timeout=5)
-    summary = summarise(outcomes, baseline)
     title = (f"{args.runs} runs each, speed-up {args.speedup:g}, {args.busy_cores} busy cores"
              + (", a host per vehicle (--netns)" if args.netns else ""))
+    return _report(console, outcomes, baseline, title, args.out)
+
+
+def _report(console: Console, outcomes: list[Outcome], baseline: dict[str, float], title: str,
+            out: Path) -> int:
+    """Print the table and where the epochs went; write ``summary.json`` and the PNGs."""
+    summary = summarise(outcomes, baseline)
     console.print(_table(summary, title))
     for kind, s in summary.items():
         for key, what, spec in (("epoch_phase_p50_p90_s", "epoch phases p50/p90 s", ".2f"),
@@ -324,10 +385,14 @@ def main(argv: list[str] | None = None) -> int:
                               for p, (a, b) in s[key].items())
             if parts:
                 console.print(f"{kind}: {what}: {parts}")
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "summary.json").write_text(json.dumps({"title": title, "kinds": summary}, indent=1))
-    _histogram(outcomes, args.out / "spreads.png")
-    console.print(f"summary: {args.out / 'summary.json'}, histogram: {args.out / 'spreads.png'}")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps({"title": title, "kinds": summary}, indent=1))
+    _histogram(outcomes, out / "spreads.png", "spreads_s",
+               "arrival spread of a team (s)", "teams")
+    _histogram(outcomes, out / "epochs.png", "epoch_walls_s",
+               "a member's epoch agreed, planning included (s, wall)", "member-epochs")
+    console.print(f"summary: {out / 'summary.json'}, histograms: "
+                  f"{out / 'spreads.png'}, {out / 'epochs.png'}")
     return 0 if all(o.ok for o in outcomes) else 1
 
 
