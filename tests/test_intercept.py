@@ -594,9 +594,10 @@ def _loiter_chords_one_by_one(L, t0, t1, base, slope, kappa, orbit_time_s, orbit
         const = (1.0 - kappa) * q * tau * v_nom
         for i in range(L.size):
             a_coef = kappa * tau * L[i]
-            m = max(1, math.ceil((t0[i] ** -0.5 - t1[i] ** -0.5) * math.sqrt(a_coef / tol)))
-            u = np.linspace(t0[i] ** -0.5, t1[i] ** -0.5, m + 1)
-            s = u**-2.0
+            lo, hi = 1.0 / math.sqrt(t0[i]), 1.0 / math.sqrt(t1[i])  # s ** -0.5, exactly
+            m = max(1, math.ceil((lo - hi) * math.sqrt(a_coef / tol)))
+            u = np.linspace(lo, hi, m + 1)
+            s = 1.0 / (u * u)
             s[0], s[-1] = t0[i], t1[i]
             c = base[i] + slope[i] * s + a_coef / s + const
             rows.append(np.column_stack([s[:-1] + tau, s[1:] + tau, c[:-1], c[1:]]))

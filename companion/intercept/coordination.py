@@ -375,11 +375,18 @@ def _loiter_segments(
     ``m`` chords evenly spaced in ``u = s**-0.5`` (``m`` from the chord tolerance). The same
     operations, element by element, as one ``np.linspace`` per variant (``j * step + start``,
     the end set to ``stop``), so the same numbers; returns ``(rows (M, 4), candidate index,
-    orbit count)`` and the largest chord error."""
+    orbit count)`` and the largest chord error.
+
+    Only correctly rounded operations (``+ - * /`` and ``sqrt``): ``s**-0.5`` is
+    ``1 / sqrt(s)`` and ``u**-2`` is ``1 / (u u)``. Every member builds its team mates'
+    variants (``team_plan``'s adaptive k) and the team agrees on the digest of the result,
+    so the numbers must not depend on the computer: numpy's ``power`` on an array takes
+    AVX-512 code (SVML) where the CPU has it and the C library's ``pow`` where it does not,
+    and the two differ in the last bit for about one value in twenty."""
     tau = orbits * float(orbit_time_s or 0.0)
     const = (1.0 - kappa) * q * tau * v_nom
     a = (kappa * tau)[:, None] * L[None, :]  # kappa * tau * L_i, as the scalar product
-    lo, hi = t0**-0.5, t1**-0.5
+    lo, hi = 1.0 / np.sqrt(t0), 1.0 / np.sqrt(t1)
     m = np.maximum(1, np.ceil((lo - hi)[None, :] * np.sqrt(a / tol))).astype(np.int64)
     n_rows, n_c = m.shape
     m, a = m.reshape(-1), a.reshape(-1)
@@ -392,7 +399,7 @@ def _loiter_segments(
     step = (hi[cand] - lo[cand]) / m
     u = j * np.repeat(step, size) + np.repeat(lo[cand], size)
     u[last] = hi[cand]
-    s = u**-2.0
+    s = 1.0 / (u * u)
     s[first], s[last] = t0[cand], t1[cand]
     c = (np.repeat(base[cand], size) + np.repeat(slope[cand], size) * s
          + np.repeat(a, size) / s + np.repeat(np.repeat(const, n_c), size))
