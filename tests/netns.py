@@ -78,3 +78,18 @@ def stop(proc: subprocess.Popen[str], timeout_s: float = 10.0) -> int:
         if stream is not None:
             stream.close()
     return int(proc.returncode)
+
+
+# A loss test's false alarm rate: a relay's drops are Bernoulli trials, so a fixed band
+# around the rate (say 2-9 % of 300 frames) fails by chance in ~1 % of honest flights;
+# the binomial test fails an honest radio once in a million and a radio that drops nothing
+# (or twice its share, pooled over a flight) every time.
+LOSS_ALPHA = 1e-6
+
+
+def drops_fit_loss(dropped: int, frames: int, loss: float, alpha: float = LOSS_ALPHA) -> bool:
+    """Whether ``dropped`` of ``frames`` offered is what a link losing ``loss`` of them gives:
+    the two-sided exact binomial test does not reject it at level ``alpha``."""
+    from scipy.stats import binomtest
+
+    return frames > 0 and binomtest(dropped, frames, loss).pvalue > alpha

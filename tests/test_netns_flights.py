@@ -31,7 +31,7 @@ from tests.conftest import (
     load_tool,
     wait_until,
 )
-from tests.netns import needs_netns, unique_prefix
+from tests.netns import drops_fit_loss, needs_netns, unique_prefix
 
 pytestmark = [needs_netns, pytest.mark.slow, pytest.mark.xdist_group("flights")]
 
@@ -207,8 +207,14 @@ def test_every_epoch_agrees_through_200_ms_delay_and_5_percent_loss(lossy_flight
 
 
 def test_the_lossy_radio_really_dropped_and_delayed_frames(lossy_flight) -> None:
+    total_sent = total_dropped = 0
     for uav, counts in lossy_flight["faults"].items():
         k = UAVS.index(uav) + 1
         for a, b in ((f"a{k}", f"b{k}"), (f"b{k}", f"a{k}")):
             sent, dropped = counts[f"frames_{a}_to_{b}"], counts.get(f"dropped_{a}_to_{b}", 0)
-            assert sent > 100 and 0.02 < dropped / (sent + dropped) < 0.09, counts
+            # ~300 frames a direction: 27 dropped (9 %) is an honest radio's chance
+            assert sent > 100 and drops_fit_loss(dropped, sent + dropped, 0.05), counts
+            total_sent, total_dropped = total_sent + sent, total_dropped + dropped
+    # pooled (~1200 frames) the band is 2.3-8.3 %: a radio that drops none, or a tenth, fails
+    assert drops_fit_loss(total_dropped, total_sent + total_dropped, 0.05), (
+        total_dropped, total_sent)

@@ -8,6 +8,7 @@ from typing import Any
 import pytest
 
 from tests.netns import (
+    drops_fit_loss,
     make_topology,  # noqa: F401 -- a fixture
     needs_netns,
     python_in,
@@ -133,10 +134,10 @@ def test_an_impaired_link_delays_each_way_and_drops_its_share_of_frames(
     assert tcp_got == 30_000
     assert connect_s >= 0.4  # SYN and SYN-ACK: 200 ms each way
     assert least_s >= 0.2  # no datagram came sooner than the link's delay
-    assert 0.02 < (n - got) / n < 0.09, (got, counts)  # its share lost, one way (std 0.7 %)
+    assert drops_fit_loss(n - got, n, 0.05), (got, counts)  # its share lost, one way
     sent = counts["frames_a1_to_b1"] + counts["frames_b1_to_a1"]
     dropped = counts.get("dropped_a1_to_b1", 0) + counts.get("dropped_b1_to_a1", 0)
-    assert sent > n and 0.02 < dropped / (sent + dropped) < 0.09, counts
+    assert sent > n and drops_fit_loss(dropped, sent + dropped, 0.05), counts
     # the link is whole again
     assert _transfer(topo, topo.ground, topo.namespace("uav1"), topo.router_ip, 10) is not None
 
