@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import math
 import random
+import statistics
 from collections import deque
 
 import pymap3d
@@ -395,6 +396,78 @@ def test_clock_follows_a_sitl_that_dropped_a_backlog_without_running_back() -> N
     assert all(b > a for a, b in zip(readings, readings[1:], strict=False))
     assert clock.boot_s() == pytest.approx(boot, abs=0.5)
     assert clock.rate == pytest.approx(20.0, rel=1e-2)
+
+
+def _fly_speedup_20(clock: MissionClock, host: FakeHost, seconds: float, *,
+                    hold_s: float = 0.0, late_s: float = 0.0, every_s: float = 2.0,
+                    ) -> list[tuple[float, float]]:
+    """``seconds`` host s of a speed-up-20 SITL's telemetry (a message every 10 ms), read by
+    a setpoint stream every 2 ms. Every ``every_s`` the SITL holds its time for ``hold_s``
+    (it sends nothing then: a pace hold), or the companion receives ``late_s`` of messages
+    late, all at once at its end (a busy host). The (host s, clock - autopilot time) seen."""
+    start, boot_at = host.t, 5.0 - 20.0 * host.t  # autopilot time = boot_at + 20 host
+    late: list[int] = []
+    errors, next_msg, event = [], host.t, host.t + every_s
+    while host.t - start < seconds:
+        if hold_s and host.t >= event:
+            boot_at -= 20.0 * hold_s  # its time stood still for hold_s
+            host.t += hold_s
+            next_msg, event = host.t, event + every_s
+        if host.t >= next_msg:
+            boot_ms = int((boot_at + 20.0 * host.t) * 1000)
+            if late_s and event <= host.t < event + late_s:
+                late.append(boot_ms)  # held back by the host
+            else:
+                if late_s and host.t >= event + late_s:
+                    for ms in late:  # the late burst arrives, then this one on time
+                        clock.observe_boot(ms, host.t)
+                    late, event = [], event + every_s
+                clock.observe_boot(boot_ms, host.t)
+            next_msg += 0.01
+        errors.append((host.t, clock.boot_s() - (boot_at + 20.0 * host.t)))
+        host.t += 0.002
+    return errors
+
+
+def test_clock_follows_a_sitl_that_holds_its_time_down_within_a_confirmation() -> None:
+    # speed-up 20, a 50 ms pace hold every 2 host s: the autopilot's time stands still for
+    # 1 s of it each time. Anchored on the samples before the hold for the window's 5 s,
+    # the clock ran ahead by every hold in it, up to 3 s (1.2 s in this run) and a
+    # case-study team, chasing a reference that far ahead, arrived 1.6 s early
+    host = FakeHost()
+    clock = MissionClock(host)
+    _feed_speedup_20(clock, host)
+    start = host.t
+    errors = _fly_speedup_20(clock, host, 20.0, hold_s=0.05)
+    holds = [start + 2.0 * k for k in range(1, 11)]  # each starts there, in host time
+    # ahead by a hold while it lasts and its confirmation (0.05 s), then caught up at a
+    # quarter of the rate (1 s in 0.07 s), and within the shift threshold (0.2 s) after
+    settled = [e for t, e in errors if not any(t0 <= t < t0 + 0.2 for t0 in holds)]
+    assert max(abs(e) for e in settled) < 0.25
+    assert max(e for _, e in errors) < 1.3  # the hold itself: 1 s, then 0.05 s at the rate
+    readings = [e + 20.0 * t for t, e in errors]
+    assert all(b >= a for a, b in zip(readings, readings[1:], strict=False))
+    assert clock.rate == pytest.approx(20.0, rel=0.05)
+
+
+@pytest.mark.parametrize("late_s", [0.05, 0.2])
+def test_clock_neither_follows_a_late_burst_behind_nor_runs_ahead_after_it(late_s) -> None:
+    # the other side of the trade: a busy companion that receives late_s of messages late,
+    # all at once, every 2 s (at speed-up 20, 1 or 4 s of autopilot time late). The burst ends
+    # on an on-time message, so the clock is back on the line then: it does not follow the
+    # late ones back. 0.2 s is past the stall threshold (3 s), which forgets the samples
+    # before it: the burst's first, late, sample then skewed the rate, 1.6 s ahead after it
+    host = FakeHost()
+    clock = MissionClock(host)
+    _feed_speedup_20(clock, host)
+    start = host.t
+    errors = _fly_speedup_20(clock, host, 20.0, late_s=late_s)
+    assert max(e for _, e in errors) < 0.25
+    # (silent, it runs on at real time, behind until the burst: test_..._gone_quiet_...)
+    silent = [start + 2.0 * k for k in range(1, 11)]
+    settled = [e for t, e in errors if not any(t0 <= t < t0 + late_s + 0.01 for t0 in silent)]
+    assert max(abs(e) for e in settled) < 0.25
+    assert statistics.median(abs(e) for e in settled) < 0.01
 
 
 def test_clock_reading_is_the_largest_extrapolation_of_its_samples() -> None:

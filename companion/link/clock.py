@@ -24,6 +24,18 @@ autopilot's future). It slows rather than holds still: a clock held still for se
 autopilot time gives the setpoint stream nothing fresh to send, and PX4's offboard-loss
 failsafe took a vehicle out of a case-study flight after a SITL stall.
 
+A smaller shift is told from transport delay by what follows it. A late sample is late
+alone, or with the burst it came in, whose last is on time again; when the autopilot's time
+itself held still (the bundled SITL holding its clock for a companion's overdue setpoint,
+or dropping a short backlog), every later sample lies below the line. So when every sample
+for ``_SHIFT_CONFIRM_MIN_S`` host seconds (at least ``_SHIFT_CONFIRM_PERIODS`` message
+intervals) lay more than ``_SHIFT_HOST_S`` (host s at the rate, at least ``_SHIFT_MIN_S``)
+below it, the clock extrapolates from those samples only, and slews down onto them. Without
+this, a fly's clock kept its pre-hold anchor for the whole window: at speed-up 20 a 50 ms
+hold put it 1 s ahead of its SITL for 5 host seconds, and holds added up to the stall
+threshold's 3 s (a case-study team, chasing a reference that far ahead, arrived 1.6 s early).
+A false alarm costs little: a sample on time again becomes the anchor at once.
+
 A constant ``offset_s`` is added to the autopilot's Unix time (0 by default): the
 correction onto a team's one clock when each vehicle is a separate SITL with a clock of its
 own (``companion run --arduplane`` measures it); a real autopilot's GPS time needs none.
@@ -64,6 +76,10 @@ _QUIET_PERIODS = 5.0  # the autopilot silent for this many message intervals ...
 _QUIET_MIN_S, _QUIET_MAX_S = 0.02, 0.5  # ... (host s, bounded): run on at _SLEW, not the rate
 _SPED_UP = 1.5  # ... when it is a sped-up SITL (a real autopilot's time goes on in a radio gap)
 _QUIET_RUN_ON = 1.0  # ... then at this rate (autopilot s per host s; at most _SLEW * the rate)
+_SHIFT_HOST_S = 0.01  # every sample this far below the line (host s at the rate) ...
+_SHIFT_MIN_S = 0.02  # ... and at least this far (autopilot s) ...
+_SHIFT_CONFIRM_MIN_S = 0.05  # ... for this long (host s) ...
+_SHIFT_CONFIRM_PERIODS = 3.0  # ... and this many message intervals: the autopilot's time held
 
 
 class _Window:
@@ -133,12 +149,14 @@ class _Window:
             return None
         return (self._shb - self._sh * self._sb / n) / sxx
 
-    def least_delayed(self, rate: float) -> tuple[float, float] | None:
-        """The sample of the largest ``boot - rate * host`` (the first of equals), or None."""
+    def least_delayed(self, rate: float, since_host_s: float = -math.inf
+                      ) -> tuple[float, float] | None:
+        """The sample of the largest ``boot - rate * host`` (the first of equals) of those
+        from ``since_host_s`` on, or None."""
         best, best_v = None, -math.inf
         for h, b in self._q:
             v = b - rate * h
-            if v > best_v:
+            if v > best_v and h >= since_host_s:
                 best, best_v = (h, b), v
         return best
 
@@ -189,6 +207,12 @@ class MissionClock:
         # the sample the extrapolation starts from (the largest boot - rate * host: the
         # least transport delay at the fitted rate), kept with the samples and the rate
         self._anchor: tuple[float, float] | None = None
+        # a shift of the autopilot's time: the host time since which every sample lay below
+        # the anchor's line (None: the last was on it), and the host time of the last shift
+        # confirmed (samples before it are not anchors)
+        self._below_since: float | None = None
+        self._anchor_since = -math.inf
+        self._first_slot_h = -math.inf  # host time the only sample's slot began
         self._lock = threading.Lock()
         self._unix_minus_boot_s: float | None = None
         self._rate = 1.0
@@ -219,7 +243,7 @@ class MissionClock:
         """Forget the rate samples (after a link outage); the clock still never runs back."""
         with self._lock:
             self._samples.clear()
-            self._anchor = None
+            self._anchor, self._below_since = None, None
 
     # -- readings ----------------------------------------------------------------------
     @property
@@ -325,14 +349,25 @@ class MissionClock:
         if last is not None and host_s > last[0]:
             self._msg_interval_s += 0.1 * (host_s - last[0] - self._msg_interval_s)
         self._last_msg = (host_s, boot_s if last is None else max(boot_s, last[1]))
+        below = False
         if last is not None and self._rate_fitted and self._samples and self._anchor:
             h, b = self._anchor
             ahead = b + self._rate * (host_s - h) - boot_s
             if ahead > max(_STALL_HOST_S * self._rate, _STALL_MIN_S):
                 self._samples.clear()  # keeps _last_out_boot_s: never back, slews until caught up
+            else:
+                below = ahead > max(_SHIFT_HOST_S * self._rate, _SHIFT_MIN_S)
+        if not below:
+            self._below_since = None
+        elif self._below_since is None:
+            self._below_since = host_s
         spacing = 0.5 * self._window_s / self._samples.maxlen
         changed = False
-        if len(self._samples) >= 2 and host_s - self._samples[-2][0] < spacing:
+        # (a sample below the line gets a slot of its own, not one kept by a sample before;
+        # the first slot holds a burst too, else its first, late, sample skews the rate)
+        slot_h = self._samples[-2][0] if len(self._samples) >= 2 else self._first_slot_h
+        if (self._samples and host_s - slot_h < spacing
+                and (self._below_since is None or self._samples[-1][0] >= self._below_since)):
             # more messages than the samples can hold over the window (a fast SITL, many
             # streams): the newest slot keeps its least delayed sample, so the kept samples
             # always span the window and the rate can be fitted at any message rate
@@ -341,14 +376,21 @@ class MissionClock:
                 self._samples.replace_last((host_s, boot_s))
                 changed = True
         else:
+            if not self._samples:
+                self._first_slot_h = host_s
             self._samples.append((host_s, boot_s))
             changed = True
         while self._samples and host_s - self._samples[0][0] > self._window_s:
             self._samples.popleft()
             changed = True
+        if self._below_since is not None and host_s - self._below_since >= max(
+                _SHIFT_CONFIRM_MIN_S, _SHIFT_CONFIRM_PERIODS * self._msg_interval_s):
+            self._anchor_since, self._below_since = self._below_since, None  # it held still
+            changed = True
         if changed:  # else the samples, so the rate and the anchor, are those of before
             self._rate = self._fit_rate()
-            self._anchor = self._samples.least_delayed(self._rate)
+            self._anchor = (self._samples.least_delayed(self._rate, self._anchor_since)
+                            or self._samples.least_delayed(self._rate))
         self._changed.notify_all()
 
     def _fit_rate(self) -> float:
