@@ -448,6 +448,24 @@ def test_clock_follows_a_sitl_that_holds_its_time_down_within_a_confirmation() -
     readings = [e + 20.0 * t for t, e in errors]
     assert all(b >= a for a, b in zip(readings, readings[1:], strict=False))
     assert clock.rate == pytest.approx(20.0, rel=0.05)
+    # what a flight reports of it (the clock against its messages' stamps) sees no lead
+    assert clock.lead_max_s is not None and clock.lead_max_s < 0.1
+
+
+def test_the_clock_reports_the_lead_it_kept_after_holds_when_it_does_not_follow(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # the report's figure sees the defect the hold test guards against: with the shift
+    # never confirmed (the old clock) the clock ran up to 1 s ahead, and says so
+    from companion.link import clock as clock_module
+
+    monkeypatch.setattr(clock_module, "_SHIFT_CONFIRM_MIN_S", math.inf)
+    host = FakeHost()
+    clock = MissionClock(host)
+    _feed_speedup_20(clock, host)
+    errors = _fly_speedup_20(clock, host, 20.0, hold_s=0.05)
+    assert max(e for _, e in errors) > 0.9
+    assert clock.lead_max_s is not None and clock.lead_max_s > 0.8
 
 
 @pytest.mark.parametrize("late_s", [0.05, 0.2])
@@ -463,6 +481,7 @@ def test_clock_neither_follows_a_late_burst_behind_nor_runs_ahead_after_it(late_
     start = host.t
     errors = _fly_speedup_20(clock, host, 20.0, late_s=late_s)
     assert max(e for _, e in errors) < 0.25
+    assert clock.lead_max_s is not None and clock.lead_max_s < 0.1
     # (silent, it runs on at real time, behind until the burst: test_..._gone_quiet_...)
     silent = [start + 2.0 * k for k in range(1, 11)]
     settled = [e for t, e in errors if not any(t0 <= t < t0 + late_s + 0.01 for t0 in silent)]

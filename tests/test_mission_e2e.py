@@ -114,6 +114,17 @@ def test_case_study_every_team_arrives_within_one_second(case_run: Any) -> None:
     assert flight_misses(report["targets"], _vehicles(out)) == [], (flavor, report["targets"])
 
 
+def test_case_study_no_companion_clock_ran_ahead_of_its_autopilot(case_run: Any) -> None:
+    # at speed-up 20 the SITL holds its time for overdue setpoints, hundreds of times on a
+    # busy host: a clock that kept its pre-hold line ran 1-3 s ahead, and its team arrived
+    # early (once in four CI runs). Each fly measures its clock against its autopilot's
+    # stamps (MissionClock.lead_max_s); 0.2 s is where it follows a shift (10 ms of host)
+    flavor, _rc, report, _text, _out = case_run
+    leads = {u: v["clock_lead_max_s"] for u, v in report["vehicles"].items()}
+    assert all(lead is not None and lead < 0.5 for lead in leads.values()), (flavor, leads,
+                                                                              report["sitl"])
+
+
 def _vehicles(out: Path) -> dict[str, Any]:
     return {
         p.stem: json.loads(p.read_text())

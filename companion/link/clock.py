@@ -80,6 +80,7 @@ _SHIFT_HOST_S = 0.01  # every sample this far below the line (host s at the rate
 _SHIFT_MIN_S = 0.02  # ... and at least this far (autopilot s) ...
 _SHIFT_CONFIRM_MIN_S = 0.05  # ... for this long (host s) ...
 _SHIFT_CONFIRM_PERIODS = 3.0  # ... and this many message intervals: the autopilot's time held
+_LEAD_WINDOW_S = 0.25  # host s: lead_max_s is the largest of these windows' least leads
 
 
 class _Window:
@@ -213,6 +214,9 @@ class MissionClock:
         self._below_since: float | None = None
         self._anchor_since = -math.inf
         self._first_slot_h = -math.inf  # host time the only sample's slot began
+        # the reading against each sample's stamp (lead_max_s)
+        self._lead_max = -math.inf
+        self._lead_window_end, self._lead_window_min = -math.inf, math.inf
         self._lock = threading.Lock()
         self._unix_minus_boot_s: float | None = None
         self._rate = 1.0
@@ -269,6 +273,19 @@ class MissionClock:
         """Autopilot seconds per host second (the SITL's speed-up)."""
         with self._lock:
             return self._rate
+
+    @property
+    def lead_max_s(self) -> float | None:
+        """How far ahead of its autopilot the clock read, held for ``_LEAD_WINDOW_S``
+        (0.25 host s): the largest, over such windows, of each one's least ``reading -
+        stamp`` at a message's arrival (autopilot s; None before the rate is known). A
+        message arrives after its stamp, so one reading's lead is its error plus the
+        transport delay (at the rate); a window's least is the error when one message in it
+        came on time, and a lead that lasts (a clock on a pre-hold anchor) shows whole."""
+        with self._lock:
+            worst = max(self._lead_max, self._lead_window_min
+                        if self._lead_window_min < math.inf else -math.inf)
+            return None if worst == -math.inf else worst
 
     def latest(self) -> tuple[float, float] | None:
         """The newest autopilot time sample as ``(host_s, t_s)``: the host monotonic time it
@@ -346,6 +363,8 @@ class MissionClock:
             self._samples.clear()  # autopilot rebooted: its boot clock restarted
             self._last_out_boot_s = float("-inf")
             last = None
+        if last is not None and self._rate_fitted:  # (before _last_msg is this one)
+            self._note_lead(host_s, boot_s)
         if last is not None and host_s > last[0]:
             self._msg_interval_s += 0.1 * (host_s - last[0] - self._msg_interval_s)
         self._last_msg = (host_s, boot_s if last is None else max(boot_s, last[1]))
@@ -404,6 +423,25 @@ class MissionClock:
         return max(slope, 0.0)
 
     def _boot_now(self, host_s: float) -> float:
+        est = self._reading(host_s)
+        if self._samples:
+            self._last_out_boot_s = est
+            self._last_out_host_s = max(host_s, self._last_out_host_s)
+        return est
+
+    def _note_lead(self, host_s: float, boot_s: float) -> None:
+        """Account the reading at ``host_s`` against a sample stamped ``boot_s`` then."""
+        lead = self._reading(host_s) - boot_s
+        if math.isnan(lead):
+            return
+        if host_s >= self._lead_window_end:
+            if self._lead_window_min < math.inf:
+                self._lead_max = max(self._lead_max, self._lead_window_min)
+            self._lead_window_end, self._lead_window_min = host_s + _LEAD_WINDOW_S, math.inf
+        self._lead_window_min = min(self._lead_window_min, lead)
+
+    def _reading(self, host_s: float) -> float:
+        """What the clock reads at ``host_s`` (the state is left as it was)."""
         if not self._samples:
             return self._last_out_boot_s if self._last_out_boot_s > float("-inf") else float("nan")
         h, b = self._anchor or self._samples[-1]
@@ -419,6 +457,4 @@ class MissionClock:
         if est < self._last_out_boot_s:  # the autopilot's time is behind what we said: slew
             slew = _SLEW * self._rate * max(host_s - self._last_out_host_s, 0.0)
             est = self._last_out_boot_s + slew
-        self._last_out_boot_s = est
-        self._last_out_host_s = max(host_s, self._last_out_host_s)
         return est

@@ -72,7 +72,9 @@ What it does, in order:
    the report's ``clock`` section says how far apart the members' mission clocks were
    (``clock.max_disagreement_s``: the largest spread at one host instant, from the clock
    readings in the fly processes' status files, :mod:`companion.run.team_clock`), the
-   ``time_base`` and the ``offsets_s`` given to the flies;
+   ``time_base`` and the ``offsets_s`` given to the flies; each vehicle's
+   ``clock_lead_max_s`` says how far its own clock ran ahead of its autopilot's messages
+   (:attr:`companion.link.clock.MissionClock.lead_max_s`);
 7. with ``--serve-web``, hosts the rerun web viewer of ``DIR/mission.rrd`` on loopback
    (``rerun --serve-web --bind 127.0.0.1``) until Ctrl-C.
 
@@ -1142,6 +1144,11 @@ def _finish(
     if worst is not None:
         console.print(f"clocks: members disagreed by at most {worst:.3f} s "
                       f"({report['clock']['time_base']})")
+    leads = [v["clock_lead_max_s"] for v in report["vehicles"].values()
+             if v.get("clock_lead_max_s") is not None]
+    if leads:
+        console.print(f"clocks: a fly's ran ahead of its autopilot by at most {max(leads):.3f} s "
+                      f"(vehicles' clock_lead_max_s)")
     console.print(f"report: {out / 'report.json'}   recording: {out / 'mission.rrd'}")
     return report
 

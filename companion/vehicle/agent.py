@@ -1021,6 +1021,8 @@ class Agent:
             "planning_faults": self.faults,
             "epochs": self.epoch,
             "tracking": rec.tracking(),
+            # its mission clock against its autopilot's stamps (companion.link.clock)
+            "clock": {"lead_max_s": self.link.clock.lead_max_s},
             # messages the team's bus dropped per reason and what it carried (Zenoh only)
             "comms": self.channel.stats() if hasattr(self.channel, "stats") else {},
         }
