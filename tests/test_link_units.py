@@ -449,10 +449,11 @@ def test_clock_follows_a_sitl_that_holds_its_time_down_within_a_confirmation() -
     assert all(b >= a for a, b in zip(readings, readings[1:], strict=False))
     assert clock.rate == pytest.approx(20.0, rel=0.05)
     # what a flight reports of it (the clock against its messages' stamps) sees no lead
-    assert clock.lead_max_s is not None and clock.lead_max_s < 0.1
+    lead = clock.lead()
+    assert lead is not None and lead["max_s"] < 0.1 and lead["windows"] > 70
 
 
-def test_the_clock_reports_the_lead_it_kept_after_holds_when_it_does_not_follow(
+def test_the_clock_reports_the_lead_it_keeps_after_holds_when_it_does_not_follow(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     # the report's figure sees the defect the hold test guards against: with the shift
@@ -465,7 +466,8 @@ def test_the_clock_reports_the_lead_it_kept_after_holds_when_it_does_not_follow(
     _feed_speedup_20(clock, host)
     errors = _fly_speedup_20(clock, host, 20.0, hold_s=0.05)
     assert max(e for _, e in errors) > 0.9
-    assert clock.lead_max_s is not None and clock.lead_max_s > 0.8
+    lead = clock.lead()
+    assert lead is not None and lead["max_s"] > 0.8 and lead["p50_s"] > 0.1
 
 
 @pytest.mark.parametrize("late_s", [0.05, 0.2])
@@ -481,7 +483,8 @@ def test_clock_neither_follows_a_late_burst_behind_nor_runs_ahead_after_it(late_
     start = host.t
     errors = _fly_speedup_20(clock, host, 20.0, late_s=late_s)
     assert max(e for _, e in errors) < 0.25
-    assert clock.lead_max_s is not None and clock.lead_max_s < 0.1
+    lead = clock.lead()
+    assert lead is not None and lead["max_s"] < 0.1
     # (silent, it runs on at real time, behind until the burst: test_..._gone_quiet_...)
     silent = [start + 2.0 * k for k in range(1, 11)]
     settled = [e for t, e in errors if not any(t0 <= t < t0 + late_s + 0.01 for t0 in silent)]

@@ -89,7 +89,7 @@ def _vehicle(uav: str, y_m: float, **kw: Any) -> dict[str, Any]:
         "replans": 0,
         "epochs": 1,
         "tracking": {"cross_track_max_m": 4.5, "cross_track_rms_m": 1.25},
-        "clock": {"lead_max_s": 0.03},
+        "clock": {"lead": {"p50_s": 0.001, "p90_s": 0.03, "max_s": 0.4, "windows": 400}},
     }
     doc.update(kw)
     return doc
@@ -228,7 +228,8 @@ def test_distance_and_flight_time_from_the_track(vehicles: dict) -> None:
     assert a["turn_rate_limit_deg_s"] == 10.0
     assert a["max_commanded_turn_rate_deg_s"] == 9.0
     assert (a["cross_track_max_m"], a["cross_track_rms_m"]) == (4.5, 1.25)
-    assert a["clock_lead_max_s"] == 0.03
+    assert (a["clock_lead_p50_s"], a["clock_lead_p90_s"], a["clock_lead_max_s"]) == (
+        0.001, 0.03, 0.4)
 
 
 def test_events_of_every_vehicle_sorted_by_time_with_unknown_times_last(vehicles: dict) -> None:

@@ -62,6 +62,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from array import array
 from collections import deque
 from collections.abc import Callable, Iterator
 
@@ -80,7 +81,7 @@ _SHIFT_HOST_S = 0.01  # every sample this far below the line (host s at the rate
 _SHIFT_MIN_S = 0.02  # ... and at least this far (autopilot s) ...
 _SHIFT_CONFIRM_MIN_S = 0.05  # ... for this long (host s) ...
 _SHIFT_CONFIRM_PERIODS = 3.0  # ... and this many message intervals: the autopilot's time held
-_LEAD_WINDOW_S = 0.25  # host s: lead_max_s is the largest of these windows' least leads
+_LEAD_WINDOW_S = 0.25  # host s: lead() is over these windows' least leads
 
 
 class _Window:
@@ -214,8 +215,9 @@ class MissionClock:
         self._below_since: float | None = None
         self._anchor_since = -math.inf
         self._first_slot_h = -math.inf  # host time the only sample's slot began
-        # the reading against each sample's stamp (lead_max_s)
-        self._lead_max = -math.inf
+        # the reading against each sample's stamp (lead()): each window's least, and the
+        # current window's end and least
+        self._leads = array("d")
         self._lead_window_end, self._lead_window_min = -math.inf, math.inf
         self._lock = threading.Lock()
         self._unix_minus_boot_s: float | None = None
@@ -274,18 +276,24 @@ class MissionClock:
         with self._lock:
             return self._rate
 
-    @property
-    def lead_max_s(self) -> float | None:
-        """How far ahead of its autopilot the clock read, held for ``_LEAD_WINDOW_S``
-        (0.25 host s): the largest, over such windows, of each one's least ``reading -
-        stamp`` at a message's arrival (autopilot s; None before the rate is known). A
-        message arrives after its stamp, so one reading's lead is its error plus the
-        transport delay (at the rate); a window's least is the error when one message in it
-        came on time, and a lead that lasts (a clock on a pre-hold anchor) shows whole."""
+    def lead(self) -> dict[str, float | int] | None:
+        """How far ahead of its autopilot the clock read: over windows of
+        ``_LEAD_WINDOW_S`` (0.25 host s), each window's least ``reading - stamp`` at a
+        message's arrival (autopilot s), as ``{"p50_s", "p90_s", "max_s", "windows"}`` over
+        the windows so far; None before the rate is known. A message arrives after its
+        stamp, so one reading's lead is its error plus the transport delay (at the rate); a
+        window's least is the error when one message in it came on time, and a lead that
+        lasts (a clock on a pre-hold anchor) shows whole. A sped-up SITL starved by its host
+        runs slower than the clock extrapolates, so a loaded host shows leads of a few tenths
+        of a second now and then (the max), a clock that keeps a lead shows it at p50 / p90."""
         with self._lock:
-            worst = max(self._lead_max, self._lead_window_min
-                        if self._lead_window_min < math.inf else -math.inf)
-            return None if worst == -math.inf else worst
+            leads = sorted([*self._leads, *([self._lead_window_min]
+                                            if self._lead_window_min < math.inf else [])])
+        if not leads:
+            return None
+        n = len(leads)
+        return {"p50_s": leads[(n - 1) // 2], "p90_s": leads[min(n - 1, int(0.9 * n))],
+                "max_s": leads[-1], "windows": n}
 
     def latest(self) -> tuple[float, float] | None:
         """The newest autopilot time sample as ``(host_s, t_s)``: the host monotonic time it
@@ -436,7 +444,7 @@ class MissionClock:
             return
         if host_s >= self._lead_window_end:
             if self._lead_window_min < math.inf:
-                self._lead_max = max(self._lead_max, self._lead_window_min)
+                self._leads.append(self._lead_window_min)
             self._lead_window_end, self._lead_window_min = host_s + _LEAD_WINDOW_S, math.inf
         self._lead_window_min = min(self._lead_window_min, lead)
 

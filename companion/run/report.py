@@ -30,7 +30,8 @@ Times ``*_s`` are mission time (the autopilot's clock, seconds) unless said othe
       "popups_known": {"P1": [east_m, north_m]},  # optional: pop-ups it knew of
       "replans": int, "epochs": int,
       "tracking": {"cross_track_max_m": float, "cross_track_rms_m": float}   # optional
-      "clock": {"lead_max_s": float | null}   # optional: MissionClock.lead_max_s
+      "clock": {"lead": {"p50_s", "p90_s", "max_s", "windows"} | null}
+          # optional: how far its clock ran ahead of its autopilot (MissionClock.lead)
       "comms": {"drops": {REASON: int}, "traffic": {"msgs_out", "bytes_out", "msgs_in",
                 "bytes_in"}}      # optional: the Zenoh bus's counters
     }
@@ -52,8 +53,8 @@ team before flying its plan], "visited", "visited_s", "epoch"}},
 "max_turn_rate_deg_s", "turn_rate_limit_deg_s", "max_commanded_turn_rate_deg_s",
 "closest_threat_m", "closest_threat_id", "closest_threat_t_s", "lethal_margin_m",
 "lethal_margin_threat_id", "lethal_margin_t_s", "inside_lethal", "cross_track_max_m",
-"cross_track_rms_m", "clock_lead_max_s", "replans", "epochs", "targets_visited",
-"popups_detected", "samples"}},
+"cross_track_rms_m", "clock_lead_p50_s", "clock_lead_p90_s", "clock_lead_max_s", "replans",
+"epochs", "targets_visited", "popups_detected", "samples"}},
 "events": [... every vehicle's events and the runner's, sorted by t_s (unknown last)],
 "planned": {"epoch", "assignment": {UAV: T | null}, "teams": {T: {"members", "tot_s",
 "t_start_s", "tot_from_start_s"}}, "starts": {UAV: {"position_m", "heading_deg", "speed_mps",
@@ -254,7 +255,8 @@ def _vehicle(mission: Mission, uav_id: str, doc: Mapping[str, Any] | None) -> di
         "inside_lethal": False,
         "cross_track_max_m": _f((doc.get("tracking") or {}).get("cross_track_max_m")),
         "cross_track_rms_m": _f((doc.get("tracking") or {}).get("cross_track_rms_m")),
-        "clock_lead_max_s": _f((doc.get("clock") or {}).get("lead_max_s")),
+        **{f"clock_lead_{q}_s": _f(((doc.get("clock") or {}).get("lead") or {}).get(f"{q}_s"))
+           for q in ("p50", "p90", "max")},
         "replans": int(doc.get("replans", 0) or 0),
         "epochs": int(doc.get("epochs", 0) or 0),
         "targets_visited": sorted((doc.get("arrivals_s") or {}).keys()),

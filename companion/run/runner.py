@@ -73,8 +73,8 @@ What it does, in order:
    (``clock.max_disagreement_s``: the largest spread at one host instant, from the clock
    readings in the fly processes' status files, :mod:`companion.run.team_clock`), the
    ``time_base`` and the ``offsets_s`` given to the flies; each vehicle's
-   ``clock_lead_max_s`` says how far its own clock ran ahead of its autopilot's messages
-   (:attr:`companion.link.clock.MissionClock.lead_max_s`);
+   ``clock_lead_p50_s`` / ``_p90_s`` / ``_max_s`` say how far its own clock ran ahead of its
+   autopilot's messages (:meth:`companion.link.clock.MissionClock.lead`);
 7. with ``--serve-web``, hosts the rerun web viewer of ``DIR/mission.rrd`` on loopback
    (``rerun --serve-web --bind 127.0.0.1``) until Ctrl-C.
 
@@ -1144,11 +1144,12 @@ def _finish(
     if worst is not None:
         console.print(f"clocks: members disagreed by at most {worst:.3f} s "
                       f"({report['clock']['time_base']})")
-    leads = [v["clock_lead_max_s"] for v in report["vehicles"].values()
-             if v.get("clock_lead_max_s") is not None]
+    leads = [(v["clock_lead_p90_s"], v["clock_lead_max_s"]) for v in report["vehicles"].values()
+             if v.get("clock_lead_p90_s") is not None]
     if leads:
-        console.print(f"clocks: a fly's ran ahead of its autopilot by at most {max(leads):.3f} s "
-                      f"(vehicles' clock_lead_max_s)")
+        p90, most = max(p for p, _ in leads), max(m for _, m in leads)
+        console.print(f"clocks: a fly's ran ahead of its autopilot by {p90:.3f} s at p90, "
+                      f"{most:.3f} s at most (clock_lead_*)")
     console.print(f"report: {out / 'report.json'}   recording: {out / 'mission.rrd'}")
     return report
 

@@ -1022,7 +1022,7 @@ class Agent:
             "epochs": self.epoch,
             "tracking": rec.tracking(),
             # its mission clock against its autopilot's stamps (companion.link.clock)
-            "clock": {"lead_max_s": self.link.clock.lead_max_s},
+            "clock": {"lead": self.link.clock.lead()},
             # messages the team's bus dropped per reason and what it carried (Zenoh only)
             "comms": self.channel.stats() if hasattr(self.channel, "stats") else {},
         }
