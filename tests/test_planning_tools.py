@@ -66,18 +66,21 @@ def test_bench_missions_draws_the_epochs_of_every_run_with_their_p90(tmp_path):
     assert image.shape[0] > 100 and image.shape[1] > 100
 
 
-def _flown(path, status, walls, spreads, outcome=None):
+def _flown(path, status, walls, spreads, outcome=None, leads=(0.001, 0.01)):
     """A run directory as ``companion run --out`` leaves it (the parts the bench reads)."""
     import json
 
     path.mkdir(parents=True)
+    vehicles = {"uav1": {"clock_lead_p50_s": leads[0], "clock_lead_p90_s": leads[1]},
+                "uav2": {"clock_lead_p50_s": None, "clock_lead_p90_s": None}}
     targets = {f"T{i}": {"spread_s": s, "tot_error_s": {"uav1": s / 2}, "visited": True}
                for i, s in enumerate(spreads)}
     events = [{"kind": "plan", "agreed": True, "wall_s": w, "phase_s": {"table": w / 4},
                "cpu_s": {"table": w / 10}} for w in walls]
     (path / "report.json").write_text(json.dumps(
         {"status": status, "reason": None, "mission_file": "m/team20_3.toml",
-         "targets": targets, "events": events, "sitl": {"min_window_speedup": 3.9}}))
+         "targets": targets, "events": events, "vehicles": vehicles,
+         "sitl": {"min_window_speedup": 3.9}}))
     if outcome is not None:
         (path / "outcome.json").write_text(json.dumps(outcome))
 
@@ -91,7 +94,8 @@ def test_bench_missions_summarises_runs_flown_by_separate_benches(tmp_path, caps
     bench = load_tool("tools/bench_missions.py")
     _flown(tmp_path / "a" / "run_000_team20", "complete", [0.5, 0.7], [0.01, 0.02],
            {"kind": "team20", "mission": "team20_0.toml", "code": 0, "wall_s": 900.0})
-    _flown(tmp_path / "b" / "run_000_team20", "complete", [0.9, 1.5], [0.03])  # no outcome
+    _flown(tmp_path / "b" / "run_000_team20", "complete", [0.9, 1.5], [0.03],  # no outcome
+           leads=(0.004, 0.2))
     out = tmp_path / "sum"
     assert bench.main(["--summarise", str(tmp_path / "a"), str(tmp_path / "b"),
                        "--out", str(out)]) == 0
@@ -99,6 +103,8 @@ def test_bench_missions_summarises_runs_flown_by_separate_benches(tmp_path, caps
     assert (s["runs"], s["ok"], s["spread_max_s"]) == (2, 2, 0.03)
     assert s["epoch_wall_p50_s"] == pytest.approx(0.8)  # of the four member-epochs
     assert s["wall_median_s"] == 900.0  # the run with no wall time on record counts for none
+    # the worst vehicle's clock lead over both runs (a vehicle without one counts for none)
+    assert (s["clock_lead_p50_max_s"], s["clock_lead_p90_max_s"]) == (0.004, 0.2)
     assert (out / "epochs.png").stat().st_size > 0 and (out / "spreads.png").exists()
     _flown(tmp_path / "c" / "run_000_team20", "failed", [0.5], [0.02])
     assert bench.main(["--summarise", str(tmp_path / "c"), "--out", str(out)]) == 1

@@ -77,6 +77,7 @@ class Outcome:
     epoch_walls_s: list[float] = field(default_factory=list)
     epoch_phases_s: dict[str, list[float]] = field(default_factory=dict)  # per phase_s key
     epoch_cpu_s: dict[str, list[float]] = field(default_factory=dict)  # per cpu_s key, + "all"
+    clock_lead_s: dict[str, list[float]] = field(default_factory=dict)  # p50, p90: a vehicle's
 
     @property
     def ok(self) -> bool:
@@ -188,6 +189,10 @@ def read_run(out: Path) -> Outcome:
         for part, s in (*cpu.items(), ("all", sum(cpu.values()))):
             if cpu:
                 o.epoch_cpu_s.setdefault(part, []).append(float(s))
+    for v in (report.get("vehicles") or {}).values():
+        for q in ("p50", "p90"):
+            if v.get(f"clock_lead_{q}_s") is not None:
+                o.clock_lead_s.setdefault(q, []).append(float(v[f"clock_lead_{q}_s"]))
     sitl = report.get("sitl") or {}
     o.gap_wall_s = sitl.get("setpoint_gap_max_wall_s")
     o.gap_sim_s = sitl.get("setpoint_gap_max_sim_s")
@@ -230,6 +235,9 @@ def summarise(outcomes: list[Outcome], baseline: dict[str, float]) -> dict[str, 
             "setpoint_gap_max_wall_s": max(gaps_w, default=None),
             "setpoint_gap_max_sim_s": max(gaps_s, default=None),
             "effective_speedup_min": min(speed, default=None),
+            # the most a vehicle's clock ran ahead of its autopilot, at its p50 and its p90
+            **{f"clock_lead_{q}_max_s": max((x for o in os_ for x in o.clock_lead_s.get(q, [])),
+                                            default=None) for q in ("p50", "p90")},
             "epoch_wall_p50_s": _pct(walls, 50),
             "epoch_wall_p90_s": _pct(walls, 90),
             # where the epochs' wall time went: the own table, then the negotiation's phases
@@ -256,8 +264,8 @@ def _fmt(x: Any, spec: str = ".2f") -> str:
 def _table(summary: dict[str, Any], title: str) -> Table:
     t = Table(title=title)
     for col in ("mission", "ok", "spread p50/p99/max s", "|arr-TOT*| p99/max s",
-                "gap wall/sim s", "speed-up min", "epoch wall p50/p90 s",
-                "wall s (x base)"):  # fmt: skip
+                "gap wall/sim s", "speed-up min", "clock lead p50/p90 s",
+                "epoch wall p50/p90 s", "wall s (x base)"):  # fmt: skip
         t.add_column(col)
     for kind, s in summary.items():
         t.add_row(
@@ -267,6 +275,7 @@ def _table(summary: dict[str, Any], title: str) -> Table:
             f"{_fmt(s['tot_error_p99_s'])}/{_fmt(s['tot_error_max_s'])}",
             f"{_fmt(s['setpoint_gap_max_wall_s'], '.3f')}/{_fmt(s['setpoint_gap_max_sim_s'])}",
             _fmt(s["effective_speedup_min"], ".1f"),
+            f"{_fmt(s['clock_lead_p50_max_s'], '.3f')}/{_fmt(s['clock_lead_p90_max_s'], '.3f')}",
             f"{_fmt(s['epoch_wall_p50_s'])}/{_fmt(s['epoch_wall_p90_s'])}",
             f"{_fmt(s['wall_median_s'], '.0f')} ({_fmt(s['wall_ratio_to_baseline'])})",
         )
