@@ -10,7 +10,9 @@ arrival. Outputs:
   ``epoch + sim time``; a real autopilot its GPS time), extrapolated to this instant;
 - :meth:`MissionClock.boot_s` -- the autopilot's time since boot, in seconds;
 - :attr:`MissionClock.rate` -- autopilot seconds per host second (1 at real time, S for a
-  SITL at speed-up S), a least-squares slope over the last ``window_s`` host seconds.
+  SITL at speed-up S), a least-squares slope over the last ``window_s`` host seconds;
+- :meth:`MissionClock.lead` -- how far ahead of its autopilot's messages the clock read over
+  the run (p50 / p90 / max of 0.25 host s windows), what a flight reports of its clock.
 
 Between messages the clock extrapolates ``boot_i + rate * (host - host_i)`` from the sample
 with the least transport delay in the window (the maximum of those extrapolations), and it
