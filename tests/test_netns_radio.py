@@ -50,6 +50,7 @@ def _transfer(topo: Any, server_ns: str, client_ns: str, ip: str, nbytes: int,
         assert server.stdout is not None
         server.stdout.close()
     if client.returncode != 0:
+        print(f"client in {client_ns} to {ip}: exit {client.returncode}: {client.stderr[-600:]}")
         return None
     rtt, got, total = client.stdout.split()
     return float(rtt), int(got), float(total)
