@@ -130,7 +130,7 @@ def test_an_impaired_link_delays_each_way_and_drops_its_share_of_frames(
         got, least_s = _datagrams(topo.ground, topo.namespace("uav1"), topo.router_ip, n)
     finally:
         counts = topo.clear("uav1")
-    assert done is not None
+    assert done is not None, counts  # (no counts: the relay itself failed)
     connect_s, tcp_got, _ = done
     assert tcp_got == 30_000
     assert connect_s >= 0.4  # SYN and SYN-ACK: 200 ms each way
