@@ -7,16 +7,21 @@ default, notices). The issue's target is "out of the plan within 3 s".
 
 from __future__ import annotations
 
+import argparse
 import os
 import signal
 import subprocess
 import sys
 import textwrap
+import threading
+import time
 from collections.abc import Iterator
 
 import pytest
+import zenoh
 
 from companion.comms import CoopBus, MembershipChange, MonotonicClock
+from companion.comms.config import CLIENT_CONNECT_TIMEOUT_S, zenoh_config
 from companion.comms.local import free_ports, loopback_endpoints, open_loopback_bus
 
 MISSION = "m1"
@@ -148,3 +153,50 @@ def test_a_wait_on_the_hosts_clock_runs_its_predicate_when_a_message_comes_not_o
         assert CLOCK.now() - t_sent < 1.0
     finally:
         other.close()
+
+
+# -- a client that starts before its router ------------------------------------------------------
+def _router(port: int) -> zenoh.Session:
+    conf = zenoh.Config()
+    for key, value in (("mode", '"router"'), ("scouting/multicast/enabled", "false"),
+                       ("listen/endpoints", f'["tcp/127.0.0.1:{port}"]')):
+        conf.insert_json5(key, value)
+    return zenoh.open(conf)
+
+
+def test_a_client_waits_for_a_router_that_comes_up_after_it() -> None:
+    # a companion booted before the ground station (or whose first ARP request a lossy radio
+    # lost): Zenoh's own client default gives up at the first failed connect
+    port = free_ports(1)[0]
+    args = argparse.Namespace(zenoh_mode="client", zenoh_connect=[f"tcp/127.0.0.1:{port}"])
+    later: list[zenoh.Session] = []
+    starter = threading.Timer(1.5, lambda: later.append(_router(port)))
+    starter.start()
+    t0 = time.monotonic()
+    client = zenoh.open(zenoh_config(args))
+    try:
+        waited = time.monotonic() - t0
+        starter.join()
+        got: list[bytes] = []
+        sub = later[0].declare_subscriber("coop/m1/alive/**", lambda s: got.append(
+            s.payload.to_bytes()))
+        deadline = time.monotonic() + 5.0
+        while not got and time.monotonic() < deadline:  # it reaches the router, too
+            client.put("coop/m1/alive/u0", b"here")
+            time.sleep(0.05)
+        sub.undeclare()
+        assert 1.4 < waited < CLIENT_CONNECT_TIMEOUT_S and got == [b"here"] * len(got) != []
+    finally:
+        client.close()
+        for s in later:
+            s.close()
+
+
+def test_a_client_whose_router_never_comes_gives_up_at_its_timeout() -> None:
+    port = free_ports(1)[0]
+    args = argparse.Namespace(zenoh_mode="client", zenoh_connect=[f"tcp/127.0.0.1:{port}"],
+                              zenoh_set=["connect/timeout_ms=1500"])  # the user's own wait
+    t0 = time.monotonic()
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(zenoh_config(args))
+    assert 1.4 < time.monotonic() - t0 < 10.0

@@ -218,3 +218,18 @@ def test_a_negative_host_rate_cap_exits_2_naming_the_option(option: str) -> None
                      "--mavlink", "udpout:127.0.0.1:9", "--solo", option, "-1", timeout=60)
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert f"{option} = -1.0: must be >= 0" in proc.stderr
+
+
+def test_a_client_whose_router_never_answers_exits_1_saying_so(tmp_path: Path) -> None:
+    # it waits its connect timeout (60 s by default; 1.5 s here), then gives its autopilot
+    # back and exits 1, without a traceback
+    mission = MISSIONS / "popup.toml"
+    port = free_ports(1)[0]
+    with sitl_for_mission(mission, speedup=20.0) as sitl:
+        proc = companion("fly", str(mission), "--uav", "uav1", "--mavlink",
+                         sitl.endpoints[0].udp_url, "--speedup", "20", "--zenoh-mode", "client",
+                         "--zenoh-connect", f"tcp/127.0.0.1:{port}",
+                         "--zenoh-set", "connect/timeout_ms=1500", timeout=120)
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert "uav1: the team's Zenoh session did not open" in proc.stderr
+    assert "Traceback" not in proc.stderr

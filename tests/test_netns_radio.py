@@ -25,9 +25,20 @@ while (d := c.recv(65536)):
     n += len(d)
 c.sendall(b"%d" % n); c.close()
 """
+# a client that, like Zenoh's, connects again when the neighbour's address could not be
+# resolved: across a lossy radio its three ARP requests all go unanswered now and then
+# (EHOSTUNREACH: the failure of one CI run in five of stop 28, and likely of another)
 _CLIENT = """
-import socket, sys, time
-t = time.monotonic(); s = socket.create_connection((sys.argv[1], 9000), timeout=float(sys.argv[3]))
+import errno, socket, sys, time
+t = time.monotonic(); deadline = t + float(sys.argv[3])
+while True:
+    try:
+        s = socket.create_connection((sys.argv[1], 9000), timeout=deadline - time.monotonic())
+        break
+    except OSError as exc:
+        if exc.errno != errno.EHOSTUNREACH or time.monotonic() > deadline:
+            raise
+        print("no route to host: connecting again", file=sys.stderr, flush=True)
 rtt = time.monotonic() - t
 s.sendall(b"x" * int(sys.argv[2])); s.shutdown(socket.SHUT_WR)
 print(rtt, s.recv(64).decode(), time.monotonic() - t)

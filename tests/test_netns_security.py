@@ -34,6 +34,9 @@ MISSION = MISSIONS / "small_plane.toml"
 NAME = load_mission(MISSION).name
 UAVS = "uav1,uav2"
 FORGE_UAV2 = ("--forge-as", "uav2", "--no-state")  # publish only a state claiming to be uav2
+# a refused client tries again until its connect timeout (a vehicle's: 60 s); these give up
+# after 3 s, two or three refusals
+IMPATIENT = ("--zenoh-set", "connect/timeout_ms=3000")
 
 
 def _tls_client(keys: Path, who: str, *, ca: Path | None = None, password: str | None = None
@@ -95,10 +98,12 @@ def secured(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             {u: _tls_client(keys, u) for u in ("uav1", "uav2")},
             {
                 # the real uav1's password, a certificate the team's CA never signed
-                "other_ca": ("uav1", _tls_client(evil, "uav1", ca=keys / "ca.pem",
-                                                 password=(keys / "uav1.pw").read_text()), ()),
+                "other_ca": ("uav1", [*_tls_client(evil, "uav1", ca=keys / "ca.pem",
+                                                   password=(keys / "uav1.pw").read_text()),
+                                      *IMPATIENT], ()),
                 # the real uav1's certificate, a guessed password
-                "bad_password": ("uav1", _tls_client(keys, "uav1", password="guess"), ()),
+                "bad_password": ("uav1", [*_tls_client(keys, "uav1", password="guess"),
+                                          *IMPATIENT], ()),
                 # the real uav1 (its certificate and password) speaking as uav2
                 "impersonator": ("uav1", _tls_client(keys, "uav1"), FORGE_UAV2),
             },

@@ -20,6 +20,12 @@ here is ``lease_ms = 2000`` with 4 keep-alives per lease (Zenoh's own default is
 frozen or unplugged vehicle leaves the team within about 2 s and a lost vehicle is out of the
 plan well within the 3 s the issue asks for (``tests/test_comms_membership.py`` measures it).
 
+A client (``--zenoh-mode client``, a vehicle of a team behind a router) waits for its router
+up to ``CLIENT_CONNECT_TIMEOUT_S`` (60 s), trying again every 1-4 s (Zenoh's retry), where
+Zenoh's own default gives up at the first failed attempt: a companion that boots before the
+ground station, or whose first ARP request a lossy radio drops (``EHOSTUNREACH``), would
+otherwise exit. A ``--zenoh-config`` file keeps its own ``connect/timeout_ms``.
+
 Access control (:func:`team_acl`): the router of a team (``companion router --mission``)
 lets each vehicle publish (put, delete, reply, liveliness token) only on the keys that end in
 its own id (``coop/<mission>/**/<uav>``) and on ``threats/*``, and follow (subscribe, query,
@@ -39,6 +45,7 @@ from typing import Any
 import zenoh
 
 __all__ = [
+    "CLIENT_CONNECT_TIMEOUT_S",
     "DEFAULT_LEASE_MS",
     "add_zenoh_arguments",
     "loopback_mesh",
@@ -48,6 +55,7 @@ __all__ = [
 ]
 
 DEFAULT_LEASE_MS = 2000
+CLIENT_CONNECT_TIMEOUT_S = 60.0  # a client's wait for its router at open (module docstring)
 _KEEP_ALIVE_PER_LEASE = 4
 
 
@@ -168,6 +176,8 @@ def zenoh_config(args: Any) -> zenoh.Config:
     connect = getattr(args, "zenoh_connect", None)
     if connect is not None:
         _put(conf, "connect/endpoints", list(connect))
+    if path is None and mode == "client":
+        _put(conf, "connect/timeout_ms", int(CLIENT_CONNECT_TIMEOUT_S * 1000))
     lease = getattr(args, "zenoh_lease_ms", None)
     if lease is not None or path is None:
         _set_lease(conf, int(lease if lease is not None else DEFAULT_LEASE_MS))

@@ -298,7 +298,20 @@ def run(args: argparse.Namespace) -> int:
     if args.solo and not _zenoh_given(args):
         channel: Any = SoloChannel(uav.id)
     else:
-        channel = open_team_channel(args, mission, uav.id, solo=args.solo)
+        try:
+            channel = open_team_channel(args, mission, uav.id, solo=args.solo)
+        except BaseException as exc:  # the planner and the link are ours to close
+            if isinstance(planner, PlanningWorker):
+                planner.close()
+            link.close(hand_back=True)
+            import zenoh
+
+            if not isinstance(exc, zenoh.ZError):
+                raise
+            # a client's router not reached within its wait (comms.config): nothing to join
+            print(f"companion fly {uav.id}: the team's Zenoh session did not open: {exc}",
+                  file=sys.stderr)
+            return 1
     mission_log = _open_log(args, uav.id)
     agent = Agent(
         AgentConfig(
