@@ -295,45 +295,45 @@ def run(args: argparse.Namespace) -> int:
         else PlanningWorker(mission, nice=args.planning_nice).start()
     )
     planning_host_s = measure_planning(planner, mission, uav.id)
-    if args.solo and not _zenoh_given(args):
-        channel: Any = SoloChannel(uav.id)
-    else:
-        try:
-            channel = open_team_channel(args, mission, uav.id, solo=args.solo)
-        except BaseException as exc:  # the planner and the link are ours to close
-            if isinstance(planner, PlanningWorker):
-                planner.close()
-            link.close(hand_back=True)
-            import zenoh
+    channel: Any = None
+    mission_log = None
+    try:  # from here on, whatever happens, the planner, the channel and the link are closed
+        if args.solo and not _zenoh_given(args):
+            channel = SoloChannel(uav.id)
+        else:
+            try:
+                channel = open_team_channel(args, mission, uav.id, solo=args.solo)
+            except Exception as exc:
+                import zenoh
 
-            if not isinstance(exc, zenoh.ZError):
-                raise
-            # a client's router not reached within its wait (comms.config): nothing to join
-            print(f"companion fly {uav.id}: the team's Zenoh session did not open: {exc}",
-                  file=sys.stderr)
-            return 1
-    mission_log = _open_log(args, uav.id)
-    agent = Agent(
-        AgentConfig(
-            mission=mission,
-            uav_id=uav.id,
-            out_dir=args.out,
-            lead_s=lead_s,
-            max_mission_s=args.max_mission_s,
-            planning_host_s=planning_host_s,
-        ),
-        link,
-        channel,
-        mission_log,
-        planner,
-    )
-    _stop_on_signals(agent)
-    try:
+                if not isinstance(exc, zenoh.ZError):
+                    raise
+                # a client's router not reached within its wait (comms.config)
+                print(f"companion fly {uav.id}: the team's Zenoh session did not open: {exc}",
+                      file=sys.stderr)
+                return 1
+        mission_log = _open_log(args, uav.id)
+        agent = Agent(
+            AgentConfig(
+                mission=mission,
+                uav_id=uav.id,
+                out_dir=args.out,
+                lead_s=lead_s,
+                max_mission_s=args.max_mission_s,
+                planning_host_s=planning_host_s,
+            ),
+            link,
+            channel,
+            mission_log,
+            planner,
+        )
+        _stop_on_signals(agent)
         code = agent.run()
     finally:
         if isinstance(planner, PlanningWorker):
             planner.close()
-        channel.close()
+        if channel is not None:
+            channel.close()
         if mission_log is not None:
             mission_log.close()
         link.close(hand_back=True)
